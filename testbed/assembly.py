@@ -1,0 +1,417 @@
+"""Stage 2: `ast.Config` + `Library` -> `Assembly`, the port/shaft graph (networkx).
+
+Resolves every chain letter and named instance to a module instance (with its
+variants and parameter values), joins ports (the chain rule and explicit
+``connect`` lines) and checks gender, letters and double joins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+
+from testbed import ast
+from testbed.errors import (
+    AssemblyError,
+    InvalidValueError,
+    PortMismatchError,
+    SourcePosition,
+    TestbedError,
+    UnknownModuleError,
+    UnknownParameterError,
+    UnknownPortError,
+    UnitError,
+    suggest,
+)
+from testbed.library import Library, ModuleDef, ModuleType, ParameterSet
+from testbed.units import to_si
+
+
+@dataclass(frozen=True)
+class Instance:
+    name: str
+    type: ModuleType
+    definition: ModuleDef
+    variants: dict[str, str]
+    values: dict[str, float]  # SI values of every parameter of the type
+    pos: SourcePosition  # where it was declared or first used
+    order: int  # position in chain order (0 = first seen)
+
+    def port_gender(self, port: str) -> str | None:
+        for p in self.definition.ports:
+            if p == port:
+                return p[-1]
+        return None
+
+
+@dataclass(frozen=True)
+class Connection:
+    source: tuple[str, str]  # (instance, "a^m")
+    target: tuple[str, str]  # (instance, "a^f")
+    pos: SourcePosition
+
+
+@dataclass(frozen=True)
+class ModeName:
+    name: str
+    switches: frozenset[str]
+    pos: SourcePosition
+
+
+@dataclass
+class Assembly:
+    """Module instances and the rigid graph of their shafts and ports.
+
+    Graph nodes are ``("shaft", instance, shaft)`` and ``("port", instance, port)``;
+    every edge is a rigid joint (shaft carries port, or a connection).
+    """
+
+    path: str
+    source: str
+    library: Library
+    instances: list[Instance]
+    connections: list[Connection]
+    graph: nx.Graph
+    model_values: dict[str, float]
+    mode_names: list[ModeName]
+    parameter_set: str
+    options: dict = field(default_factory=dict)
+
+    def instance(self, name: str) -> Instance:
+        for inst in self.instances:
+            if inst.name == name:
+                return inst
+        raise KeyError(name)
+
+
+class _Errors:
+    """Collects semantic errors so that one run reports them sorted by position."""
+
+    def __init__(self, source: str):
+        self.source = source
+        self.items: list[TestbedError] = []
+
+    def add(self, cls: type[TestbedError], msg: str, pos: SourcePosition | None) -> None:
+        self.items.append(cls(msg, pos, self.source))
+
+    def raise_if_any(self) -> None:
+        if self.items:
+            self.items.sort(key=lambda e: (e.pos is None, e.pos or SourcePosition("", 0, 0)))
+            first = self.items[0]
+            first.others = self.items[1:]  # type: ignore[attr-defined]
+            raise first
+
+
+def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet | None = None) -> Assembly:
+    """Resolve instances, join ports and build the rigid graph.
+
+    >>> from testbed.parser import parse
+    >>> from testbed.library import load_library
+    >>> a = assemble(parse("M-S-L"), load_library())
+    >>> [i.name for i in a.instances]
+    ['M', 'S', 'L']
+    """
+    errors = _Errors(config.source)
+    set_values = parameter_set.values if parameter_set else {}
+
+    # --- declared instances ----------------------------------------------
+    declared: dict[str, ast.InstanceDecl] = {}
+    for decl in config.instances:
+        if decl.name.text in declared:
+            errors.add(AssemblyError, f"instance {decl.name.text!r} is declared twice (first at {declared[decl.name.text].pos})", decl.name.pos)
+            continue
+        if decl.type.text not in library.modules:
+            errors.add(
+                UnknownModuleError,
+                f"unknown module type {decl.type.text!r}{suggest(decl.type.text, library.modules)}; "
+                f"the library has {', '.join(library.modules)}",
+                decl.type.pos,
+            )
+            continue
+        if len(decl.name.text) == 1 and decl.name.text.islower():
+            errors.add(AssemblyError, f"instance name {decl.name.text!r} is too short: one lower-case letter is read as a port letter in `X -b- Y`", decl.name.pos)
+            continue
+        declared[decl.name.text] = decl
+
+    # --- chain elements -> instance names ---------------------------------
+    letter_count: dict[str, int] = {}
+    for chain in config.chains:
+        for el in chain.elements:
+            if el.text not in declared and library.by_letter(el.text) is not None:
+                letter_count[el.text] = letter_count.get(el.text, 0) + 1
+    letter_seen: dict[str, int] = {}
+    chain_names: list[list[tuple[str, ast.Name]]] = []
+    order: dict[str, tuple[int, SourcePosition, str]] = {}  # name -> (order, pos, type)
+
+    def note(name: str, pos: SourcePosition, type_name: str) -> None:
+        if name not in order:
+            order[name] = (len(order), pos, type_name)
+
+    for chain in config.chains:
+        names = []
+        for el in chain.elements:
+            if el.text in declared:
+                decl = declared[el.text]
+                note(el.text, el.pos, decl.type.text)
+                names.append((el.text, el))
+                continue
+            mtype = library.by_letter(el.text)
+            if mtype is None:
+                candidates = list(declared) + library.letters
+                errors.add(
+                    UnknownModuleError,
+                    f"unknown module or instance {el.text!r}{suggest(el.text, candidates)}; "
+                    f"use a library letter ({', '.join(library.letters)}) or declare it, e.g. `{el.text}: Spring()`",
+                    el.pos,
+                )
+                names.append((None, el))
+                continue
+            k = letter_seen.get(el.text, 0) + 1
+            letter_seen[el.text] = k
+            name = el.text if letter_count[el.text] == 1 else f"{el.text}{k}"
+            if name in declared and declared[name].type.text != mtype.name:
+                decl = declared[name]
+                errors.add(
+                    PortMismatchError,
+                    f"letter mismatch: the chain letter {el.text} means {mtype.name}, "
+                    f"but {name} is declared as {decl.type.text} at {decl.pos}",
+                    el.pos,
+                )
+            note(name, el.pos, declared[name].type.text if name in declared else mtype.name)
+            names.append((name, el))
+        chain_names.append(names)
+    for wire in config.wires:
+        for ref in (wire.source, wire.target):
+            n = ref.instance.text
+            if n in declared:
+                note(n, ref.instance.pos, declared[n].type.text)
+            elif n not in order:
+                errors.add(UnknownModuleError, f"unknown instance {n!r} in connect{suggest(n, list(order) + list(declared))}", ref.instance.pos)
+    for name, decl in declared.items():
+        if name not in order:
+            hint = ""
+            if library.by_letter(name) is not None and letter_count.get(name, 0) > 1:
+                hint = f"; the chain has {letter_count[name]} {name}'s, numbered {name}1..{name}{letter_count[name]}"
+            errors.add(AssemblyError, f"instance {name!r} is declared but never used in a chain or connect{hint}", decl.name.pos)
+    errors.raise_if_any()
+
+    # --- build instances --------------------------------------------------
+    instances: list[Instance] = []
+    for name, (idx, pos, type_name) in sorted(order.items(), key=lambda kv: kv[1][0]):
+        mtype = library.modules[type_name]
+        decl = declared.get(name)
+        variants: dict[str, str] = {}
+        values = {p: set_values.get((mtype.name, p), spec.value) for p, spec in mtype.parameters.items()}
+        for arg in decl.arguments if decl else ():
+            key = arg.name.text
+            if key in mtype.variants:
+                variant = mtype.variants[key]
+                if not isinstance(arg.value, ast.Word) or arg.value.text not in variant.options:
+                    shown = arg.value.text if isinstance(arg.value, ast.Word) else f"{arg.value.number:g}"
+                    errors.add(
+                        UnknownParameterError,
+                        f"{name}: variant {key} = {shown} is not an option; choose one of {', '.join(variant.options)}",
+                        arg.value.pos,
+                    )
+                    continue
+                variants[key] = arg.value.text
+            elif key in mtype.parameters:
+                spec = mtype.parameters[key]
+                if not isinstance(arg.value, ast.Quantity):
+                    errors.add(UnitError, f"{name}.{key} needs a number with a unit, e.g. `{key} = {spec.value:g} {spec.unit}`", arg.value.pos)
+                    continue
+                try:
+                    value = to_si(arg.value.number, arg.value.unit, spec.unit, f"{name}.{key}", arg.value.pos, config.source)
+                except TestbedError as exc:
+                    errors.items.append(exc)
+                    continue
+                problem = spec.check(value, f"{name}.{key}")
+                if problem:
+                    errors.add(InvalidValueError, problem, arg.value.pos)
+                    continue
+                values[key] = value
+            else:
+                choices = list(mtype.parameters) + list(mtype.variants)
+                errors.add(
+                    UnknownParameterError,
+                    f"{mtype.name} has no parameter or variant {key!r}{suggest(key, choices)}; "
+                    f"parameters: {', '.join(mtype.parameters)}"
+                    + (f"; variants: {', '.join(mtype.variants)}" if mtype.variants else ""),
+                    arg.name.pos,
+                )
+        definition = mtype.resolve(variants, where=f"{name} ({mtype.name})")
+        instances.append(Instance(name, mtype, definition, variants, values, decl.pos if decl else pos, idx))
+    errors.raise_if_any()
+    by_name = {i.name: i for i in instances}
+
+    # --- connections ------------------------------------------------------
+    connections: list[Connection] = []
+    joined: dict[tuple[str, str], SourcePosition] = {}
+
+    def join(src: tuple[str, str], dst: tuple[str, str], pos: SourcePosition) -> None:
+        for end in (src, dst):
+            if end in joined:
+                errors.add(
+                    PortMismatchError,
+                    f"port {end[0]}.{end[1]} is joined twice (first at {joined[end]})",
+                    pos,
+                )
+                return
+        joined[src] = pos
+        joined[dst] = pos
+        connections.append(Connection(src, dst, pos))
+
+    for chain, names in zip(config.chains, chain_names):
+        for k, jn in enumerate(chain.joins):
+            (xn, _), (yn, _) = names[k], names[k + 1]
+            x, y = by_name[xn], by_name[yn]
+            outs = [p for p in x.definition.ports if p.endswith("^m")]
+            ins = [p for p in y.definition.ports if p.endswith("^f")]
+            if jn.letter is None:
+                pairs = [(p, p[0] + "^f") for p in outs if p[0] + "^f" in ins]
+                if not pairs:
+                    errors.add(
+                        PortMismatchError,
+                        f"{xn} - {yn} joins nothing: {xn} ({x.type.name}) has outputs "
+                        f"{', '.join(outs) or 'none'}, {yn} ({y.type.name}) has inputs {', '.join(ins) or 'none'}",
+                        jn.pos,
+                    )
+                    continue
+            else:
+                letter = jn.letter
+                problems = []
+                if f"{letter}^m" not in outs:
+                    problems.append(f"{xn} ({x.type.name}) has no output {letter}^m (outputs: {', '.join(outs) or 'none'})")
+                if f"{letter}^f" not in ins:
+                    problems.append(f"{yn} ({y.type.name}) has no input {letter}^f (inputs: {', '.join(ins) or 'none'})")
+                if problems:
+                    errors.add(UnknownPortError, f"{xn} -{letter}- {yn}: " + "; ".join(problems), jn.pos)
+                    continue
+                pairs = [(f"{letter}^m", f"{letter}^f")]
+            for po, pi in pairs:
+                join((xn, po), (yn, pi), jn.pos)
+
+    for wire in config.wires:
+        src, dst = wire.source, wire.target
+        ok = True
+        for ref, gender, role in ((src, "m", "source"), (dst, "f", "target")):
+            inst = by_name.get(ref.instance.text)
+            if inst is None:
+                ok = False
+                continue
+            letters = {p[0] for p in inst.definition.ports}
+            letter = ref.port.text
+            if len(letter) != 1 or letter not in letters:
+                errors.add(
+                    UnknownPortError,
+                    f"{inst.type.name} {inst.name} has no port {letter!r}; its ports are {', '.join(inst.definition.ports)}",
+                    ref.port.pos,
+                )
+                ok = False
+            elif f"{letter}^{gender}" not in inst.definition.ports:
+                other = "input (f)" if gender == "m" else "output (m)"
+                errors.add(
+                    PortMismatchError,
+                    f"gender mismatch: {inst.name}.{letter} is an {other} port; a connection runs from an "
+                    f"output (m) port to an input (f) port, so the {role} must be {letter}^{gender}",
+                    ref.port.pos,
+                )
+                ok = False
+        if ok and src.port.text != dst.port.text:
+            errors.add(
+                PortMismatchError,
+                f"letter mismatch: {src.instance.text}.{src.port.text}^m cannot join "
+                f"{dst.instance.text}.{dst.port.text}^f; connections join ports of the same letter",
+                dst.port.pos,
+            )
+            ok = False
+        if ok:
+            join((src.instance.text, src.port.text + "^m"), (dst.instance.text, dst.port.text + "^f"), wire.pos)
+
+    # --- motors -----------------------------------------------------------
+    motors = [i for i in instances if i.definition.actuator is not None]
+    if not motors:
+        where = config.chains[0].pos if config.chains else SourcePosition(config.path, 1, 1)
+        errors.add(AssemblyError, "no motor: the chain needs exactly one M (Motor), e.g. `M-S-L`", where)
+    elif len(motors) > 1:
+        errors.add(
+            AssemblyError,
+            f"two motors: {', '.join(m.name for m in motors)}; a configuration has exactly one motor",
+            motors[1].pos,
+        )
+
+    # --- mode names -------------------------------------------------------
+    switch_instances = {i.name: i for i in instances if i.definition.switches}
+    mode_names: list[ModeName] = []
+    seen_mode: dict[str, SourcePosition] = {}
+    seen_set: dict[frozenset, str] = {}
+    for md in config.modes:
+        bad = False
+        for sw in md.switches:
+            if sw.text not in by_name:
+                errors.add(UnknownModuleError, f"mode {md.name.text}: no instance {sw.text!r}{suggest(sw.text, switch_instances)}; switches: {', '.join(switch_instances) or 'none'}", sw.pos)
+                bad = True
+            elif sw.text not in switch_instances:
+                errors.add(AssemblyError, f"mode {md.name.text}: {sw.text} is a {by_name[sw.text].type.name}, not a switch (brake or clutch); switches: {', '.join(switch_instances) or 'none'}", sw.pos)
+                bad = True
+        if md.name.text in seen_mode:
+            errors.add(AssemblyError, f"mode {md.name.text} is named twice (first at {seen_mode[md.name.text]})", md.name.pos)
+            bad = True
+        key = frozenset(s.text for s in md.switches)
+        if key in seen_set:
+            errors.add(AssemblyError, f"mode {md.name.text} engages the same switches as mode {seen_set[key]}", md.name.pos)
+            bad = True
+        if not bad:
+            seen_mode[md.name.text] = md.name.pos
+            seen_set[key] = md.name.text
+            mode_names.append(ModeName(md.name.text, key, md.name.pos))
+
+    # --- options ----------------------------------------------------------
+    model_values = {p: set_values.get(("model", p), spec.value) for p, spec in library.model_parameters.items()}
+    for opt in config.options:
+        key = opt.name.text
+        if key not in library.model_parameters:
+            errors.add(UnknownParameterError, f"unknown option {key!r}{suggest(key, library.model_parameters)}; options: {', '.join(library.model_parameters)}", opt.name.pos)
+            continue
+        spec = library.model_parameters[key]
+        if not isinstance(opt.value, ast.Quantity):
+            errors.add(UnknownParameterError, f"option {key} needs a number, e.g. `option {key} = {spec.value:g} {spec.unit}`", opt.value.pos)
+            continue
+        try:
+            value = to_si(opt.value.number, opt.value.unit, spec.unit, f"option {key}", opt.value.pos, config.source)
+        except TestbedError as exc:
+            errors.items.append(exc)
+            continue
+        problem = spec.check(value, f"option {key}")
+        if problem:
+            errors.add(InvalidValueError, problem, opt.value.pos)
+            continue
+        model_values[key] = value
+    errors.raise_if_any()
+
+    # --- graph ------------------------------------------------------------
+    graph = nx.Graph()
+    for inst in instances:
+        for port in inst.definition.ports:
+            graph.add_node(("port", inst.name, port))
+        for shaft in inst.definition.shafts:
+            node = ("shaft", inst.name, shaft.name)
+            graph.add_node(node)
+            for port in shaft.ports:
+                graph.add_edge(node, ("port", inst.name, port))
+    for conn in connections:
+        graph.add_edge(("port", *conn.source), ("port", *conn.target))
+
+    return Assembly(
+        path=config.path,
+        source=config.source,
+        library=library,
+        instances=instances,
+        connections=connections,
+        graph=graph,
+        model_values=model_values,
+        mode_names=mode_names,
+        parameter_set=parameter_set.name if parameter_set else "paper",
+    )
+

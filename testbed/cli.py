@@ -1,0 +1,159 @@
+"""The `testbed` command line: compile (and, with the OCP, solve, sweep, reproduce).
+
+Every `TestbedError` becomes ``file:line:col: error: ...`` with the source line
+and a caret on stderr and a non-zero exit code; never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from testbed.errors import TestbedError
+
+
+def _matrix_text(rows) -> str:
+    if not rows:
+        return "-"
+    return "[" + "; ".join(" ".join(f"{v:+d}" for v in r) for r in rows) + "]"
+
+
+def _table(headers: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)]
+    line = "  ".join(h.ljust(w) for h, w in zip(headers, widths))
+    out = [line, "  ".join("-" * w for w in widths)]
+    out += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join(out)
+
+
+def describe(compiled) -> str:
+    """Readable tables of bodies, springs, switches and modes."""
+    model = compiled.model
+    mech = compiled.mechanics
+    dyn = [model.bodies[k].coordinate for k in mech.dynamic]
+    parts = [
+        f"model {model.name}  (parameter set '{model.options['parameter_set']}', "
+        f"{model.motor_source}-source motor, {model.options['control']})",
+        f"state x = [{', '.join(model.state_names)}]",
+        "",
+        "bodies",
+        _table(
+            ["body", "coordinate", "inertia [kg m^2]", "parts"],
+            [[f"J_{b.name}", b.coordinate, f"{b.inertia:.4g}", b.inertia_expr] for b in model.bodies],
+        ),
+    ]
+    if model.springs:
+        parts += ["", "springs", _table(
+            ["spring", "between", "phi = "],
+            [[s.name, f"J_{s.input_body} -> J_{s.output_body}",
+              f"{_coord(model, s.input_body)} - {_coord(model, s.output_body)}"] for s in model.springs],
+        )]
+    if model.switches:
+        parts += ["", "switches", _table(
+            ["switch", "kind", "acts on"],
+            [[s.name, s.kind, f"J_{s.bodies[0]} to " + ("frame" if s.kind == "brake" else f"J_{s.bodies[1]}")] for s in model.switches],
+        )]
+    rows = []
+    for m in model.modes:
+        note = "motor held (u = 0)" if m.motor_locked else ""
+        if m.dropped_rows:
+            note = (note + "; " if note else "") + "redundant: " + "; ".join(m.dropped_rows)
+        rows.append([m.name, "+".join(m.engaged) or "none", _matrix_text(m.constraint_matrix), note])
+    parts += ["", f"modes (C_p over [{', '.join(dyn)}])", _table(["mode", "engaged", "C_p", "notes"], rows)]
+    return "\n".join(parts) + "\n"
+
+
+def _coord(model, body_name: str) -> str:
+    return next(b.coordinate for b in model.bodies if b.name == body_name)
+
+
+def _cmd_compile(args: argparse.Namespace) -> int:
+    from testbed.compiler import compile_file_full
+
+    compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis)
+    model = compiled.model
+    if args.json:
+        sys.stdout.write(model.to_json())
+    elif not args.latex:
+        sys.stdout.write(describe(compiled))
+    if args.latex:
+        sys.stdout.write(compiled.mechanics.latex())
+    if args.output:
+        out = Path(args.output)
+        written = _safe_save(model, compiled, out, force=args.force)
+        if not args.json:
+            print(f"wrote {len(written)} files to {out}/ (model.json, {len(model.functions)} CasADi functions)", file=sys.stderr)
+    return 0
+
+
+_MANIFEST = ".testbed-manifest"
+
+
+def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
+    """Write into `out`, refusing to overwrite files testbed did not write (unless force)."""
+    from testbed.errors import RequestError
+
+    manifest = out / _MANIFEST
+    ours = set(manifest.read_text().split()) if manifest.exists() else set()
+    names = ["model.json", "model.tex"] + [f"{n}.casadi" for n in model.functions]
+    if out.exists() and not out.is_dir():
+        raise RequestError(f"-o {out}: exists and is not a directory")
+    clash = [n for n in names if (out / n).exists() and n not in ours]
+    if clash and not force:
+        raise RequestError(
+            f"-o {out}: would overwrite {', '.join(sorted(clash)[:3])}{' ...' if len(clash) > 3 else ''}, "
+            f"which testbed did not write; choose another directory or pass --force"
+        )
+    written = model.save(out)
+    (out / "model.tex").write_text(compiled.mechanics.latex())
+    written.append(out / "model.tex")
+    manifest.write_text("\n".join(sorted(p.name for p in written)) + "\n")
+    return written
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="testbed",
+        description="Compile elastic-actuator testbed configurations (.tb) into hybrid models and optimal launches.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    c = sub.add_parser("compile", help="compile a .tb file: bodies, modes, CasADi functions")
+    c.add_argument("file", help="configuration file (.tb)")
+    c.add_argument("-o", "--output", metavar="DIR", help="write model.json, model.tex and <function>.casadi files to DIR")
+    c.add_argument("--json", action="store_true", help="print the model description as JSON")
+    c.add_argument("--latex", action="store_true", help="print the equations as LaTeX")
+    c.add_argument("--params", default="paper", metavar="NAME", help="parameter set: paper (default), calibrated, or a YAML file")
+    c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
+    c.add_argument("--force", action="store_true", help="with -o: overwrite files testbed did not write")
+    c.set_defaults(func=_cmd_compile)
+    try:
+        from testbed import cli_ocp
+    except ImportError:  # pragma: no cover - the OCP commands are optional
+        cli_ocp = None
+    if cli_ocp is not None and hasattr(cli_ocp, "register"):
+        cli_ocp.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except TestbedError as exc:
+        print(exc.render(), file=sys.stderr)
+        for other in getattr(exc, "others", [])[:9]:
+            print(other.render(), file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # pragma: no cover
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

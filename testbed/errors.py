@@ -1,0 +1,122 @@
+"""The exception hierarchy: every error testbed raises on purpose is a `TestbedError`.
+
+Errors carry where they came from (a `SourcePosition`, or a module/port name in
+the message) so that the CLI can print ``file:line:col``, the source line and a
+caret, and exit non-zero without a traceback.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from typing import Iterable
+
+
+@dataclass(frozen=True, order=True)
+class SourcePosition:
+    """A place in a source file (1-based line and column)."""
+
+    path: str
+    line: int
+    column: int
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}:{self.column}"
+
+
+class TestbedError(Exception):
+    """Root of all of testbed's own errors."""
+
+    __test__ = False  # keep pytest from collecting this class
+    exit_code = 2
+
+    def __init__(self, message: str, pos: SourcePosition | None = None, source: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.pos = pos
+        self.source = source  # full source text, for the caret display
+
+    def render(self) -> str:
+        """``file:line:col: error: message`` plus the line and a caret."""
+        if self.pos is None:
+            return f"error: {self.message}"
+        out = f"{self.pos}: error: {self.message}"
+        if self.source is not None:
+            lines = self.source.splitlines()
+            if 1 <= self.pos.line <= len(lines):
+                text = lines[self.pos.line - 1]
+                out += f"\n  {text}\n  {' ' * (self.pos.column - 1)}^"
+        return out
+
+    def __str__(self) -> str:
+        return f"{self.pos}: {self.message}" if self.pos else self.message
+
+
+class ConfigSyntaxError(TestbedError):
+    """The .tb text does not follow the grammar."""
+
+
+class UnknownModuleError(TestbedError):
+    """A module type or instance that the library / config does not define."""
+
+
+class UnknownPortError(TestbedError):
+    """A port that the module type does not have."""
+
+
+class PortMismatchError(TestbedError):
+    """Gender or letter mismatch, a port joined twice, or a join that joins nothing."""
+
+
+class UnknownParameterError(TestbedError):
+    """A parameter or variant name that the module type does not have."""
+
+
+class UnitError(TestbedError):
+    """A value whose unit has the wrong dimension or cannot be parsed."""
+
+
+class InvalidValueError(TestbedError):
+    """A value outside its admissible range (negative inertia, NaN stiffness, ...)."""
+
+
+class LibraryError(TestbedError):
+    """The module library (YAML) is malformed."""
+
+
+class AssemblyError(TestbedError):
+    """The modules cannot form a model: no motor, a massless free body, an
+    undriven link, a switch that acts on nothing, ..."""
+
+
+class MechanicsError(TestbedError):
+    """Degenerate mechanics: conflicting constraints, a switch the motor model
+    cannot express."""
+
+
+class UnknownModeError(TestbedError):
+    """A mode name that the model does not have."""
+
+
+class RequestError(TestbedError):
+    """An optimization request that cannot be posed (t_f <= 0, bounds that cannot hold)."""
+
+
+class SolverError(TestbedError):
+    """The optimizer did not succeed; `status` is Ipopt's status string."""
+
+    exit_code = 3
+
+    def __init__(self, message: str, status: str = "unknown", **kw):
+        super().__init__(message, **kw)
+        self.status = status
+
+
+def suggest(name: str, candidates: Iterable[str]) -> str:
+    """Return `` (did you mean 'x'?)`` for the closest candidate, or ``""``.
+
+    >>> suggest("Sprng", ["Spring", "Brake"])
+    " (did you mean 'Spring'?)"
+    """
+    match = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    return f" (did you mean {match[0]!r}?)" if match else ""

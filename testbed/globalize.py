@@ -1,0 +1,333 @@
+"""Globalization: find the best of the many local optima of the launch OCP.
+
+A single cold Ipopt start lands anywhere (BRK->SEA from rest: 2.48 rad/s where
+SEA-only reaches 5.9).  The strategy, in the order it is applied at a point:
+
+1. **Structural embeddings** (the consistency rules as initial guesses).
+   * Continuation in t_f: the best solution at the previous, shorter t_f
+     with a rest phase prepended (the first mode must hold the system at rest
+     with u = 0, e.g. BRK, or SEA at q = 0).  It is feasible and has the
+     previous objective, so the new optimum is at least as good.
+   * Mode embedding: a solution of a shorter sequence (SEA-only) placed in the
+     last phases with the extra phases at T_p = 0 (allowed by the
+     transcription); e.g. BRK->SEA from SEA, STG->SEA from SEA.
+   * Continuation in q0: the neighbour's solution, states clipped to the new start.
+2. **Dynamically consistent starts** from `rollout` of a few feedback laws
+   (charge the spring in +/- direction during the first phase, then push, pump
+   at resonance, or hold), over a few switching times.  Forward simulation
+   makes every start satisfy the dynamics; Ipopt only has to fix bounds and
+   optimality.
+3. **Best of** all successful starts (every start's status is recorded in
+   ``solution.info["starts"]``); `SolverError` if none succeeded.
+4. **Floor repair**: if the best is still below a known lower bound (the
+   embedding value: a feasible trajectory exists there), the embedding start
+   is re-solved with Ipopt's monotone barrier strategy and a warm start, and
+   finally with the floor as an explicit constraint ``v(t_f) >= floor``.
+5. Friction smoothing continuation: when every start fails, the starts are
+   solved at ``model.eps`` x 10 and the result re-solved at the true ``eps``.
+
+The sweeps (`sweep`) run points in parallel across processes where no
+continuation is needed and use continuation along the sweep otherwise; see
+`testbed.experiments`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from testbed.errors import RequestError, SolverError
+from testbed.model import CasadiModel
+from testbed.ocp import Ocp, OcpSpec, PhaseTrajectory, Solution, initial_state, split_outputs
+from testbed.simulate import rollout
+
+
+@dataclass(frozen=True)
+class Start:
+    """One initial guess with a label for the record."""
+
+    label: str
+    phases: Sequence[PhaseTrajectory] | Solution
+
+
+class Laws:
+    """Feedback laws for guesses, aware of the model's bounds."""
+
+    def __init__(self, model: CasadiModel, p: np.ndarray):
+        self.model = model
+        val = dict(zip(model.param_names, p))
+        self.u_max = float(val[model.limits["u"]]) if "u" in model.limits else 1.0
+        self.theta_max = float(val[model.limits["theta"]]) if "theta" in model.limits else math.inf
+        sp = model.springs[0] if model.springs else None
+        self.phi_max = float(val[sp.phi_max]) if sp and sp.phi_max else math.inf
+        if sp and sp.tau_max:
+            # keep |tau_s| inside its bound too (K from the outputs at phi = 1 rad-equivalent)
+            self.phi_max = min(self.phi_max, self._phi_for_tau(p, float(val[sp.tau_max])))
+        coord = {b.name: b.coordinate for b in model.bodies}
+        out_c = coord.get(sp.output_body) if sp else None
+        self.v_out = _velocity_of(model, out_c)
+        self.out = model.functions["outputs"]
+        self.p = p
+        self.torque = model.motor_source == "torque"
+
+    def _phi_for_tau(self, p, tau_max):
+        x = np.zeros(self.model.nx)
+        x[0] = 0.1
+        phi, tau, _, _ = split_outputs(self.model, self.model.functions["outputs"](x, 0.0, p))
+        phi, tau = float(np.array(phi).ravel()[0]), float(np.array(tau).ravel()[0])
+        if abs(tau) < 1e-12:
+            return math.inf
+        return tau_max * abs(phi / tau)
+
+    def _phi(self, x):
+        return float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[0]).ravel()[0])
+
+    def _safe(self, u, x):
+        s = np.sign(u)
+        if s == 0:
+            return 0.0
+        if s * x[0] >= 0.97 * self.theta_max or s * self._phi(x) >= 0.95 * self.phi_max:
+            return 0.0
+        return u
+
+    def push(self, sign: int) -> Callable:
+        return lambda t, x: self._safe(sign * self.u_max, x)
+
+    def hold(self) -> Callable:
+        return lambda t, x: 0.0
+
+    def pump(self, sign: int) -> Callable:
+        def law(t, x):
+            v = x[self.v_out] if self.v_out is not None else 0.0
+            s = sign if abs(v) < 1e-2 else np.sign(v)
+            return self._safe(s * self.u_max, x)
+        return law
+
+
+def _velocity_of(model: CasadiModel, coordinate: str | None) -> int | None:
+    if coordinate is None:
+        return None
+    for cand in (f"{coordinate}_dot", f"d{coordinate}", f"{coordinate}dot"):
+        if cand in model.state_names:
+            return model.state_names.index(cand)
+    return None
+
+
+def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int = 6) -> list[Start]:
+    """Dynamically consistent starts: charge / push / pump / hold laws over a few
+    switching times, simulated forward (`rollout`)."""
+    if model.motor_source == "torque":
+        return []  # the laws command velocities; torque-source models start from rest
+    laws = Laws(model, p)
+    x0 = initial_state(model, spec.q0)
+    d = spec.objective_direction
+    H = spec.horizon
+    n = len(spec.sequence)
+    combos: list[tuple[str, list[float], list[Callable]]] = []
+    if n == 1:
+        for lab, law in (("pump-", laws.pump(-d)), ("push+", laws.push(d)), ("pump+", laws.pump(d)),
+                         ("push-", laws.push(-d)), ("hold", laws.hold())):
+            combos.append((lab, [H], [law]))
+            if spec.tf is None:
+                combos.append((lab + "/half", [0.6 * H], [law]))
+    else:
+        fracs = (0.3, 0.6) if spec.tf is not None else (0.3, 0.5)
+        for f in fracs:
+            for s in (-d, d):
+                for lab, law in (("hold", laws.hold()), ("push", laws.push(d)), ("pump", laws.pump(-s))):
+                    T = [f * H] + [(1 - f) * H / (n - 1)] * (n - 1)
+                    combos.append((f"charge{'+' if s > 0 else '-'}@{f:g}/{lab}", T,
+                                   [laws.push(s)] + [law] * (n - 1)))
+    # interleave so the first few cover different structures
+    order = _diverse_order(len(combos))
+    starts = []
+    for i in order[:n_max]:
+        lab, T, ls = combos[i]
+        phases = rollout(model, p, x0, list(zip(spec.sequence, T, ls)))
+        starts.append(Start(lab, phases))
+    return starts
+
+
+def _diverse_order(n: int) -> list[int]:
+    """0, n/2, n/4, 3n/4, ... (a van der Corput order over the combo list)."""
+    seen, order = set(), []
+    k = 1
+    while len(order) < n:
+        for j in range(k):
+            i = int((j + 0.5) * n / k)
+            if i not in seen:
+                seen.add(i)
+                order.append(i)
+        k *= 2
+    return order
+
+
+def prepend_rest(phases: Sequence[PhaseTrajectory], dt: float) -> list[PhaseTrajectory]:
+    """Prefix `dt` seconds of rest (u = 0, state = start) to the first phase."""
+    first = phases[0]
+    x0 = first.x[0]
+    t = np.concatenate([[0.0], first.t + dt]) if dt > 0 else first.t
+    x = np.vstack([x0[None], first.x]) if dt > 0 else first.x
+    tu = np.concatenate([[0.0], first.tu + dt]) if dt > 0 else first.tu
+    u = np.vstack([np.zeros_like(first.u[:1]), first.u]) if dt > 0 else first.u
+    return [PhaseTrajectory(first.mode, first.duration + dt, t, x, tu, u), *phases[1:]]
+
+
+def embed(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[PhaseTrajectory] | None:
+    """Place a solution of a suffix of `sequence` in its last phases, the
+    leading extra phases at zero duration.  None if it is not a suffix."""
+    modes = [ph.mode for ph in phases]
+    k = len(sequence) - len(modes)
+    if k < 0 or list(sequence[k:]) != modes:
+        return None
+    x0 = phases[0].x[0]
+    lead = [PhaseTrajectory(m, 0.0, np.array([0.0]), x0[None], np.array([0.0]), np.zeros_like(phases[0].u[:1]))
+            for m in sequence[:k]]
+    return lead + list(phases)
+
+
+def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
+    """True if `mode` keeps the system at rest at x0 with u = 0."""
+    if model.motor_source == "torque":
+        return False
+    xdot = np.array(model.f(mode)(x0, 0.0, p)).ravel()
+    return bool(np.all(np.abs(xdot) < 1e-9))
+
+
+def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
+                floor: float | None = None, floor_start: Start | None = None) -> Solution:
+    """Best successful solve over `starts`; repair against a known `floor`.
+
+    Parameters
+    ----------
+    floor : float, optional
+        A value known to be attainable (from `floor_start`, a feasible
+        embedding).  If the best start stays below it, `floor_start` is
+        re-solved carefully (monotone barrier, then an explicit floor
+        constraint).
+
+    Raises
+    ------
+    SolverError
+        No start succeeded; the message lists every start's Ipopt status.
+    """
+    record = []
+    best: Solution | None = None
+    for st in starts:
+        try:
+            sol = ocp.solve(p, st.phases, spec=spec, raise_on_failure=False)
+        except RequestError:
+            raise
+        record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
+                       "iterations": sol.iterations, "wall_time": sol.wall_time})
+        if sol.success and (best is None or sol.objective > best.objective):
+            best = sol
+    tol = 1e-6
+    if floor is not None and floor_start is not None and (best is None or best.objective < floor - tol):
+        for variant in ("careful", "floor"):
+            sol = ocp.solve(p, floor_start.phases, spec=spec, raise_on_failure=False, variant=variant,
+                            floor=floor - 1e-4 * max(1.0, abs(floor)) if variant == "floor" else None)
+            record.append({"start": f"{floor_start.label}/{variant}", "status": sol.status,
+                           "objective": sol.objective, "iterations": sol.iterations,
+                           "wall_time": sol.wall_time})
+            if sol.success and (best is None or sol.objective > best.objective):
+                best = sol
+            if best is not None and best.objective >= floor - tol:
+                break
+    if best is None:
+        # friction smoothing: solve with eps x 10, then re-solve at the true eps
+        best = _smoothed(ocp, p, spec, starts, record)
+    if best is None:
+        statuses = ", ".join(f"{r['start']}: {r['status']}" for r in record)
+        raise SolverError(f"no start converged for {ocp.model.name} {'->'.join(spec.sequence)} "
+                          f"({_fmt(spec)}); {statuses}",
+                          status=record[-1]["status"] if record else "no start")
+    best.info["starts"] = record
+    best.info["wall_time_total"] = float(sum(r["wall_time"] for r in record))
+    best.info["iterations_total"] = int(sum(max(r["iterations"], 0) for r in record))
+    return best
+
+
+def _smoothed(ocp, p, spec, starts, record):
+    if "model.eps" not in ocp.model.param_names:
+        return None
+    i = ocp.model.param_index("model.eps")
+    ps = np.array(p, dtype=float)
+    ps[i] *= 10
+    for st in starts[:3]:
+        s1 = ocp.solve(ps, st.phases, spec=spec, raise_on_failure=False)
+        if not s1.success:
+            continue
+        s2 = ocp.solve(p, s1, spec=spec, raise_on_failure=False)
+        record.append({"start": f"{st.label}/eps-continuation", "status": s2.status,
+                       "objective": s2.objective, "iterations": s1.iterations + s2.iterations,
+                       "wall_time": s1.wall_time + s2.wall_time})
+        if s2.success:
+            return s2
+    return None
+
+
+def _fmt(spec: OcpSpec) -> str:
+    tf = f"t_f = {spec.tf:g} s" if spec.tf is not None else f"t_f <= {spec.tf_max:g} s"
+    return f"{tf}, q0 = {math.degrees(spec.q0):.4g} deg"
+
+
+def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
+             baseline: Solution | None = None, previous: Solution | None = None,
+             n_starts: int = 6) -> Solution:
+    """Globalized solve of one problem.
+
+    Parameters
+    ----------
+    model, spec : the problem.
+    params : array or mapping, optional
+        Parameter vector or overrides by name.
+    ocp : Ocp, optional
+        A built OCP with `spec`'s structure (reused across calls).
+    baseline : Solution, optional
+        Solution of a suffix of the sequence (e.g. SEA-only) at the same
+        t_f / q0: embedded as a start and used as the floor.
+    previous : Solution, optional
+        Neighbouring sweep point (shorter t_f, or another q0) for continuation.
+    n_starts : int
+        Number of rollout starts (fewer are used when continuation applies).
+
+    Examples
+    --------
+    >>> sol = optimize(model, OcpSpec(("BRK", "SEA"), tf=1.0))   # doctest: +SKIP
+    >>> round(sol.objective, 2)                                 # doctest: +SKIP
+    5.89
+    """
+    from testbed.ocp import build_ocp
+
+    ocp = ocp if ocp is not None else build_ocp(model, spec)
+    p = ocp.params(params)
+    x0 = initial_state(model, spec.q0)
+    starts: list[Start] = []
+    floor, floor_start = None, None
+    if previous is not None:
+        if spec.tf is not None and previous.spec.tf is not None and previous.spec.tf <= spec.tf \
+                and previous.spec.q0 == spec.q0 and rest_holding(model, previous.phases[0].mode, p, x0):
+            ph = prepend_rest(previous.phases, spec.tf - previous.tf)
+            if len(ph) == len(spec.sequence):
+                starts.append(Start("continuation-tf", ph))
+                floor, floor_start = previous.objective, starts[-1]
+        else:
+            starts.append(Start("continuation", previous.phases))
+    if baseline is not None:
+        ph = embed(baseline.phases, spec.sequence)
+        if ph is not None:
+            starts.append(Start("embedding", ph))
+            if floor is None or baseline.objective > floor:
+                floor, floor_start = baseline.objective, starts[-1]
+    n_roll = n_starts if not starts else max(2, n_starts // 2)
+    starts.extend(rollout_starts(model, p, spec, n_max=n_roll))
+    return solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
+
+
+def with_spec(spec: OcpSpec, **changes) -> OcpSpec:
+    return dataclasses.replace(spec, **changes)

@@ -1,0 +1,437 @@
+"""The module library: YAML module types -> typed, validated `ModuleType`s.
+
+The library is data: a new module type (a damper, a second spring, ...) needs
+only a YAML entry.  Files are read with ``yaml.safe_load``; problems are
+`LibraryError`s naming the file, the module and the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import math
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from testbed.errors import LibraryError, suggest
+from testbed.units import parse_quantity
+
+PORT_RE = re.compile(r"^([a-z])\^([fm])$")
+MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "switches", "actuator", "role", "variants"}
+SHAFT_KEYS = {"ports", "parts", "friction", "gravity"}
+SPRING_KEYS = {"between", "stiffness", "deflection_limit", "torque_limit", "hysteresis"}
+SWITCH_KEYS = {"kind", "shaft", "between", "delay"}
+ACTUATOR_KEYS = {"shaft", "source", "angle_limit", "velocity_limit", "torque_limit"}
+PARAM_KEYS = {"value", "unit", "doc", "min", "min_exclusive"}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    value: float
+    unit: str
+    doc: str = ""
+    min: float | None = None
+    min_exclusive: float | None = None
+
+    def check(self, value: float, where: str) -> str | None:
+        """Return a message if `value` is not admissible, else None."""
+        if not math.isfinite(value):
+            return f"{where} must be finite, got {value}"
+        if self.min is not None and value < self.min:
+            return f"{where} must be >= {self.min:g} {self.unit}, got {value:g}"
+        if self.min_exclusive is not None and value <= self.min_exclusive:
+            return f"{where} must be > {self.min_exclusive:g} {self.unit}, got {value:g}"
+        return None
+
+
+@dataclass(frozen=True)
+class Shaft:
+    name: str
+    ports: tuple[str, ...]
+    parts: tuple[str, ...]
+    friction: tuple[str, str] | None  # (coulomb param, viscous param)
+    gravity: tuple[str, str] | None  # (mass param, com param)
+
+
+@dataclass(frozen=True)
+class SpringDef:
+    input: str  # shaft names
+    output: str
+    stiffness: str
+    deflection_limit: str | None
+    torque_limit: str | None
+    hysteresis: tuple[str, str, str] | None  # alpha, beta, gamma params
+
+
+@dataclass(frozen=True)
+class SwitchDef:
+    kind: str  # "brake" | "clutch"
+    shafts: tuple[str, ...]  # brake: (hub,), clutch: (hub, output)
+    delay: str | None
+
+
+@dataclass(frozen=True)
+class ActuatorDef:
+    shaft: str
+    source: str  # "velocity" | "torque"
+    angle_limit: str | None
+    velocity_limit: str | None
+    torque_limit: str | None
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    default: str
+    options: dict[str, dict]
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class ModuleDef:
+    """A module type with its variants resolved: what `assemble` works with."""
+
+    type: str
+    ports: tuple[str, ...]
+    shafts: tuple[Shaft, ...]
+    springs: tuple[SpringDef, ...]
+    switches: tuple[SwitchDef, ...]
+    actuator: ActuatorDef | None
+    role: str | None
+
+
+@dataclass(frozen=True)
+class ModuleType:
+    name: str
+    letter: str
+    doc: str
+    ports: tuple[str, ...]
+    parameters: dict[str, ParamSpec]
+    variants: dict[str, Variant]
+    raw: dict = field(repr=False, compare=False, default_factory=dict)
+
+    def resolve(self, choices: dict[str, str], where: str = "") -> ModuleDef:
+        """Apply variant choices (missing ones take the default) and build the definition."""
+        spec = copy.deepcopy(self.raw)
+        for vname, variant in self.variants.items():
+            option = choices.get(vname, variant.default)
+            _merge(spec, variant.options[option])
+        return _module_def(self.name, spec, self.parameters, where or f"module {self.name}")
+
+
+@dataclass(frozen=True)
+class Library:
+    path: str
+    modules: dict[str, ModuleType]
+    model_parameters: dict[str, ParamSpec]
+
+    def by_letter(self, letter: str) -> ModuleType | None:
+        for module in self.modules.values():
+            if module.letter == letter:
+                return module
+        return None
+
+    @property
+    def letters(self) -> list[str]:
+        return [m.letter for m in self.modules.values()]
+
+
+def _merge(base: dict, patch: dict) -> None:
+    for key, value in patch.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value)
+        else:
+            base[key] = copy.deepcopy(value)
+
+
+def _fail(path: str, msg: str) -> LibraryError:
+    return LibraryError(f"{path}: {msg}")
+
+
+def _check_keys(path: str, where: str, data: Any, allowed: set[str]) -> dict:
+    if not isinstance(data, dict):
+        raise _fail(path, f"{where} must be a mapping, got {type(data).__name__}")
+    for key in data:
+        if key not in allowed:
+            raise _fail(path, f"{where}: unknown key {key!r}{suggest(str(key), allowed)}")
+    return data
+
+
+def _param(path: str, where: str, name: str, data: Any) -> ParamSpec:
+    _check_keys(path, where, data, PARAM_KEYS)
+    if "value" not in data:
+        raise _fail(path, f"{where}: missing 'value'")
+    value = data["value"]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _fail(path, f"{where}: value must be a number, got {value!r}")
+    unit = str(data.get("unit", "dimensionless"))
+    spec = ParamSpec(name, float(value), unit, str(data.get("doc", "")), data.get("min"), data.get("min_exclusive"))
+    problem = spec.check(spec.value, where)
+    if problem:
+        raise _fail(path, problem)
+    # the unit string itself is checked by pint when a value is converted to it
+    return spec
+
+
+def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str) -> ModuleDef:
+    ports = tuple(spec.get("ports", ()))
+
+    def param_ref(ref: Any, what: str, optional: bool = False) -> str | None:
+        if ref is None and optional:
+            return None
+        if ref not in params:
+            raise LibraryError(f"{where}: {what} refers to unknown parameter {ref!r}{suggest(str(ref), params)}")
+        return str(ref)
+
+    shafts = []
+    for sname, sdata in (spec.get("shafts") or {}).items():
+        _check_keys(where, f"shaft {sname}", sdata, SHAFT_KEYS)
+        sports = tuple(sdata.get("ports", ()))
+        for port in sports:
+            if port not in ports:
+                raise LibraryError(f"{where}: shaft {sname} carries port {port!r}, not among the ports {list(ports)}")
+        parts = tuple(param_ref(p, f"shaft {sname} part") for p in sdata.get("parts", ()))
+        friction = sdata.get("friction")
+        if friction is not None:
+            _check_keys(where, f"shaft {sname} friction", friction, {"coulomb", "viscous"})
+            friction = (param_ref(friction.get("coulomb"), "friction.coulomb"), param_ref(friction.get("viscous"), "friction.viscous"))
+        gravity = sdata.get("gravity")
+        if gravity is not None:
+            _check_keys(where, f"shaft {sname} gravity", gravity, {"mass", "com"})
+            gravity = (param_ref(gravity.get("mass"), "gravity.mass"), param_ref(gravity.get("com"), "gravity.com"))
+        shafts.append(Shaft(str(sname), sports, parts, friction, gravity))
+    shaft_names = {s.name for s in shafts}
+    seen_ports: dict[str, str] = {}
+    for shaft in shafts:
+        for port in shaft.ports:
+            if port in seen_ports:
+                raise LibraryError(f"{where}: port {port} is on both shafts {seen_ports[port]} and {shaft.name}")
+            seen_ports[port] = shaft.name
+
+    def shaft_ref(ref: Any, what: str) -> str:
+        if ref not in shaft_names:
+            raise LibraryError(f"{where}: {what} refers to unknown shaft {ref!r}{suggest(str(ref), shaft_names)}")
+        return str(ref)
+
+    springs = []
+    for i, sp in enumerate(spec.get("springs") or ()):
+        _check_keys(where, f"springs[{i}]", sp, SPRING_KEYS)
+        between = sp.get("between")
+        if not isinstance(between, list) or len(between) != 2:
+            raise LibraryError(f"{where}: springs[{i}].between must list two shafts [input, output]")
+        hyst = sp.get("hysteresis")
+        if hyst is not None:
+            _check_keys(where, f"springs[{i}].hysteresis", hyst, {"alpha", "beta", "gamma"})
+            hyst = tuple(param_ref(hyst.get(k), f"hysteresis.{k}") for k in ("alpha", "beta", "gamma"))
+        springs.append(
+            SpringDef(
+                shaft_ref(between[0], "spring input"),
+                shaft_ref(between[1], "spring output"),
+                param_ref(sp.get("stiffness"), "spring stiffness"),
+                param_ref(sp.get("deflection_limit"), "deflection_limit", optional=True),
+                param_ref(sp.get("torque_limit"), "torque_limit", optional=True),
+                hyst,
+            )
+        )
+
+    switches = []
+    for i, sw in enumerate(spec.get("switches") or ()):
+        _check_keys(where, f"switches[{i}]", sw, SWITCH_KEYS)
+        kind = sw.get("kind")
+        if kind == "brake":
+            sh = (shaft_ref(sw.get("shaft"), "brake shaft"),)
+        elif kind == "clutch":
+            between = sw.get("between")
+            if not isinstance(between, list) or len(between) != 2:
+                raise LibraryError(f"{where}: switches[{i}] (clutch) needs between: [shaft, shaft]")
+            sh = (shaft_ref(between[0], "clutch"), shaft_ref(between[1], "clutch"))
+        else:
+            raise LibraryError(f"{where}: switches[{i}].kind must be 'brake' or 'clutch', got {kind!r}")
+        switches.append(SwitchDef(kind, sh, param_ref(sw.get("delay"), "switch delay", optional=True)))
+    if len(switches) > 1:
+        raise LibraryError(f"{where}: at most one switch per module (a mode names switches by instance)")
+
+    actuator = None
+    if spec.get("actuator") is not None:
+        act = _check_keys(where, "actuator", spec["actuator"], ACTUATOR_KEYS)
+        source = act.get("source", "velocity")
+        if source not in ("velocity", "torque"):
+            raise LibraryError(f"{where}: actuator.source must be 'velocity' or 'torque', got {source!r}")
+        actuator = ActuatorDef(
+            shaft_ref(act.get("shaft"), "actuator"),
+            source,
+            param_ref(act.get("angle_limit"), "angle_limit", optional=True),
+            param_ref(act.get("velocity_limit"), "velocity_limit", optional=True),
+            param_ref(act.get("torque_limit"), "torque_limit", optional=True),
+        )
+    role = spec.get("role")
+    if role not in (None, "link"):
+        raise LibraryError(f"{where}: role must be 'link' if given, got {role!r}")
+    if role == "link" and not any(s.gravity or s.parts for s in shafts):
+        raise LibraryError(f"{where}: a link module needs a shaft with parts")
+    return ModuleDef(name, ports, tuple(shafts), tuple(springs), tuple(switches), actuator, role)
+
+
+def default_library_path() -> Path:
+    return _data_path("modules.yaml")
+
+
+def _data_path(name: str) -> Path:
+    """A file of configs/ from the installed package or the checkout."""
+    try:
+        candidate = resources.files("testbed.configs").joinpath(name)
+        if candidate.is_file():
+            return Path(str(candidate))
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return Path(__file__).resolve().parent.parent / "configs" / name
+
+
+def load_library(path: str | Path | None = None) -> Library:
+    """Load and validate a module library (default: the shipped ``configs/modules.yaml``)."""
+    p = Path(path) if path is not None else default_library_path()
+    return _load_library_cached(str(p))
+
+
+@functools.lru_cache(maxsize=8)
+def _load_library_cached(p: str) -> Library:
+    try:
+        text = Path(p).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LibraryError(f"cannot read library {p!r}: {exc}") from None
+    return parse_library(text, p)
+
+
+def parse_library(text: str, path: str = "<library>") -> Library:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else path
+        raise LibraryError(f"{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+    _check_keys(path, "library", data, {"version", "model", "modules"})
+    model_params = {}
+    model = _check_keys(path, "model", data.get("model") or {}, {"parameters"})
+    for name, pdata in (model.get("parameters") or {}).items():
+        model_params[str(name)] = _param(path, f"model.parameters.{name}", str(name), pdata)
+    for needed in ("g", "eps"):
+        if needed not in model_params:
+            raise _fail(path, f"model.parameters must define {needed!r}")
+    modules: dict[str, ModuleType] = {}
+    letters: dict[str, str] = {}
+    raw_modules = data.get("modules")
+    if not isinstance(raw_modules, dict) or not raw_modules:
+        raise _fail(path, "library needs a non-empty 'modules' mapping")
+    for mname, mdata in raw_modules.items():
+        mname = str(mname)
+        where = f"module {mname}"
+        _check_keys(path, where, mdata, MODULE_KEYS)
+        letter = mdata.get("letter")
+        if not isinstance(letter, str) or not re.fullmatch(r"[A-Z]", letter):
+            raise _fail(path, f"{where}: letter must be one capital letter, got {letter!r}")
+        if letter in letters:
+            raise _fail(path, f"{where}: letter {letter} is already used by {letters[letter]}")
+        letters[letter] = mname
+        ports = mdata.get("ports")
+        if not isinstance(ports, list) or not ports:
+            raise _fail(path, f"{where}: ports must be a non-empty list like [a^f, a^m]")
+        for port in ports:
+            if not isinstance(port, str) or not PORT_RE.match(port):
+                raise _fail(path, f"{where}: port {port!r} must look like a^f (input) or a^m (output)")
+        if len(set(ports)) != len(ports):
+            raise _fail(path, f"{where}: a port is listed twice in {ports}")
+        params = {}
+        for pname, pdata in (mdata.get("parameters") or {}).items():
+            params[str(pname)] = _param(path, f"{where}.parameters.{pname}", str(pname), pdata)
+        variants = {}
+        for vname, vdata in (mdata.get("variants") or {}).items():
+            _check_keys(path, f"{where}.variants.{vname}", vdata, {"default", "options", "doc"})
+            options = vdata.get("options")
+            if not isinstance(options, dict) or not options:
+                raise _fail(path, f"{where}.variants.{vname}: options must be a non-empty mapping")
+            options = {str(k): (v or {}) for k, v in options.items()}
+            default = str(vdata.get("default", next(iter(options))))
+            if default not in options:
+                raise _fail(path, f"{where}.variants.{vname}: default {default!r} is not an option")
+            if vname in params:
+                raise _fail(path, f"{where}: {vname!r} is both a variant and a parameter")
+            variants[str(vname)] = Variant(str(vname), default, options, str(vdata.get("doc", "")))
+        raw = {k: copy.deepcopy(v) for k, v in mdata.items() if k not in ("variants", "parameters", "letter", "doc")}
+        mtype = ModuleType(mname, letter, str(mdata.get("doc", "")), tuple(ports), params, variants, raw)
+        # every combination of variants must give a valid module
+        _check_all_variants(path, mtype)
+        modules[mname] = mtype
+    return Library(path, modules, model_params)
+
+
+def _check_all_variants(path: str, mtype: ModuleType) -> None:
+    import itertools
+
+    names = list(mtype.variants)
+    for combo in itertools.product(*(list(mtype.variants[n].options) for n in names)):
+        try:
+            mtype.resolve(dict(zip(names, combo)))
+        except LibraryError as exc:
+            raise _fail(path, f"{exc.message}" + (f" (variants {dict(zip(names, combo))})" if names else "")) from None
+        except (TypeError, AttributeError, ValueError) as exc:
+            raise _fail(path, f"module {mtype.name}: malformed definition ({exc})") from None
+
+
+@dataclass(frozen=True)
+class ParameterSet:
+    name: str
+    doc: str
+    values: dict[tuple[str, str], float]  # (module type or "model", param) -> SI value
+
+
+def available_parameter_sets() -> list[str]:
+    folder = _data_path("params")
+    return sorted(p.stem for p in Path(folder).glob("*.yaml"))
+
+
+def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterSet:
+    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path."""
+    if name_or_path is None:
+        name_or_path = "paper"
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml") and candidate.exists():
+        path = candidate
+    else:
+        path = _data_path(f"params/{name_or_path}.yaml")
+        if not path.exists():
+            sets = available_parameter_sets()
+            raise LibraryError(
+                f"unknown parameter set {name_or_path!r}{suggest(name_or_path, sets)}; available: {', '.join(sets)}"
+            )
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise LibraryError(f"cannot read parameter set {str(path)!r}: {exc}") from None
+    _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"})
+    values: dict[tuple[str, str], float] = {}
+    sections = dict(data.get("modules") or {})
+    if data.get("model"):
+        sections["model"] = data["model"]
+    for mname, entries in sections.items():
+        if mname == "model":
+            specs = library.model_parameters
+        elif mname in library.modules:
+            specs = library.modules[mname].parameters
+        else:
+            raise LibraryError(f"{path}: unknown module type {mname!r}{suggest(str(mname), library.modules)}")
+        for pname, text in (entries or {}).items():
+            if pname not in specs:
+                raise LibraryError(f"{path}: {mname} has no parameter {pname!r}{suggest(str(pname), specs)}")
+            spec = specs[pname]
+            value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            problem = spec.check(value, f"{path}: {mname}.{pname}")
+            if problem:
+                raise LibraryError(problem)
+            values[(str(mname), str(pname))] = value
+    return ParameterSet(str(data.get("name", path.stem)), str(data.get("doc", "")), values)

@@ -1,0 +1,328 @@
+"""Stage 4: `Bodies` -> `Mechanics` (sympy): modes, C_p, EOM, lambda_p, f_p, g_p.
+
+Model (SPEC §3, the paper's Sec. II-B with its typos fixed):
+
+    B xi'' + g(xi) + tau_f = tau_s + C_p^T lambda
+    lambda_p = -(C B^-1 C^T)^-1 C B^-1 tau,          tau = tau_s - g - tau_f
+    f_p = [u, xi', B^-1 (tau + C^T lambda)]
+    entering p:  xi'+ = xi'- + B^-1 C^T Lambda,   Lambda = -(C B^-1 C^T)^-1 C xi'-
+
+Everything is matrices and linear solves; no ``simplify`` on the hot path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import networkx as nx
+import sympy as sp
+
+from testbed.errors import MechanicsError
+from testbed.lump import Bodies
+
+
+@dataclass(frozen=True)
+class Mode:
+    name: str
+    engaged: tuple[str, ...]
+    constraint_matrix: sp.Matrix  # reduced C_p over the dynamic coordinates
+    rows: tuple[str, ...]  # which switch each kept row comes from
+    dropped_rows: tuple[str, ...]
+    motor_locked: bool
+    lam: sp.Matrix  # constraint torques, one per kept row
+    f: sp.Matrix  # xdot
+    g: sp.Matrix  # reset map on entering the mode
+
+
+@dataclass(frozen=True)
+class Mechanics:
+    bodies: Bodies
+    motor_source: str  # "velocity" | "torque"
+    hysteresis: bool
+    x: tuple[sp.Symbol, ...]
+    u: sp.Symbol
+    p: tuple[sp.Symbol, ...]
+    dynamic: tuple[int, ...]  # body indices with dynamics (velocity source: all but the motor)
+    mass_matrix: sp.Matrix  # B over the dynamic bodies
+    applied: sp.Matrix  # tau = tau_s - g - tau_f (+ tau_m) over the dynamic bodies
+    modes: tuple[Mode, ...]
+    phi: sp.Matrix  # spring deflections
+    tau_s: sp.Matrix  # spring torques
+    kinetic: sp.Expr
+    potential: sp.Expr
+
+    @property
+    def state_names(self) -> list[str]:
+        return [str(s) for s in self.x]
+
+    def mode(self, name: str) -> Mode:
+        return next(m for m in self.modes if m.name == name)
+
+    def latex(self) -> str:
+        """The model as LaTeX: B, tau, and per mode C_p, lambda_p, f_p, g_p."""
+        names = {s: _latex_name(str(s)) for s in self.p}
+        names.update({s: _latex_state(str(s)) for s in self.x})
+        names[self.u] = "u" if self.motor_source == "velocity" else r"\tau_m"
+
+        def tex(m) -> str:
+            return sp.latex(m, symbol_names=names)
+
+        out = [
+            "% testbed model of " + self.bodies.path,
+            r"\begin{align*}",
+            r"x &= " + tex(sp.Matrix(self.x)) + r", \quad u = " + names[self.u] + r"\\",
+            r"B &= " + tex(self.mass_matrix) + r"\\",
+            r"\tau &= " + tex(self.applied),
+            r"\end{align*}",
+        ]
+        for m in self.modes:
+            out += [
+                f"% mode {m.name}: engaged {', '.join(m.engaged) or 'none'}",
+                r"\begin{align*}",
+                rf"C_{{\mathrm{{{m.name}}}}} &= " + (tex(m.constraint_matrix) if m.constraint_matrix.rows else r"-") + r"\\",
+                rf"\lambda_{{\mathrm{{{m.name}}}}} &= " + (tex(m.lam) if m.lam.rows else r"-") + r"\\",
+                rf"f_{{\mathrm{{{m.name}}}}} &= " + tex(m.f) + r"\\",
+                rf"g_{{\mathrm{{{m.name}}}}} &= " + tex(m.g),
+                r"\end{align*}",
+            ]
+        return "\n".join(out) + "\n"
+
+
+def _latex_name(name: str) -> str:
+    inst, _, param = name.partition(".")
+    base = {"tau_C": r"\tau_{C}", "phi_max": r"\phi_{max}", "tau_max": r"\tau_{max}", "theta_max": r"\theta_{max}",
+            "u_max": "u_{max}", "alpha": r"\alpha", "beta": r"\beta", "gamma": r"\gamma", "eps": r"\varepsilon"}.get(param, param)
+    if inst == "model":
+        return base
+    return rf"{base}^{{{inst}}}" if "_" in base or "^" in base else rf"{base}_{{{inst}}}"
+
+
+def _latex_state(name: str) -> str:
+    dot = name.endswith("_dot")
+    base = name[:-4] if dot else name
+    core = base.rstrip("0123456789")
+    idx = base[len(core):]
+    sym = {"theta": r"\theta", "psi": r"\psi", "chi": r"\chi", "q": "q"}.get(core, core)
+    if core.startswith("h_"):
+        sym = "h_{" + core[2:] + "}"
+    sym = sym + (f"_{{{idx}}}" if idx else "")
+    return rf"\dot{{{sym}}}" if dot else sym
+
+
+def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
+    """Derive every mode's equations of motion, constraint torques and impact map.
+
+    >>> from testbed.compiler import build_bodies
+    >>> mech = derive(build_bodies("M-S-B-C-L"))
+    >>> [m.name for m in mech.modes]
+    ['DEC', 'SEA', 'STG', 'BRK']
+    """
+    source = bodies.actuator.source
+    psym = {p.name: sp.Symbol(p.name, real=True) for p in bodies.parameters}
+    n = len(bodies.bodies)
+    pos = [sp.Symbol(b.coordinate, real=True) for b in bodies.bodies]
+    vel = [sp.Symbol(f"{b.coordinate}_dot", real=True) for b in bodies.bodies]
+    u = sp.Symbol("u", real=True)
+    h = [sp.Symbol(f"h_{s.name}", real=True) for s in bodies.springs] if hysteresis else []
+    if hysteresis:
+        missing = [s.name for s in bodies.springs if s.hysteresis is None]
+        if missing:
+            raise MechanicsError(f"hysteresis requested, but spring(s) {', '.join(missing)} have no Bouc-Wen factors in the library")
+
+    if source == "velocity":
+        dynamic = tuple(range(1, n))
+        x = [pos[0]] + pos[1:] + vel[1:] + h
+    else:
+        dynamic = tuple(range(n))
+        x = pos + vel + h
+    # velocity of every body as an expression (the velocity-source motor's is u)
+    v_all = [u if (source == "velocity" and k == 0) else vel[k] for k in range(n)]
+
+    # --- spring torques, gravity, friction ---------------------------------
+    eps, g0 = psym["model.eps"], psym["model.g"]
+    phi = sp.Matrix([pos[s.input] - pos[s.output] for s in bodies.springs])
+    tau_s = sp.Matrix(
+        [psym[s.stiffness] * (phi[k] - (h[k] if hysteresis else 0)) for k, s in enumerate(bodies.springs)]
+    )
+    torque = [sp.Integer(0)] * n
+    for k, s in enumerate(bodies.springs):
+        torque[s.output] += tau_s[k]
+        torque[s.input] -= tau_s[k]
+    for b in bodies.bodies:
+        for mass, com in b.gravities:
+            torque[b.index] -= psym[mass] * g0 * psym[com] * sp.sin(pos[b.index])
+        for coulomb, viscous in b.frictions:
+            torque[b.index] -= psym[coulomb] * sp.tanh(v_all[b.index] / eps) + psym[viscous] * v_all[b.index]
+    if source == "torque":
+        torque[0] += u
+    inertia = [sp.Add(*[psym[part] for part in b.parts]) for b in bodies.bodies]
+    B = sp.diag(*[inertia[k] for k in dynamic])
+    Binv = sp.diag(*[1 / inertia[k] for k in dynamic])
+    tau = sp.Matrix([torque[k] for k in dynamic])
+    v_dyn = sp.Matrix([vel[k] for k in dynamic])
+
+    # hysteresis states: h' = alpha phi' - beta |phi'| h - gamma phi' |h|
+    def hdot(locked: bool) -> list:
+        out = []
+        for k, s in enumerate(bodies.springs):
+            a, b_, c = (psym[q] for q in s.hysteresis)
+            vin = 0 if (locked and s.input == 0) else v_all[s.input]
+            vout = 0 if (locked and s.output == 0) else v_all[s.output]
+            dphi = vin - vout
+            out.append(a * dphi - b_ * sp.Abs(dphi) * h[k] - c * dphi * sp.Abs(h[k]))
+        return out
+
+    # --- switches as rows over all bodies -----------------------------------
+    switch_rows = []
+    for sw in bodies.switches:
+        row = [0] * n
+        if sw.kind == "brake":
+            row[sw.bodies[0]] = 1
+        else:
+            row[sw.bodies[0]], row[sw.bodies[1]] = 1, -1
+        if source == "velocity" and sw.kind == "clutch" and 0 in sw.bodies:
+            other = bodies.bodies[sw.bodies[1] if sw.bodies[0] == 0 else sw.bodies[0]]
+            raise MechanicsError(
+                f"clutch {sw.name} couples body J_{other.name} ({other.inertia_expr}) to the motor body; the "
+                f"velocity-source motor cannot express this (the coupled body's acceleration would be du/dt). "
+                f"Use the torque-source motor: `{bodies.actuator.instance}: Motor(source = torque)`",
+                bodies.positions.get(sw.name) if bodies.positions else None,
+                bodies.source,
+            )
+        switch_rows.append((sw.name, row))
+
+    names = _mode_names(bodies)
+    modes = []
+    nsw = len(bodies.switches)
+    for combo in range(2**nsw):
+        engaged = tuple(bodies.switches[k].name for k in range(nsw) if combo >> (nsw - 1 - k) & 1)
+        rows = [(name, row) for name, row in switch_rows if name in engaged]
+        locked = False
+        kept_rows, kept_names, dropped = [], [], []
+        for name, row in rows:
+            if source == "velocity" and row[0] != 0:
+                locked = True  # a brake on the motor body: the motor is held, u = 0
+                continue
+            cand = [row[k] for k in dynamic]
+            trial = sp.Matrix(kept_rows + [cand])
+            if trial.rank() > len(kept_rows):
+                kept_rows.append(cand)
+                kept_names.append(name)
+            else:
+                dropped.append(f"{name}: {cand} (implied by {', '.join(kept_names)})")
+        C = sp.Matrix(kept_rows) if kept_rows else sp.zeros(0, len(dynamic))
+        if C.rows:
+            A = C * Binv * C.T
+            lam = A.LUsolve(-C * Binv * tau)
+            acc = Binv * (tau + C.T * lam)
+            Lam = A.LUsolve(-C * v_dyn)
+            v_plus = v_dyn + Binv * C.T * Lam
+        else:
+            lam = sp.zeros(0, 1)
+            acc = Binv * tau
+            v_plus = v_dyn
+        if source == "velocity":
+            theta_rate = sp.Integer(0) if locked else u
+            f = [theta_rate] + [vel[k] for k in dynamic] + list(acc)
+            g = [pos[0]] + [pos[k] for k in dynamic] + list(v_plus)
+        else:
+            f = [vel[k] for k in range(n)] + list(acc)
+            g = list(pos) + list(v_plus)
+        if hysteresis:
+            lock_sub = {u: 0} if locked else {}
+            f += [e.subs(lock_sub) for e in hdot(locked)]
+            g += list(h)
+        if locked:
+            f = [e.subs(u, 0) for e in f]
+        modes.append(
+            Mode(
+                name=names[frozenset(engaged)],
+                engaged=engaged,
+                constraint_matrix=C,
+                rows=tuple(kept_names),
+                dropped_rows=tuple(dropped),
+                motor_locked=locked,
+                lam=sp.Matrix(lam),
+                f=sp.Matrix(f),
+                g=sp.Matrix(g),
+            )
+        )
+
+    kinetic = sp.Rational(1, 2) * sum((inertia[k] * vel[k] ** 2 for k in dynamic), sp.Integer(0))
+    potential = sum((sp.Rational(1, 2) * psym[s.stiffness] * phi[k] ** 2 for k, s in enumerate(bodies.springs)), sp.Integer(0))
+    for b in bodies.bodies:
+        for mass, com in b.gravities:
+            potential += psym[mass] * g0 * psym[com] * (1 - sp.cos(pos[b.index]))
+    return Mechanics(
+        bodies=bodies,
+        motor_source=source,
+        hysteresis=hysteresis,
+        x=tuple(x),
+        u=u,
+        p=tuple(psym[p.name] for p in bodies.parameters),
+        dynamic=dynamic,
+        mass_matrix=B,
+        applied=tau,
+        modes=tuple(modes),
+        phi=phi,
+        tau_s=tau_s,
+        kinetic=kinetic,
+        potential=potential,
+    )
+
+
+def _mode_names(bodies: Bodies) -> dict[frozenset, str]:
+    """Default mode names: the paper's (Tab. I) where the role of the mode is clear.
+
+    BRK: the link is held to the frame; SEA: the motor drives the link; STG: the
+    link is decoupled while a spring is held, so the motor can load it; DEC:
+    the link is decoupled and nothing is held.  Names a .tb file gives win;
+    where two modes would share a name, both get the names of their switches.
+    """
+    nsw = len(bodies.switches)
+    combos = [
+        frozenset(bodies.switches[k].name for k in range(nsw) if c >> (nsw - 1 - k) & 1) for c in range(2**nsw)
+    ]
+    link = bodies.link
+    guess = {}
+    for engaged in combos:
+        rigid = nx.Graph()
+        rigid.add_nodes_from(list(range(len(bodies.bodies))) + ["frame"])
+        for sw in bodies.switches:
+            if sw.name in engaged:
+                rigid.add_edge(sw.bodies[0], "frame" if sw.kind == "brake" else sw.bodies[1])
+        held = nx.node_connected_component(rigid, "frame")
+        elastic = rigid.copy()
+        elastic.remove_nodes_from(["frame"] + [k for k in held if k not in ("frame", 0)])
+        for s in bodies.springs:
+            if s.input in elastic and s.output in elastic:
+                elastic.add_edge(s.input, s.output)
+        spring_held = any((s.input in held) != (s.output in held) for s in bodies.springs)
+        if link in held:
+            name = "BRK" if spring_held else "LCK"
+        elif 0 not in held and nx.has_path(elastic, 0, link):
+            name = "SEA"
+        elif spring_held:
+            name = "STG"
+        else:
+            name = "DEC"
+        guess[engaged] = name
+    result = {}
+    user = bodies.mode_names or {}
+    used_by_user = set(user.values())
+    counts: dict[str, int] = {}
+    for engaged in combos:
+        if engaged not in user:
+            counts[guess[engaged]] = counts.get(guess[engaged], 0) + 1
+    for engaged in combos:
+        if engaged in user:
+            result[engaged] = user[engaged]
+        elif counts[guess[engaged]] == 1 and guess[engaged] not in used_by_user:
+            result[engaged] = guess[engaged]
+        else:
+            order = [s.name for s in bodies.switches if s.name in engaged]
+            result[engaged] = "_".join(order) if order else "FREE"
+    if len(set(result.values())) != len(result):  # a user name equal to a switch-derived name
+        dup = sorted({v for v in result.values() if list(result.values()).count(v) > 1})
+        raise MechanicsError(f"mode name(s) {', '.join(dup)} used for two different switch sets; rename them")
+    return result

@@ -1,0 +1,225 @@
+"""The compiled model: what `emit` hands to the optimizer and writes to disk.
+
+A `CasadiModel` is plain data plus CasADi Functions.  Everything downstream
+(`ocp`, `simulate`, the CLI) reads the model only through this module.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One entry of the parameter vector p."""
+
+    name: str  # "<instance>.<param>", e.g. "S.K"
+    value: float  # SI magnitude in the chosen parameter set
+    unit: str  # SI unit string, e.g. "N*m/rad"
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class BodyInfo:
+    name: str  # "m", "s", "l", "s2", ...
+    coordinate: str  # "theta", "psi", "q", ...
+    parts: tuple[str, ...]  # provenance: "S.S_i", ...
+    inertia: float  # value in the chosen parameter set
+    inertia_expr: str  # e.g. "M.M + S.S_i"
+
+
+@dataclass(frozen=True)
+class SpringInfo:
+    name: str  # instance name of the module holding the spring
+    input_body: str
+    output_body: str
+    phi_max: str | None  # parameter name of the deflection limit
+    tau_max: str | None  # parameter name of the torque limit
+
+
+@dataclass(frozen=True)
+class SwitchInfo:
+    name: str  # instance name ("B", "C", ...)
+    kind: str  # "brake" | "clutch"
+    bodies: tuple[str, ...]  # one body (brake: body to frame) or two (clutch)
+    delay: str | None  # parameter name of the engagement delay
+
+
+@dataclass(frozen=True)
+class ModeInfo:
+    name: str  # "DEC", "SEA", ...
+    engaged: tuple[str, ...]  # names of engaged switches
+    constraint_matrix: tuple[tuple[int, ...], ...]  # reduced C_p over xi (rows)
+    motor_locked: bool = False  # velocity-source motor held by a brake: u must be 0
+    dropped_rows: tuple[str, ...] = ()  # redundant rows removed, human readable
+
+
+@dataclass
+class CasadiModel:
+    """Hybrid model of one configuration.
+
+    State x = [theta, xi..., xi_dot...] (+ [theta_dot] after theta for the
+    torque-source motor, + hysteresis states h at the end); control u = theta_dot
+    (velocity source) or tau_m (torque source).
+
+    Functions (all take p, the full parameter vector):
+      f_<MODE>(x, u, p) -> xdot
+      lambda_<MODE>(x, u, p) -> constraint torques (one per row of C_p)
+      g_<MODE>(x, p) -> x_plus      reset on entering MODE (plastic impact)
+      outputs(x, u, p) -> [phi (n_springs), tau_s (n_springs), E_kin, E_pot]
+    """
+
+    name: str
+    source: str  # source file
+    motor_source: str  # "velocity" | "torque"
+    state_names: list[str]
+    control_names: list[str]
+    parameters: list[Parameter]
+    bodies: list[BodyInfo]
+    springs: list[SpringInfo]
+    switches: list[SwitchInfo]
+    modes: list[ModeInfo]
+    functions: dict[str, ca.Function]
+    limits: dict[str, str]  # "theta", "u" -> parameter name holding the bound
+    link_velocity_index: int  # index in x of the (last) link body's velocity
+    link_angle_index: int
+    options: dict = field(default_factory=dict)
+
+    # --- convenience -------------------------------------------------------
+    @property
+    def nx(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def nu(self) -> int:
+        return len(self.control_names)
+
+    @property
+    def np(self) -> int:
+        return len(self.parameters)
+
+    @property
+    def param_names(self) -> list[str]:
+        return [p.name for p in self.parameters]
+
+    @property
+    def mode_names(self) -> list[str]:
+        return [m.name for m in self.modes]
+
+    def p0(self, **overrides: float) -> np.ndarray:
+        """Parameter vector of the chosen set, with optional overrides by name
+        (``model.p0(**{"S.K": 20.0})``)."""
+        values = np.array([p.value for p in self.parameters], dtype=float)
+        index = {n: i for i, n in enumerate(self.param_names)}
+        for key, val in overrides.items():
+            if key not in index:
+                from testbed.errors import UnknownParameterError, suggest
+
+                raise UnknownParameterError(
+                    f"model has no parameter {key!r}{suggest(key, index)}"
+                )
+            values[index[key]] = float(val)
+        return values
+
+    def param_index(self, name: str) -> int:
+        return self.param_names.index(name)
+
+    def mode(self, name: str) -> ModeInfo:
+        for m in self.modes:
+            if m.name == name:
+                return m
+        from testbed.errors import UnknownModeError, suggest
+
+        raise UnknownModeError(
+            f"no mode named {name!r}{suggest(name, self.mode_names)}; "
+            f"valid modes: {', '.join(self.mode_names)}"
+        )
+
+    def f(self, mode: str) -> ca.Function:
+        return self.functions[f"f_{self.mode(mode).name}"]
+
+    def g(self, mode: str) -> ca.Function:
+        return self.functions[f"g_{self.mode(mode).name}"]
+
+    def lam(self, mode: str) -> ca.Function:
+        return self.functions[f"lambda_{self.mode(mode).name}"]
+
+    # --- persistence -------------------------------------------------------
+    def description(self) -> dict:
+        """JSON-ready description (what `model.json` holds)."""
+        return {
+            "name": self.name,
+            "source": self.source,
+            "motor_source": self.motor_source,
+            "states": self.state_names,
+            "controls": self.control_names,
+            "parameters": [
+                {"name": p.name, "value": p.value, "unit": p.unit, "doc": p.doc}
+                for p in self.parameters
+            ],
+            "bodies": [
+                {
+                    "name": b.name,
+                    "coordinate": b.coordinate,
+                    "parts": list(b.parts),
+                    "inertia": b.inertia,
+                    "inertia_expr": b.inertia_expr,
+                }
+                for b in self.bodies
+            ],
+            "springs": [
+                {
+                    "name": s.name,
+                    "input_body": s.input_body,
+                    "output_body": s.output_body,
+                    "phi_max": s.phi_max,
+                    "tau_max": s.tau_max,
+                }
+                for s in self.springs
+            ],
+            "switches": [
+                {"name": s.name, "kind": s.kind, "bodies": list(s.bodies), "delay": s.delay}
+                for s in self.switches
+            ],
+            "modes": [
+                {
+                    "name": m.name,
+                    "engaged": list(m.engaged),
+                    "constraint_matrix": [list(r) for r in m.constraint_matrix],
+                    "motor_locked": m.motor_locked,
+                    "dropped_rows": list(m.dropped_rows),
+                }
+                for m in self.modes
+            ],
+            "limits": self.limits,
+            "link_velocity_index": self.link_velocity_index,
+            "link_angle_index": self.link_angle_index,
+            "options": self.options,
+            "functions": {
+                name: {
+                    "inputs": [fn.name_in(i) for i in range(fn.n_in())],
+                    "outputs": [fn.name_out(i) for i in range(fn.n_out())],
+                }
+                for name, fn in sorted(self.functions.items())
+            },
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.description(), indent=2, sort_keys=False) + "\n"
+
+    def save(self, directory: str | Path) -> list[Path]:
+        """Write model.json and one `<name>.casadi` per Function; return paths."""
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        written = [out / "model.json"]
+        written[0].write_text(self.to_json())
+        for name, fn in sorted(self.functions.items()):
+            path = out / f"{name}.casadi"
+            fn.save(str(path))
+            written.append(path)
+        return written
