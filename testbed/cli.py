@@ -148,6 +148,17 @@ def main(argv: list[str] | None = None) -> int:
         for other in getattr(exc, "others", [])[:9]:
             print(other.render(), file=sys.stderr)
         return exc.exit_code
+    except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
+        import os
+
+        if os.environ.get("TESTBED_DEBUG"):
+            raise
+        print(
+            f"internal error: {type(exc).__name__}: {exc}\n"
+            "this is a bug in testbed; run again with TESTBED_DEBUG=1 for the traceback and report it",
+            file=sys.stderr,
+        )
+        return 70
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

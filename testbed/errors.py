@@ -118,5 +118,7 @@ def suggest(name: str, candidates: Iterable[str]) -> str:
     >>> suggest("Sprng", ["Spring", "Brake"])
     " (did you mean 'Spring'?)"
     """
-    match = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    candidates = [str(c) for c in candidates]
+    same_case = [c for c in candidates if c.lower() == name.lower() and c != name]
+    match = same_case or difflib.get_close_matches(name, candidates, n=1, cutoff=0.6)
     return f" (did you mean {match[0]!r}?)" if match else ""

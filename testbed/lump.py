@@ -141,7 +141,7 @@ def lump(assembly: Assembly) -> Bodies:
     # --- diagnostics on components ------------------------------------------
     keep: list[int] = []
     for ci, comp in enumerate(components):
-        shafts = sorted(f"{n[1]}.{n[2]}" for n in comp if n[0] == "shaft")
+        shafts = [f"{n[1]}.{n[2]}" for n in sorted((n for n in comp if n[0] == "shaft"), key=lambda n: (by_name[n[1]].order, n[2]))]
         switch_uses = [
             (inst, sw)
             for inst in assembly.instances
@@ -280,6 +280,14 @@ def lump(assembly: Assembly) -> Bodies:
         if sw.kind == "clutch":
             reach.add_edge(*sw.bodies)
     for li in links:
+        if li == 0 and act.source == "velocity":
+            link_inst = next(i for i, _ in bodies[0].shafts if by_name[i].definition.role == "link")
+            raise AssemblyError(
+                f"link {link_inst} is rigidly joined to the motor body ({bodies[0].inertia_expr}), so with the "
+                f"velocity-source motor its velocity is simply u; put a spring between them (e.g. M-S-L) "
+                f"or use `{motor.name}: Motor(source = torque)`",
+                by_name[link_inst].pos, src,
+            )
         if not nx.has_path(reach, 0, li):
             raise _undriven(assembly, bodies[li], comp_of, index_of)
 

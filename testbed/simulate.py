@@ -75,3 +75,205 @@ def _rk4_step(model: CasadiModel, mode: str) -> ca.Function:
         k4 = f(x + h * k3, u, p)
         _STEP_CACHE[key] = ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
     return _STEP_CACHE[key]
+
+
+# --- verification: adaptive integration of the optimal command ---------------------
+
+_INTEGRATORS: dict = {}
+
+
+def _interval_integrator(model: CasadiModel, mode: str, n_out: int = 4) -> ca.Function:
+    """CVODES over one control interval in scaled time s in [0, 1]:
+    dx/ds = h f(x, u, p); parameters [u; h; p]; states at s = k/n_out."""
+    key = (id(model), mode, n_out)
+    if key not in _INTEGRATORS:
+        f = _sx(model.f(mode))
+        x = ca.SX.sym("x", model.nx)
+        u = ca.SX.sym("u", model.nu)
+        h = ca.SX.sym("h")
+        p = ca.SX.sym("p", model.np)
+        dae = {"x": x, "p": ca.vertcat(u, h, p), "ode": h * f(x, u, p)}
+        grid = list(np.linspace(0, 1, n_out + 1)[1:])
+        _INTEGRATORS[key] = ca.integrator(f"sim_{mode}", "cvodes", dae, 0.0, grid,
+                                          {"abstol": 1e-10, "reltol": 1e-10, "max_num_steps": 200000})
+    return _INTEGRATORS[key]
+
+
+@dataclass
+class Segment:
+    """A stretch of constant mode and command: [t0, t0 + h), u."""
+
+    mode: str
+    t0: float
+    h: float
+    u: np.ndarray
+
+
+@dataclass
+class SimResult:
+    """A forward simulation: samples (t, x, mode per sample) and the final state."""
+
+    t: np.ndarray
+    x: np.ndarray
+    modes: list
+    x_final: np.ndarray
+    switch_times: list = field(default_factory=list)
+
+
+def segments_of(solution: Solution) -> list[Segment]:
+    """The optimal open-loop command as (mode, interval) segments in global time."""
+    segs = []
+    t = 0.0
+    for ph, (tau, X, U, h) in zip(solution.phases, solution.intervals):
+        for k in range(U.shape[0]):
+            if h > 0:
+                segs.append(Segment(ph.mode, t + k * h, h, U[k]))
+        t += ph.duration
+    return segs
+
+
+def simulate(model: CasadiModel, p: np.ndarray, x0: np.ndarray, segments: Sequence[Segment],
+             n_out: int = 4) -> SimResult:
+    """Integrate the hybrid system over `segments`, applying ``g_<MODE>`` at
+    every mode change (and on entering the first mode)."""
+    x = np.asarray(x0, dtype=float).copy()
+    ts, xs, ms = [0.0], [x.copy()], []
+    mode = None
+    switches = []
+    for seg in segments:
+        if seg.mode != mode:
+            x = np.array(model.g(seg.mode)(x, p)).ravel()
+            if mode is not None:
+                switches.append(seg.t0)
+            mode = seg.mode
+        if not ms:
+            ms.append(mode)
+        if seg.h <= 0:
+            continue
+        F = _interval_integrator(model, seg.mode, n_out)
+        res = F(x0=x, p=np.concatenate([np.atleast_1d(seg.u), [seg.h], p]))
+        xf = np.array(res["xf"])
+        for j in range(n_out):
+            ts.append(seg.t0 + seg.h * (j + 1) / n_out)
+            xs.append(xf[:, j].copy())
+            ms.append(seg.mode)
+        x = xf[:, -1].copy()
+    return SimResult(np.array(ts), np.array(xs), ms, x, switches)
+
+
+def verify(model: CasadiModel, solution: Solution) -> dict:
+    """Replay the optimal command on the nominal model; relative mismatch of
+    the final objective-body velocity against the collocation solution.
+
+    Returns
+    -------
+    dict
+        ``v_collocation``, ``v_simulation``, ``mismatch`` (relative), and the
+        worst state deviation at the interval ends (``max_state_error``).
+    """
+    from testbed.ocp import velocity_index
+
+    vidx = velocity_index(model, solution.spec.body)
+    x0 = initial_state(model, solution.spec.q0)
+    sim = simulate(model, solution.params, x0, segments_of(solution))
+    v_sim = float(sim.x_final[vidx])
+    v_col = float(solution.final_velocity)
+    X, _, _ = solution.sample(sim.t)
+    err = float(np.max(np.abs(X - sim.x))) if len(sim.t) else 0.0
+    return {"v_collocation": v_col, "v_simulation": v_sim,
+            "mismatch": abs(v_sim - v_col) / max(abs(v_col), 1e-9), "max_state_error": err}
+
+
+# --- replays on perturbed models ---------------------------------------------------------
+
+
+def hysteresis_variant(model: CasadiModel) -> CasadiModel:
+    """The same configuration compiled with Bouc-Wen spring hysteresis."""
+    from testbed import compile_file
+
+    params = model.options.get("parameter_set", model.options.get("params"))
+    return compile_file(model.source, params=params, hysteresis=True)
+
+
+def _map_params(src: CasadiModel, dst: CasadiModel, p: np.ndarray) -> np.ndarray:
+    val = dict(zip(src.param_names, p))
+    return dst.p0(**{k: v for k, v in val.items() if k in dst.param_names})
+
+
+def _extend_state(src: CasadiModel, dst: CasadiModel, x: np.ndarray) -> np.ndarray:
+    out = np.zeros(dst.nx)
+    for i, n in enumerate(src.state_names):
+        if n in dst.state_names:
+            out[dst.state_names.index(n)] = x[i]
+    return out
+
+
+def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> list[Segment]:
+    """The optimal command with each switch changing state `delay` seconds
+    after its (uncompensated) command edge at the optimal switching time."""
+    val = dict(zip(model.param_names, p))
+    delays = {s.name: (float(val[s.delay]) if s.delay else 0.0) for s in model.switches}
+    engaged = {m.name: frozenset(m.engaged) for m in model.modes}
+    by_set = {v: k for k, v in engaged.items()}
+    bounds = np.concatenate([[0.0], np.cumsum(solution.durations)])
+    nominal = segments_of(solution)
+    # command edges per switch: (time, new state)
+    edges = []
+    for i in range(1, len(solution.phases)):
+        a, b = engaged[solution.phases[i - 1].mode], engaged[solution.phases[i].mode]
+        for sw in a ^ b:
+            edges.append((bounds[i] + delays.get(sw, 0.0), sw, sw in b))
+    edges.sort()
+    first = engaged[solution.phases[0].mode]
+
+    def mode_at(t):
+        state = set(first)
+        for te, sw, on in edges:
+            if te <= t + 1e-12:
+                (state.add if on else state.discard)(sw)
+        return by_set.get(frozenset(state))
+
+    cuts = sorted({s.t0 for s in nominal} | {e[0] for e in edges if e[0] < bounds[-1]} | {bounds[-1]})
+    out, prev = [], solution.phases[0].mode
+    for t0, t1 in zip(cuts[:-1], cuts[1:]):
+        if t1 - t0 <= 1e-12:
+            continue
+        seg = next(s for s in reversed(nominal) if s.t0 <= t0 + 1e-12)
+        m = mode_at(t0) or prev  # a switch state the model has no mode for: keep the last mode
+        out.append(Segment(m, t0, t1 - t0, seg.u))
+        prev = m
+    return out
+
+
+def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel | None = None) -> dict:
+    """Open-loop replays of the optimal command: nominal, with Bouc-Wen
+    hysteresis, with uncompensated switch delays.  Speeds in rad/s along the
+    objective direction; ``*_loss`` = nominal simulation minus perturbed."""
+    from testbed.ocp import velocity_index
+
+    d = solution.spec.objective_direction
+    vidx = velocity_index(model, solution.spec.body)
+    x0 = initial_state(model, solution.spec.q0)
+    segs = segments_of(solution)
+    nominal = d * float(simulate(model, solution.params, x0, segs).x_final[vidx])
+    out = {"nominal": nominal}
+    if hysteresis_model is None:
+        try:
+            hysteresis_model = hysteresis_variant(model)
+        except Exception as exc:  # noqa: BLE001 - report, do not fail the solve
+            out["hysteresis_error"] = str(exc)
+    if hysteresis_model is not None:
+        ph = _map_params(model, hysteresis_model, solution.params)
+        xh = _extend_state(model, hysteresis_model, x0)
+        vh = velocity_index(hysteresis_model, solution.spec.body)
+        v = d * float(simulate(hysteresis_model, ph, xh, segs).x_final[vh])
+        out["hysteresis"] = v
+        out["hysteresis_loss"] = nominal - v
+    if len(solution.phases) > 1 and model.switches:
+        v = d * float(simulate(model, solution.params, x0, delayed_segments(model, solution, solution.params)).x_final[vidx])
+        out["delayed"] = v
+        out["delay_loss"] = nominal - v
+    else:
+        out["delayed"] = nominal
+        out["delay_loss"] = 0.0
+    return out
