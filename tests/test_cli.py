@@ -1,0 +1,89 @@
+"""`testbed compile`: tables, JSON, LaTeX, written files."""
+
+import json
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from testbed.cli import main
+
+from conftest import CONFIGS
+
+
+def test_compile_prints_bodies_and_modes(capsys):
+    assert main(["compile", str(CONFIGS / "bsa.tb")]) == 0
+    out = capsys.readouterr().out
+    assert "J_s" in out and "S.S_o + S.T_i + S.T_o + B.B + C.C_i" in out
+    for line in ("DEC   none", "SEA   C", "STG   B", "BRK   B+C"):
+        assert line in out
+    assert "[+1 +0; +1 -1]" in out
+
+
+def test_compile_json_is_the_model_description(capsys):
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--json", "--params", "calibrated"]) == 0
+    desc = json.loads(capsys.readouterr().out)
+    assert desc["states"] == ["theta", "psi", "q", "psi_dot", "q_dot"]
+    assert desc["controls"] == ["u"]
+    params = {p["name"]: p for p in desc["parameters"]}
+    assert params["L.L"]["value"] == pytest.approx(0.052) and params["L.L"]["unit"] == "kg*m^2"
+    assert params["S.K"]["unit"] == "N*m/rad"
+    assert [m["name"] for m in desc["modes"]] == ["DEC", "SEA", "STG", "BRK"]
+    assert desc["modes"][3]["constraint_matrix"] == [[1, 0], [1, -1]]
+    assert desc["bodies"][1]["parts"] == ["S.S_o", "S.T_i", "S.T_o", "B.B", "C.C_i"]
+
+
+def test_compile_output_dir_round_trips(tmp_path, capsys):
+    out = tmp_path / "bsa"
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "-o", str(out)]) == 0
+    desc = json.loads((out / "model.json").read_text())
+    p = np.array([q["value"] for q in desc["parameters"]])
+    from testbed import compile_file
+
+    model = compile_file(CONFIGS / "bsa.tb")
+    rng = np.random.default_rng(0)
+    for mode in desc["modes"]:
+        for kind in ("f", "lambda", "g"):
+            loaded = ca.Function.load(str(out / f"{kind}_{mode['name']}.casadi"))
+            x = rng.normal(size=5)
+            args = [x, 0.3, p] if kind != "g" else [x, p]
+            np.testing.assert_array_equal(
+                ca.DM(loaded(*args)).full(), ca.DM(model.functions[f"{kind}_{mode['name']}"](*args)).full()
+            )
+    assert (out / "model.tex").read_text().startswith("% testbed model")
+
+
+def test_output_dir_refuses_foreign_files(tmp_path, capsys):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "model.json").write_text("mine")
+    assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert (out / "model.json").read_text() == "mine"
+    assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out), "--force"]) == 0
+    # files testbed wrote itself may be rewritten without --force
+    assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out)]) == 0
+
+
+def test_compile_is_deterministic(tmp_path):
+    for k in range(2):
+        assert main(["compile", str(CONFIGS / "two_springs.tb"), "-o", str(tmp_path / f"o{k}")]) == 0
+    for name in ("model.json", "model.tex"):
+        assert (tmp_path / "o0" / name).read_bytes() == (tmp_path / "o1" / name).read_bytes()
+
+
+def test_latex_flag(capsys):
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--latex"]) == 0
+    out = capsys.readouterr().out
+    assert r"\begin{align*}" in out and r"C_{\mathrm{BRK}}" in out
+
+
+def test_console_entry_point_runs_without_traceback(tmp_path):
+    bad = tmp_path / "bad.tb"
+    bad.write_text("M-S-Q-L\n")
+    proc = subprocess.run([sys.executable, "-m", "testbed", "compile", str(bad)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(f"{bad}:1:5: error: unknown module or instance 'Q'")
+    assert "Traceback" not in proc.stderr
