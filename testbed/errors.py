@@ -42,7 +42,7 @@ class TestbedError(Exception):
             return f"error: {self.message}"
         out = f"{self.pos}: error: {self.message}"
         if self.source is not None:
-            lines = self.source.splitlines()
+            lines = self.source.split("\n")
             if 1 <= self.pos.line <= len(lines):
                 text = lines[self.pos.line - 1]
                 out += f"\n  {text}\n  {' ' * (self.pos.column - 1)}^"

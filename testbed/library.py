@@ -185,18 +185,18 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
     def param_ref(ref: Any, what: str, optional: bool = False) -> str | None:
         if ref is None and optional:
             return None
-        if ref not in params:
+        if not isinstance(ref, str) or ref not in params:
             raise LibraryError(f"{where}: {what} refers to unknown parameter {ref!r}{suggest(str(ref), params)}")
         return str(ref)
 
     shafts = []
-    for sname, sdata in (spec.get("shafts") or {}).items():
+    for sname, sdata in _mapping(where, "shafts", spec.get("shafts")).items():
         _check_keys(where, f"shaft {sname}", sdata, SHAFT_KEYS)
-        sports = tuple(sdata.get("ports", ()))
+        sports = tuple(_sequence(where, f"shaft {sname}.ports", sdata.get("ports")))
         for port in sports:
             if port not in ports:
                 raise LibraryError(f"{where}: shaft {sname} carries port {port!r}, not among the ports {list(ports)}")
-        parts = tuple(param_ref(p, f"shaft {sname} part") for p in sdata.get("parts", ()))
+        parts = tuple(param_ref(p, f"shaft {sname} part") for p in _sequence(where, f"shaft {sname}.parts", sdata.get("parts")))
         friction = sdata.get("friction")
         if friction is not None:
             _check_keys(where, f"shaft {sname} friction", friction, {"coulomb", "viscous"})
@@ -215,12 +215,12 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             seen_ports[port] = shaft.name
 
     def shaft_ref(ref: Any, what: str) -> str:
-        if ref not in shaft_names:
+        if not isinstance(ref, str) or ref not in shaft_names:
             raise LibraryError(f"{where}: {what} refers to unknown shaft {ref!r}{suggest(str(ref), shaft_names)}")
         return str(ref)
 
     springs = []
-    for i, sp in enumerate(spec.get("springs") or ()):
+    for i, sp in enumerate(_sequence(where, "springs", spec.get("springs"))):
         _check_keys(where, f"springs[{i}]", sp, SPRING_KEYS)
         between = sp.get("between")
         if not isinstance(between, list) or len(between) != 2:
@@ -241,7 +241,7 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
         )
 
     switches = []
-    for i, sw in enumerate(spec.get("switches") or ()):
+    for i, sw in enumerate(_sequence(where, "switches", spec.get("switches"))):
         _check_keys(where, f"switches[{i}]", sw, SWITCH_KEYS)
         kind = sw.get("kind")
         if kind == "brake":
@@ -308,7 +308,33 @@ def _load_library_cached(p: str) -> Library:
     return parse_library(text, p)
 
 
+def _mapping(path: str, where: str, data: Any) -> dict:
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise _fail(path, f"{where} must be a mapping, got {type(data).__name__} {data!r}")
+    return data
+
+
+def _sequence(path: str, where: str, data: Any) -> list:
+    if data is None:
+        return []
+    if not isinstance(data, list):
+        raise _fail(path, f"{where} must be a list, got {type(data).__name__} {data!r}")
+    return data
+
+
 def parse_library(text: str, path: str = "<library>") -> Library:
+    """Parse and validate library YAML text; every problem is a `LibraryError`."""
+    try:
+        return _parse_library(text, path)
+    except LibraryError:
+        raise
+    except (TypeError, AttributeError, ValueError, KeyError, IndexError) as exc:
+        raise _fail(path, f"malformed library: {type(exc).__name__}: {exc}") from None
+
+
+def _parse_library(text: str, path: str) -> Library:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -318,7 +344,7 @@ def parse_library(text: str, path: str = "<library>") -> Library:
     _check_keys(path, "library", data, {"version", "model", "modules"})
     model_params = {}
     model = _check_keys(path, "model", data.get("model") or {}, {"parameters"})
-    for name, pdata in (model.get("parameters") or {}).items():
+    for name, pdata in _mapping(path, "model.parameters", model.get("parameters")).items():
         model_params[str(name)] = _param(path, f"model.parameters.{name}", str(name), pdata)
     for needed in ("g", "eps"):
         if needed not in model_params:
@@ -347,15 +373,15 @@ def parse_library(text: str, path: str = "<library>") -> Library:
         if len(set(ports)) != len(ports):
             raise _fail(path, f"{where}: a port is listed twice in {ports}")
         params = {}
-        for pname, pdata in (mdata.get("parameters") or {}).items():
+        for pname, pdata in _mapping(path, f"{where}.parameters", mdata.get("parameters")).items():
             params[str(pname)] = _param(path, f"{where}.parameters.{pname}", str(pname), pdata)
         variants = {}
-        for vname, vdata in (mdata.get("variants") or {}).items():
+        for vname, vdata in _mapping(path, f"{where}.variants", mdata.get("variants")).items():
             _check_keys(path, f"{where}.variants.{vname}", vdata, {"default", "options", "doc"})
             options = vdata.get("options")
             if not isinstance(options, dict) or not options:
                 raise _fail(path, f"{where}.variants.{vname}: options must be a non-empty mapping")
-            options = {str(k): (v or {}) for k, v in options.items()}
+            options = {str(k): _mapping(path, f"{where}.variants.{vname}.options.{k}", v) for k, v in options.items()}
             default = str(vdata.get("default", next(iter(options))))
             if default not in options:
                 raise _fail(path, f"{where}.variants.{vname}: default {default!r} is not an option")

@@ -181,11 +181,13 @@ def _syntax_error(exc: lark.UnexpectedInput, text: str, path: str) -> ConfigSynt
     line = getattr(exc, "line", None) or 1
     column = getattr(exc, "column", None) or 1
     if line < 1:  # lark reports -1 at end of input
-        lines = text.splitlines() or [""]
+        lines = text.rstrip("\n").split("\n")
         line, column = len(lines), len(lines[-1]) + 1
     pos = SourcePosition(path, line, column)
     if isinstance(exc, lark.UnexpectedCharacters):
-        char = text.splitlines()[line - 1][column - 1] if text else "?"
+        lines = text.split("\n")
+        row = lines[line - 1] if line <= len(lines) else ""
+        char = row[column - 1] if column <= len(row) else "?"
         msg = f"unexpected character {char!r}"
         if exc.allowed:
             msg += f"; expected {_expected(exc.allowed)}"
@@ -196,7 +198,7 @@ def _syntax_error(exc: lark.UnexpectedInput, text: str, path: str) -> ConfigSynt
         shown = "end of line" if tok.type == "_NL" else ("end of file" if tok.type == "$END" else repr(str(tok)))
         msg = f"unexpected {shown}; expected {_expected(exc.accepts or exc.expected)}"
         if tok.type == "$END":
-            lines = text.splitlines() or [""]
+            lines = text.rstrip("\n").split("\n")
             pos = SourcePosition(path, len(lines), len(lines[-1]) + 1)
     else:  # pragma: no cover - lark has no other subclasses today
         msg = str(exc).splitlines()[0]
