@@ -106,6 +106,8 @@ def emit(mech: Mechanics) -> CasadiModel:
                 constraint_matrix=tuple(tuple(int(v) for v in mode.constraint_matrix.row(r)) for r in range(mode.constraint_matrix.rows)),
                 motor_locked=mode.motor_locked,
                 dropped_rows=mode.dropped_rows,
+                link_held=mode.role.link_held,
+                link_driven=mode.role.link_driven,
             )
         )
     functions["outputs"] = ca.Function(

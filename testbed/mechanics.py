@@ -32,6 +32,7 @@ class Mode:
     lam: sp.Matrix  # constraint torques, one per kept row
     f: sp.Matrix  # xdot
     g: sp.Matrix  # reset map on entering the mode
+    role: "ModeRole"
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,7 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
         switch_rows.append((sw.name, row))
 
     names = _mode_names(bodies)
+    roles = mode_roles(bodies)
     modes = []
     nsw = len(bodies.switches)
     for combo in range(2**nsw):
@@ -245,6 +247,7 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
                 lam=sp.Matrix(lam),
                 f=sp.Matrix(f),
                 g=sp.Matrix(g),
+                role=roles[frozenset(engaged)],
             )
         )
 
@@ -271,20 +274,23 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
     )
 
 
-def _mode_names(bodies: Bodies) -> dict[frozenset, str]:
-    """Default mode names: the paper's (Tab. I) where the role of the mode is clear.
+@dataclass(frozen=True)
+class ModeRole:
+    """What a mode does to the link: held by the frame, reached by the motor, spring held."""
 
-    BRK: the link is held to the frame; SEA: the motor drives the link; STG: the
-    link is decoupled while a spring is held, so the motor can load it; DEC:
-    the link is decoupled and nothing is held.  Names a .tb file gives win;
-    where two modes would share a name, both get the names of their switches.
-    """
+    link_held: bool
+    link_driven: bool
+    spring_held: bool
+
+
+def mode_roles(bodies: Bodies) -> dict[frozenset, ModeRole]:
+    """The role of every switch combination (used for names and for pruning sequences)."""
     nsw = len(bodies.switches)
     combos = [
         frozenset(bodies.switches[k].name for k in range(nsw) if c >> (nsw - 1 - k) & 1) for c in range(2**nsw)
     ]
     link = bodies.link
-    guess = {}
+    roles = {}
     for engaged in combos:
         rigid = nx.Graph()
         rigid.add_nodes_from(list(range(len(bodies.bodies))) + ["frame"])
@@ -298,15 +304,31 @@ def _mode_names(bodies: Bodies) -> dict[frozenset, str]:
             if s.input in elastic and s.output in elastic:
                 elastic.add_edge(s.input, s.output)
         spring_held = any((s.input in held) != (s.output in held) for s in bodies.springs)
-        if link in held:
-            name = "BRK" if spring_held else "LCK"
-        elif 0 not in held and nx.has_path(elastic, 0, link):
-            name = "SEA"
-        elif spring_held:
-            name = "STG"
+        driven = 0 not in held and link not in held and nx.has_path(elastic, 0, link)
+        roles[engaged] = ModeRole(link in held, driven, spring_held)
+    return roles
+
+
+def _mode_names(bodies: Bodies) -> dict[frozenset, str]:
+    """Default mode names: the paper's (Tab. I) where the role of the mode is clear.
+
+    BRK: the link is held to the frame; SEA: the motor drives the link; STG: the
+    link is decoupled while a spring is held, so the motor can load it; DEC:
+    the link is decoupled and nothing is held.  Names a .tb file gives win;
+    where two modes would share a name, both get the names of their switches.
+    """
+    roles = mode_roles(bodies)
+    combos = list(roles)
+    guess = {}
+    for engaged, role in roles.items():
+        if role.link_held:
+            guess[engaged] = "BRK" if role.spring_held else "LCK"
+        elif role.link_driven:
+            guess[engaged] = "SEA"
+        elif role.spring_held:
+            guess[engaged] = "STG"
         else:
-            name = "DEC"
-        guess[engaged] = name
+            guess[engaged] = "DEC"
     result = {}
     user = bodies.mode_names or {}
     used_by_user = set(user.values())

@@ -57,6 +57,8 @@ class ModeInfo:
     constraint_matrix: tuple[tuple[int, ...], ...]  # reduced C_p over xi (rows)
     motor_locked: bool = False  # velocity-source motor held by a brake: u must be 0
     dropped_rows: tuple[str, ...] = ()  # redundant rows removed, human readable
+    link_held: bool = False  # the link is held by the frame (its velocity is 0)
+    link_driven: bool = True  # a spring/clutch path joins the motor to the link
 
 
 @dataclass
@@ -193,6 +195,8 @@ class CasadiModel:
                     "constraint_matrix": [list(r) for r in m.constraint_matrix],
                     "motor_locked": m.motor_locked,
                     "dropped_rows": list(m.dropped_rows),
+                    "link_held": m.link_held,
+                    "link_driven": m.link_driven,
                 }
                 for m in self.modes
             ],
