@@ -1,0 +1,254 @@
+"""Which mode sequence launches best?  Enumerate the admissible sequences and solve each.
+
+`admissible_sequences` lists every sequence of the model's modes up to a length
+(no mode repeated back to back) and prunes, with a stated reason, those that
+cannot move the link.  `search` solves the rest with the globalized OCP,
+shortest first, so that each sequence is warm-started from (and can never fall
+below) the best solution of its own suffix: a sequence ``(a, b, c)`` contains
+``(b, c)`` with ``T_a = 0``.  Results are ranked; values within a relative
+tolerance are ties, and ties prefer the shorter sequence.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+from testbed.errors import RequestError, SolverError, TestbedError
+from testbed.model import CasadiModel
+
+
+@dataclass(frozen=True)
+class Candidate:
+    sequence: tuple[str, ...]
+    pruned: str | None = None  # the reason, if it is not solved
+
+
+@dataclass
+class Ranked:
+    """One row of the ranking."""
+
+    sequence: tuple[str, ...]
+    objective: float | None  # maximized velocity [rad/s]; None if not solved
+    durations: list[float]
+    status: str
+    wall_time: float
+    rank: int = 0
+    tie_with: tuple[str, ...] | None = None
+    note: str = ""
+
+    @property
+    def label(self) -> str:
+        return "→".join(self.sequence)
+
+
+@dataclass
+class SearchResult:
+    task: str  # e.g. "t_f = 1 s" or "q0 = 30 deg, t_f <= 0.5 s"
+    rows: list[Ranked]  # ranked, solved first
+    pruned: list[Candidate]
+    wall_time: float
+    references: dict[str, float] = field(default_factory=dict)  # label -> objective
+
+    @property
+    def best(self) -> Ranked:
+        return self.rows[0]
+
+    def row(self, sequence: Sequence[str]) -> Ranked | None:
+        seq = tuple(sequence)
+        return next((r for r in self.rows if r.sequence == seq), None)
+
+    def comparison(self, sequence: Sequence[str]) -> str:
+        """How much the best beats `sequence`, as text."""
+        ref = self.row(sequence)
+        if ref is None or ref.objective is None or self.best.objective is None:
+            return f"{'→'.join(sequence)}: not solved"
+        gain = self.best.objective - ref.objective
+        pct = 100 * gain / abs(ref.objective) if ref.objective else math.inf
+        return f"best {self.best.label} {self.best.objective:.3f} rad/s vs {ref.label} {ref.objective:.3f}: {gain:+.3f} rad/s ({pct:+.1f} %)"
+
+
+def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -> list[Candidate]:
+    """Every sequence up to `max_phases` modes, none repeated back to back, pruned with reasons.
+
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-B-C-L")
+    >>> cands = admissible_sequences(m, 2)
+    >>> [c.sequence for c in cands if c.pruned is None][:3]
+    [('SEA',), ('DEC', 'SEA'), ('STG', 'SEA')]
+    """
+    if max_phases < 1:
+        raise RequestError(f"--max-phases must be at least 1, got {max_phases}")
+    modes = {m.name: m for m in model.modes}
+    out: list[Candidate] = []
+    for n in range(1, max_phases + 1):
+        for seq in itertools.product(model.mode_names, repeat=n):
+            if any(a == b for a, b in zip(seq, seq[1:])):
+                continue
+            last = modes[seq[-1]]
+            if last.link_held:
+                out.append(Candidate(seq, f"the link is held in the last mode {seq[-1]}, so its final velocity is 0"))
+            elif q0 == 0.0 and not any(modes[s].link_driven for s in seq):
+                out.append(Candidate(seq, "no mode couples the motor to the link, and the link starts at rest hanging down"))
+            else:
+                out.append(Candidate(seq))
+    return out
+
+
+def _spec(sequence, tf, q0, tf_max):
+    from testbed.experiments import make_spec
+
+    if tf is not None:
+        return make_spec(sequence, tf=tf, q0=q0)
+    return make_spec(sequence, tf_max=tf_max, q0=q0)
+
+
+def _solve_one(model, sequence, tf, q0, tf_max, params, baseline):
+    from testbed.globalize import optimize
+
+    t = time.perf_counter()
+    try:
+        sol = optimize(model, _spec(sequence, tf, q0, tf_max), params=params, baseline=baseline)
+        return sol, sol.status, time.perf_counter() - t
+    except SolverError as exc:
+        return None, exc.status, time.perf_counter() - t
+
+
+# --- process-pool workers: each compiles its model once ---------------------
+_WORKER: dict = {}
+
+
+def _init_worker(source: str, params_set: str | None):
+    from testbed.compiler import compile_text
+
+    _WORKER["model"] = compile_text(source, "<search>", params=params_set)
+
+
+def _work(args):
+    sequence, tf, q0, tf_max, params, baseline = args
+    return _solve_one(_WORKER["model"], sequence, tf, q0, tf_max, params, baseline)
+
+
+def search(
+    model: CasadiModel,
+    tf: float | None = None,
+    q0: float = 0.0,
+    tf_max: float = 0.5,
+    max_phases: int = 3,
+    params=None,
+    tolerance: float = 2e-3,
+    workers: int = 1,
+    source: str | None = None,
+    params_set: str | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+    references: Sequence[Sequence[str]] = (),
+) -> SearchResult:
+    """Solve every admissible sequence and rank them.
+
+    Parameters
+    ----------
+    tf : fixed final time [s], or None for a free final time up to `tf_max`.
+    q0 : initial link angle [rad].
+    tolerance : relative difference below which two results are a tie.
+    workers : processes (needs `source`, the .tb text, so workers can compile).
+    references : sequences to compare the best against (e.g. the paper's and SEA-only).
+    """
+    if tf is not None and not tf > 0:
+        raise RequestError(f"t_f must be positive, got {tf}")
+    t0 = time.perf_counter()
+    cands = admissible_sequences(model, max_phases, q0)
+    todo = [c.sequence for c in cands if c.pruned is None]
+    if not todo:
+        raise RequestError("no admissible mode sequence: every one is pruned (see the reasons with --json)")
+    results: dict[tuple, tuple] = {}
+    pool = None
+    if workers > 1:
+        if source is None:
+            raise RequestError("parallel search needs the configuration text (source=...)")
+        pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(source, params_set))
+    done = 0
+    try:
+        for n in range(1, max_phases + 1):
+            level = [s for s in todo if len(s) == n]
+            jobs = []
+            for seq in level:
+                # best solved suffix, as an embedding start and a floor
+                base = None
+                for k in range(1, len(seq)):
+                    sol = results.get(seq[k:], (None,))[0]
+                    if sol is not None and (base is None or sol.objective > base.objective):
+                        base = sol
+                jobs.append((seq, tf, q0, tf_max, params, base))
+            if pool is not None:
+                outs = pool.map(_work, jobs)
+            else:
+                outs = (_solve_one(model, *job) for job in jobs)
+            for (seq, *_), out in zip(jobs, outs):
+                results[seq] = out
+                done += 1
+                if progress:
+                    progress(done, len(todo), "→".join(seq))
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+    rows = []
+    for seq, (sol, status, wall) in results.items():
+        rows.append(
+            Ranked(seq, sol.objective if sol is not None else None, list(sol.durations) if sol is not None else [],
+                   status, wall)
+        )
+    rows = rank(rows, tolerance)
+    task = f"t_f = {tf:g} s" if tf is not None else f"t_f <= {tf_max:g} s (free)"
+    if q0:
+        task += f", q0 = {math.degrees(q0):.4g} deg"
+    refs = {}
+    for seq in references:
+        r = next((x for x in rows if x.sequence == tuple(seq)), None)
+        if r is not None and r.objective is not None:
+            refs[r.label] = r.objective
+    return SearchResult(task, rows, [c for c in cands if c.pruned], time.perf_counter() - t0, refs)
+
+
+def rank(rows: list[Ranked], tolerance: float) -> list[Ranked]:
+    """Sort by objective (failures last); within `tolerance` (relative) a tie, shorter first."""
+    solved = [r for r in rows if r.objective is not None]
+    failed = [r for r in rows if r.objective is None]
+    solved.sort(key=lambda r: -r.objective)
+    # group into ties: a row ties with the group's leader when within tolerance
+    groups: list[list[Ranked]] = []
+    for r in solved:
+        if groups and abs(groups[-1][0].objective - r.objective) <= tolerance * max(1.0, abs(groups[-1][0].objective)):
+            groups[-1].append(r)
+        else:
+            groups.append([r])
+    out = []
+    for k, group in enumerate(groups, start=1):
+        group.sort(key=lambda r: (len(r.sequence), -r.objective))
+        for r in group:
+            r.rank = k
+            if len(group) > 1:
+                r.tie_with = tuple(x.label for x in group if x is not r)
+            out.append(r)
+    for r in failed:
+        r.rank = len(groups) + 1
+    return out + failed
+
+
+def format_table(result: SearchResult, limit: int | None = None) -> str:
+    lines = [f"mode-sequence search, {result.task}: {len(result.rows)} solved, {len(result.pruned)} pruned, "
+             f"{result.wall_time:.1f} s"]
+    header = f"{'rank':>4}  {'sequence':<18} {'v(t_f) [rad/s]':>14}  {'phase durations [s]':<26} {'status':<22} {'time [s]':>8}"
+    lines += [header, "-" * len(header)]
+    for r in result.rows[:limit]:
+        v = f"{r.objective:.4f}" if r.objective is not None else "-"
+        dur = ", ".join(f"{d:.3f}" for d in r.durations)
+        tie = " (tie)" if r.tie_with else ""
+        lines.append(f"{r.rank:>4}  {r.label:<18} {v:>14}  {dur:<26} {r.status + tie:<22} {r.wall_time:>8.2f}")
+    if limit is not None and len(result.rows) > limit:
+        lines.append(f"  ... {len(result.rows) - limit} more (--json for all)")
+    return "\n".join(lines)
