@@ -83,20 +83,23 @@ def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -
     """
     if max_phases < 1:
         raise RequestError(f"--max-phases must be at least 1, got {max_phases}")
-    modes = {m.name: m for m in model.modes}
     out: list[Candidate] = []
     for n in range(1, max_phases + 1):
         for seq in itertools.product(model.mode_names, repeat=n):
             if any(a == b for a, b in zip(seq, seq[1:])):
                 continue
-            last = modes[seq[-1]]
-            if last.link_held:
-                out.append(Candidate(seq, f"the link is held in the last mode {seq[-1]}, so its final velocity is 0"))
-            elif q0 == 0.0 and not any(modes[s].link_driven for s in seq):
-                out.append(Candidate(seq, "no mode couples the motor to the link, and the link starts at rest hanging down"))
-            else:
-                out.append(Candidate(seq))
+            out.append(Candidate(seq, prune_reason(model, seq, q0)))
     return out
+
+
+def prune_reason(model: CasadiModel, sequence: Sequence[str], q0: float = 0.0) -> str | None:
+    """Why `sequence` cannot move the link (None if it might)."""
+    modes = {m.name: m for m in model.modes}
+    if modes[sequence[-1]].link_held:
+        return f"the link is held in the last mode {sequence[-1]}, so its final velocity is 0"
+    if q0 == 0.0 and not any(modes[s].link_driven for s in sequence):
+        return "no mode couples the motor to the link, and the link starts at rest hanging down"
+    return None
 
 
 def _spec(sequence, tf, q0, tf_max):

@@ -1,0 +1,303 @@
+"""Find a mode sequence without enumerating: partial outer convexification, then rounding.
+
+Method (Sager, Bock & Reinelt, "Direct methods with maximal lower bound for
+mixed-integer optimal control problems", Math. Program. 118, 2009; Sager,
+"Numerical methods for mixed-integer optimal control problems", 2005):
+
+1. On a fixed grid of N intervals each mode p gets a weight w_kp in [0, 1]
+   with sum_p w_kp = 1, and the dynamics become the convex combination
+   ``x' = sum_p w_kp (f_p(x, u) + (g_p(x) - x) / tau_c)``.  The second term is
+   our addition for switched-*impulsive* systems: the plastic impact map g_p,
+   spread over the short time tau_c, pulls the velocities onto mode p's
+   constraint manifold, so an engaged clutch or brake acts at once instead of
+   being ignored by the relaxation.
+2. The relaxed NLP maximizes the final link velocity; a penalty
+   ``rho * sum w (1 - w)`` is raised in a short continuation so the weights
+   become (nearly) integral.
+3. Rounding: each interval takes its largest weight; runs of the same mode are
+   the relaxed optimum tends to chatter between modes (each re-engagement is
+   an impact the relaxation can exploit), so instead of a plain argmax we take,
+   for each phase count K <= `max_phases`, the K-phase labelling closest to the
+   weights in L1 (dynamic programming, `segmentations`).
+4. Each distinct rounded sequence is re-solved exactly by the multi-phase OCP
+   (`testbed.globalize.optimize`), and the best is returned.  The relaxed
+   value is an optimistic estimate, not a bound (the spread impacts and
+   chattering make it loose).
+
+Integration is RK4 with `substeps` steps per interval (multiple shooting).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from testbed.errors import RequestError, SolverError
+from testbed.model import CasadiModel
+
+
+@dataclass
+class RelaxedResult:
+    sequence: tuple[str, ...]  # rounded
+    durations: list[float]  # of the rounded phases (relaxation grid)
+    relaxed_objective: float  # value of the relaxed problem
+    weights: np.ndarray  # (N, n_modes)
+    grid: np.ndarray  # interval start times
+    status: str
+    wall_time: float
+    exact: object | None = None  # Solution of the re-solved rounded sequence
+    info: dict = field(default_factory=dict)
+
+    @property
+    def objective(self) -> float | None:
+        return None if self.exact is None else self.exact.objective
+
+
+def _modes_allowed(model: CasadiModel, exclude_held_last: bool = True) -> list[str]:
+    return list(model.mode_names)
+
+
+def relaxed_sequence(
+    model: CasadiModel,
+    tf: float | None = None,
+    q0: float = 0.0,
+    tf_max: float = 0.5,
+    params=None,
+    intervals: int = 30,
+    substeps: int = 3,
+    tau_c: float | None = None,
+    rho: tuple[float, ...] = (0.0, 1.0, 10.0),
+    max_phases: int = 3,
+    resolve: bool = True,
+) -> RelaxedResult:
+    """Relaxed (convexified) OCP, rounded to a mode sequence and re-solved exactly.
+
+    Examples
+    --------
+    >>> import testbed                                           # doctest: +SKIP
+    >>> m = testbed.compile_file("configs/bsa.tb", params="calibrated")  # doctest: +SKIP
+    >>> relaxed_sequence(m, tf=1.0).sequence                     # doctest: +SKIP
+    ('STG', 'SEA')
+    """
+    if tf is not None and not tf > 0:
+        raise RequestError(f"t_f must be positive, got {tf}")
+    t_start = time.perf_counter()
+    p = model.p0() if params is None else (model.p0(**params) if isinstance(params, dict) else np.asarray(params, float))
+    modes = _modes_allowed(model)
+    nm, nx = len(modes), model.nx
+    N = intervals
+    free_tf = tf is None
+    horizon = tf_max if free_tf else tf
+    h_nom = horizon / N
+    tau_c = tau_c if tau_c is not None else max(2 * h_nom / substeps, 1e-3)
+
+    from testbed.ocp import initial_state
+
+    x0 = initial_state(model, q0)
+    direction = 1 if q0 == 0 else (-1 if q0 > 0 else 1)
+    vi = model.link_velocity_index
+
+    # symbolic relaxed dynamics
+    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.np)
+    rhs = 0
+    locked = [model.mode(m).motor_locked for m in modes]
+    for k, m in enumerate(modes):
+        uk = 0 if locked[k] else us
+        rhs = rhs + ws[k] * (model.f(m)(xs, uk, ps) + (model.g(m)(xs, ps) - xs) / tau_c)
+    dyn = ca.Function("relaxed", [xs, us, ws, ps], [rhs])
+    hs = ca.SX.sym("h")
+    xk = xs
+    for _ in range(substeps):
+        dt = hs / substeps
+        k1 = dyn(xk, us, ws, ps)
+        k2 = dyn(xk + dt / 2 * k1, us, ws, ps)
+        k3 = dyn(xk + dt / 2 * k2, us, ws, ps)
+        k4 = dyn(xk + dt * k3, us, ws, ps)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("step", [xs, us, ws, ps, hs], [xk])
+    out = model.functions["outputs"]
+
+    # NLP
+    X = ca.SX.sym("X", nx, N + 1)
+    U = ca.SX.sym("U", N)
+    W = ca.SX.sym("W", nm, N)
+    T = ca.SX.sym("T") if free_tf else None
+    h = (T / N) if free_tf else h_nom
+    rho_p = ca.SX.sym("rho")
+    g, lbg, ubg = [], [], []
+    g.append(X[:, 0] - x0)
+    lbg += [0.0] * nx
+    ubg += [0.0] * nx
+    step_map = step.map(N)
+    Xn = step_map(X[:, :N], U.T, W, ca.repmat(p, 1, N), ca.repmat(h, 1, N) if free_tf else h)
+    g.append(ca.vec(Xn - X[:, 1:]))
+    lbg += [0.0] * (nx * N)
+    ubg += [0.0] * (nx * N)
+    g.append(ca.sum1(W).T - 1)
+    lbg += [0.0] * N
+    ubg += [0.0] * N
+    # spring bounds at the nodes
+    lim = {pp.name: pp.value for pp in model.parameters}
+    for k in range(1, N + 1):
+        phi, tau_s, _, _ = out(X[:, k], 0, p)
+        for s_idx, spring in enumerate(model.springs):
+            if spring.phi_max:
+                g.append(phi[s_idx])
+                lbg.append(-lim[spring.phi_max])
+                ubg.append(lim[spring.phi_max])
+            if spring.tau_max:
+                g.append(tau_s[s_idx])
+                lbg.append(-lim[spring.tau_max])
+                ubg.append(lim[spring.tau_max])
+    # a motor-locked mode's weight forbids motion: (w_locked * u) == 0
+    for k in range(N):
+        for j, m in enumerate(modes):
+            if locked[j]:
+                g.append(W[j, k] * U[k])
+                lbg.append(0.0)
+                ubg.append(0.0)
+    obj = -direction * X[vi, N] + rho_p * ca.sum1(ca.sum2(W * (1 - W))) / N
+    wvars = [ca.vec(X), U, ca.vec(W)] + ([T] if free_tf else [])
+    wv = ca.vertcat(*wvars)
+    nlp = {"x": wv, "f": obj, "g": ca.vertcat(*g), "p": rho_p}
+    solver = ca.nlpsol(
+        "relaxed", "ipopt", nlp,
+        {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 3000, "ipopt.tol": 1e-6,
+         "ipopt.mumps_scaling": 0, "ipopt.mumps_permuting_scaling": 0},
+    )
+    umax = lim[model.limits["u"]] if "u" in model.limits else np.inf
+    thmax = lim[model.limits["theta"]] if "theta" in model.limits else np.inf
+    lbx_X = np.full((nx, N + 1), -np.inf)
+    ubx_X = np.full((nx, N + 1), np.inf)
+    lbx_X[0, :], ubx_X[0, :] = -thmax, thmax
+    lbw = np.concatenate([lbx_X.ravel(order="F"), np.full(N, -umax), np.zeros(nm * N)] + ([np.array([0.05 * horizon])] if free_tf else []))
+    ubw = np.concatenate([ubx_X.ravel(order="F"), np.full(N, umax), np.ones(nm * N)] + ([np.array([horizon])] if free_tf else []))
+    # initial guess: rest, a gentle pumping control, uniform weights
+    tgrid = np.linspace(0, horizon, N + 1)
+    def guess(kind: int) -> np.ndarray:
+        amp = 0.5 * umax if np.isfinite(umax) else 1.0
+        freq = (1.0, 1.0, 2.0, 0.5)[kind % 4]
+        sign = 1.0 if kind % 2 == 0 else -1.0
+        u_guess = sign * amp * np.sin(2 * math.pi * freq * tgrid[:N] / horizon)
+        w_guess = np.full((nm, N), 1.0 / nm)
+        x_guess = np.zeros((nx, N + 1))
+        x_guess[:, 0] = x0
+        for k in range(N):  # dynamically consistent guess: simulate the uniform mixture
+            x_guess[:, k + 1] = np.ravel(step(x_guess[:, k], u_guess[k], w_guess[:, k], p, h_nom))
+            if not np.all(np.isfinite(x_guess[:, k + 1])):
+                x_guess[:, k + 1:] = x_guess[:, [k]]
+                break
+        return np.concatenate([x_guess.ravel(order="F"), u_guess, w_guess.ravel(order="F")] + ([np.array([horizon])] if free_tf else []))
+
+    def run(w_init, r):
+        res = solver(x0=w_init, lbx=lbw, ubx=ubw, lbg=np.array(lbg), ubg=np.array(ubg), p=r)
+        st = solver.stats()
+        ok = st["success"] or st["return_status"] == "Solved_To_Acceptable_Level"
+        return ok, st["return_status"], np.array(res["x"]).ravel()
+
+    attempts = []
+    sol_w = None
+    for kind in range(4):  # a few starts for the unpenalized relaxation
+        ok, status, w_sol = run(guess(kind), rho[0])
+        attempts.append(status)
+        if ok:
+            sol_w = w_sol
+            break
+    if sol_w is None:
+        raise SolverError(f"relaxed problem failed from every start: {', '.join(attempts)}", status=attempts[-1])
+    for r in rho[1:]:  # penalty continuation; a failed stage keeps the previous weights
+        ok, st_r, w_sol = run(sol_w, r)
+        if not ok:
+            attempts.append(f"rho={r:g}: {st_r}")
+            break
+        sol_w, status = w_sol, st_r
+    relaxed_obj = float(direction * sol_w[N * nx + vi])
+    Wsol = sol_w[nx * (N + 1) + N: nx * (N + 1) + N + nm * N].reshape((nm, N), order="F").T
+    T_sol = float(sol_w[-1]) if free_tf else horizon
+    grid = np.linspace(0, T_sol, N + 1)[:N]
+    segs = segmentations(Wsol, modes, T_sol / N, max_phases, model)
+    if not segs:
+        raise SolverError("relaxed problem: no rounding ends in a mode that can launch the link", status=status)
+    seq, durs, _ = min(segs, key=lambda s: s[2])
+    result = RelaxedResult(seq, durs, relaxed_obj, Wsol, grid, status, time.perf_counter() - t_start)
+    result.info["segmentations"] = segs
+    result.info["attempts"] = attempts
+    result.info["X"] = sol_w[: nx * (N + 1)].reshape((nx, N + 1), order="F").T
+    result.info["U"] = sol_w[nx * (N + 1): nx * (N + 1) + N]
+    if resolve:
+        from testbed.globalize import optimize
+        from testbed.experiments import make_spec
+
+        # re-solve each distinct rounding (one per phase count) exactly; keep the best
+        from testbed.search import prune_reason
+
+        tried = {}
+        for cand, _, err in segs:
+            if cand in tried or prune_reason(model, cand, q0):
+                continue
+            spec = make_spec(cand, tf=tf, q0=q0) if tf is not None else make_spec(cand, tf_max=tf_max, q0=q0)
+            try:
+                tried[cand] = optimize(model, spec, params=p)
+            except SolverError as exc:
+                result.info.setdefault("failed", {})[cand] = exc.status
+        if not tried:
+            raise SolverError("every rounded sequence failed to solve exactly", status="rounding_failed")
+        best = max(tried.values(), key=lambda sol: sol.objective)
+        result.sequence, result.exact = best.spec.sequence, best
+        result.durations = list(best.durations)
+        result.info["resolved"] = {"→".join(k): v.objective for k, v in tried.items()}
+        result.wall_time = time.perf_counter() - t_start
+    return result
+
+
+def segmentations(W: np.ndarray, modes: list[str], h: float, max_phases: int,
+                  model: CasadiModel) -> list[tuple[tuple[str, ...], list[float], float]]:
+    """Best piecewise-constant rounding of the weights with K = 1..max_phases phases.
+
+    For each K, dynamic programming finds the labelling with at most K runs
+    (neighbouring runs differ) that minimizes the L1 rounding error
+    ``sum_k (1 - W[k, label_k])``; a last phase that holds the link is not
+    allowed (it cannot launch).  Returns (sequence, durations, error) per K.
+    """
+    N, nm = W.shape
+    cost = 1.0 - W  # (N, nm)
+    csum = np.vstack([np.zeros(nm), np.cumsum(cost, axis=0)])
+    allowed_last = [not model.mode(m).link_held for m in modes]
+    INF = float("inf")
+    # best[K][j][m]: min error labelling intervals [0, j) in K runs, last run mode m
+    best = np.full((max_phases + 1, N + 1, nm), INF)
+    back = {}
+    for j in range(1, N + 1):
+        for m in range(nm):
+            best[1][j][m] = csum[j][m]
+            back[(1, j, m)] = (0, None)
+    for K in range(2, max_phases + 1):
+        for j in range(K, N + 1):
+            for m in range(nm):
+                for i in range(K - 1, j):
+                    seg = csum[j][m] - csum[i][m]
+                    for mp in range(nm):
+                        if mp == m:
+                            continue
+                        val = best[K - 1][i][mp] + seg
+                        if val < best[K][j][m]:
+                            best[K][j][m] = val
+                            back[(K, j, m)] = (i, mp)
+    out = []
+    for K in range(1, max_phases + 1):
+        cands = [(best[K][N][m], m) for m in range(nm) if allowed_last[m] and best[K][N][m] < INF]
+        if not cands:
+            continue
+        err, m = min(cands)
+        runs, j, k = [], N, K
+        while k >= 1:
+            i, mp = back[(k, j, m)]
+            runs.append((modes[m], (j - i) * h))
+            j, m, k = i, mp, k - 1
+        runs.reverse()
+        out.append((tuple(r[0] for r in runs), [r[1] for r in runs], float(err)))
+    return out
