@@ -113,6 +113,76 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
     return written
 
 
+def _angle(text: str) -> float:
+    """``30deg``, ``30 deg``, ``0.5rad`` or a bare number of radians -> radians."""
+    from testbed.errors import RequestError
+    from testbed.units import parse_quantity
+
+    t = text.strip()
+    for unit in ("deg", "rad"):
+        if t.endswith(unit) and not t.endswith(" " + unit):
+            t = t[: -len(unit)] + " " + unit
+    try:
+        return parse_quantity(t, "rad", "q0")
+    except Exception:
+        raise RequestError(f"cannot read the angle {text!r}; write e.g. 30deg or 0.5rad") from None
+
+
+def _cmd_search(args: argparse.Namespace) -> int:
+    import math
+
+    from testbed.compiler import compile_text
+    from testbed.parser import parse_file
+    from testbed.search import format_table, search
+
+    source = parse_file(args.file).source
+    model = compile_text(source, args.file, params=args.params)
+    q0 = _angle(args.q0) if args.q0 else 0.0
+    tf = None if args.q0 and args.tf is None else (args.tf if args.tf is not None else 1.0)
+    refs = [r for r in (("BRK", "SEA"), ("STG", "SEA"), ("SEA",)) if all(m in model.mode_names for m in r)]
+    paper = ("STG", "SEA") if q0 else ("BRK", "SEA")
+
+    def progress(i, n, label):
+        if not args.json:
+            print(f"\r[{i}/{n}] {label:<20}", end="" if i < n else "\n", file=sys.stderr, flush=True)
+
+    result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases, workers=args.workers,
+                    source=source, params_set=args.params, progress=progress, references=refs)
+    if args.json:
+        print(json.dumps({
+            "task": result.task,
+            "wall_time": result.wall_time,
+            "ranking": [
+                {"rank": r.rank, "sequence": list(r.sequence), "objective": r.objective, "durations": r.durations,
+                 "status": r.status, "wall_time": r.wall_time, "tie_with": list(r.tie_with or [])}
+                for r in result.rows
+            ],
+            "pruned": [{"sequence": list(c.sequence), "reason": c.pruned} for c in result.pruned],
+            "references": result.references,
+        }, indent=2))
+    else:
+        print(format_table(result))
+        for ref in refs:
+            if ref == paper or ref == ("SEA",):
+                print(result.comparison(ref))
+        if result.pruned:
+            print(f"pruned {len(result.pruned)} sequences, e.g. {'→'.join(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
+    return 0 if result.best.objective is not None else 3
+
+
+def _cmd_explore(args: argparse.Namespace) -> int:
+    from testbed.explore import load_study, plot_study, run_study
+
+    study = load_study(args.study, output=args.output)
+    print(f"study {study.name}: {len(study.points)} OCPs -> {study.output}", file=sys.stderr)
+    table = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
+    plot = plot_study(table, study.swept, study.output.with_suffix(".png"))
+    failed = [r for r in table if r.get("objective") in ("", None)]
+    print(f"{len(table)} rows in {study.output}" + (f", plot {plot}" if plot else "") +
+          (f"; {len(failed)} points did not solve (see the status column)" if failed else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="testbed",
@@ -129,6 +199,23 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
     c.add_argument("--force", action="store_true", help="with -o: overwrite files testbed did not write")
     c.set_defaults(func=_cmd_compile)
+    s = sub.add_parser("search", help="find the best mode sequence by enumeration")
+    s.add_argument("file", help="configuration file (.tb)")
+    s.add_argument("--tf", type=float, help="fixed final time [s] (default 1.0 unless --q0 is given)")
+    s.add_argument("--q0", help="initial link angle, e.g. 30deg (then t_f is free up to --tf-max)")
+    s.add_argument("--tf-max", type=float, default=0.5, help="upper bound of a free final time [s]")
+    s.add_argument("--max-phases", type=int, default=3, help="longest sequence to try (default 3)")
+    s.add_argument("--params", default="paper", help="parameter set")
+    s.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    s.add_argument("--json", action="store_true", help="print the ranking as JSON")
+    s.set_defaults(func=_cmd_search)
+    e = sub.add_parser("explore", help="design-space study from a YAML file (process pool or Dask)")
+    e.add_argument("study", help="study YAML (see README)")
+    e.add_argument("-o", "--output", help="result table (CSV); default next to the YAML")
+    e.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count)")
+    e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_cmd_explore)
     try:
         from testbed import cli_ocp
     except ImportError:  # pragma: no cover - the OCP commands are optional

@@ -1,0 +1,336 @@
+"""Design-space studies: orderings x parameter values x t_f or q0 x sequences.
+
+A study is a YAML file (see README, "Which arrangement should I build?")::
+
+    name: stiffness
+    params: calibrated                 # parameter set
+    configs:                           # name: .tb file (relative to the YAML) or text
+      BSA: ../configs/bsa.tb
+      SEA: "M-S-L\\nL: Link(a = rigid)"
+    parameters:                        # grid, SI values (lists or "start:stop:step")
+      S.K: "5:30:5"
+    experiments:
+      - tf: [1.0]                      # fixed final times [s]
+      - q0_deg: [30]                   # initial angles, free t_f <= tf_max
+        tf_max: 0.5
+    sequences:                         # per config; "all" = every admissible sequence
+      BSA: [[BRK, SEA], [SEA]]
+      SEA: [[SEA]]
+    max_phases: 2                      # for "all"
+
+Every OCP is one independent point (no continuation across points), so the
+table does not depend on the scheduler: a local process pool (default) or a
+Dask cluster (``--scheduler ADDRESS``).  Rows are appended to the CSV as they
+finish; a rerun skips points whose key is already in the table (resume).
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+import yaml
+
+from testbed.errors import RequestError, SolverError, TestbedError, suggest
+
+COLUMNS = [
+    "key", "config", "params", "parameters", "experiment", "tf", "q0_deg", "tf_max", "sequence",
+    "status", "objective", "final_velocity", "durations", "iterations", "wall_time", "error",
+]
+STUDY_KEYS = {"name", "params", "configs", "parameters", "experiments", "sequences", "max_phases", "output"}
+
+
+@dataclass(frozen=True)
+class Point:
+    """One OCP of a study: everything needed to solve it in another process."""
+
+    config: str  # config name
+    source: str  # .tb text
+    params: str  # parameter set
+    overrides: tuple[tuple[str, float], ...]
+    experiment: str  # "tf" | "q0"
+    tf: float | None
+    q0_deg: float
+    tf_max: float | None
+    sequence: tuple[str, ...]
+
+    @property
+    def key(self) -> str:
+        blob = json.dumps([self.config, self.source, self.params, self.overrides, self.experiment, self.tf,
+                           self.q0_deg, self.tf_max, self.sequence])
+        return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    points: tuple[Point, ...]
+    output: Path
+    swept: tuple[str, ...]  # parameter names of the grid
+
+
+def _grid(spec, name: str) -> list[float]:
+    if isinstance(spec, str) and ":" in spec:
+        parts = [float(v) for v in spec.split(":")]
+        if len(parts) != 3 or parts[2] <= 0:
+            raise RequestError(f"study: {name}: range must be start:stop:step with step > 0, got {spec!r}")
+        start, stop, step = parts
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        return [round(start + k * step, 12) for k in range(n)]
+    if isinstance(spec, (int, float)) and not isinstance(spec, bool):
+        return [float(spec)]
+    if isinstance(spec, list) and spec and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
+        return [float(v) for v in spec]
+    raise RequestError(f"study: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
+
+
+def load_study(path: str | Path, output: str | Path | None = None) -> Study:
+    """Read and validate a study YAML; expand it into points."""
+    from testbed.compiler import compile_text
+    from testbed.search import admissible_sequences
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise RequestError(f"cannot read study {str(path)!r}: {exc}") from None
+    if not isinstance(data, dict):
+        raise RequestError(f"{path}: a study is a mapping (name, configs, parameters, experiments, sequences)")
+    for key in data:
+        if key not in STUDY_KEYS:
+            raise RequestError(f"{path}: unknown key {key!r}{suggest(str(key), STUDY_KEYS)}")
+    params = str(data.get("params", "paper"))
+    configs = data.get("configs")
+    if not isinstance(configs, dict) or not configs:
+        raise RequestError(f"{path}: 'configs' must map names to .tb files or text")
+    sources = {}
+    for name, ref in configs.items():
+        candidate = (path.parent / str(ref)) if "\n" not in str(ref) else None
+        if candidate is not None and candidate.suffix == ".tb":
+            try:
+                sources[str(name)] = candidate.read_text(encoding="utf-8")
+            except OSError as exc:
+                raise RequestError(f"{path}: config {name}: cannot read {candidate}: {exc}") from None
+        else:
+            sources[str(name)] = str(ref)
+    grid_spec = data.get("parameters") or {}
+    if not isinstance(grid_spec, dict):
+        raise RequestError(f"{path}: 'parameters' must map parameter names (e.g. S.K) to values")
+    grid = {str(k): _grid(v, f"parameters.{k}") for k, v in grid_spec.items()}
+    experiments = data.get("experiments") or [{"tf": [1.0]}]
+    if not isinstance(experiments, list):
+        raise RequestError(f"{path}: 'experiments' must be a list")
+    seq_spec = data.get("sequences") or {}
+    max_phases = int(data.get("max_phases", 2))
+    points = []
+    for cname, source in sources.items():
+        model = compile_text(source, f"{path}:{cname}", params=params)  # validates the config early
+        for pname in grid:
+            if pname not in model.param_names:
+                raise RequestError(f"{path}: config {cname} has no parameter {pname!r}{suggest(pname, model.param_names)}")
+        seqs = seq_spec.get(cname, "all") if isinstance(seq_spec, dict) else seq_spec
+        for exp in experiments:
+            if not isinstance(exp, dict) or not ({"tf", "q0_deg"} & set(exp)):
+                raise RequestError(f"{path}: each experiment needs tf: [...] or q0_deg: [...], got {exp!r}")
+            if "tf" in exp:
+                cases = [("tf", tf, 0.0, None) for tf in _grid(exp["tf"], "experiments.tf")]
+            else:
+                tf_max = float(exp.get("tf_max", 0.5))
+                cases = [("q0", None, q, tf_max) for q in _grid(exp["q0_deg"], "experiments.q0_deg")]
+            for kind, tf, q0_deg, tf_max in cases:
+                if tf is not None and tf <= 0:
+                    raise RequestError(f"{path}: t_f must be positive, got {tf}")
+                if seqs == "all":
+                    seq_list = [c.sequence for c in admissible_sequences(model, max_phases, math.radians(q0_deg)) if not c.pruned]
+                else:
+                    seq_list = [tuple(s) for s in seqs]
+                for seq in seq_list:
+                    for s in seq:
+                        model.mode(s)  # raises UnknownModeError with the valid names
+                    for values in itertools.product(*grid.values()) if grid else [()]:
+                        overrides = tuple(zip(grid.keys(), values))
+                        points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq)))
+    out = Path(output) if output else path.with_suffix(".csv")
+    if data.get("output") and not output:
+        out = path.parent / str(data["output"])
+    return Study(str(data.get("name", path.stem)), tuple(points), out, tuple(grid))
+
+
+@functools.lru_cache(maxsize=16)
+def _model(source: str, params: str):
+    from testbed.compiler import compile_text
+
+    return compile_text(source, "<explore>", params=params)
+
+
+def solve_point(point: Point) -> dict:
+    """Solve one point (in whatever process runs it) and return its table row."""
+    from testbed.experiments import make_spec
+    from testbed.globalize import optimize
+
+    t = time.perf_counter()
+    row = {
+        "key": point.key, "config": point.config, "params": point.params,
+        "parameters": json.dumps(dict(point.overrides)), "experiment": point.experiment,
+        "tf": "" if point.tf is None else point.tf, "q0_deg": point.q0_deg,
+        "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": "-".join(point.sequence),
+    }
+    try:
+        model = _model(point.source, point.params)
+        q0 = math.radians(point.q0_deg)
+        spec = make_spec(point.sequence, tf=point.tf, q0=q0) if point.tf is not None else make_spec(point.sequence, tf_max=point.tf_max, q0=q0)
+        sol = optimize(model, spec, params=dict(point.overrides))
+        row.update(status=sol.status, objective=round(sol.objective, 10), final_velocity=round(sol.final_velocity, 10),
+                   durations=json.dumps([round(d, 6) for d in sol.durations]), iterations=sol.iterations, error="")
+    except SolverError as exc:
+        row.update(status=exc.status, objective="", final_velocity="", durations="", iterations="", error=exc.message)
+    except TestbedError as exc:
+        row.update(status="error", objective="", final_velocity="", durations="", iterations="", error=exc.message)
+    row["wall_time"] = round(time.perf_counter() - t, 3)
+    return row
+
+
+def read_table(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as fh:
+        return [r for r in csv.DictReader(fh) if r.get("key")]
+
+
+def _progress(done: int, total: int, started: float, stream=sys.stderr) -> None:
+    elapsed = time.perf_counter() - started
+    eta = elapsed / done * (total - done) if done else float("nan")
+    width = 30
+    filled = int(width * done / total) if total else width
+    stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
+                 f"{elapsed:6.1f} s elapsed, ETA {eta:6.1f} s ")
+    if done == total:
+        stream.write("\n")
+    stream.flush()
+
+
+def run_study(study: Study, workers: int | None = None, scheduler: str | None = None,
+              client=None, progress: bool = True, limit: int | None = None,
+              on_row: Callable[[dict], None] | None = None) -> list[dict]:
+    """Solve every point not yet in the table; return the whole table in point order.
+
+    Parameters
+    ----------
+    workers : processes of the local pool (default: CPU count).
+    scheduler : address of a Dask scheduler (``tcp://host:8786``); or pass `client`.
+    limit : stop after this many new points (used to test resuming).
+    """
+    done_rows = {r["key"]: r for r in read_table(study.output)}
+    todo = [p for p in study.points if p.key not in done_rows]
+    if limit is not None:
+        todo = todo[:limit]
+    study.output.parent.mkdir(parents=True, exist_ok=True)
+    new_file = not study.output.exists() or study.output.stat().st_size == 0
+    started = time.perf_counter()
+    with study.output.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+        if new_file:
+            writer.writeheader()
+            fh.flush()
+
+        def record(row: dict, k: int) -> None:
+            writer.writerow(row)
+            fh.flush()  # a finished point survives an interruption
+            os.fsync(fh.fileno())
+            done_rows[row["key"]] = {c: str(v) for c, v in row.items()}
+            if on_row:
+                on_row(row)
+            if progress:
+                _progress(k, len(todo), started)
+
+        if not todo:
+            pass
+        elif client is not None or scheduler is not None:
+            from distributed import Client, as_completed as dask_completed
+
+            own = client is None
+            client = client if client is not None else Client(scheduler)
+            try:
+                futures = client.map(solve_point, todo, pure=False)
+                for k, fut in enumerate(dask_completed(futures), start=1):
+                    record(fut.result(), k)
+            finally:
+                if own:
+                    client.close()
+        elif (workers or os.cpu_count() or 1) <= 1:
+            for k, point in enumerate(todo, start=1):
+                record(solve_point(point), k)
+        else:
+            with ProcessPoolExecutor(workers or os.cpu_count()) as pool:
+                futures = [pool.submit(solve_point, p) for p in todo]
+                for k, fut in enumerate(as_completed(futures), start=1):
+                    record(fut.result(), k)
+    order = {p.key: i for i, p in enumerate(study.points)}
+    table = sorted((r for r in done_rows.values() if r["key"] in order), key=lambda r: order[r["key"]])
+    _rewrite_sorted(study.output, table)
+    return table
+
+
+def _rewrite_sorted(path: Path, table: list[dict]) -> None:
+    """Rewrite the table in point order (atomically: write a temp file, then rename)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in table:
+            writer.writerow({c: row.get(c, "") for c in COLUMNS})
+    tmp.replace(path)
+
+
+def best_table(table: Iterable[dict], swept: tuple[str, ...]) -> list[dict]:
+    """Per config, experiment value and parameter values: the best sequence."""
+    best: dict[tuple, dict] = {}
+    for r in table:
+        if r.get("objective") in ("", None):
+            continue
+        key = (r["config"], r["experiment"], r["tf"], r["q0_deg"], r["parameters"])
+        if key not in best or float(r["objective"]) > float(best[key]["objective"]):
+            best[key] = r
+    return list(best.values())
+
+
+def plot_study(table: list[dict], swept: tuple[str, ...], path: Path) -> Path | None:
+    """Best velocity vs the first swept parameter, one line per config and experiment value."""
+    if not swept:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    name = swept[0]
+    lines: dict[tuple, list] = {}
+    for r in best_table(table, swept):
+        x = json.loads(r["parameters"]).get(name)
+        label = (r["config"], r["experiment"], r["tf"] or r["q0_deg"])
+        lines.setdefault(label, []).append((x, float(r["objective"]), r["sequence"]))
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for (config, kind, value), pts in sorted(lines.items()):
+        pts.sort()
+        unit = "s" if kind == "tf" else "deg"
+        what = "t_f" if kind == "tf" else "q0"
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=f"{config}, {what} = {value} {unit}")
+    ax.set_xlabel(name)
+    ax.set_ylabel("best final link velocity [rad/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

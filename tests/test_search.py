@@ -1,0 +1,68 @@
+"""Mode-sequence search: enumeration with pruning and ranking, and the relaxed method."""
+
+import pytest
+
+from testbed.search import Ranked, admissible_sequences, rank, search
+from testbed.relaxed import relaxed_sequence, segmentations
+
+from conftest import compiled
+
+
+def test_admissible_sequences_prune_with_reasons():
+    model = compiled("M-S-B-C-L").model
+    cands = admissible_sequences(model, 3)
+    seqs = [c.sequence for c in cands]
+    assert len(seqs) == 4 + 4 * 3 + 4 * 3 * 3  # no mode twice in a row
+    assert all(a != b for s in seqs for a, b in zip(s, s[1:]))
+    reasons = {c.sequence: c.pruned for c in cands}
+    assert "held in the last mode BRK" in reasons[("SEA", "BRK")]
+    assert "no mode couples the motor to the link" in reasons[("STG", "DEC")]
+    assert reasons[("BRK", "SEA")] is None and reasons[("STG", "SEA")] is None
+    # with the link raised, gravity can move a decoupled link: not pruned
+    assert {c.sequence: c.pruned for c in admissible_sequences(model, 2, q0=0.5)}[("STG", "DEC")] is None
+
+
+def test_rank_reports_ties_and_prefers_shorter():
+    rows = [Ranked(("A", "B"), 5.0, [], "ok", 0), Ranked(("B",), 5.0 + 1e-4, [], "ok", 0),
+            Ranked(("C",), 4.0, [], "ok", 0), Ranked(("D",), None, [], "failed", 0)]
+    ranked = rank(rows, tolerance=1e-3)
+    assert [r.sequence for r in ranked] == [("B",), ("A", "B"), ("C",), ("D",)]
+    assert ranked[0].rank == ranked[1].rank == 1 and ranked[0].tie_with == ("A→B",)
+    assert ranked[2].rank == 2 and ranked[2].tie_with is None and ranked[3].rank == 3
+
+
+def test_segmentation_finds_the_closest_k_phase_rounding():
+    import numpy as np
+
+    model = compiled("M-S-B-C-L").model
+    modes = model.mode_names  # DEC SEA STG BRK
+    W = np.zeros((10, 4))
+    W[:3, 3] = 1  # BRK
+    W[3:4, 2] = 1  # a blip of STG
+    W[4:, 1] = 1  # SEA
+    segs = {len(s[0]): s for s in segmentations(W, modes, 0.1, 3, model)}
+    assert segs[2][0] == ("BRK", "SEA") and segs[2][1] == pytest.approx([0.3, 0.7]) or segs[2][0] == ("STG", "SEA")
+    assert segs[3][0] == ("BRK", "STG", "SEA") and segs[3][2] == pytest.approx(0.0)
+    assert segs[1][0] == ("SEA",)  # a last phase that holds the link is never chosen
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_search_finds_at_least_brk_sea_on_the_bsa():
+    model = compiled("M-S-B-C-L", "calibrated").model
+    result = search(model, tf=1.0, max_phases=2, references=[("BRK", "SEA"), ("SEA",)])
+    brk_sea, sea = result.row(("BRK", "SEA")), result.row(("SEA",))
+    assert brk_sea.status == "Solve_Succeeded" and sea.status == "Solve_Succeeded"
+    assert result.best.objective >= brk_sea.objective - 1e-9
+    assert brk_sea.objective >= sea.objective - 1e-3 * sea.objective  # the embedding floor holds
+    assert result.best.rank == 1 and len(result.pruned) == 10
+    assert "BRK→SEA" in result.comparison(("BRK", "SEA"))
+
+
+@pytest.mark.slow
+def test_relaxed_method_is_within_two_percent_of_enumeration():
+    model = compiled("M-S-B-C-L", "calibrated").model
+    enum = search(model, tf=1.0, max_phases=2)
+    relaxed = relaxed_sequence(model, tf=1.0, max_phases=2)
+    assert relaxed.exact is not None and relaxed.exact.success
+    assert relaxed.objective >= 0.98 * enum.best.objective
