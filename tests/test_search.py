@@ -41,7 +41,7 @@ def test_segmentation_finds_the_closest_k_phase_rounding():
     W[3:4, 2] = 1  # a blip of STG
     W[4:, 1] = 1  # SEA
     segs = {len(s[0]): s for s in segmentations(W, modes, 0.1, 3, model)}
-    assert segs[2][0] == ("BRK", "SEA") and segs[2][1] == pytest.approx([0.3, 0.7]) or segs[2][0] == ("STG", "SEA")
+    assert segs[2][0] == ("BRK", "SEA") and segs[2][2] == pytest.approx(1.0)  # the STG blip is the only error
     assert segs[3][0] == ("BRK", "STG", "SEA") and segs[3][2] == pytest.approx(0.0)
     assert segs[1][0] == ("SEA",)  # a last phase that holds the link is never chosen
 
