@@ -85,6 +85,15 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         written = _safe_save(model, compiled, out, force=args.force)
         if not args.json:
             print(f"wrote {len(written)} files to {out}/ (model.json, {len(model.functions)} CasADi functions)", file=sys.stderr)
+        if args.c:
+            from testbed.codegen import generate_c
+
+            res = generate_c(model, out)
+            if res["so"] is None:
+                print(f"wrote {res['c']} (no C compiler found, not compiled)", file=sys.stderr)
+            else:
+                print(f"wrote {res['c']} and {res['so']}: compiled functions equal CasADi's to "
+                      f"{res['max_abs_diff']:.1e} at random points", file=sys.stderr)
     return 0
 
 
@@ -97,7 +106,7 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
 
     manifest = out / _MANIFEST
     ours = set(manifest.read_text().split()) if manifest.exists() else set()
-    names = ["model.json", "model.tex"] + [f"{n}.casadi" for n in model.functions]
+    names = ["model.json", "model.tex", "model.c", "model.h", "model.so"] + [f"{n}.casadi" for n in model.functions]
     if out.exists() and not out.is_dir():
         raise RequestError(f"-o {out}: exists and is not a directory")
     clash = [n for n in names if (out / n).exists() and n not in ours]
@@ -109,7 +118,7 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
     written = model.save(out)
     (out / "model.tex").write_text(compiled.mechanics.latex())
     written.append(out / "model.tex")
-    manifest.write_text("\n".join(sorted(p.name for p in written)) + "\n")
+    manifest.write_text("\n".join(sorted({p.name for p in written} | {"model.c", "model.h", "model.so"})) + "\n")
     return written
 
 
@@ -198,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--params", default="paper", metavar="NAME", help="parameter set: paper (default), calibrated, or a YAML file")
     c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
     c.add_argument("--force", action="store_true", help="with -o: overwrite files testbed did not write")
+    c.add_argument("--c", action="store_true", help="with -o: also write model.c, compile it and check it")
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")

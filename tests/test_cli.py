@@ -87,3 +87,15 @@ def test_console_entry_point_runs_without_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.startswith(f"{bad}:1:5: error: unknown module or instance 'Q'")
     assert "Traceback" not in proc.stderr
+
+
+def test_generated_c_equals_casadi(tmp_path):
+    import shutil
+
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler")
+    from testbed import compile_file
+    from testbed.codegen import generate_c
+
+    res = generate_c(compile_file(CONFIGS / "bsa.tb"), tmp_path, check_points=5)
+    assert res["so"].exists() and res["max_abs_diff"] < 1e-12

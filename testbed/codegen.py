@@ -1,0 +1,53 @@
+"""Optional C code of the model's CasADi Functions, compiled and checked against them."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from testbed.errors import RequestError
+from testbed.model import CasadiModel
+
+
+def generate_c(model: CasadiModel, directory: str | Path, compile: bool = True, check_points: int = 20,
+               seed: int = 0) -> dict:
+    """Write ``model.c`` with every Function; if a C compiler exists, build ``model.so`` and
+    check each compiled Function equal to its CasADi original at random points.
+
+    Returns ``{"c": path, "so": path or None, "max_abs_diff": float or None}``.
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    gen = ca.CodeGenerator("model.c", {"with_header": True})
+    for name in sorted(model.functions):
+        gen.add(model.functions[name])
+    gen.generate(str(out) + "/")
+    result = {"c": out / "model.c", "so": None, "max_abs_diff": None}
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if not compile or cc is None:
+        return result
+    so = out / "model.so"
+    proc = subprocess.run([cc, "-O2", "-fPIC", "-shared", str(out / "model.c"), "-o", str(so), "-lm"],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RequestError(f"C compilation of {out / 'model.c'} failed: {proc.stderr.strip()[:500]}")
+    result["so"] = so
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    p0 = model.p0()
+    for name, fn in sorted(model.functions.items()):
+        compiled = ca.external(name, str(so))
+        for _ in range(check_points):
+            args = []
+            for i in range(fn.n_in()):
+                n = fn.size1_in(i)
+                args.append(p0 * rng.uniform(0.5, 2.0, n) if fn.name_in(i) == "p" else rng.normal(size=n))
+            a, b = fn.call(args), compiled.call(args)
+            for va, vb in zip(a, b):
+                worst = max(worst, float(np.max(np.abs(ca.DM(va).full() - ca.DM(vb).full()), initial=0.0)))
+    result["max_abs_diff"] = worst
+    return result
