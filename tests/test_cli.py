@@ -68,10 +68,20 @@ def test_output_dir_refuses_foreign_files(tmp_path, capsys):
 
 
 def test_compile_is_deterministic(tmp_path):
+    """Two separate processes give byte-identical model.json/model.tex and equal functions."""
     for k in range(2):
-        assert main(["compile", str(CONFIGS / "two_springs.tb"), "-o", str(tmp_path / f"o{k}")]) == 0
+        subprocess.run([sys.executable, "-m", "testbed", "compile", str(CONFIGS / "two_springs.tb"), "-o",
+                        str(tmp_path / f"o{k}")], check=True, capture_output=True, env={**__import__("os").environ, "PYTHONHASHSEED": str(k)})
     for name in ("model.json", "model.tex"):
         assert (tmp_path / "o0" / name).read_bytes() == (tmp_path / "o1" / name).read_bytes()
+    desc = json.loads((tmp_path / "o0" / "model.json").read_text())
+    p = np.array([q["value"] for q in desc["parameters"]])
+    x = np.linspace(-1, 1, len(desc["states"]))
+    for fname in desc["functions"]:
+        f0, f1 = (ca.Function.load(str(tmp_path / f"o{k}" / f"{fname}.casadi")) for k in range(2))
+        args = [x, 0.3, p] if f0.n_in() == 3 else [x, p]
+        for a, b in zip(f0.call(args), f1.call(args)):
+            np.testing.assert_array_equal(ca.DM(a).full(), ca.DM(b).full())
 
 
 def test_latex_flag(capsys):
