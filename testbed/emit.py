@@ -118,7 +118,6 @@ def emit(mech: Mechanics) -> CasadiModel:
         ["phi", "tau_s", "E_kin", "E_pot"],
     )
 
-    values = {pp.name: pp.value for pp in b.parameters}
     bodies = [
         BodyInfo(body.name, body.coordinate, body.parts, body.inertia_value, body.inertia_expr) for body in b.bodies
     ]
@@ -136,7 +135,6 @@ def emit(mech: Mechanics) -> CasadiModel:
         limits["u"] = act.torque_limit
     state_names = [str(s) for s in mech.x]
     link = b.bodies[b.link]
-    del values
     return CasadiModel(
         name=b.path,
         source=b.path,

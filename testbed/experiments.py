@@ -14,6 +14,7 @@ the same point embedded (`testbed.globalize`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -44,15 +45,13 @@ Q0_VALUES_DEG = (10.0, 20.0, 30.0, 40.0, 50.0)
 
 
 def default_collocation(sequence: Sequence[str], horizon: float) -> tuple[Collocation, ...]:
-    """Radau degree 3; 10 intervals per leading phase, ~30 per second (>= 20) in the last.
+    """Radau degree 3; 10 intervals per leading phase, 40 per second (>= 20) in the last.
 
-    The last phase carries the launch (bang-bang commands, impacts of friction
-    at velocity reversals); 30 intervals over 1 s keep collocation vs
-    simulation under 0.5 %.
+    The last phase carries the launch (bang-bang commands, friction at
+    velocity reversals); 30 intervals over 1 s left collocation vs simulation
+    at up to 1.1 % on some local optima, 40 keep it near 0.1 %.
     """
-    last = Collocation("radau", 3, max(20, int(math.ceil(30 * min(horizon, 1.0)))))
-    if horizon > 1.0:
-        last = Collocation("radau", 3, int(math.ceil(30 * horizon)))
+    last = Collocation("radau", 3, max(20, int(math.ceil(40 * horizon))))
     return tuple([Collocation("radau", 3, 10)] * (len(sequence) - 1) + [last])
 
 
@@ -70,6 +69,60 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
         raise RequestError("give a positive t_f or t_f max")
     col = collocation if collocation is not None else default_collocation(sequence, H)
     return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col)
+
+
+def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int = 12,
+                 check: bool = True, replay: bool = False, ocp: Ocp | None = None) -> Solution:
+    """Globalized solve of one launch problem, verified by forward simulation.
+
+    The single-problem entry point of the API and of ``testbed solve``.  For a
+    multi-phase sequence the suffix sequence (e.g. SEA-only for BRK->SEA) is
+    solved first and embedded, so the result is never below it.
+
+    Parameters
+    ----------
+    model : CasadiModel
+    spec : OcpSpec
+    params : array or mapping, optional
+    n_starts : int
+        Rollout starts per problem (see `testbed.globalize`).
+    check : bool
+        Simulate and store ``info["simulation"]`` (mismatch of v(t_f)).
+    replay : bool
+        Also replay with hysteresis and uncompensated delays (``info["replay"]``).
+
+    Raises
+    ------
+    SolverError
+        No start converged.
+
+    Examples
+    --------
+    >>> from testbed import compile_file
+    >>> model = compile_file("configs/bsa.tb", params="calibrated")   # doctest: +SKIP
+    >>> sol = solve_launch(model, make_spec(("BRK", "SEA"), tf=1.0))  # doctest: +SKIP
+    """
+    from testbed.simulate import replay as _replay
+    from testbed.simulate import verify
+
+    baseline = None
+    if len(spec.sequence) > 1:
+        last = (spec.sequence[-1],)
+        try:
+            sub = OcpSpec(last, tf=spec.tf, tf_max=spec.tf_max, tf_min=spec.tf_min, q0=spec.q0,
+                          direction=spec.direction, body=spec.body, collocation=spec.collocation[-1:],
+                          ipopt=spec.ipopt)
+            baseline = optimize(model, sub, params=params, n_starts=n_starts)
+        except SolverError:
+            baseline = None
+    sol = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=n_starts)
+    if baseline is not None:
+        sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
+    if check:
+        sol.info["simulation"] = verify(model, sol)
+    if replay:
+        sol.info["replay"] = _replay(model, sol)
+    return sol
 
 
 @dataclass
@@ -101,7 +154,7 @@ def load_model(source, params: str | None) -> CasadiModel:
 def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float],
           params=None, baseline: SweepResult | None = None, tf_max: float = 0.5,
           progress: Callable[[int, int, Solution], None] | None = None,
-          ocp: Ocp | None = None, n_starts: int = 6) -> SweepResult:
+          ocp: Ocp | None = None, n_starts: int = 8) -> SweepResult:
     """Solve `sequence` along a sweep with continuation (sequential, one OCP).
 
     Parameters
@@ -153,13 +206,88 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
     return SweepResult(kind, tuple(sequence), values, sols, time.perf_counter() - t0)
 
 
-def _experiment_task(args) -> tuple:
-    """Worker: one experiment (SEA-only sweep, then the BSA sweep on top)."""
-    source, params, kind, values, bsa_seq, sea_seq, tf_max = args
+def _sweeps_task(args) -> dict:
+    """Worker: a chain of sweeps ``(name, sequence, kind, values, baseline name)``
+    on one model, in order (a later sweep may embed an earlier one)."""
+    source, params, chain, tf_max = args
     model = load_model(source, params)
-    sea = sweep(model, sea_seq, kind, values, tf_max=tf_max)
-    bsa = sweep(model, bsa_seq, kind, values, baseline=sea, tf_max=tf_max)
-    return kind, bsa, sea
+    done: dict = {}
+    for name, sequence, kind, values, base in chain:
+        done[name] = sweep(model, sequence, kind, values, baseline=done.get(base), tf_max=tf_max)
+    return done
+
+
+def run_parallel(tasks: Sequence[tuple], workers: int = 2) -> list:
+    """Run `_sweeps_task` jobs on `workers` processes (each builds its own solvers)."""
+    if workers <= 1 or len(tasks) <= 1:
+        return [_sweeps_task(t) for t in tasks]
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+        return list(pool.map(_sweeps_task, tasks))
+
+
+def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None) -> SweepResult:
+    """Enforce the consistency rules on a sweep solved without its baseline.
+
+    Points where BSA < SEA are re-solved with the SEA solution embedded (and
+    as the floor); along t_f, points below their predecessor are re-solved
+    with the predecessor continued (rest prepended).  Both starts are feasible
+    with the bound's value, so the rules then hold for true optima.
+    """
+    ocp = None
+    order = np.argsort(bsa.values) if bsa.kind == "tf" else np.arange(len(bsa.values))
+    prev = None
+    for i in order:
+        sol = bsa.solutions[i]
+        s = sea.solutions[sea.values.index(bsa.values[i])] if sea is not None and bsa.values[i] in sea.values else None
+        bad = (s is not None and sol.objective < s.objective - 1e-6) or (
+            bsa.kind == "tf" and prev is not None and sol.objective < prev.objective - 1e-6)
+        if bad:
+            if ocp is None:
+                ocp = build_ocp(model, dataclasses.replace(sol.spec))
+            new = optimize(model, sol.spec, params=params, ocp=ocp, baseline=s,
+                           previous=prev if bsa.kind == "tf" else None, n_starts=0)
+            new.info["repaired_from"] = sol.objective
+            if new.objective > sol.objective:
+                bsa.solutions[i] = new
+        prev = bsa.solutions[i]
+    return bsa
+
+
+def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, values: Sequence[float],
+                        tf_max: float = 0.5, progress=None, workers: int = 2) -> list:
+    """A user's sweep on both cores, consistent by construction.
+
+    Multi-phase sequence: the main process sweeps `sequence` (with progress)
+    while a worker sweeps its last mode alone (the baseline); then `repair`
+    enforces sequence >= baseline and, along t_f, monotonicity.  Single mode:
+    the two halves of the values are swept in parallel and joined by `repair`.
+
+    Returns
+    -------
+    list of SweepResult
+        ``[main]`` or ``[main, baseline]``.
+    """
+    values = list(values)
+    sequence = tuple(sequence)
+    model = load_model(source, params)
+    if workers <= 1:
+        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max) if len(sequence) > 1 else None
+        main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=progress)
+        return [main] + ([base] if base is not None else [])
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        if len(sequence) > 1:
+            fut = pool.submit(_sweeps_task, (source, params, [("b", sequence[-1:], kind, values, None)], tf_max))
+            main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
+            base = fut.result()["b"]
+            return [repair(model, main, base), base]
+        order = sorted(values) if kind == "tf" else sorted(values, key=abs)
+        lo, hi = order[: (len(order) + 1) // 2], order[(len(order) + 1) // 2:]
+        fut = pool.submit(_sweeps_task, (source, params, [("hi", sequence, kind, hi, None)], tf_max)) if hi else None
+        a = sweep(model, sequence, kind, lo, tf_max=tf_max, progress=progress)
+        b = fut.result()["hi"] if fut is not None else None
+    sols = {v: s for r in (a, b) if r is not None for v, s in zip(r.values, r.solutions)}
+    main = SweepResult(kind, sequence, values, [sols[v] for v in values], a.wall_time + (b.wall_time if b else 0.0))
+    return [repair(model, main, None) if kind == "tf" else main]
 
 
 @dataclass
@@ -227,16 +355,20 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     """
     t0 = time.perf_counter()
     q0 = [math.radians(v) for v in q0_deg]
-    tasks = [(source, params, "tf", list(tf_values), ("BRK", "SEA"), ("SEA",), 0.5),
-             (source, params, "q0", q0, ("STG", "SEA"), ("SEA",), 0.5)]
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-            results = list(pool.map(_experiment_task, tasks))
-    else:
-        results = [_experiment_task(t) for t in tasks]
-    res = {kind: (bsa, sea) for kind, bsa, sea in results}
-    tf_b, tf_s = res["tf"]
-    q_b, q_s = res["q0"]
+    tf_values = list(tf_values)
+    # balance two workers: BSA-tf alone; SEA-tf plus the whole q0 experiment.
+    # BSA-tf then gets the SEA embeddings in `repair` (only where needed).
+    tasks = [(source, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None)], 0.5),
+             (source, params, [("sea_tf", ("SEA",), "tf", tf_values, None),
+                               ("sea_q0", ("SEA",), "q0", q0, None),
+                               ("bsa_q0", ("STG", "SEA"), "q0", q0, "sea_q0")], 0.5)]
+    res: dict = {}
+    for part in run_parallel(tasks, workers):
+        res.update(part)
+    tf_s, q_b, q_s = res["sea_tf"], res["bsa_q0"], res["sea_q0"]
+    tf_b = res["bsa_tf"]
+    if not all(consistency(tf_b, tf_s).values()):
+        tf_b = repair(load_model(source, params), tf_b, tf_s)
 
     def at(r, v):
         i = int(np.argmin(np.abs(np.array(r.values) - v)))
@@ -256,6 +388,6 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     if out is not None:
         from testbed.solution import write_reproduction
 
-        rep.files = write_reproduction(rep, out)
+        rep.files = write_reproduction(rep, out, model=load_model(source, params))
     rep.wall_time = time.perf_counter() - t0
     return rep

@@ -135,15 +135,34 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int 
             if spec.tf is None:
                 combos.append((lab + "/half", [0.6 * H], [law]))
     else:
-        fracs = (0.3, 0.6) if spec.tf is not None else (0.3, 0.5)
-        for f in fracs:
-            for s in (-d, d):
-                for lab, law in (("hold", laws.hold()), ("push", laws.push(d)), ("pump", laws.pump(-s))):
-                    T = [f * H] + [(1 - f) * H / (n - 1)] * (n - 1)
-                    combos.append((f"charge{'+' if s > 0 else '-'}@{f:g}/{lab}", T,
-                                   [laws.push(s)] + [law] * (n - 1)))
-    # interleave so the first few cover different structures
-    order = _diverse_order(len(combos))
+        # ranked so that the first few cover different structures: the sum of
+        # the ranks of (switch fraction, law, charge sign, horizon) orders them
+        # first-phase durations: fractions of the horizon and the time to charge
+        # the spring fully at u_max (t_c), ranked; near-duplicates dropped
+        t_c = min(laws.phi_max, laws.theta_max) / max(laws.u_max, 1e-9)
+        T1s = []
+        for T1 in (0.3 * H, t_c, 0.45 * H, 0.6 * H, H - t_c, 0.15 * H, 0.75 * H):
+            if 0.05 * H <= T1 <= 0.9 * H and all(abs(T1 - o) > 0.04 * H for o in T1s):
+                T1s.append(T1)
+        horizons = (1.0,) if spec.tf is not None else (1.0, 0.6)
+        ranked = []
+        for fi, T1 in enumerate(T1s):
+            f = T1 / H
+            for si, sg in enumerate((-d, d)):
+                for hi, hf in enumerate(horizons):
+                    for li, (lab, law) in enumerate((("hold", laws.hold()), ("push", laws.push(d)),
+                                                     ("pump", laws.pump(-sg)))):
+                        T = [f * H * hf] + [(1 - f) * H * hf / (n - 1)] * (n - 1)
+                        name = f"charge{'+' if sg > 0 else '-'}@{f * H * hf:.3g}s/{lab}" + ("" if hf == 1 else f"/T{hf:g}")
+                        ranked.append((fi + li + hi, fi, si, name, T, [laws.push(sg)] + [law] * (n - 1)))
+        ranked.sort(key=lambda r: (r[0], r[1]))
+        # alternate the charge direction: which one wins flips with the horizon
+        by_sign = [[r for r in ranked if r[2] == 0], [r for r in ranked if r[2] == 1]]
+        ranked = [r for pair in zip(*by_sign) for r in pair]
+        combos = [(name, T, ls) for _, _, _, name, T, ls in ranked]
+    order = list(range(len(combos))) if n > 1 else _diverse_order(len(combos))
+    if spec.tf is None:
+        n_max = int(round(1.5 * n_max))  # two horizons per structure; these solves are short
     starts = []
     for i in order[:n_max]:
         lab, T, ls = combos[i]
@@ -278,7 +297,7 @@ def _fmt(spec: OcpSpec) -> str:
 
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
              baseline: Solution | None = None, previous: Solution | None = None,
-             n_starts: int = 6) -> Solution:
+             n_starts: int = 12) -> Solution:
     """Globalized solve of one problem.
 
     Parameters
@@ -324,7 +343,8 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             starts.append(Start("embedding", ph))
             if floor is None or baseline.objective > floor:
                 floor, floor_start = baseline.objective, starts[-1]
-    n_roll = n_starts if not starts else max(2, n_starts // 2)
+    # with a continuation start the rollouts only need to cover other structures
+    n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
     starts.extend(rollout_starts(model, p, spec, n_max=n_roll))
     return solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
 

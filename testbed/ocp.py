@@ -37,7 +37,7 @@ IPOPT_DEFAULTS: dict = {
     "mu_strategy": "adaptive",
     "print_level": 0,
     "sb": "yes",
-    "max_iter": 500,
+    "max_iter": 250,
     "max_wall_time": 20.0,
     "tol": 1e-8,
     "acceptable_tol": 1e-6,
@@ -309,28 +309,40 @@ class Solution:
     def sequence(self) -> tuple:
         return self.spec.sequence
 
+    def phase_index(self, t: np.ndarray) -> np.ndarray:
+        """Phase active at global times t (zero-length phases are skipped)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        starts = np.concatenate([[0.0], np.cumsum(self.durations)])
+        P = np.searchsorted(starts[1:-1], t, side="right")
+        nonzero = [i for i, T in enumerate(self.durations) if T > 0] or [len(self.durations) - 1]
+        # move indices of zero-length phases to the next phase with time in it
+        fix = {i: next((j for j in nonzero if j >= i), nonzero[-1]) for i in range(len(self.durations))}
+        return np.array([fix[int(i)] for i in P], dtype=int)
+
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """States (collocation polynomials), controls and phase index at global times t."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        X = np.zeros((len(t), self.phases[0].x.shape[1]))
-        U = np.zeros((len(t), self.phases[0].u.shape[1]))
-        P = np.zeros(len(t), dtype=int)
+        nx, nu = self.phases[0].x.shape[1], self.phases[0].u.shape[1]
+        X = np.zeros((len(t), nx))
+        U = np.zeros((len(t), nu))
+        P = self.phase_index(t)
         starts = np.concatenate([[0.0], np.cumsum(self.durations)])
-        for i, ti in enumerate(t):
-            p = int(np.searchsorted(starts[1:-1], ti, side="right"))
-            # skip zero-length phases
-            while p < len(self.durations) - 1 and self.durations[p] <= 0:
-                p += 1
+        for p in np.unique(P):
+            idx = np.where(P == p)[0]
             tau, Xp, Up, h = self.intervals[p]
-            s = ti - starts[p]
             if h <= 0:
-                X[i] = Xp[0, 0]
-                U[i] = Up[0]
-            else:
-                k = int(np.clip(s // h, 0, Xp.shape[0] - 1))
-                X[i] = lagrange_eval(tau, Xp[k], np.array([(s - k * h) / h]))[0]
-                U[i] = Up[k]
-            P[i] = p
+                X[idx], U[idx] = Xp[0, 0], Up[0]
+                continue
+            s = t[idx] - starts[p]
+            k = np.clip((s // h).astype(int), 0, Xp.shape[0] - 1)
+            r = (s - k * h) / h
+            basis = np.ones((len(idx), len(tau)))
+            for a in range(len(tau)):
+                for b in range(len(tau)):
+                    if a != b:
+                        basis[:, a] *= (r - tau[b]) / (tau[a] - tau[b])
+            X[idx] = np.einsum("na,nax->nx", basis, Xp[k])
+            U[idx] = Up[k]
         return X, U, P
 
 
@@ -368,11 +380,16 @@ class Ocp:
             g.append(expr)
             self._g_kind.extend([kind] * expr.numel())
 
+        # tau_s = k phi (no hysteresis): one row per spring carries both limits
+        self._linear_spring = [_spring_gain(model, model.functions["outputs"], model.p0(), s) is not None
+                               for s in range(ns)]
+
         def path(xk, uk):
             phi, tau, _, _ = split_outputs(model, out_fn(xk, uk, p))
             for s in range(ns):
                 add_g(phi[s], ("phi", s))
-                add_g(tau[s], ("tau", s))
+                if not self._linear_spring[s]:
+                    add_g(tau[s], ("tau", s))
 
         self.idx_T, self.idx_X, self.idx_U, self.idx_end, self.colloc = [], [], [], [], []
         T_all = []
@@ -486,12 +503,14 @@ class Ocp:
         for s, spring in enumerate(model.springs):
             phi_max = float(val[spring.phi_max]) if spring.phi_max else math.inf
             tau_max = float(val[spring.tau_max]) if spring.tau_max else math.inf
-            k_eff = _spring_gain(model, out, pv, s)
-            if k_eff is not None and math.isfinite(phi_max) and math.isfinite(tau_max):
-                if abs(k_eff) * phi_max <= tau_max:
-                    tau_max = math.inf
-                else:
-                    phi_max = math.inf
+            if self._linear_spring[s]:
+                k_eff = _spring_gain(model, out, pv, s)
+                if k_eff is None:
+                    raise RequestError(f"spring {spring.name}: tau_s is not proportional to phi for these "
+                                       "parameters; build the OCP with them as the model's values")
+                if abs(k_eff) > 0:
+                    phi_max = min(phi_max, tau_max / abs(k_eff))
+                tau_max = math.inf
             keep[s] = (phi_max, tau_max)
         lbg = np.zeros(self.ng)
         ubg = np.zeros(self.ng)
