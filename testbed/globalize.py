@@ -1,39 +1,44 @@
 """Globalization: find the best of the many local optima of the launch OCP.
 
 A single cold Ipopt start lands anywhere (BRK->SEA from rest: 2.48 rad/s where
-SEA-only reaches 5.9).  The strategy, in the order it is applied at a point:
+SEA-only reaches 5.8).  `optimize` combines, at one problem:
 
-1. **Structural embeddings** (the consistency rules as initial guesses).
-   * Continuation in t_f: the best solution at the previous, shorter t_f
-     with a rest phase prepended (the first mode must hold the system at rest
-     with u = 0, e.g. BRK, or SEA at q = 0).  It is feasible and has the
-     previous objective, so the new optimum is at least as good.
-   * Mode embedding: a solution of a shorter sequence (SEA-only) placed in the
-     last phases with the extra phases at T_p = 0 (allowed by the
-     transcription); e.g. BRK->SEA from SEA, STG->SEA from SEA.
-   * Continuation in q0: the neighbour's solution, states clipped to the new start.
-2. **Dynamically consistent starts** from `rollout` of a few feedback laws
-   (charge the spring in +/- direction during the first phase, then push, pump
-   at resonance, or hold), over a few switching times.  Forward simulation
-   makes every start satisfy the dynamics; Ipopt only has to fix bounds and
-   optimality.
-3. **Best of** all successful starts (every start's status is recorded in
-   ``solution.info["starts"]``); `SolverError` if none succeeded.
-4. **Floor repair**: if the best is still below a known lower bound (the
-   embedding value: a feasible trajectory exists there), the embedding start
-   is re-solved with Ipopt's monotone barrier strategy and a warm start, and
-   finally with the floor as an explicit constraint ``v(t_f) >= floor``.
-5. Friction smoothing continuation: when every start fails, the starts are
-   solved at ``model.eps`` x 10 and the result re-solved at the true ``eps``.
+1. **Structural starts** -- the consistency rules turned into initial guesses.
+   * Continuation in t_f: the best solution at the previous, shorter t_f with
+     a rest prefix (`prepend_rest`; only if the first mode holds the system at
+     rest with u = 0, e.g. BRK, or SEA at q = 0).  It is feasible and has the
+     previous objective.
+   * Mode embedding: a solution of a suffix sequence (SEA-only) in the last
+     phases with the leading phases at T_p = 0 (`embed`; the transcription
+     allows zero-length phases).  BRK->SEA from SEA, STG->SEA from SEA.
+   * Continuation in q0: the neighbour's solution (forward, then a backward
+     pass in `experiments.sweep`).
+2. **Dynamically consistent starts** (`rollout_starts`): forward simulations
+   (RK4) of feedback laws -- charge the spring in either direction during the
+   first phase (for a fraction of the horizon or the full-charge time
+   phi_max / u_max), then hold, push at u_max or pump at resonance (motor
+   velocity in phase with the spring output), clipped to the theta / phi
+   bounds; a shorter horizon too when t_f is free.  They are ranked so the
+   first few differ in structure and alternate the charge direction.  For a
+   torque-source motor the same laws are tracked by tau_m = tau_s +
+   J_m (u_des - theta_dot) / 10 ms.
+3. **Best of** all successful starts; each start's label, Ipopt status,
+   objective, iterations and time are kept in ``solution.info["starts"]``.
+   `SolverError` (with every status) if none succeeded -- never a fake optimum.
+4. **Floor repair**: if the best is below the value of a structural start (a
+   feasible trajectory with that value exists), that start is re-solved with
+   the monotone barrier and a warm start, then with ``v(t_f) >= floor`` as a
+   constraint.  This makes BSA >= SEA and BSA(t_f) non-decreasing hold by
+   construction whenever Ipopt converges at all.
+5. **Friction-smoothing continuation** as the last resort when every start
+   fails: solve with ``model.eps`` x 10, re-solve from there at the true eps.
 
-The sweeps (`sweep`) run points in parallel across processes where no
-continuation is needed and use continuation along the sweep otherwise; see
-`testbed.experiments`.
+Ipopt runs with the adaptive barrier (10x fewer iterations than monotone on
+these problems) and MUMPS scaling off (`testbed.ocp.IPOPT_DEFAULTS`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -73,6 +78,13 @@ class Laws:
         self.out = model.functions["outputs"]
         self.p = p
         self.torque = model.motor_source == "torque"
+        if self.torque:
+            # torque-source motor: a velocity law becomes tau_m = tau_s + J_m (u_des - theta_dot) / t_v
+            self.tau_max = float(val[model.limits["u"]]) if "u" in model.limits else math.inf
+            vel = model.limits.get("theta_dot")
+            self.u_max = float(val[vel]) if vel else float(val.get("M.u_max", 1.5))
+            self.theta_dot = _velocity_of(model, model.bodies[0].coordinate)
+            self.j_m = float(model.bodies[0].inertia)
 
     def _phi_for_tau(self, p, tau_max):
         x = np.zeros(self.model.nx)
@@ -94,18 +106,29 @@ class Laws:
             return 0.0
         return u
 
+    def _command(self, velocity_law: Callable) -> Callable:
+        if not self.torque:
+            return velocity_law
+
+        def law(t, x):
+            tau_s = float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[1]).ravel()[0])
+            u_des = velocity_law(t, x)
+            tau = tau_s + self.j_m * (u_des - x[self.theta_dot]) / 0.01
+            return float(np.clip(tau, -self.tau_max, self.tau_max))
+        return law
+
     def push(self, sign: int) -> Callable:
-        return lambda t, x: self._safe(sign * self.u_max, x)
+        return self._command(lambda t, x: self._safe(sign * self.u_max, x))
 
     def hold(self) -> Callable:
-        return lambda t, x: 0.0
+        return self._command(lambda t, x: 0.0)
 
     def pump(self, sign: int) -> Callable:
         def law(t, x):
             v = x[self.v_out] if self.v_out is not None else 0.0
             s = sign if abs(v) < 1e-2 else np.sign(v)
             return self._safe(s * self.u_max, x)
-        return law
+        return self._command(law)
 
 
 def _velocity_of(model: CasadiModel, coordinate: str | None) -> int | None:
@@ -120,8 +143,6 @@ def _velocity_of(model: CasadiModel, coordinate: str | None) -> int | None:
 def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int = 6) -> list[Start]:
     """Dynamically consistent starts: charge / push / pump / hold laws over a few
     switching times, simulated forward (`rollout`)."""
-    if model.motor_source == "torque":
-        return []  # the laws command velocities; torque-source models start from rest
     laws = Laws(model, p)
     x0 = initial_state(model, spec.q0)
     d = spec.objective_direction
@@ -249,7 +270,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     if floor is not None and floor_start is not None and (best is None or best.objective < floor - tol):
         for variant in ("careful", "floor"):
             sol = ocp.solve(p, floor_start.phases, spec=spec, raise_on_failure=False, variant=variant,
-                            floor=floor - 1e-4 * max(1.0, abs(floor)) if variant == "floor" else None)
+                            floor=floor - 1e-7 if variant == "floor" else None)
             record.append({"start": f"{floor_start.label}/{variant}", "status": sol.status,
                            "objective": sol.objective, "iterations": sol.iterations,
                            "wall_time": sol.wall_time})
@@ -348,6 +369,3 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     starts.extend(rollout_starts(model, p, spec, n_max=n_roll))
     return solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
 
-
-def with_spec(spec: OcpSpec, **changes) -> OcpSpec:
-    return dataclasses.replace(spec, **changes)

@@ -406,14 +406,27 @@ class Ocp:
             Xs, Us = [], []
             iX = np.zeros((N, d + 1, nx), dtype=int)
             iU = np.zeros((N, nu), dtype=int)
+            # Radau's last point is tau = 1: it *is* the next interval's start,
+            # so those states are shared variables (no continuity rows)
+            radau = col.scheme == "radau"
             for k in range(N):
-                xk, ik = var((d + 1, nx))
+                if radau and k > 0:
+                    xc, ic = var((d, nx))
+                    start, istart = Xs[k - 1][d], iX[k - 1, d]
+                    Xk = [start] + [xc[j * nx:(j + 1) * nx] for j in range(d)]
+                    iX[k, 0], iX[k, 1:] = istart, ic
+                else:
+                    xk, ik = var((d + 1, nx))
+                    Xk = [xk[j * nx:(j + 1) * nx] for j in range(d + 1)]
+                    iX[k] = ik
                 uk, iu = var((nu,))
-                iX[k], iU[k] = ik, iu
-                Xk = [xk[j * nx:(j + 1) * nx] for j in range(d + 1)]
+                iU[k] = iu
                 Xs.append(Xk)
                 Us.append(uk)
-            xend, iend = var((nx,))
+            if radau:
+                xend, iend = Xs[-1][d], iX[N - 1, d]
+            else:
+                xend, iend = var((nx,))
             # phase start: reset map of the entered mode
             if x_prev_end is not None:
                 add_g(Xs[0][0] - gmap(x_prev_end, p), ("eq",))
@@ -424,9 +437,10 @@ class Ocp:
                     dx = sum(C[r, j] * Xk[r] for r in range(d + 1))
                     add_g(dx - h * f(Xk[j], uk, p), ("eq",))
                     path(Xk[j], uk)
-                xe = sum(D[r] * Xk[r] for r in range(d + 1))
-                nxt = Xs[k + 1][0] if k + 1 < N else xend
-                add_g(nxt - xe, ("eq",))
+                if not radau:
+                    xe = sum(D[r] * Xk[r] for r in range(d + 1))
+                    nxt = Xs[k + 1][0] if k + 1 < N else xend
+                    add_g(nxt - xe, ("eq",))
             if col.scheme == "legendre":
                 path(xend, Us[-1])
             x_prev_end = xend

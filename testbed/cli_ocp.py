@@ -1,0 +1,241 @@
+"""The optimal-launch subcommands of `testbed`: ``solve``, ``sweep``, ``reproduce``.
+
+`register(subparsers)` adds them to the main parser (testbed/cli.py); each
+handler takes the argparse namespace and returns an exit code.  Failures are
+`TestbedError`s (`RequestError` for requests that cannot be posed,
+`SolverError` with Ipopt's status), which the main CLI prints without a
+traceback and turns into a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+from testbed.errors import RequestError
+
+_UNITS = {"": 1.0, "rad": 1.0, "deg": math.pi / 180, "s": 1.0, "ms": 1e-3}
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def parse_value(text: str, what: str, kind: str = "angle") -> float:
+    """``30deg``, ``0.5 rad``, ``0.5`` (SI: rad or s), ``200ms`` -> SI float.
+
+    >>> round(parse_value("30deg", "q0"), 6)
+    0.523599
+    """
+    m = re.fullmatch(rf"\s*({_NUM})\s*([a-z]*)\s*", str(text))
+    if not m or m.group(2) not in _UNITS:
+        raise RequestError(f"{what}: cannot read {text!r}; write e.g. "
+                           + ("30deg or 0.52rad" if kind == "angle" else "1.0 or 1.0s or 500ms"))
+    unit = m.group(2)
+    if (kind == "angle" and unit in ("s", "ms")) or (kind == "time" and unit in ("rad", "deg")):
+        raise RequestError(f"{what}: {text!r} has the wrong unit for {'an angle' if kind == 'angle' else 'a time'}")
+    return float(m.group(1)) * _UNITS[unit]
+
+
+def parse_values(text: str, what: str, kind: str) -> list[float]:
+    """``START:STOP:STEP[unit]`` (inclusive) or a comma list -> SI floats.
+
+    >>> parse_values("0.1:0.3:0.1", "tf", "time")
+    [0.1, 0.2, 0.3]
+    """
+    text = str(text).strip()
+    m = re.fullmatch(rf"({_NUM}):({_NUM}):({_NUM})\s*([a-z]*)", text)
+    if m:
+        unit = m.group(4)
+        a, b, st = (parse_value(m.group(i) + unit, what, kind) for i in (1, 2, 3))
+        if st <= 0 or b < a:
+            raise RequestError(f"{what}: range {text!r} needs START <= STOP and STEP > 0")
+        n = int(math.floor((b - a) / st + 1e-9)) + 1
+        return [round(a + i * st, 12) for i in range(n)]
+    unit = re.search(r"[a-z]+$", text)
+    suffix = unit.group(0) if unit else ""
+    items = [x for x in text[: len(text) - len(suffix)].split(",") if x.strip()]
+    if not items:
+        raise RequestError(f"{what}: no values in {text!r}")
+    return [parse_value(x.strip() + suffix if not re.search(r"[a-z]$", x.strip()) else x, what, kind)
+            for x in items]
+
+
+def _sequence(text: str) -> tuple[str, ...]:
+    seq = tuple(s.strip() for s in re.split(r"[,>\-]+", text) if s.strip())
+    if not seq:
+        raise RequestError("--sequence: give modes, e.g. BRK,SEA")
+    return seq
+
+
+def _model(args):
+    from testbed import compile_file
+
+    return compile_file(args.file, params=args.params)
+
+
+def _spec(args, model):
+    from testbed.experiments import make_spec
+
+    for mode in args.sequence:
+        model.mode(mode)  # UnknownModeError with a suggestion
+    q0 = parse_value(args.q0, "--q0") if args.q0 is not None else 0.0
+    if args.tf is not None and args.tf_max is not None:
+        raise RequestError("give --tf (fixed final time) or --tf-max (free final time), not both")
+    if args.tf is None and args.tf_max is None:
+        args.tf = "1.0" if q0 == 0 else None
+        args.tf_max = None if q0 == 0 else "0.5"
+    tf = parse_value(args.tf, "--tf", "time") if args.tf is not None else None
+    tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max is not None else None
+    if tf is not None and tf <= 0:
+        raise RequestError(f"--tf must be positive, got {tf:g} s (a launch needs time)")
+    if tf_max is not None and tf_max <= 0:
+        raise RequestError(f"--tf-max must be positive, got {tf_max:g} s")
+    return make_spec(args.sequence, tf=tf, tf_max=tf_max, q0=q0, direction=args.direction)
+
+
+def _report(sol) -> str:
+    sim = sol.info.get("simulation", {})
+    lines = [
+        f"{sol.model_name}  {' -> '.join(sol.sequence)}   status {sol.status}",
+        f"  final link velocity  {sol.final_velocity:+.4f} rad/s  (objective {sol.objective:.4f})",
+        f"  t_f                  {sol.tf:.4f} s" + ("" if sol.spec.tf is not None else f"  (free, <= {sol.spec.tf_max:g} s)"),
+        "  phase durations      " + ", ".join(f"{m} {T:.4f} s" for m, T in zip(sol.sequence, sol.durations)),
+    ]
+    if sol.switch_times:
+        lines.append("  switch times         " + ", ".join(f"{t:.4f} s" for t in sol.switch_times))
+    if sim:
+        lines.append(f"  simulation           v = {sim['v_simulation']:+.4f} rad/s, mismatch {100 * sim['mismatch']:.3f} %")
+    rp = sol.info.get("replay")
+    if rp:
+        lines.append(f"  replay               hysteresis {rp.get('hysteresis', float('nan')):.4f} "
+                     f"(loss {rp.get('hysteresis_loss', float('nan')):+.4f}), uncompensated delays "
+                     f"{rp['delayed']:.4f} (loss {rp['delay_loss']:+.4f}) rad/s")
+    starts = sol.info.get("starts", [])
+    lines.append(f"  effort               {len(starts)} starts, {sol.info.get('iterations_total', sol.iterations)} "
+                 f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt")
+    return "\n".join(lines)
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from testbed.experiments import solve_launch
+    from testbed.solution import plot_solution, summary, write_csv, write_mat
+
+    model = _model(args)
+    spec = _spec(args, model)
+    sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay)
+    for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
+        if flag:
+            writer(model, sol, flag)
+    if args.json:
+        json.dump(summary(sol), sys.stdout, indent=2, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(_report(sol))
+    return 0
+
+
+class _Progress:
+    """Plain-text progress bar on stderr."""
+
+    def __init__(self, label: str, quiet: bool = False):
+        self.label, self.quiet = label, quiet
+
+    def __call__(self, done: int, total: int, sol) -> None:
+        if self.quiet:
+            return
+        width = 24
+        fill = int(width * done / max(total, 1))
+        sys.stderr.write(f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}  "
+                         f"last {sol.objective:.3f} rad/s")
+        if done == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from testbed.experiments import sweep_with_baseline
+    from testbed.solution import plot_sweep
+
+    model = _model(args)
+    for mode in args.sequence:
+        model.mode(mode)
+    if (args.tf is None) == (args.q0 is None):
+        raise RequestError("give exactly one of --tf RANGE and --q0 RANGE")
+    kind = "tf" if args.tf is not None else "q0"
+    values = parse_values(args.tf, "--tf", "time") if kind == "tf" else parse_values(args.q0, "--q0", "angle")
+    if kind == "tf" and min(values) <= 0:
+        raise RequestError(f"--tf: every final time must be positive, got {min(values):g} s")
+    tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else 0.5
+    results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values, tf_max=tf_max,
+                                  progress=_Progress(f"sweep {kind}", quiet=args.json))
+    if args.plot:
+        plot_sweep(results, args.plot, r"$t_f$ [s]" if kind == "tf" else r"$q_0$ [deg]",
+                   xscale=1.0 if kind == "tf" else 180 / math.pi)
+    if args.json:
+        json.dump({"kind": kind, "results": [{"sequence": list(r.sequence), "values": r.values,
+                                              "objectives": r.objectives,
+                                              "durations": [s.durations for s in r.solutions],
+                                              "status": [s.status for s in r.solutions]} for r in results]},
+                  sys.stdout, indent=2, default=float)
+        sys.stdout.write("\n")
+    else:
+        head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + ["->".join(r.sequence) for r in results]
+        print("  ".join(f"{h:>12}" for h in head))
+        for i, v in enumerate(results[0].values):
+            x = v if kind == "tf" else math.degrees(v)
+            print("  ".join([f"{x:>12.4g}"] + [f"{r.objectives[i]:>12.4f}" for r in results]))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from testbed.experiments import DEFAULT_CONFIG, reproduce
+
+    rep = reproduce(params=args.params, out=args.out, source=args.file or DEFAULT_CONFIG, workers=args.workers)
+    if args.json:
+        json.dump(rep.to_dict(), sys.stdout, indent=2, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(rep.format_table())
+        if rep.files:
+            print(f"wrote {', '.join(str(Path(f)) for f in rep.files)}")
+    return 0 if all(rep.checks.values()) else 4
+
+
+def register(subparsers) -> None:
+    """Add ``solve``, ``sweep`` and ``reproduce`` to the `testbed` parser."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--params", default="paper", metavar="NAME",
+                        help="parameter set: paper (default), calibrated, or a YAML file")
+    common.add_argument("--json", action="store_true", help="print results as JSON")
+
+    s = subparsers.add_parser("solve", parents=[common], help="optimal launch for one mode sequence")
+    s.add_argument("file", help="configuration file (.tb)")
+    s.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA")
+    s.add_argument("--tf", help="fixed final time (s), default 1.0 when starting at q0 = 0")
+    s.add_argument("--tf-max", help="free final time up to this (s); default 0.5 when --q0 is given")
+    s.add_argument("--q0", help="initial link angle, e.g. 30deg (bare numbers are rad)")
+    s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized speed")
+    s.add_argument("--starts", type=int, default=12, help="rollout starts of the globalization (default 12)")
+    s.add_argument("--replay", action="store_true", help="replay with hysteresis and uncompensated switch delays")
+    s.add_argument("--csv", metavar="F", help="write the 1 kHz trajectory as CSV")
+    s.add_argument("--mat", metavar="F", help="write the 1 kHz trajectory as MATLAB .mat")
+    s.add_argument("--plot", metavar="F", help="write a PNG plot")
+    s.set_defaults(func=_cmd_solve)
+
+    w = subparsers.add_parser("sweep", parents=[common], help="optimal launches over a range of t_f or q0")
+    w.add_argument("file", help="configuration file (.tb)")
+    w.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA")
+    w.add_argument("--tf", help="fixed final times START:STOP:STEP (s), e.g. 0.1:1.0:0.1")
+    w.add_argument("--q0", help="initial link angles START:STOP:STEP[deg], e.g. 10:50:10deg")
+    w.add_argument("--tf-max", help="free final time bound for --q0 sweeps (s, default 0.5)")
+    w.add_argument("--plot", metavar="F", help="write a PNG plot of v(t_f) over the sweep")
+    w.set_defaults(func=_cmd_sweep)
+
+    r = subparsers.add_parser("reproduce", parents=[common],
+                              help="the paper's two experiments, BSA vs SEA, side by side with the paper")
+    r.add_argument("--file", help="BSA configuration (default configs/bsa.tb)")
+    r.add_argument("--out", metavar="DIR", help="write exp1_stat.png, exp2_stat.png, energy.png, reproduce.json")
+    r.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    r.set_defaults(func=_cmd_reproduce)

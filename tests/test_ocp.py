@@ -1,0 +1,196 @@
+"""The optimal-control stage: statement, transcription, known answers,
+consistency rules, failures reported as failures."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import pytest
+
+from conftest import CONFIGS
+from testbed.errors import RequestError, SolverError, UnknownModeError
+from testbed.experiments import consistency, make_spec, sweep
+from testbed.globalize import embed, optimize, prepend_rest
+from testbed.ocp import Collocation, OcpSpec, build_ocp, initial_state
+
+
+@pytest.fixture(scope="module")
+def bsa_cal():
+    from testbed import compile_file
+
+    return compile_file(CONFIGS / "bsa.tb", params="calibrated")
+
+
+@pytest.fixture(scope="module")
+def sea_cal():
+    from testbed import compile_file
+
+    return compile_file(CONFIGS / "sea.tb", params="calibrated")
+
+
+def _linear(model):
+    """Frictionless, gravity-free, bounds out of the way: a linear system."""
+    over = {k: 0.0 for k in model.param_names if k.endswith(".tau_C") or k.endswith(".d")}
+    over.update({"model.g": 0.0, "S.phi_max": 100.0, "S.tau_max": 1e4, "M.theta_max": 100.0})
+    return model.p0(**over)
+
+
+# --- statement ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"tf": 0.0}, "positive"),
+    ({"tf": -1.0}, "positive"),
+    ({"tf": 1.0, "tf_max": 0.5}, "exactly one"),
+    ({}, "exactly one"),
+    ({"tf_max": 0.5, "tf_min": 0.6}, "tf_min"),
+    ({"tf": 1.0, "direction": 2}, "direction"),
+])
+def test_spec_rejects_impossible_requests(kw, match):
+    with pytest.raises(RequestError, match=match):
+        OcpSpec(("SEA",), **kw)
+
+
+def test_unknown_mode_suggests(bsa_cal):
+    with pytest.raises(UnknownModeError, match="did you mean 'SEA'"):
+        build_ocp(bsa_cal, OcpSpec(("BRK", "SAE"), tf=1.0))
+
+
+def test_initial_state_rule(bsa_cal, sea_cal):
+    """Springs start unloaded: M-S-L's motor starts at q0, the BSA's at 0."""
+    q0 = math.radians(30)
+    assert initial_state(bsa_cal, q0).tolist() == [0, 0, q0, 0, 0]
+    assert initial_state(sea_cal, q0).tolist() == [q0, q0, 0]
+
+
+def test_bound_that_cannot_hold_is_a_request_error(sea_cal):
+    # the SEA's motor starts at q0 = 50 deg, beyond theta_max = 0.5 rad
+    ocp = build_ocp(sea_cal, OcpSpec(("SEA",), tf_max=0.5, collocation=Collocation(intervals=10)))
+    spec = dataclasses.replace(ocp.spec, q0=math.radians(50))
+    with pytest.raises(RequestError, match="theta"):
+        ocp.solve(sea_cal.p0(**{"M.theta_max": 0.5}), spec=spec)
+    with pytest.raises(RequestError, match="negative"):
+        ocp.solve(sea_cal.p0(**{"M.u_max": -1.0}))
+
+
+def test_ipopt_failure_is_reported_with_status(sea_cal):
+    """A floor above every reachable speed: Ipopt fails, we say so."""
+    ocp = build_ocp(sea_cal, OcpSpec(("SEA",), tf=0.2, collocation=Collocation(intervals=10)))
+    with pytest.raises(SolverError) as info:
+        ocp.solve(floor=100.0)
+    assert info.value.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert info.value.status in str(info.value)
+    sol = ocp.solve(floor=100.0, raise_on_failure=False)
+    assert not sol.success
+
+
+# --- known answers -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+@pytest.mark.parametrize("half_periods", [1.0, 1.5])
+def test_linear_sea_reaches_the_analytic_optimum(sea_cal, scheme, half_periods):
+    """Frictionless, gravity-free M-S-L with inactive state bounds: q̇(T) is
+    the convolution of u with ω sin(ωt), so the optimum is bang-bang with
+    q̇(T) = u_max ∫_0^{ωT} |sin x| dx (= 2 u_max per half period)."""
+    p = _linear(sea_cal)
+    J = sum(sea_cal.p0()[sea_cal.param_index(n)] for n in ("S.S_o", "S.T_i", "S.T_o", "L.L"))
+    K = sea_cal.p0()[sea_cal.param_index("S.K")]
+    w = math.sqrt(K / J)
+    T = half_periods * math.pi / w
+    u_max = sea_cal.p0()[sea_cal.param_index("M.u_max")]
+    exact = u_max * (1 - math.cos(w * T)) if half_periods <= 1 else u_max * (2 + (1 - math.cos(w * T - math.pi)))
+    spec = OcpSpec(("SEA",), tf=T, collocation=Collocation(scheme, 3, 30))
+    sol = optimize(sea_cal, spec, params=p, n_starts=4)
+    assert sol.success
+    assert sol.objective == pytest.approx(exact, rel=2e-3)
+    assert sol.objective <= exact * (1 + 1e-3)  # never above the true optimum
+
+
+def test_zero_duration_phase_is_allowed(bsa_cal):
+    """SEA-only is BRK->SEA with T_BRK = 0: the embedding solves to >= SEA."""
+    p = bsa_cal.p0()
+    sea = optimize(bsa_cal, make_spec(("SEA",), tf=0.4), n_starts=3)
+    spec = make_spec(("BRK", "SEA"), tf=0.4)
+    ocp = build_ocp(bsa_cal, spec)
+    sol = ocp.solve(p, embed(sea.phases, spec.sequence))
+    assert sol.success and sol.durations[0] >= 0
+    assert sol.objective >= sea.objective - 1e-6
+
+
+def test_one_solver_serves_a_sweep(bsa_cal):
+    spec = make_spec(("BRK", "SEA"), tf=0.5, horizon=0.5)
+    ocp = build_ocp(bsa_cal, spec)
+    a = optimize(bsa_cal, dataclasses.replace(spec, tf=0.3), ocp=ocp, n_starts=3)
+    assert len(prepend_rest(a.phases, 0.2)[0].t) == len(a.phases[0].t) + 1
+    b = optimize(bsa_cal, spec, ocp=ocp, previous=a, n_starts=0)  # continuation only
+    assert b.tf == pytest.approx(0.5)
+    assert b.objective >= a.objective - 1e-6
+    with pytest.raises(RequestError, match="structure|build a new"):
+        ocp.solve(spec=OcpSpec(("SEA",), tf=0.5))
+
+
+# --- consistency rules on a representative few points -----------------------------
+
+
+@pytest.mark.ci
+def test_consistency_tf_few_points(bsa_cal):
+    sea = sweep(bsa_cal, ("SEA",), "tf", [0.3, 0.6], n_starts=4)
+    bsa = sweep(bsa_cal, ("BRK", "SEA"), "tf", [0.3, 0.6], baseline=sea, n_starts=4)
+    assert all(consistency(bsa, sea).values()), (bsa.objectives, sea.objectives)
+    assert bsa.objectives[0] > sea.objectives[0] + 0.5  # the brake pays at short t_f
+
+
+@pytest.mark.ci
+def test_consistency_q0_point(bsa_cal):
+    q0 = [math.radians(30)]
+    sea = sweep(bsa_cal, ("SEA",), "q0", q0, n_starts=4)
+    bsa = sweep(bsa_cal, ("STG", "SEA"), "q0", q0, baseline=sea, n_starts=4)
+    assert bsa.objectives[0] >= sea.objectives[0] - 1e-6
+    sol = bsa.solutions[0]
+    assert sol.spec.objective_direction == -1 and sol.final_velocity < 0  # the way the link falls
+    assert sol.tf <= 0.5 + 1e-7  # Ipopt relaxes bounds by 1e-8
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("params", ["paper", "calibrated"])
+def test_consistency_full_sweeps(params):
+    from testbed.experiments import reproduce
+
+    rep = reproduce(params)
+    assert all(rep.checks.values()), rep.checks
+
+
+# --- the CLI ------------------------------------------------------------------------
+
+
+def _cli(argv, capsys):
+    from testbed.cli import main
+
+    code = main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cli_rejects_zero_tf(capsys):
+    code, _, err = _cli(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,SEA", "--tf", "0"], capsys)
+    assert code != 0 and "--tf must be positive" in err and "Traceback" not in err
+
+
+def test_cli_unknown_mode(capsys):
+    code, _, err = _cli(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,SAE"], capsys)
+    assert code != 0 and "did you mean 'SEA'" in err
+
+
+def test_cli_solve_json(capsys, tmp_path):
+    csv = tmp_path / "t.csv"
+    code, out, err = _cli(["solve", str(CONFIGS / "sea.tb"), "--sequence", "SEA", "--tf", "0.3",
+                           "--starts", "2", "--json", "--csv", str(csv)], capsys)
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["status"] == "Solve_Succeeded"
+    assert data["simulation_mismatch"] < 0.01
+    assert csv.read_text().splitlines()[0].startswith("t,mode,")
+    assert len(csv.read_text().splitlines()) == 1 + 301

@@ -1,0 +1,144 @@
+"""Forward simulation: the compiled model against the hand-built reference,
+collocation against simulation (< 1 %), replays, and the exported trajectory."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import reference_models as ref
+from conftest import CONFIGS
+from testbed.experiments import make_spec
+from testbed.globalize import optimize
+from testbed.ocp import initial_state
+from testbed.simulate import delayed_segments, replay, rollout, simulate, verify
+
+
+@pytest.fixture(scope="module")
+def models():
+    from testbed import compile_file
+
+    return {(k, ps): compile_file(CONFIGS / f"{k}.tb", params=ps)
+            for k in ("bsa", "sea") for ps in ("paper", "calibrated")}
+
+
+@pytest.fixture(scope="module")
+def solutions(models):
+    m = models[("bsa", "calibrated")]
+    sea = optimize(m, make_spec(("SEA",), tf=1.0), n_starts=4)
+    bsa = optimize(m, make_spec(("BRK", "SEA"), tf=1.0), baseline=sea, n_starts=4)
+    msl = optimize(models[("sea", "calibrated")], make_spec(("SEA",), tf=1.0), n_starts=4)
+    stg = optimize(m, make_spec(("STG", "SEA"), tf_max=0.5, q0=math.radians(30)), n_starts=4)
+    return {"BRK,SEA": bsa, "SEA": sea, "M-S-L": msl, "STG,SEA": stg}
+
+
+@pytest.mark.parametrize("kind", ["bsa", "sea"])
+@pytest.mark.parametrize("params", ["paper", "calibrated"])
+def test_compiled_model_matches_reference(models, kind, params):
+    """f, g, λ, φ, τ_s and E_pot of the compiler equal the hand derivation at
+    seeded random points (E_kin differs in the motor term, not used here)."""
+    m = models[(kind, params)]
+    r = getattr(ref, kind)(params)
+    assert m.state_names == r.state_names and m.mode_names == r.mode_names
+    pm, pr = m.p0(), r.p0()
+    rng = np.random.default_rng(7)
+    for mode in r.mode_names:
+        for _ in range(5):
+            x, u = rng.normal(size=r.nx), rng.normal()
+            np.testing.assert_allclose(np.array(m.f(mode)(x, u, pm)).ravel(), np.array(r.f(mode)(x, u, pr)).ravel(), rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(np.array(m.g(mode)(x, pm)).ravel(), np.array(r.g(mode)(x, pr)).ravel(), rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(np.array(m.lam(mode)(x, u, pm)).ravel(), np.array(r.lam(mode)(x, u, pr)).ravel(), rtol=1e-9, atol=1e-9)
+            om = [np.array(v).ravel() for v in m.functions["outputs"](x, u, pm)]
+            orf = np.array(r.functions["outputs"](x, u, pr)).ravel()
+            np.testing.assert_allclose(np.concatenate([om[0], om[1], om[3]]), orf[[0, 1, 3]], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["BRK,SEA", "SEA", "M-S-L", "STG,SEA"])
+def test_collocation_matches_simulation(models, solutions, case):
+    sol = solutions[case]
+    model = models[("sea", "calibrated")] if case == "M-S-L" else models[("bsa", "calibrated")]
+    check = verify(model, sol)
+    assert check["mismatch"] < 0.01, check
+
+
+def test_rollout_agrees_with_cvodes(models):
+    m = models[("bsa", "calibrated")]
+    p, x0 = m.p0(), initial_state(m)
+    ph = rollout(m, p, x0, [("BRK", 0.2, lambda t, x: 1.5), ("SEA", 0.3, lambda t, x: -1.5)], dt=1e-3)
+    from testbed.simulate import Segment
+
+    segs = [Segment("BRK", 0.0, 0.2, np.array([1.5])), Segment("SEA", 0.2, 0.3, np.array([-1.5]))]
+    sim = simulate(m, p, x0, segs)
+    np.testing.assert_allclose(ph[-1].x[-1], sim.x_final, atol=2e-3)
+
+
+def test_reset_map_applied_at_switch(models):
+    """Entering SEA from DEC with ψ̇ ≠ q̇: the plastic impact conserves momentum."""
+    m = models[("bsa", "calibrated")]
+    p = m.p0()
+    x = np.array([0.0, 0.0, 0.0, 2.0, 0.0])
+    segs = [Segment_(m, "DEC", 0.0, 1e-9), Segment_(m, "SEA", 1e-9, 1e-9)]
+    sim = simulate(m, p, x, segs)
+    Js = sum(p[m.param_index(n)] for n in ("S.S_o", "S.T_i", "S.T_o", "B.B", "C.C_i"))
+    Jl = p[m.param_index("L.L")]
+    v = sim.x_final[3]
+    assert sim.x_final[3] == pytest.approx(sim.x_final[4], abs=1e-9)
+    assert (Js + Jl) * v == pytest.approx(Js * 2.0, rel=1e-5)
+
+
+def Segment_(m, mode, t0, h):
+    from testbed.simulate import Segment
+
+    return Segment(mode, t0, h, np.array([0.0]))
+
+
+def test_delayed_switches_engage_late(models, solutions):
+    m = models[("bsa", "calibrated")]
+    sol = solutions["BRK,SEA"]
+    segs = delayed_segments(m, sol, sol.params)
+    t_switch = sol.switch_times[0]
+    first_sea = next(s.t0 for s in segs if s.mode == "SEA")
+    assert first_sea == pytest.approx(t_switch + 0.022, abs=1e-9)
+    assert sum(s.h for s in segs) == pytest.approx(sol.tf)
+
+
+def test_replay_reports_losses(solutions):
+    from testbed import compile_file
+
+    m = compile_file(CONFIGS / "bsa.tb", params="calibrated")
+    mh = compile_file(CONFIGS / "bsa.tb", params="calibrated", hysteresis=True)
+    out = replay(m, solutions["STG,SEA"], hysteresis_model=mh)
+    for key in ("nominal", "hysteresis", "hysteresis_loss", "delayed", "delay_loss"):
+        assert math.isfinite(out[key]), out
+    assert out["nominal"] == pytest.approx(solutions["STG,SEA"].objective, rel=0.01)
+    assert abs(out["delay_loss"]) > 1e-4  # 22/23 ms late matters for a timed release
+
+
+def test_exports(models, solutions, tmp_path):
+    from scipy.io import loadmat
+
+    from testbed.solution import plot_solution, summary, trajectory_table, write_csv, write_json, write_mat
+
+    m = models[("bsa", "calibrated")]
+    sol = solutions["BRK,SEA"]
+    sol.info["simulation"] = verify(m, sol)
+    cols = trajectory_table(m, sol)
+    n = len(cols["t"])
+    assert n == int(round(sol.tf * 1000)) + 1
+    for c in ("mode", "cmd_B", "cmd_C", "theta", "psi", "q", "psi_dot", "q_dot", "phi_S", "tau_s_S",
+              "lambda_1", "lambda_2", "E_kin", "E_pot", m.control_names[0]):
+        assert c in cols
+    # the brake release is commanded B.delay = 22 ms before the optimal switch
+    if sol.durations[0] > 0.03:
+        t_cmd = cols["t"][np.argmax(np.array(cols["cmd_B"]) == 0)]
+        assert t_cmd == pytest.approx(sol.switch_times[0] - 0.022, abs=1.5e-3)
+    write_csv(m, sol, tmp_path / "a.csv")
+    mat = loadmat(str(write_mat(m, sol, tmp_path / "a.mat")))
+    assert mat["q_dot"].shape == (n, 1)
+    data = json.loads(write_json(sol, tmp_path / "a.json").read_text())
+    assert data["simulation_mismatch"] < 0.01 and data["status"] == sol.status
+    assert summary(sol)["phase_durations"] == pytest.approx(sol.durations)
+    assert plot_solution(m, sol, tmp_path / "a.png").stat().st_size > 10_000
