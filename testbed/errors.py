@@ -112,6 +112,62 @@ class SolverError(TestbedError):
         self.status = status
 
 
+class MaxIterationsError(SolverError):
+    """Ipopt stopped at its iteration (or time) limit."""
+
+    exit_code = 4
+
+
+class RestorationFailedError(SolverError):
+    """Ipopt's feasibility restoration failed (often: a constraint that cannot hold nearby)."""
+
+    exit_code = 5
+
+
+class InfeasibleProblemError(SolverError):
+    """Ipopt converged to a point of local infeasibility: the request cannot be met."""
+
+    exit_code = 6
+
+
+class EvaluationError(SolverError):
+    """NaN or Inf in a function evaluation (dynamics, constraints or derivatives)."""
+
+    exit_code = 7
+
+
+_STATUS_CLASSES = {
+    "Maximum_Iterations_Exceeded": MaxIterationsError,
+    "Maximum_CpuTime_Exceeded": MaxIterationsError,
+    "Maximum_WallTime_Exceeded": MaxIterationsError,
+    "Restoration_Failed": RestorationFailedError,
+    "Infeasible_Problem_Detected": InfeasibleProblemError,
+    "Invalid_Number_Detected": EvaluationError,
+    "NaN_Detected": EvaluationError,
+    "Nonfinite_Number_Detected": EvaluationError,
+}
+
+EXIT_CODES = {
+    0: "success",
+    2: "bad input: syntax, unknown names, units, assembly or an impossible request",
+    3: "the optimizer failed (other Ipopt status)",
+    4: "the optimizer hit its iteration or time limit",
+    5: "Ipopt's restoration phase failed",
+    6: "the problem is (locally) infeasible",
+    7: "NaN or Inf in an evaluation",
+    70: "internal error (a bug in testbed)",
+}
+
+
+def solver_error(status: str, message: str, **kw) -> SolverError:
+    """The `SolverError` subclass for an Ipopt return status.
+
+    >>> type(solver_error("Restoration_Failed", "phase SEA")).__name__
+    'RestorationFailedError'
+    """
+    return _STATUS_CLASSES.get(status, SolverError)(message, status=status, **kw)
+
+
 def suggest(name: str, candidates: Iterable[str]) -> str:
     """Return `` (did you mean 'x'?)`` for the closest candidate, or ``""``.
 

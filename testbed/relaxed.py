@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from testbed.errors import RequestError, SolverError
+from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel
 
 
@@ -208,7 +208,7 @@ def relaxed_sequence(
             sol_w = w_sol
             break
     if sol_w is None:
-        raise SolverError(f"relaxed problem failed from every start: {', '.join(attempts)}", status=attempts[-1])
+        raise solver_error(attempts[-1], f"relaxed problem failed from every start: {', '.join(attempts)}")
     for r in rho[1:]:  # penalty continuation; a failed stage keeps the previous weights
         ok, st_r, w_sol = run(sol_w, r)
         if not ok:
