@@ -117,6 +117,9 @@ def emit(mech: Mechanics) -> CasadiModel:
         ["x", "u", "p"],
         ["phi", "tau_s", "E_kin", "E_pot"],
     )
+    functions["power"] = ca.Function(
+        "power", [x, u, p], [tr(mech.motor_power), tr(mech.friction_power)], ["x", "u", "p"], ["P_motor", "P_friction"]
+    )
 
     bodies = [
         BodyInfo(body.name, body.coordinate, body.parts, body.inertia_value, body.inertia_expr) for body in b.bodies

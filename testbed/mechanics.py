@@ -51,6 +51,8 @@ class Mechanics:
     tau_s: sp.Matrix  # spring torques
     kinetic: sp.Expr
     potential: sp.Expr
+    motor_power: sp.Expr  # power the motor puts into the bodies
+    friction_power: sp.Expr  # power lost to friction (>= 0)
 
     @property
     def state_names(self) -> list[str]:
@@ -149,11 +151,21 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
     for k, s in enumerate(bodies.springs):
         torque[s.output] += tau_s[k]
         torque[s.input] -= tau_s[k]
+    friction_power = sp.Integer(0)
     for b in bodies.bodies:
         for mass, com in b.gravities:
             torque[b.index] -= psym[mass] * g0 * psym[com] * sp.sin(pos[b.index])
         for coulomb, viscous in b.frictions:
-            torque[b.index] -= psym[coulomb] * sp.tanh(v_all[b.index] / eps) + psym[viscous] * v_all[b.index]
+            loss = psym[coulomb] * sp.tanh(v_all[b.index] / eps) + psym[viscous] * v_all[b.index]
+            torque[b.index] -= loss
+            if source == "torque" or b.index != 0:
+                friction_power += loss * v_all[b.index]
+    if source == "velocity":  # the motor holds its velocity against the springs on its body
+        spring_on_motor = sum((tau_s[k] * (1 if s.input == 0 else 0) - tau_s[k] * (1 if s.output == 0 else 0)
+                               for k, s in enumerate(bodies.springs)), sp.Integer(0))
+        motor_power = spring_on_motor * u
+    else:
+        motor_power = u * vel[0]
     if source == "torque":
         torque[0] += u
     inertia = [sp.Add(*[psym[part] for part in b.parts]) for b in bodies.bodies]
@@ -271,6 +283,8 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
         tau_s=tau_s,
         kinetic=kinetic,
         potential=potential,
+        motor_power=motor_power,
+        friction_power=friction_power,
     )
 
 

@@ -74,6 +74,7 @@ class CasadiModel:
       lambda_<MODE>(x, u, p) -> constraint torques (one per row of C_p)
       g_<MODE>(x, p) -> x_plus      reset on entering MODE (plastic impact)
       outputs(x, u, p) -> [phi (n_springs), tau_s (n_springs), E_kin, E_pot]
+      power(x, u, p) -> [P_motor, P_friction]   for the energy audit
     """
 
     name: str

@@ -224,3 +224,22 @@ def test_latex_has_every_mode():
     for name in MODES_TAB1:
         assert rf"C_{{\mathrm{{{name}}}}}" in tex
     assert r"\tanh" in tex and r"\sin" in tex
+
+
+@pytest.mark.parametrize("text", INVARIANT_CHAINS)
+def test_energy_balance_with_friction_and_gravity(text):
+    """d/dt (E_kin + E_pot) = P_motor - P_friction along every f_p, on the mode's constraints."""
+    model = compiled(text).model
+    p = model.p0()
+    xs, us = ca.SX.sym("x", model.nx), ca.SX.sym("u")
+    out = model.functions["outputs"](x=xs, u=us, p=p)
+    grad = ca.Function("dE", [xs, us], [ca.jacobian(out["E_kin"] + out["E_pot"], xs)])
+    rng = np.random.default_rng(8)
+    for mode in model.modes:
+        for _ in range(5):
+            x = flat(model.g(mode.name)(rng.normal(0, 0.5, model.nx), p))
+            u = 0.0 if mode.motor_locked else rng.normal()
+            dE = float(flat(grad(x, u)) @ flat(model.f(mode.name)(x, u, p)))
+            p_motor, p_friction = (float(v) for v in model.functions["power"](x, u, p))
+            assert p_friction >= 0
+            assert dE == pytest.approx(p_motor - p_friction, rel=1e-8, abs=1e-9)
