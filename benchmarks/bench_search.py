@@ -30,9 +30,10 @@ def main() -> None:
     from testbed.relaxed import relaxed_sequence
     from testbed.search import format_table, search
 
-    cases = [("BSA", (ROOT / "configs/bsa.tb").read_text()), ("3 switches", THREE_SWITCHES)]
+    # the three-switch chain has 8 modes: 456 sequences up to 3 phases, so it runs with 2 (64)
+    cases = [("BSA", (ROOT / "configs/bsa.tb").read_text(), phases), ("3 switches", THREE_SWITCHES, 2)]
     print(f"{'chain':<12} {'method':<12} {'sequences':>9} {'best':<22} {'v [rad/s]':>9} {'wall [s]':>9}")
-    for name, source in cases:
+    for name, source, phases in cases:
         model = compile_text(source, name, params="calibrated")
         t = time.perf_counter()
         res = search(model, tf=1.0, max_phases=phases, workers=2, source=source, params_set="calibrated")
