@@ -39,8 +39,8 @@ def main() -> None:
           f"brake released at {sol.switch_times[0]:.3f} s "
           f"(SEA-only: {sol.info['baseline']['objective']:.3f} rad/s)")
     print(f"  forward simulation differs by {100 * sol.info['simulation']['mismatch']:.3f} %; "
-          f"on hardware expect -{sol.info['replay']['hysteresis_loss']:.3f} rad/s from spring hysteresis "
-          f"and -{sol.info['replay']['delay_loss']:.3f} rad/s if the switch delays were not compensated")
+          f"open-loop on hardware: {-sol.info['replay']['hysteresis_loss']:+.3f} rad/s from spring hysteresis, "
+          f"{-sol.info['replay']['delay_loss']:+.3f} rad/s if the switch delays were not compensated")
 
     # 3. outputs: 1 kHz trajectory with delay-compensated brake/clutch commands
     write_csv(model, sol, out / "bsa_tf1.csv")

@@ -6,10 +6,16 @@
 
 "SEA-only" is the same BSA hardware used in SEA mode only (as in the paper),
 so the consistency rules hold exactly: BSA >= SEA and BSA(t_f) non-decreasing.
-Each experiment runs in its own worker process (two at a time: both cores);
-a worker compiles the model and builds each OCP once, solves the SEA sweep with
-continuation, then the BSA sweep with continuation plus the SEA solution of
-the same point embedded (`testbed.globalize`).
+The separate M-S-L actuator (configs/sea.tb, lighter) is reported for reference.
+
+`reproduce` uses both cores with two balanced worker processes, each compiling
+the model and building each OCP once: worker A sweeps BRK->SEA over t_f;
+worker B sweeps SEA over t_f, then SEA and STG->SEA (with SEA embedded) over
+q0.  `repair` then embeds the SEA solutions into any BRK->SEA point below them
+(in practice none is).  Every sweep uses continuation (`sweep`).
+
+Entry points: `solve_launch` (one problem), `sweep` / `sweep_with_baseline`
+(a range), `reproduce` (the paper's table and figures).
 """
 
 from __future__ import annotations
@@ -71,8 +77,32 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col)
 
 
+def _source_of(model: CasadiModel) -> str | None:
+    """The model's .tb file if a worker can recompile it from there."""
+    src = Path(str(model.source))
+    return str(src) if src.is_file() and "parameter_set" in model.options else None
+
+
+def ocp_params(model: CasadiModel, params) -> np.ndarray:
+    """Parameter vector from an array or overrides by name."""
+    if isinstance(params, dict):
+        return model.p0(**params)
+    return np.asarray(params, dtype=float)
+
+
+def _optimize_task(args):
+    """Worker: globalized solve of one spec (None if no start converged)."""
+    source, params_name, spec, pv, n_starts = args
+    model = load_model(source, params_name)
+    try:
+        return optimize(model, spec, params=pv, n_starts=n_starts)
+    except SolverError:
+        return None
+
+
 def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int = 12,
-                 check: bool = True, replay: bool = False, ocp: Ocp | None = None) -> Solution:
+                 check: bool = True, replay: bool = False, ocp: Ocp | None = None,
+                 workers: int = 1) -> Solution:
     """Globalized solve of one launch problem, verified by forward simulation.
 
     The single-problem entry point of the API and of ``testbed solve``.  For a
@@ -90,6 +120,11 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
         Simulate and store ``info["simulation"]`` (mismatch of v(t_f)).
     replay : bool
         Also replay with hysteresis and uncompensated delays (``info["replay"]``).
+    workers : int
+        1 (default): everything in this process; 2: the suffix baseline runs
+        in a second process (needs a model compiled from a file).  Measured
+        no faster on the shared 2-core machine (process start, recompiling),
+        so it is opt-in.
 
     Raises
     ------
@@ -105,17 +140,34 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
     from testbed.simulate import replay as _replay
     from testbed.simulate import verify
 
-    baseline = None
+    baseline, sol = None, None
     if len(spec.sequence) > 1:
-        last = (spec.sequence[-1],)
-        try:
-            sub = OcpSpec(last, tf=spec.tf, tf_max=spec.tf_max, tf_min=spec.tf_min, q0=spec.q0,
-                          direction=spec.direction, body=spec.body, collocation=spec.collocation[-1:],
-                          ipopt=spec.ipopt)
-            baseline = optimize(model, sub, params=params, n_starts=n_starts)
-        except SolverError:
-            baseline = None
-    sol = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=n_starts)
+        sub = OcpSpec((spec.sequence[-1],), tf=spec.tf, tf_max=spec.tf_max, tf_min=spec.tf_min, q0=spec.q0,
+                      direction=spec.direction, body=spec.body, collocation=spec.collocation[-1:],
+                      ipopt=spec.ipopt)
+        source = _source_of(model)
+        if workers > 1 and source is not None:
+            # the baseline on the second core while this one runs the sequence's own starts
+            with ProcessPoolExecutor(max_workers=1) as pool:
+                fut = pool.submit(_optimize_task, (source, model.options.get("parameter_set"), sub,
+                                                   None if params is None else ocp_params(model, params), n_starts))
+                try:
+                    sol = optimize(model, spec, params=params, ocp=ocp, n_starts=n_starts)
+                except SolverError:
+                    sol = None
+                baseline = fut.result()
+            if baseline is not None and (sol is None or sol.objective < baseline.objective - 1e-6):
+                fixed = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=0)
+                if sol is None or fixed.objective > sol.objective:
+                    fixed.info["starts"] = (sol.info.get("starts", []) if sol else []) + fixed.info["starts"]
+                    sol = fixed
+        else:
+            try:
+                baseline = optimize(model, sub, params=params, n_starts=n_starts)
+            except SolverError:
+                baseline = None
+    if sol is None:
+        sol = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=n_starts)
     if baseline is not None:
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
     if check:
@@ -154,7 +206,7 @@ def load_model(source, params: str | None) -> CasadiModel:
 def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float],
           params=None, baseline: SweepResult | None = None, tf_max: float = 0.5,
           progress: Callable[[int, int, Solution], None] | None = None,
-          ocp: Ocp | None = None, n_starts: int = 8) -> SweepResult:
+          ocp: Ocp | None = None, n_starts: int | None = None) -> SweepResult:
     """Solve `sequence` along a sweep with continuation (sequential, one OCP).
 
     Parameters
@@ -164,6 +216,9 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
         ``q0``: initial link angles (values in rad), free t_f <= `tf_max`.
     baseline : SweepResult, optional
         Solutions of a suffix sequence at the same values, embedded as starts.
+    n_starts : int, optional
+        Rollout starts per point (default 8 for t_f, 16 for the cheaper
+        free-t_f q0 problems).
 
     Examples
     --------
@@ -172,6 +227,8 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
     if kind not in ("tf", "q0"):
         raise RequestError(f"unknown sweep kind {kind!r}; use 'tf' or 'q0'")
     values = list(values)
+    if n_starts is None:
+        n_starts = 8 if kind == "tf" else 16
     order = np.argsort(values, kind="stable") if kind == "tf" else np.argsort(np.abs(values), kind="stable")
     H = max(values) if kind == "tf" else tf_max
     base = make_spec(sequence, tf=H, horizon=H) if kind == "tf" else make_spec(sequence, tf_max=tf_max)
@@ -306,7 +363,8 @@ class Reproduction:
         w = max(len(r[0]) for r in self.table)
         lines = [f"{'quantity':<{w}}  {'paper':>8}  {'testbed':>8}"]
         for name, paper, ours in self.table:
-            lines.append(f"{name:<{w}}  {paper:>8.3f}  {ours:>8.3f}")
+            ptxt = f"{paper:>8.3f}" if paper == paper else f"{'-':>8}"
+            lines.append(f"{name:<{w}}  {ptxt}  {ours:>8.3f}")
         lines.append(f"consistency: " + ", ".join(f"{k}={'ok' if v else 'VIOLATED'}" for k, v in self.checks.items()))
         lines.append(f"wall time {self.wall_time:.1f} s (parameter set {self.params})")
         return "\n".join(lines)
@@ -316,7 +374,8 @@ class Reproduction:
             return {"values": list(map(float, r.values)), "objectives": list(map(float, r.objectives)),
                     "durations": [list(map(float, s.durations)) for s in r.solutions],
                     "wall_time": r.wall_time}
-        return {"params": self.params, "table": [{"quantity": a, "paper": b, "testbed": c} for a, b, c in self.table],
+        return {"params": self.params,
+                "table": [{"quantity": a, "paper": (b if b == b else None), "testbed": c} for a, b, c in self.table],
                 "tf": {"BSA": sw(self.tf[0]), "SEA": sw(self.tf[1])},
                 "q0_deg": {"BSA": sw(self.q0[0]), "SEA": sw(self.q0[1])},
                 "checks": self.checks, "wall_time": self.wall_time, "files": [str(f) for f in self.files]}
@@ -362,6 +421,11 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
              (source, params, [("sea_tf", ("SEA",), "tf", tf_values, None),
                                ("sea_q0", ("SEA",), "q0", q0, None),
                                ("bsa_q0", ("STG", "SEA"), "q0", q0, "sea_q0")], 0.5)]
+    msl = Path(str(source)).with_name("sea.tb") if isinstance(source, (str, Path)) else None
+    if msl is not None and msl.is_file() and 1.0 in tf_values and any(abs(v - 30) < 1e-9 for v in q0_deg):
+        # for reference: the separate M-S-L actuator (lighter: no brake/clutch hubs)
+        tasks.append((str(msl), params, [("msl_tf", ("SEA",), "tf", [1.0], None),
+                                         ("msl_q0", ("SEA",), "q0", [math.radians(30)], None)], 0.5))
     res: dict = {}
     for part in run_parallel(tasks, workers):
         res.update(part)
@@ -383,6 +447,9 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
         table += [("q0=30deg BSA [rad/s]", PAPER["q0=30deg BSA [rad/s]"], s30.objective),
                   ("q0=30deg SEA [rad/s]", PAPER["q0=30deg SEA [rad/s]"], at(q_s, math.radians(30)).objective),
                   ("q0=30deg switch [s]", PAPER["q0=30deg switch [s]"], s30.durations[0])]
+    if "msl_tf" in res:
+        table += [("tf=1 M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_tf"].objectives[0]),
+                  ("q0=30deg M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_q0"].objectives[0])]
     checks = {**consistency(tf_b, tf_s), **consistency(q_b, q_s)}
     rep = Reproduction(params, (tf_b, tf_s), (q_b, q_s), table, time.perf_counter() - t0, checks=checks)
     if out is not None:

@@ -96,6 +96,8 @@ class Laws:
         return tau_max * abs(phi / tau)
 
     def _phi(self, x):
+        if not self.model.springs:
+            return 0.0
         return float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[0]).ravel()[0])
 
     def _safe(self, u, x):
@@ -111,7 +113,8 @@ class Laws:
             return velocity_law
 
         def law(t, x):
-            tau_s = float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[1]).ravel()[0])
+            tau_s = (float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[1]).ravel()[0])
+                     if self.model.springs else 0.0)
             u_des = velocity_law(t, x)
             tau = tau_s + self.j_m * (u_des - x[self.theta_dot]) / 0.01
             return float(np.clip(tau, -self.tau_max, self.tau_max))

@@ -9,8 +9,13 @@ divided), so a phase may shrink to exactly zero duration: that is how
 "SEA-only" is the BRK->SEA problem with T_BRK = 0.  At every phase boundary
 the reset map ``g_<MODE>`` of the entered mode joins the phases.
 
-The NLP is built once per (model, sequence, collocation); its parameters are the
-physical parameter vector p and the objective direction.  Final time (fixed or
+Radau's last collocation point is the next interval's start, so those states
+are shared variables.  Path constraints: |theta| <= theta_max as variable
+bounds, one phi row per spring carrying min(phi_max, tau_max / K) when
+tau_s = K phi (two identical active rows would make the KKT system singular;
+with hysteresis both rows), |u| <= u_max (u = 0 in `motor_locked` modes).
+The NLP (CasADi SX) is built once per (model, sequence, collocation); its
+parameters are the physical parameter vector p and the objective direction.  Final time (fixed or
 free), the initial state (q0) and all bounds enter as numeric bounds at solve
 time, so one `Ocp` serves a whole sweep (fixed and free t_f alike).
 """
@@ -37,7 +42,7 @@ IPOPT_DEFAULTS: dict = {
     "mu_strategy": "adaptive",
     "print_level": 0,
     "sb": "yes",
-    "max_iter": 250,
+    "max_iter": 400,
     "max_wall_time": 20.0,
     "tol": 1e-8,
     "acceptable_tol": 1e-6,
@@ -365,7 +370,7 @@ class Ocp:
         out_fn = _sx(model.functions["outputs"])
         ns = len(model.springs)
         w, g = [], []
-        self._g_kind = []  # per g row: ("eq",) | ("phi", s) | ("tau", s) | ("tf",)
+        self._g_kind = []  # per g row: ("eq",) | ("phi", s) | ("tau", s) | ("tf",) | ("floor",)
         nw = [0]
 
         def var(shape):

@@ -40,13 +40,14 @@ def rollout(model: CasadiModel, p: np.ndarray, x0: np.ndarray,
     out = []
     for i, (mode, T, law) in enumerate(phases):
         step = _rk4_step(model, mode)
+        locked = model.mode(mode).motor_locked  # the OCP holds u = 0 there
         if i > 0:
             x = np.array(model.g(mode)(x, p)).ravel()
         n = max(int(np.ceil(T / dt)), 1) if T > 0 else 0
         h = T / n if n else 0.0
         ts, xs, us = [0.0], [x.copy()], []
         for k in range(n):
-            u = float(law(k * h, x))
+            u = 0.0 if locked else float(law(k * h, x))
             x = np.array(step(x, u, p, h)).ravel()
             ts.append((k + 1) * h)
             xs.append(x.copy())

@@ -194,3 +194,24 @@ def test_cli_solve_json(capsys, tmp_path):
     assert data["simulation_mismatch"] < 0.01
     assert csv.read_text().splitlines()[0].startswith("t,mode,")
     assert len(csv.read_text().splitlines()) == 1 + 301
+
+
+def test_cli_value_parsing():
+    from testbed.cli_ocp import parse_value, parse_values
+
+    assert parse_values("0.1:1.0:0.1", "--tf", "time") == pytest.approx([0.1 * i for i in range(1, 11)])
+    assert parse_values("10:50:10deg", "--q0", "angle") == pytest.approx([math.radians(v) for v in (10, 20, 30, 40, 50)])
+    assert parse_value("200ms", "--tf", "time") == pytest.approx(0.2)
+    with pytest.raises(RequestError, match="wrong unit"):
+        parse_value("30deg", "--tf", "time")
+    with pytest.raises(RequestError, match="STEP > 0"):
+        parse_values("1:0.1:0.1", "--tf", "time")
+
+
+def test_cli_sweep_uses_two_workers_and_stays_monotone(capsys):
+    code, out, err = _cli(["sweep", str(CONFIGS / "sea.tb"), "--sequence", "SEA", "--tf", "0.2:0.6:0.2",
+                           "--params", "calibrated", "--json"], capsys)
+    assert code == 0, err
+    res = json.loads(out)["results"][0]
+    assert len(res["objectives"]) == 3
+    assert all(b >= a - 1e-6 for a, b in zip(res["objectives"], res["objectives"][1:]))

@@ -142,3 +142,17 @@ def test_exports(models, solutions, tmp_path):
     assert data["simulation_mismatch"] < 0.01 and data["status"] == sol.status
     assert summary(sol)["phase_durations"] == pytest.approx(sol.durations)
     assert plot_solution(m, sol, tmp_path / "a.png").stat().st_size > 10_000
+
+
+def test_compiled_hysteresis_matches_reference():
+    """The Bouc-Wen variant: h state last, tau_s = K (phi - h), same ḣ law."""
+    from testbed import compile_file
+
+    m = compile_file(CONFIGS / "bsa.tb", params="calibrated", hysteresis=True)
+    r = ref.bsa("calibrated", hysteresis=True)
+    assert m.state_names[-1].startswith("h") and m.nx == r.nx
+    pm, pr = m.p0(), r.p0()
+    rng = np.random.default_rng(3)
+    for mode in r.mode_names:
+        x, u = rng.normal(size=r.nx) * 0.3, rng.normal()
+        np.testing.assert_allclose(np.array(m.f(mode)(x, u, pm)).ravel(), np.array(r.f(mode)(x, u, pr)).ravel(), rtol=1e-9, atol=1e-9)
