@@ -107,6 +107,11 @@ def _report(sol) -> str:
         lines.append("  switch times         " + ", ".join(f"{t:.4f} s" for t in sol.switch_times))
     if sim:
         lines.append(f"  simulation           v = {sim['v_simulation']:+.4f} rad/s, mismatch {100 * sim['mismatch']:.3f} %")
+    en = sol.info.get("energy")
+    if en:
+        lines.append(f"  energy [J]           motor work {en['motor_work']:.4f} = kinetic {en['delta_kinetic']:+.4f} "
+                     f"+ potential {en['delta_potential']:+.4f} + friction {en['friction_loss']:.4f} "
+                     f"+ impacts {en['impact_loss']:.4f}  (residual {100 * en['relative_residual']:.3f} %)")
     rp = sol.info.get("replay")
     if rp:
         lines.append(f"  replay               hysteresis {rp.get('hysteresis', float('nan')):.4f} "
@@ -124,6 +129,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
     model = _model(args)
     spec = _spec(args, model)
+    if args.verbose:
+        import dataclasses
+
+        spec = dataclasses.replace(spec, ipopt={**spec.ipopt, "print_level": 5})
     sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
@@ -200,7 +209,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print(rep.format_table())
         if rep.files:
             print(f"wrote {', '.join(str(Path(f)) for f in rep.files)}")
-    return 0 if all(rep.checks.values()) else 4
+    return 0 if all(rep.checks.values()) else 8
 
 
 def register(subparsers) -> None:
@@ -219,6 +228,7 @@ def register(subparsers) -> None:
     s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized speed")
     s.add_argument("--starts", type=int, default=12, help="rollout starts of the globalization (default 12)")
     s.add_argument("--replay", action="store_true", help="replay with hysteresis and uncompensated switch delays")
+    s.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     s.add_argument("--csv", metavar="F", help="write the 1 kHz trajectory as CSV")
     s.add_argument("--mat", metavar="F", help="write the 1 kHz trajectory as MATLAB .mat")
     s.add_argument("--plot", metavar="F", help="write a PNG plot")

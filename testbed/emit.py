@@ -136,6 +136,8 @@ def emit(mech: Mechanics) -> CasadiModel:
         limits["u"] = act.velocity_limit
     if mech.motor_source == "torque" and act.torque_limit:
         limits["u"] = act.torque_limit
+    if mech.motor_source == "torque" and act.velocity_limit:
+        limits["theta_dot"] = act.velocity_limit  # the motor speed limit bounds the state
     state_names = [str(s) for s in mech.x]
     link = b.bodies[b.link]
     return CasadiModel(

@@ -155,6 +155,7 @@ EXIT_CODES = {
     5: "Ipopt's restoration phase failed",
     6: "the problem is (locally) infeasible",
     7: "NaN or Inf in an evaluation",
+    8: "testbed reproduce: a consistency rule (BSA >= SEA, monotone in t_f) failed",
     70: "internal error (a bug in testbed)",
 }
 

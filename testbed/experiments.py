@@ -171,7 +171,10 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
     if baseline is not None:
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
     if check:
+        from testbed.audit import energy_audit
+
         sol.info["simulation"] = verify(model, sol)
+        sol.info["energy"] = energy_audit(model, sol)
     if replay:
         sol.info["replay"] = _replay(model, sol)
     return sol

@@ -45,7 +45,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from testbed.errors import RequestError, SolverError
+from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel
 from testbed.ocp import Ocp, OcpSpec, PhaseTrajectory, Solution, initial_state, split_outputs
 from testbed.simulate import rollout
@@ -286,9 +286,10 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
         best = _smoothed(ocp, p, spec, starts, record)
     if best is None:
         statuses = ", ".join(f"{r['start']}: {r['status']}" for r in record)
-        raise SolverError(f"no start converged for {ocp.model.name} {'->'.join(spec.sequence)} "
-                          f"({_fmt(spec)}); {statuses}",
-                          status=record[-1]["status"] if record else "no start")
+        kinds = [r["status"] for r in record]
+        status = max(set(kinds), key=kinds.count) if kinds else "no start"  # the most frequent status
+        raise solver_error(status, f"no start converged for {ocp.model.name} {'->'.join(spec.sequence)} "
+                                   f"({_fmt(spec)}); {statuses}")
     best.info["starts"] = record
     best.info["wall_time_total"] = float(sum(r["wall_time"] for r in record))
     best.info["iterations_total"] = int(sum(max(r["iterations"], 0) for r in record))

@@ -31,7 +31,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from testbed.errors import RequestError, SolverError
+from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel
 
 #: Ipopt options that made single solves 10-100x faster (issue 3): the dense
@@ -646,9 +646,10 @@ class Ocp:
         if floor is not None:
             sol.info["floor"] = floor
         if raise_on_failure and not sol.success:
-            raise SolverError(
+            raise solver_error(
+                status,
                 f"Ipopt did not converge for {self.model.name} {'->'.join(spec.sequence)} "
-                f"({_describe(spec)}): {status}", status=status)
+                f"({_describe(spec)}): {status}")
         return sol
 
     def params(self, params=None) -> np.ndarray:

@@ -131,6 +131,7 @@ def summary(sol: Solution) -> dict:
         "simulation_mismatch": sim.get("mismatch"),
         "simulation": sim,
         "replay": sol.info.get("replay"),
+        "energy": sol.info.get("energy"),
         "starts": sol.info.get("starts", []),
     }
 
