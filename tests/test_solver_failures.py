@@ -1,0 +1,37 @@
+"""Solver failures: each Ipopt status is its own error class and exit code."""
+
+import pytest
+
+from testbed.errors import (EXIT_CODES, EvaluationError, InfeasibleProblemError, MaxIterationsError,
+                            RestorationFailedError, SolverError, solver_error)
+from testbed.ocp import Collocation, OcpSpec, build_ocp
+
+from conftest import compiled
+
+
+@pytest.mark.parametrize("status, cls, code", [
+    ("Maximum_Iterations_Exceeded", MaxIterationsError, 4),
+    ("Restoration_Failed", RestorationFailedError, 5),
+    ("Infeasible_Problem_Detected", InfeasibleProblemError, 6),
+    ("Invalid_Number_Detected", EvaluationError, 7),
+    ("Error_In_Step_Computation", SolverError, 3),
+])
+def test_status_maps_to_class_and_exit_code(status, cls, code):
+    err = solver_error(status, "phase SEA")
+    assert type(err) is cls and err.exit_code == code and err.status == status and code in EXIT_CODES
+
+
+def test_iteration_limit_is_reported_as_such():
+    model = compiled("M-S-L\nL: Link(a = rigid)", "calibrated").model
+    ocp = build_ocp(model, OcpSpec(("SEA",), tf=0.5, collocation=Collocation(intervals=10), ipopt={"max_iter": 2}))
+    with pytest.raises(MaxIterationsError) as info:
+        ocp.solve()
+    assert info.value.exit_code == 4 and "Maximum_Iterations_Exceeded" in info.value.message
+
+
+def test_infeasible_floor_is_reported_with_its_class():
+    model = compiled("M-S-L\nL: Link(a = rigid)", "calibrated").model
+    ocp = build_ocp(model, OcpSpec(("SEA",), tf=0.2, collocation=Collocation(intervals=10)))
+    with pytest.raises(SolverError) as info:
+        ocp.solve(floor=100.0)
+    assert info.value.exit_code in (3, 4, 5, 6) and info.value.status in info.value.message
