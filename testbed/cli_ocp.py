@@ -163,6 +163,46 @@ class _Progress:
         sys.stderr.flush()
 
 
+class _CsvRecorder:
+    """Appends each finished sweep point to a CSV at once, so an interrupted sweep keeps them."""
+
+    def __init__(self, path: str, kind: str, inner):
+        import csv
+
+        self.inner, self.kind = inner, kind
+        self.fh = open(path, "w", newline="")
+        self.writer = csv.writer(self.fh)
+        self.writer.writerow(["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"])
+        self.fh.flush()
+
+    def __call__(self, done: int, total: int, sol) -> None:
+        import os
+
+        self.writer.writerow(["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
+                              f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}",
+                              json.dumps([round(float(d), 6) for d in sol.durations])])
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.inner(done, total, sol)
+
+    def finish(self, results) -> None:
+        """Rewrite the file with the final (repaired) results of every sweep, atomically."""
+        import csv
+        import os
+
+        self.fh.close()
+        tmp = self.fh.name + ".tmp"
+        with open(tmp, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"])
+            for r in results:
+                for sol in r.solutions:
+                    writer.writerow(["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}",
+                                     sol.status, f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}",
+                                     json.dumps([round(float(d), 6) for d in sol.durations])])
+        os.replace(tmp, self.fh.name)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from testbed.experiments import sweep_with_baseline
     from testbed.solution import plot_sweep
@@ -177,8 +217,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if kind == "tf" and min(values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(values):g} s")
     tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else 0.5
+    progress = _Progress(f"sweep {kind}", quiet=args.json)
+    if args.csv:
+        progress = _CsvRecorder(args.csv, kind, progress)
     results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values, tf_max=tf_max,
-                                  progress=_Progress(f"sweep {kind}", quiet=args.json))
+                                  progress=progress)
+    if args.csv:
+        progress.finish(results)
     if args.plot:
         plot_sweep(results, args.plot, r"$t_f$ [s]" if kind == "tf" else r"$q_0$ [deg]",
                    xscale=1.0 if kind == "tf" else 180 / math.pi)
@@ -241,6 +286,7 @@ def register(subparsers) -> None:
     w.add_argument("--q0", help="initial link angles START:STOP:STEP[deg], e.g. 10:50:10deg")
     w.add_argument("--tf-max", help="free final time bound for --q0 sweeps (s, default 0.5)")
     w.add_argument("--plot", metavar="F", help="write a PNG plot of v(t_f) over the sweep")
+    w.add_argument("--csv", metavar="F", help="write each point to this CSV as soon as it is solved")
     w.set_defaults(func=_cmd_sweep)
 
     r = subparsers.add_parser("reproduce", parents=[common],
