@@ -103,6 +103,23 @@ class _Errors:
             raise first
 
 
+def _value(spec, node, what: str, example: str, errors: _Errors) -> float | None:
+    """A written value -> SI magnitude, checked against the parameter's unit and bounds."""
+    if not isinstance(node, ast.Quantity):
+        errors.add(UnitError, f"{what} needs a number with a unit, e.g. `{example}{spec.value:g} {spec.unit}`", node.pos)
+        return None
+    try:
+        value = to_si(node.number, node.unit, spec.unit, what, node.pos, errors.source)
+    except TestbedError as exc:
+        errors.items.append(exc)
+        return None
+    problem = spec.check(value, what)
+    if problem:
+        errors.add(InvalidValueError, problem, node.pos)
+        return None
+    return value
+
+
 def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet | None = None) -> Assembly:
     """Resolve instances, join ports and build the rigid graph.
 
@@ -217,20 +234,9 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
                     continue
                 variants[key] = arg.value.text
             elif key in mtype.parameters:
-                spec = mtype.parameters[key]
-                if not isinstance(arg.value, ast.Quantity):
-                    errors.add(UnitError, f"{name}.{key} needs a number with a unit, e.g. `{key} = {spec.value:g} {spec.unit}`", arg.value.pos)
-                    continue
-                try:
-                    value = to_si(arg.value.number, arg.value.unit, spec.unit, f"{name}.{key}", arg.value.pos, config.source)
-                except TestbedError as exc:
-                    errors.items.append(exc)
-                    continue
-                problem = spec.check(value, f"{name}.{key}")
-                if problem:
-                    errors.add(InvalidValueError, problem, arg.value.pos)
-                    continue
-                values[key] = value
+                value = _value(mtype.parameters[key], arg.value, f"{name}.{key}", f"{key} = ", errors)
+                if value is not None:
+                    values[key] = value
             else:
                 choices = list(mtype.parameters) + list(mtype.variants)
                 errors.add(
@@ -374,20 +380,9 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
         if key not in library.model_parameters:
             errors.add(UnknownParameterError, f"unknown option {key!r}{suggest(key, library.model_parameters)}; options: {', '.join(library.model_parameters)}", opt.name.pos)
             continue
-        spec = library.model_parameters[key]
-        if not isinstance(opt.value, ast.Quantity):
-            errors.add(UnknownParameterError, f"option {key} needs a number, e.g. `option {key} = {spec.value:g} {spec.unit}`", opt.value.pos)
-            continue
-        try:
-            value = to_si(opt.value.number, opt.value.unit, spec.unit, f"option {key}", opt.value.pos, config.source)
-        except TestbedError as exc:
-            errors.items.append(exc)
-            continue
-        problem = spec.check(value, f"option {key}")
-        if problem:
-            errors.add(InvalidValueError, problem, opt.value.pos)
-            continue
-        model_values[key] = value
+        value = _value(library.model_parameters[key], opt.value, f"option {key}", f"option {key} = ", errors)
+        if value is not None:
+            model_values[key] = value
     errors.raise_if_any()
 
     # --- graph ------------------------------------------------------------

@@ -172,15 +172,20 @@ class _CsvRecorder:
         self.inner, self.kind = inner, kind
         self.fh = open(path, "w", newline="")
         self.writer = csv.writer(self.fh)
-        self.writer.writerow(["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"])
+        self.writer.writerow(self.HEADER)
         self.fh.flush()
+
+    HEADER = ["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"]
+
+    @staticmethod
+    def row(sol) -> list:
+        return ["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
+                f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}", json.dumps([round(float(d), 6) for d in sol.durations])]
 
     def __call__(self, done: int, total: int, sol) -> None:
         import os
 
-        self.writer.writerow(["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
-                              f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}",
-                              json.dumps([round(float(d), 6) for d in sol.durations])])
+        self.writer.writerow(self.row(sol))
         self.fh.flush()
         os.fsync(self.fh.fileno())
         self.inner(done, total, sol)
@@ -194,12 +199,10 @@ class _CsvRecorder:
         tmp = self.fh.name + ".tmp"
         with open(tmp, "w", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow(["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"])
+            writer.writerow(self.HEADER)
             for r in results:
                 for sol in r.solutions:
-                    writer.writerow(["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}",
-                                     sol.status, f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}",
-                                     json.dumps([round(float(d), 6) for d in sol.durations])])
+                    writer.writerow(self.row(sol))
         os.replace(tmp, self.fh.name)
 
 
