@@ -381,9 +381,13 @@ class Ocp:
             w.append(v)
             return v, idx
 
+        self._g_phase = []  # per g row: the phase it belongs to (None: whole problem)
+        current = [None]
+
         def add_g(expr, kind):
             g.append(expr)
             self._g_kind.extend([kind] * expr.numel())
+            self._g_phase.extend([current[0]] * expr.numel())
 
         # tau_s = k phi (no hysteresis): one row per spring carries both limits
         self._linear_spring = [_spring_gain(model, model.functions["outputs"], model.p0(), s) is not None
@@ -400,6 +404,7 @@ class Ocp:
         T_all = []
         x_prev_end = None
         for ph, (mode, col) in enumerate(zip(self.modes, spec.collocation)):
+            current[0] = ph
             f = _sx(model.f(mode.name))
             gmap = _sx(model.g(mode.name))
             tau, C, D = _collocation_matrices(col.scheme, col.degree)
@@ -453,6 +458,7 @@ class Ocp:
             self.idx_X.append(iX)
             self.idx_U.append(iU)
             self.idx_end.append(iend)
+        current[0] = None
         add_g(sum(T_all), ("tf",))
         add_g(direction * x_prev_end[self.vidx], ("floor",))
         J = -direction * x_prev_end[self.vidx]
@@ -645,12 +651,41 @@ class Ocp:
         sol.info["variant"] = variant
         if floor is not None:
             sol.info["floor"] = floor
+        if not sol.success:
+            sol.info["worst_constraint"] = self._worst(np.array(res["g"]).ravel(), lbg, ubg, w, lbx, ubx)
         if raise_on_failure and not sol.success:
             raise solver_error(
                 status,
                 f"Ipopt did not converge for {self.model.name} {'->'.join(spec.sequence)} "
-                f"({_describe(spec)}): {status}")
+                f"({_describe(spec)}): {status}; {sol.info['worst_constraint']}")
         return sol
+
+    def _worst(self, gv, lbg, ubg, w, lbx, ubx) -> str:
+        """Where the returned point violates the problem most: phase and constraint, as text."""
+        gviol = np.maximum(np.maximum(lbg - gv, gv - ubg), 0.0)
+        xviol = np.maximum(np.maximum(lbx - w, w - ubx), 0.0)
+        if max(gviol.max(initial=0.0), xviol.max(initial=0.0)) <= 1e-6:
+            return "the last iterate satisfies every constraint (the failure is in optimality)"
+        names = {"eq": "dynamics/continuity (collocation or reset map)", "tf": "total time t_f",
+                 "floor": "final-velocity floor"}
+        if gviol.max(initial=0.0) >= xviol.max(initial=0.0):
+            i = int(np.argmax(gviol))
+            kind, ph = self._g_kind[i], self._g_phase[i]
+            if kind[0] in ("phi", "tau"):
+                spring = self.model.springs[kind[1]].name
+                what = f"spring {spring} {'deflection |phi|' if kind[0] == 'phi' else 'torque |tau_s|'} limit"
+            else:
+                what = names.get(kind[0], str(kind))
+            where = f"phase {ph + 1} ({self.modes[ph].name})" if ph is not None else "the whole horizon"
+            return f"largest violation {gviol[i]:.3g} in {where}: {what}"
+        i = int(np.argmax(xviol))
+        for ph, (iX, iU) in enumerate(zip(self.idx_X, self.idx_U)):
+            if i in iX:
+                state = self.model.state_names[int(np.argwhere(iX == i)[0][-1])]
+                return f"largest violation {xviol[i]:.3g} in phase {ph + 1} ({self.modes[ph].name}): bound on {state}"
+            if i in iU:
+                return f"largest violation {xviol[i]:.3g} in phase {ph + 1} ({self.modes[ph].name}): bound on u"
+        return f"largest violation {xviol[i]:.3g}: a phase duration bound"
 
     def params(self, params=None) -> np.ndarray:
         if params is None:

@@ -27,6 +27,7 @@ def test_iteration_limit_is_reported_as_such():
     with pytest.raises(MaxIterationsError) as info:
         ocp.solve()
     assert info.value.exit_code == 4 and "Maximum_Iterations_Exceeded" in info.value.message
+    assert "in phase 1 (SEA)" in info.value.message  # names where the iterate is worst
 
 
 def test_infeasible_floor_is_reported_with_its_class():
