@@ -199,11 +199,13 @@ def search(
         if pool is not None:
             pool.shutdown()
 
+    notes = _polish(model, results, tf, q0, tf_max, params, tolerance)
+
     rows = []
     for seq, (sol, status, wall) in results.items():
         rows.append(
             Ranked(seq, sol.objective if sol is not None else None, list(sol.durations) if sol is not None else [],
-                   status, wall)
+                   status, wall, note=notes.get(seq, ""))
         )
     rows = rank(rows, tolerance)
     task = f"t_f = {tf:g} s" if tf is not None else f"t_f <= {tf_max:g} s (free)"
@@ -215,6 +217,65 @@ def search(
         if r is not None and r.objective is not None:
             refs[r.label] = r.objective
     return SearchResult(task, rows, [c for c in cands if c.pruned], time.perf_counter() - t0, refs)
+
+
+def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top: float = 0.05,
+            tries: int = 2) -> dict:
+    """Sibling starts: re-solve the leading sequences from better solutions of equally long ones.
+
+    Two sequences of the same length often share a trajectory (from rest at the
+    bottom, BRK and STG both keep the link still), so the better one's phases,
+    relabelled, are a near-feasible start for the other.  Only sequences within
+    `top` (relative) of the best are polished; each keeps its result if the
+    polished one is not better.  Returns notes per improved sequence.
+    """
+    from testbed.ocp import build_ocp
+
+    solved = {s: r for s, r in results.items() if r[0] is not None}
+    if not solved:
+        return {}
+    best = max(r[0].objective for r in solved.values())
+    notes = {}
+    for seq, (sol, status, wall) in sorted(solved.items(), key=lambda kv: -kv[1][0].objective):
+        near_top = sol.objective >= best * (1 - top) - 1e-9
+        better = [] if not near_top else sorted(
+            (r[0] for s, r in solved.items() if len(s) == len(seq) and s != seq
+             and r[0].objective > sol.objective * (1 + tolerance / 4) + 1e-9),
+            key=lambda x: -x.objective,
+        )[:tries]
+        guesses = [(other, other.phases) for other in better]
+        prefix = solved.get(seq[:-1], (None,))[0]
+        if prefix is not None and prefix.objective > sol.objective * (1 + tolerance / 4) + 1e-9:
+            # the prefix's solution with a zero-length last phase (exact if its reset keeps the link speed)
+            guesses.append((prefix, list(prefix.phases) + [_rest_phase(seq[-1], prefix.phases[-1])]))
+        if not guesses:
+            continue
+        t = time.perf_counter()
+        ocp = build_ocp(model, sol.spec)
+        improved = None
+        for other, phases in guesses:
+            for variant in ("fast", "careful"):
+                cand = ocp.solve(params if params is not None else sol.params, guess=phases, spec=sol.spec,
+                                 raise_on_failure=False, variant=variant)
+                if cand.success and cand.objective > (improved or sol).objective:
+                    improved, origin = cand, other
+                if cand.success and cand.objective >= other.objective * (1 - tolerance):
+                    break
+        if improved is not None:
+            improved.info.update({k: v for k, v in sol.info.items() if k not in improved.info})
+            results[seq] = (improved, improved.status, wall + time.perf_counter() - t)
+            solved[seq] = results[seq]
+            notes[seq] = f"polished from {'→'.join(origin.sequence)}"
+    return notes
+
+
+def _rest_phase(mode: str, last):
+    """A zero-length phase in `mode` starting where `last` ends."""
+    from testbed.ocp import PhaseTrajectory
+    import numpy as np
+
+    x_end = last.x_at(np.array([last.duration]))
+    return PhaseTrajectory(mode, 0.0, np.array([0.0]), x_end, np.array([0.0]), last.u[-1:].copy())
 
 
 def rank(rows: list[Ranked], tolerance: float) -> list[Ranked]:
