@@ -72,15 +72,26 @@ def test_every_ordering_compiles_or_explains(order, extra, tmp_path):
         assert model.link_velocity_index > 0 and len(model.modes) >= 1
 
 
-@pytest.mark.parametrize("chain", ["M-S-S-L", "M-S-B-B-C-L", "M-S-B-C-S-L", "M-S-C-C-L", "M-S-B-C-S-B-C-L", "M-B-B-L"])
-def test_repeated_modules_compile_or_explain(chain):
-    try:
-        compile_file_text = __import__("testbed").compile_text
-        model = compile_file_text(chain + "\nL: Link(a = rigid)" if chain.endswith("S-L") or chain == "M-B-B-L" else chain)
-    except errors.TestbedError as err:
-        assert err.pos is not None
+@pytest.mark.parametrize(
+    "chain, compiles",
+    [
+        ("M-S-S-L\nL: Link(a = rigid)", True),  # two springs in series
+        ("M-S-B-B-C-L", True),  # two brakes on one body: a redundant row
+        ("M-S-B-C-S-L", False),  # the clutch output faces S2's b^f bearing
+        ("M-S-C-C-L", False),  # C1's b output faces C2, which has no b input
+        ("M-S-B-C-S-B-C-L\nS2: Spring(input = b)", True),  # 4 switches, 16 modes
+        ("M-B-B-L\nL: Link(a = rigid)", False),  # link rigid on the velocity-source motor
+    ],
+)
+def test_repeated_modules_compile_or_explain(chain, compiles):
+    from testbed import compile_text
+
+    if compiles:
+        assert compile_text(chain).modes
     else:
-        assert model.modes
+        with pytest.raises(errors.TestbedError) as info:
+            compile_text(chain)
+        assert info.value.pos is not None and info.value.pos.line >= 1 and len(info.value.message) > 30
 
 
 def test_several_errors_are_reported_sorted(tmp_path, capsys):

@@ -9,7 +9,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from conftest import compiled
+from conftest import CONFIGS, compiled
 
 def flat(value):
     return ca.DM(value).full().ravel()
@@ -83,7 +83,7 @@ def test_sea_equals_hand_derivation():
 
 
 def test_torque_source_clutched_sea_by_hand():
-    model = compiled((__import__("conftest").CONFIGS / "clutched_sea.tb").read_text()).model
+    model = compiled((CONFIGS / "clutched_sea.tb").read_text()).model
     assert model.motor_source == "torque" and model.mode_names == ["DEC", "SEA"]
     assert model.state_names == ["theta", "chi", "q", "theta_dot", "chi_dot", "q_dot"]
     rng = np.random.default_rng(3)
