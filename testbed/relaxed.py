@@ -93,6 +93,10 @@ def relaxed_sequence(
     free_tf = tf is None
     horizon = tf_max if free_tf else tf
     h_nom = horizon / N
+    # resolve the stiffest spring: RK4 steps with omega*dt <= 0.5
+    omega = _fastest_spring(model, p)
+    if omega > 0:
+        substeps = max(substeps, int(math.ceil(h_nom * omega / 0.5)))
     tau_c = tau_c if tau_c is not None else max(2 * h_nom / substeps, 1e-3)
 
     from testbed.ocp import initial_state
@@ -153,13 +157,8 @@ def relaxed_sequence(
                 g.append(tau_s[s_idx])
                 lbg.append(-lim[spring.tau_max])
                 ubg.append(lim[spring.tau_max])
-    # a motor-locked mode's weight forbids motion: (w_locked * u) == 0
-    for k in range(N):
-        for j, m in enumerate(modes):
-            if locked[j]:
-                g.append(W[j, k] * U[k])
-                lbg.append(0.0)
-                ubg.append(0.0)
+    # a mode that holds the motor enters the mixture with u = 0 (see rhs), so the motor moves
+    # at (1 - sum of those weights) * u: no bilinear w*u = 0 constraints (they degenerate Ipopt)
     obj = -direction * X[vi, N] + rho_p * ca.sum1(ca.sum2(W * (1 - W))) / N
     wvars = [ca.vec(X), U, ca.vec(W)] + ([T] if free_tf else [])
     wv = ca.vertcat(*wvars)
@@ -178,12 +177,19 @@ def relaxed_sequence(
     ubw = np.concatenate([ubx_X.ravel(order="F"), np.full(N, umax), np.ones(nm * N)] + ([np.array([horizon])] if free_tf else []))
     # initial guess: rest, a gentle pumping control, uniform weights
     tgrid = np.linspace(0, horizon, N + 1)
+    driven = [j for j, m in enumerate(modes) if model.mode(m).link_driven]
+
     def guess(kind: int) -> np.ndarray:
+        """Starts 0-3: the uniform mixture of modes under four pumping commands;
+        then one start per link-driven mode, all weight on it (a real trajectory)."""
         amp = 0.5 * umax if np.isfinite(umax) else 1.0
         freq = (1.0, 1.0, 2.0, 0.5)[kind % 4]
         sign = 1.0 if kind % 2 == 0 else -1.0
         u_guess = sign * amp * np.sin(2 * math.pi * freq * tgrid[:N] / horizon)
         w_guess = np.full((nm, N), 1.0 / nm)
+        if kind >= 4:
+            w_guess = np.zeros((nm, N))
+            w_guess[driven[kind - 4], :] = 1.0
         x_guess = np.zeros((nx, N + 1))
         x_guess[:, 0] = x0
         for k in range(N):  # dynamically consistent guess: simulate the uniform mixture
@@ -201,7 +207,7 @@ def relaxed_sequence(
 
     attempts = []
     sol_w = None
-    for kind in range(4):  # a few starts for the unpenalized relaxation
+    for kind in range(4 + len(driven)):  # a few starts for the unpenalized relaxation
         ok, status, w_sol = run(guess(kind), rho[0])
         attempts.append(status)
         if ok:
@@ -252,6 +258,23 @@ def relaxed_sequence(
         result.info["resolved"] = {"→".join(k): v.objective for k, v in tried.items()}
         result.wall_time = time.perf_counter() - t_start
     return result
+
+
+def _fastest_spring(model: CasadiModel, p: np.ndarray) -> float:
+    """Largest sqrt(K / J) over the springs and the moving bodies at their ends [rad/s]."""
+    val = dict(zip(model.param_names, p))
+    inertia = {b.name: val_sum(b.inertia_expr, val) for b in model.bodies}
+    fastest = 0.0
+    for spring in model.springs:
+        ends = [b for b in (spring.input_body, spring.output_body) if b != "m" or model.motor_source == "torque"]
+        stiffness = val.get(f"{spring.name}.K")
+        if stiffness and ends:
+            fastest = max(fastest, math.sqrt(stiffness / max(min(inertia[b] for b in ends), 1e-12)))
+    return fastest
+
+
+def val_sum(expr: str, val: dict) -> float:
+    return sum(val[name.strip()] for name in expr.split("+") if name.strip() in val)
 
 
 def segmentations(W: np.ndarray, modes: list[str], h: float, max_phases: int,
