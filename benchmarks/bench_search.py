@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-THREE_SWITCHES = "M-S-B-C-S-C-L\nS2: Spring(input = b)"
+THREE_SWITCHES = "M-B-S-B-C-L"  # a BSA with a motor brake: 3 switches, 8 modes
 
 
 def main() -> None:
