@@ -226,6 +226,9 @@ def relaxed_sequence(
     T_sol = float(sol_w[-1]) if free_tf else horizon
     grid = np.linspace(0, T_sol, N + 1)[:N]
     segs = segmentations(Wsol, modes, T_sol / N, max_phases, model)
+    # also the closest roundings that end in a mode driving the link (how launches end)
+    segs += [sg for sg in segmentations(Wsol, modes, T_sol / N, max_phases, model, last_driven=True)
+             if sg[0] not in {x[0] for x in segs}]
     if not segs:
         raise SolverError("relaxed problem: no rounding ends in a mode that can launch the link", status=status)
     seq, durs, _ = min(segs, key=lambda s: s[2])
@@ -278,18 +281,19 @@ def val_sum(expr: str, val: dict) -> float:
 
 
 def segmentations(W: np.ndarray, modes: list[str], h: float, max_phases: int,
-                  model: CasadiModel) -> list[tuple[tuple[str, ...], list[float], float]]:
+                  model: CasadiModel, last_driven: bool = False) -> list[tuple[tuple[str, ...], list[float], float]]:
     """Best piecewise-constant rounding of the weights with K = 1..max_phases phases.
 
     For each K, dynamic programming finds the labelling with at most K runs
     (neighbouring runs differ) that minimizes the L1 rounding error
     ``sum_k (1 - W[k, label_k])``; a last phase that holds the link is not
-    allowed (it cannot launch).  Returns (sequence, durations, error) per K.
+    allowed (it cannot launch), and with `last_driven` the last phase must be a
+    mode in which the motor drives the link.  Returns (sequence, durations, error) per K.
     """
     N, nm = W.shape
     cost = 1.0 - W  # (N, nm)
     csum = np.vstack([np.zeros(nm), np.cumsum(cost, axis=0)])
-    allowed_last = [not model.mode(m).link_held for m in modes]
+    allowed_last = [(model.mode(m).link_driven if last_driven else not model.mode(m).link_held) for m in modes]
     INF = float("inf")
     # best[K][j][m]: min error labelling intervals [0, j) in K runs, last run mode m
     best = np.full((max_phases + 1, N + 1, nm), INF)
