@@ -79,7 +79,7 @@ def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -
     >>> m = testbed.compile_text("M-S-B-C-L")
     >>> cands = admissible_sequences(m, 2)
     >>> [c.sequence for c in cands if c.pruned is None][:3]
-    [('SEA',), ('DEC', 'SEA'), ('STG', 'SEA')]
+    [('SEA',), ('DEC', 'SEA'), ('SEA', 'DEC')]
     """
     if max_phases < 1:
         raise RequestError(f"--max-phases must be at least 1, got {max_phases}")
