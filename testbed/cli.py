@@ -122,21 +122,6 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
     return written
 
 
-def _angle(text: str) -> float:
-    """``30deg``, ``30 deg``, ``0.5rad`` or a bare number of radians -> radians."""
-    from testbed.errors import RequestError
-    from testbed.units import parse_quantity
-
-    t = text.strip()
-    for unit in ("deg", "rad"):
-        if t.endswith(unit) and not t.endswith(" " + unit):
-            t = t[: -len(unit)] + " " + unit
-    try:
-        return parse_quantity(t, "rad", "q0")
-    except Exception:
-        raise RequestError(f"cannot read the angle {text!r}; write e.g. 30deg or 0.5rad") from None
-
-
 def _cmd_search(args: argparse.Namespace) -> int:
     import math
 
@@ -146,7 +131,9 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
     source = parse_file(args.file).source
     model = compile_text(source, args.file, params=args.params)
-    q0 = _angle(args.q0) if args.q0 else 0.0
+    from testbed.cli_ocp import parse_value
+
+    q0 = parse_value(args.q0, "--q0") if args.q0 else 0.0
     tf = None if args.q0 and args.tf is None else (args.tf if args.tf is not None else 1.0)
     refs = [r for r in (("BRK", "SEA"), ("STG", "SEA"), ("SEA",)) if all(m in model.mode_names for m in r)]
     paper = ("STG", "SEA") if q0 else ("BRK", "SEA")

@@ -35,7 +35,11 @@ def parse_value(text: str, what: str, kind: str = "angle") -> float:
     unit = m.group(2)
     if (kind == "angle" and unit in ("s", "ms")) or (kind == "time" and unit in ("rad", "deg")):
         raise RequestError(f"{what}: {text!r} has the wrong unit for {'an angle' if kind == 'angle' else 'a time'}")
-    return float(m.group(1)) * _UNITS[unit]
+    value = float(m.group(1)) * _UNITS[unit]
+    if kind == "angle" and unit == "" and abs(value) > 2 * math.pi:
+        raise RequestError(f"{what}: a bare {text.strip()} is read as radians ({math.degrees(value):.0f} deg); "
+                           f"write {text.strip()}deg for degrees")
+    return value
 
 
 def parse_values(text: str, what: str, kind: str) -> list[float]:

@@ -6,7 +6,7 @@ import importlib
 import pytest
 
 MODULES = ["testbed", "testbed.parser", "testbed.assembly", "testbed.lump", "testbed.mechanics", "testbed.emit",
-           "testbed.compiler", "testbed.errors", "testbed.units", "testbed.search", "testbed.ocp"]
+           "testbed.compiler", "testbed.errors", "testbed.units", "testbed.search", "testbed.ocp", "testbed.cli_ocp"]
 
 
 @pytest.mark.parametrize("name", MODULES)
