@@ -66,3 +66,17 @@ def test_relaxed_method_is_within_two_percent_of_enumeration():
     relaxed = relaxed_sequence(model, tf=1.0, max_phases=2)
     assert relaxed.exact is not None and relaxed.exact.success
     assert relaxed.objective >= 0.98 * enum.best.objective
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_search_finds_at_least_stg_sea_for_the_raised_link():
+    import math
+
+    model = compiled("M-S-B-C-L", "calibrated").model
+    result = search(model, q0=math.radians(30), tf_max=0.5, max_phases=2)
+    stg_sea, sea = result.row(("STG", "SEA")), result.row(("SEA",))
+    assert stg_sea.objective >= sea.objective - 1e-6
+    assert result.best.objective >= stg_sea.objective - 1e-9
+    # sequences ending in a decoupled mode are not pruned here: gravity moves a free link
+    assert result.row(("DEC",)) is not None and result.row(("DEC",)).objective > 0
