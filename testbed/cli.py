@@ -184,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="testbed",
         description="Compile elastic-actuator testbed configurations (.tb) into hybrid models and optimal launches.",
     )
+    from testbed import __version__
+
+    parser.add_argument("--version", action="version", version=f"testbed {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     c = sub.add_parser("compile", help="compile a .tb file: bodies, modes, CasADi functions")
