@@ -142,6 +142,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"\r[{i}/{n}] {label:<20}", end="" if i < n else "\n", file=sys.stderr, flush=True)
 
+    if args.method == "relaxed":
+        return _relaxed(model, tf, q0, args)
     result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases, workers=args.workers,
                     source=source, params_set=args.params, progress=progress, references=refs)
     if args.json:
@@ -164,6 +166,26 @@ def _cmd_search(args: argparse.Namespace) -> int:
         if result.pruned:
             print(f"pruned {len(result.pruned)} sequences, e.g. {'→'.join(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
     return 0 if result.best.objective is not None else 3
+
+
+def _relaxed(model, tf, q0, args) -> int:
+    from testbed.relaxed import relaxed_sequence
+
+    res = relaxed_sequence(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases)
+    if args.json:
+        print(json.dumps({
+            "method": "relaxed", "sequence": list(res.sequence), "objective": res.objective,
+            "durations": res.durations, "relaxed_objective": res.relaxed_objective,
+            "resolved": res.info.get("resolved", {}), "status": res.exact.status if res.exact else res.status,
+            "wall_time": res.wall_time,
+        }, indent=2))
+    else:
+        print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status})")
+        for label, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
+            print(f"  rounded {label:<20} re-solved exactly: {value:.4f} rad/s")
+        print(f"best {'→'.join(res.sequence)} {res.objective:.4f} rad/s, phase durations "
+              f"{', '.join(f'{d:.3f}' for d in res.durations)} s, {res.wall_time:.1f} s in all")
+    return 0
 
 
 def _cmd_explore(args: argparse.Namespace) -> int:
@@ -207,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-phases", type=int, default=3, help="longest sequence to try (default 3)")
     s.add_argument("--params", default="paper", help="parameter set")
     s.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    s.add_argument("--method", choices=("enumerate", "relaxed"), default="enumerate",
+                   help="enumerate every sequence (default) or the relaxed method (no enumeration)")
     s.add_argument("--json", action="store_true", help="print the ranking as JSON")
     s.set_defaults(func=_cmd_search)
     e = sub.add_parser("explore", help="design-space study from a YAML file (process pool or Dask)")
