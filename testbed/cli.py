@@ -123,13 +123,12 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
 
 
 def _cmd_search(args: argparse.Namespace) -> int:
-    import math
 
     from testbed.compiler import compile_text
-    from testbed.parser import parse_file
+    from testbed.parser import read_source
     from testbed.search import format_table, search
 
-    source = parse_file(args.file).source
+    source = read_source(args.file)
     model = compile_text(source, args.file, params=args.params)
     from testbed.cli_ocp import parse_value
 

@@ -14,7 +14,7 @@ from testbed.library import load_library, load_parameter_set
 from testbed.lump import Bodies, lump
 from testbed.mechanics import Mechanics, derive
 from testbed.model import CasadiModel
-from testbed.parser import parse, parse_file
+from testbed.parser import parse, read_source
 
 
 @dataclass(frozen=True)
@@ -52,11 +52,9 @@ def compile_full(text: str, path: str = "<string>", params: str | None = None, h
 def compile_file(path: str | Path, params: str | None = None, hysteresis: bool = False,
                  library: str | None = None) -> CasadiModel:
     """Compile a .tb file (``params``: ``paper`` (default), ``calibrated`` or a YAML path)."""
-    config = parse_file(path)
-    return compile_full(config.source, str(path), params, hysteresis, library).model
+    return compile_full(read_source(path), str(path), params, hysteresis, library).model
 
 
 def compile_file_full(path: str | Path, params: str | None = None, hysteresis: bool = False,
                       library: str | None = None) -> Compiled:
-    config = parse_file(path)
-    return compile_full(config.source, str(path), params, hysteresis, library)
+    return compile_full(read_source(path), str(path), params, hysteresis, library)

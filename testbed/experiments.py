@@ -368,7 +368,7 @@ class Reproduction:
         for name, paper, ours in self.table:
             ptxt = f"{paper:>8.3f}" if paper == paper else f"{'-':>8}"
             lines.append(f"{name:<{w}}  {ptxt}  {ours:>8.3f}")
-        lines.append(f"consistency: " + ", ".join(f"{k}={'ok' if v else 'VIOLATED'}" for k, v in self.checks.items()))
+        lines.append("consistency: " + ", ".join(f"{k}={'ok' if v else 'VIOLATED'}" for k, v in self.checks.items()))
         lines.append(f"wall time {self.wall_time:.1f} s (parameter set {self.params})")
         return "\n".join(lines)
 

@@ -293,7 +293,7 @@ def _rewrite_sorted(path: Path, table: list[dict]) -> None:
     tmp.replace(path)
 
 
-def best_table(table: Iterable[dict], swept: tuple[str, ...]) -> list[dict]:
+def best_table(table: Iterable[dict]) -> list[dict]:
     """Per config, experiment value and parameter values: the best sequence."""
     best: dict[tuple, dict] = {}
     for r in table:
@@ -316,7 +316,7 @@ def plot_study(table: list[dict], swept: tuple[str, ...], path: Path) -> Path | 
 
     name = swept[0]
     lines: dict[tuple, list] = {}
-    for r in best_table(table, swept):
+    for r in best_table(table):
         x = json.loads(r["parameters"]).get(name)
         label = (r["config"], r["experiment"], r["tf"] or r["q0_deg"])
         lines.setdefault(label, []).append((x, float(r["objective"]), r["sequence"]))

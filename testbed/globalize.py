@@ -45,7 +45,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from testbed.errors import RequestError, SolverError, solver_error
+from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
 from testbed.ocp import Ocp, OcpSpec, PhaseTrajectory, Solution, initial_state, split_outputs
 from testbed.simulate import rollout

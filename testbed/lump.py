@@ -289,7 +289,7 @@ def lump(assembly: Assembly) -> Bodies:
                 by_name[link_inst].pos, src,
             )
         if not nx.has_path(reach, 0, li):
-            raise _undriven(assembly, bodies[li], comp_of, index_of)
+            raise _undriven(assembly, bodies[li])
 
     parameters = []
     for inst in assembly.instances:
@@ -314,7 +314,7 @@ def lump(assembly: Assembly) -> Bodies:
     )
 
 
-def _undriven(assembly: Assembly, body: Body, comp_of, index_of) -> AssemblyError:
+def _undriven(assembly: Assembly, body: Body) -> AssemblyError:
     """Explain why the motor can never drive a link body, with the fix if it is the bearing."""
     link_inst = next(assembly.instance(i) for i, _ in body.shafts if assembly.instance(i).definition.role == "link")
     msg = f"link {link_inst.name} can never be driven by the motor: no spring or clutch path leads from the motor to it"

@@ -175,13 +175,11 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
     v_dyn = sp.Matrix([vel[k] for k in dynamic])
 
     # hysteresis states: h' = alpha phi' - beta |phi'| h - gamma phi' |h|
-    def hdot(locked: bool) -> list:
+    def hdot() -> list:  # a held velocity-source motor is handled by substituting u = 0 below
         out = []
         for k, s in enumerate(bodies.springs):
             a, b_, c = (psym[q] for q in s.hysteresis)
-            vin = 0 if (locked and s.input == 0) else v_all[s.input]
-            vout = 0 if (locked and s.output == 0) else v_all[s.output]
-            dphi = vin - vout
+            dphi = v_all[s.input] - v_all[s.output]
             out.append(a * dphi - b_ * sp.Abs(dphi) * h[k] - c * dphi * sp.Abs(h[k]))
         return out
 
@@ -243,8 +241,7 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
             f = [vel[k] for k in range(n)] + list(acc)
             g = list(pos) + list(v_plus)
         if hysteresis:
-            lock_sub = {u: 0} if locked else {}
-            f += [e.subs(lock_sub) for e in hdot(locked)]
+            f += hdot()
             g += list(h)
         if locked:
             f = [e.subs(u, 0) for e in f]

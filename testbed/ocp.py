@@ -31,7 +31,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from testbed.errors import RequestError, SolverError, solver_error
+from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
 
 #: Ipopt options that made single solves 10-100x faster (issue 3): the dense
@@ -499,7 +499,6 @@ class Ocp:
 
         lbx = -np.inf * np.ones(self.nw)
         ubx = np.inf * np.ones(self.nw)
-        theta_max = limit("theta")
         u_max = limit("u")
         for key, name in model.limits.items():
             if val.get(name, 0.0) < 0:

@@ -167,14 +167,17 @@ def parse(text: str, path: str = "<string>") -> ast.Config:
     )
 
 
+def read_source(path: str | Path) -> str:
+    """The text of a .tb file; an unreadable file is a `ConfigSyntaxError`."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigSyntaxError(f"cannot read {str(path)!r}: {exc}") from None
+
+
 def parse_file(path: str | Path) -> ast.Config:
     """Read and parse a .tb file."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigSyntaxError(f"cannot read {str(p)!r}: {exc}") from None
-    return parse(text, str(path))
+    return parse(read_source(path), str(path))
 
 
 def _syntax_error(exc: lark.UnexpectedInput, text: str, path: str) -> ConfigSyntaxError:

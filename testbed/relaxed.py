@@ -57,10 +57,6 @@ class RelaxedResult:
         return None if self.exact is None else self.exact.objective
 
 
-def _modes_allowed(model: CasadiModel, exclude_held_last: bool = True) -> list[str]:
-    return list(model.mode_names)
-
-
 def relaxed_sequence(
     model: CasadiModel,
     tf: float | None = None,
@@ -87,7 +83,7 @@ def relaxed_sequence(
         raise RequestError(f"t_f must be positive, got {tf}")
     t_start = time.perf_counter()
     p = model.p0() if params is None else (model.p0(**params) if isinstance(params, dict) else np.asarray(params, float))
-    modes = _modes_allowed(model)
+    modes = list(model.mode_names)
     nm, nx = len(modes), model.nx
     N = intervals
     free_tf = tf is None
@@ -245,7 +241,7 @@ def relaxed_sequence(
         from testbed.search import prune_reason
 
         tried = {}
-        for cand, _, err in segs:
+        for cand, _, _ in segs:
             if cand in tried or prune_reason(model, cand, q0):
                 continue
             spec = make_spec(cand, tf=tf, q0=q0) if tf is not None else make_spec(cand, tf_max=tf_max, q0=q0)
@@ -266,7 +262,7 @@ def relaxed_sequence(
 def _fastest_spring(model: CasadiModel, p: np.ndarray) -> float:
     """Largest sqrt(K / J) over the springs and the moving bodies at their ends [rad/s]."""
     val = dict(zip(model.param_names, p))
-    inertia = {b.name: val_sum(b.inertia_expr, val) for b in model.bodies}
+    inertia = {b.name: sum(val[part] for part in b.parts) for b in model.bodies}
     fastest = 0.0
     for spring in model.springs:
         ends = [b for b in (spring.input_body, spring.output_body) if b != "m" or model.motor_source == "torque"]
@@ -274,10 +270,6 @@ def _fastest_spring(model: CasadiModel, p: np.ndarray) -> float:
         if stiffness and ends:
             fastest = max(fastest, math.sqrt(stiffness / max(min(inertia[b] for b in ends), 1e-12)))
     return fastest
-
-
-def val_sum(expr: str, val: dict) -> float:
-    return sum(val[name.strip()] for name in expr.split("+") if name.strip() in val)
 
 
 def segmentations(W: np.ndarray, modes: list[str], h: float, max_phases: int,

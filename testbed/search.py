@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-from testbed.errors import RequestError, SolverError, TestbedError
+from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel
 
 
@@ -236,7 +236,7 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
         return {}
     best = max(r[0].objective for r in solved.values())
     notes = {}
-    for seq, (sol, status, wall) in sorted(solved.items(), key=lambda kv: -kv[1][0].objective):
+    for seq, (sol, _, wall) in sorted(solved.items(), key=lambda kv: -kv[1][0].objective):
         near_top = sol.objective >= best * (1 - top) - 1e-9
         better = [] if not near_top else sorted(
             (r[0] for s, r in solved.items() if len(s) == len(seq) and s != seq

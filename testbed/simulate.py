@@ -125,7 +125,7 @@ def segments_of(solution: Solution) -> list[Segment]:
     """The optimal open-loop command as (mode, interval) segments in global time."""
     segs = []
     t = 0.0
-    for ph, (tau, X, U, h) in zip(solution.phases, solution.intervals):
+    for ph, (_, _, U, h) in zip(solution.phases, solution.intervals):
         for k in range(U.shape[0]):
             if h > 0:
                 segs.append(Segment(ph.mode, t + k * h, h, U[k]))

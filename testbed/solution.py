@@ -13,7 +13,6 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-import casadi as ca
 import numpy as np
 
 from testbed.model import CasadiModel

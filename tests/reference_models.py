@@ -83,7 +83,6 @@ def _chain(
     u = ca.SX.sym("u")
     eps = P["model.eps"]
     inertias = [sum(P[t.strip()] for t in e.split("+")) for e in inertia_exprs]
-    Bm = ca.diag(ca.vertcat(*inertias))
     phi = theta - xi[0]
     phid = u - xid[0]
     K = P["S.K"]
