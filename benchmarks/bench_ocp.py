@@ -22,9 +22,10 @@ import casadi as ca
 import numpy as np
 
 from testbed import compile_file
-from testbed.experiments import make_spec, reproduce, solve_launch
-from testbed.globalize import optimize
-from testbed.ocp import build_ocp
+from testbed.optimal.launch import make_spec, solve_launch
+from testbed.studies.paper import reproduce
+from testbed.optimal.globalize import optimize
+from testbed.optimal.ocp import build_ocp
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "bsa.tb"
 

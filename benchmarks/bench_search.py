@@ -27,8 +27,8 @@ def main() -> None:
     phases = 2 if args.quick else 3
 
     from testbed.compiler import compile_text
-    from testbed.relaxed import relaxed_sequence
-    from testbed.search import format_table, search
+    from testbed.sequences.relaxed import relaxed_sequence
+    from testbed.sequences.search import format_table, search
 
     # the three-switch chain has 8 modes: 456 sequences up to 3 phases, so it runs with 2 (64)
     cases = [("BSA", (ROOT / "configs/bsa.tb").read_text(), phases), ("3 switches", THREE_SWITCHES, 2)]
@@ -52,7 +52,7 @@ def main() -> None:
             print(format_table(res, limit=8))
 
     # explore throughput
-    from testbed.explore import load_study, run_study
+    from testbed.studies.explore import load_study, run_study
 
     study_text = f"""
 name: throughput

@@ -13,8 +13,9 @@ import math
 from pathlib import Path
 
 from testbed import compile_file
-from testbed.experiments import make_spec, solve_launch
-from testbed.solution import plot_solution, write_csv, write_json, write_mat
+from testbed.optimal.launch import make_spec, solve_launch
+from testbed.report.plots import plot_solution
+from testbed.report.writers import write_csv, write_json, write_mat
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,17 +1,26 @@
 """The compiled model: what `emit` hands to the optimizer and writes to disk.
 
 A `CasadiModel` is plain data plus CasADi Functions.  Everything downstream
-(`ocp`, `simulate`, the CLI) reads the model only through this module.
+(`testbed.optimal`, the sequences, studies, reports and the CLI) reads the model
+only through this module.  `CasadiModel.save` writes it to a folder and
+`load_model` reads it back without the parser or sympy (pymoca's
+save_model/load_model); worker processes load, they do not recompile.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from testbed.errors import RequestError, UnknownModeError, UnknownParameterError, suggest
+
+#: version of the model.json layout; `load_model` refuses any other
+FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -121,8 +130,6 @@ class CasadiModel:
         index = {n: i for i, n in enumerate(self.param_names)}
         for key, val in overrides.items():
             if key not in index:
-                from testbed.errors import UnknownParameterError, suggest
-
                 raise UnknownParameterError(
                     f"model has no parameter {key!r}{suggest(key, index)}"
                 )
@@ -136,8 +143,6 @@ class CasadiModel:
         for m in self.modes:
             if m.name == name:
                 return m
-        from testbed.errors import UnknownModeError, suggest
-
         raise UnknownModeError(
             f"no mode named {name!r}{suggest(name, self.mode_names)}; "
             f"valid modes: {', '.join(self.mode_names)}"
@@ -156,6 +161,7 @@ class CasadiModel:
     def description(self) -> dict:
         """JSON-ready description (what `model.json` holds)."""
         return {
+            "format_version": FORMAT_VERSION,
             "name": self.name,
             "source": self.source,
             "motor_source": self.motor_source,
@@ -228,3 +234,73 @@ class CasadiModel:
             fn.save(str(path))
             written.append(path)
         return written
+
+    def saved_copy(self) -> Path:
+        """A folder holding this model (written once per process), for workers to `load_model`."""
+        cached = self.__dict__.get("_saved_copy")
+        if cached is None or not (Path(cached) / "model.json").is_file():
+            folder = Path(tempfile.mkdtemp(prefix="testbed-model-"))
+            self.save(folder)
+            self.__dict__["_saved_copy"] = cached = folder
+        return Path(cached)
+
+
+def load_model(directory: str | Path) -> CasadiModel:
+    """Read back what `CasadiModel.save` (``testbed compile -o DIR``) wrote.
+
+    Needs neither the parser nor sympy: the description comes from
+    ``model.json`` and each Function from its ``<name>.casadi`` file.
+
+    Raises
+    ------
+    RequestError
+        The folder has no readable model.json, its format version is not
+        this testbed's, or a Function file is missing.
+
+    Examples
+    --------
+    >>> import tempfile, testbed
+    >>> m = testbed.compile_text("M-S-B-C-L")
+    >>> folder = tempfile.mkdtemp()
+    >>> _ = m.save(folder)
+    >>> testbed.load_model(folder).mode_names
+    ['DEC', 'SEA', 'STG', 'BRK']
+    """
+    folder = Path(directory)
+    try:
+        d = json.loads((folder / "model.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise RequestError(f"cannot load a model from {str(folder)!r}: {exc}") from None
+    version = d.get("format_version") if isinstance(d, dict) else None
+    if version != FORMAT_VERSION:
+        raise RequestError(
+            f"{folder / 'model.json'}: model format version {version!r}, this testbed reads version "
+            f"{FORMAT_VERSION}; recompile the .tb file with `testbed compile FILE -o {folder}`"
+        )
+    functions = {}
+    for name in d["functions"]:
+        path = folder / f"{name}.casadi"
+        if not path.is_file():
+            raise RequestError(f"cannot load a model from {str(folder)!r}: {path.name} is missing")
+        functions[name] = ca.Function.load(str(path))
+    return CasadiModel(
+        name=d["name"],
+        source=d["source"],
+        motor_source=d["motor_source"],
+        state_names=list(d["states"]),
+        control_names=list(d["controls"]),
+        parameters=[Parameter(p["name"], float(p["value"]), p["unit"], p.get("doc", "")) for p in d["parameters"]],
+        bodies=[BodyInfo(b["name"], b["coordinate"], tuple(b["parts"]), float(b["inertia"]), b["inertia_expr"])
+                for b in d["bodies"]],
+        springs=[SpringInfo(s["name"], s["input_body"], s["output_body"], s["phi_max"], s["tau_max"])
+                 for s in d["springs"]],
+        switches=[SwitchInfo(s["name"], s["kind"], tuple(s["bodies"]), s["delay"]) for s in d["switches"]],
+        modes=[ModeInfo(m["name"], tuple(m["engaged"]), tuple(tuple(r) for r in m["constraint_matrix"]),
+                        m["motor_locked"], tuple(m["dropped_rows"]), m["link_held"], m["link_driven"])
+               for m in d["modes"]],
+        functions=functions,
+        limits=dict(d["limits"]),
+        link_velocity_index=int(d["link_velocity_index"]),
+        link_angle_index=int(d["link_angle_index"]),
+        options=dict(d["options"]),
+    )

@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from testbed.audit import energy_audit
-from testbed.experiments import make_spec
-from testbed.globalize import optimize
+from testbed.optimal.audit import energy_audit
+from testbed.optimal.launch import make_spec
+from testbed.optimal.globalize import optimize
 
 from conftest import compiled
 

@@ -105,7 +105,7 @@ def test_generated_c_equals_casadi(tmp_path):
     if not (shutil.which("cc") or shutil.which("gcc")):
         pytest.skip("no C compiler")
     from testbed import compile_file
-    from testbed.codegen import generate_c
+    from testbed.compiler.codegen import generate_c
 
     res = generate_c(compile_file(CONFIGS / "bsa.tb"), tmp_path, check_points=5)
     assert res["so"].exists() and res["max_abs_diff"] < 1e-12

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from testbed.experiments import make_spec
-from testbed.globalize import optimize
+from testbed.optimal.launch import make_spec
+from testbed.optimal.globalize import optimize
 from testbed.compiler import compile_text
 
 from conftest import CONFIGS

@@ -1,12 +1,15 @@
-"""The runnable examples in the docstrings run (those marked +SKIP need a long solve)."""
+"""The runnable examples in every module's docstrings run (those marked +SKIP need a long solve)."""
 
 import doctest
 import importlib
+import pkgutil
 
 import pytest
 
-MODULES = ["testbed", "testbed.parser", "testbed.assembly", "testbed.lump", "testbed.mechanics", "testbed.emit",
-           "testbed.compiler", "testbed.errors", "testbed.units", "testbed.search", "testbed.ocp", "testbed.cli_ocp"]
+import testbed
+
+MODULES = ["testbed"] + sorted(m.name for m in pkgutil.walk_packages(testbed.__path__, "testbed.")
+                               if not m.name.endswith("__main__"))
 
 
 @pytest.mark.parametrize("name", MODULES)

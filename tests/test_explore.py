@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from testbed.explore import load_study, run_study, plot_study
+from testbed.studies.explore import load_study, run_study, plot_study
 from testbed.cli import main
 
 from conftest import CONFIGS

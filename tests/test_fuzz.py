@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from testbed.cli import main
 from testbed.compiler import compile_text
 from testbed.errors import TestbedError
-from testbed.library import default_library_path, parse_library
-from testbed.parser import parse
+from testbed.compiler.library import default_library_path, parse_library
+from testbed.compiler.parser import parse
 
 FUZZ = settings(max_examples=150, deadline=10_000, suppress_health_check=[HealthCheck.too_slow])
 
@@ -146,10 +146,10 @@ def test_random_library_yaml_only_raises_library_errors(mutations):
     except TestbedError:
         return
     # a library that loads must also compile (or diagnose) the BSA
-    from testbed.assembly import assemble
-    from testbed.lump import lump
-    from testbed.mechanics import derive
-    from testbed.emit import emit
+    from testbed.compiler.assembly import assemble
+    from testbed.compiler.lump import lump
+    from testbed.compiler.mechanics import derive
+    from testbed.compiler.emit import emit
 
     try:
         emit(derive(lump(assemble(parse("M-S-B-C-L"), lib))))

@@ -73,7 +73,7 @@ def test_typed_join_only_joins_that_letter():
 
 
 def test_new_module_type_needs_only_yaml(tmp_path):
-    from testbed.library import default_library_path
+    from testbed.compiler.library import default_library_path
 
     text = default_library_path().read_text()
     text += """

@@ -11,9 +11,11 @@ import pytest
 
 from conftest import CONFIGS
 from testbed.errors import RequestError, SolverError, UnknownModeError
-from testbed.experiments import consistency, make_spec, sweep
-from testbed.globalize import embed, optimize, prepend_rest
-from testbed.ocp import Collocation, OcpSpec, build_ocp, initial_state
+from testbed.studies.paper import consistency
+from testbed.optimal.launch import make_spec
+from testbed.studies.sweep import sweep
+from testbed.optimal.globalize import embed, optimize, prepend_rest
+from testbed.optimal.ocp import Collocation, OcpSpec, build_ocp, initial_state
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +159,7 @@ def test_consistency_q0_point(bsa_cal):
 @pytest.mark.slow
 @pytest.mark.parametrize("params", ["paper", "calibrated"])
 def test_consistency_full_sweeps(params):
-    from testbed.experiments import reproduce
+    from testbed.studies.paper import reproduce
 
     rep = reproduce(params)
     assert all(rep.checks.values()), rep.checks
@@ -197,7 +199,7 @@ def test_cli_solve_json(capsys, tmp_path):
 
 
 def test_cli_value_parsing():
-    from testbed.cli_ocp import parse_value, parse_values
+    from testbed.cli.optimal import parse_value, parse_values
 
     assert parse_values("0.1:1.0:0.1", "--tf", "time") == pytest.approx([0.1 * i for i in range(1, 11)])
     assert parse_values("10:50:10deg", "--q0", "angle") == pytest.approx([math.radians(v) for v in (10, 20, 30, 40, 50)])

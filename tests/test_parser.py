@@ -2,9 +2,9 @@
 
 import pytest
 
-from testbed import ast
+from testbed.compiler import syntax as ast
 from testbed.errors import ConfigSyntaxError
-from testbed.parser import parse, parse_file
+from testbed.compiler.parser import parse, parse_file
 
 from conftest import CONFIGS
 

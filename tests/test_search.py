@@ -2,8 +2,8 @@
 
 import pytest
 
-from testbed.search import Ranked, admissible_sequences, rank, search
-from testbed.relaxed import relaxed_sequence, segmentations
+from testbed.sequences.search import Ranked, admissible_sequences, rank, search
+from testbed.sequences.relaxed import relaxed_sequence, segmentations
 
 from conftest import compiled
 

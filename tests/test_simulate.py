@@ -11,10 +11,10 @@ import pytest
 
 import reference_models as ref
 from conftest import CONFIGS
-from testbed.experiments import make_spec
-from testbed.globalize import optimize
-from testbed.ocp import initial_state
-from testbed.simulate import delayed_segments, replay, rollout, simulate, verify
+from testbed.optimal.launch import make_spec
+from testbed.optimal.globalize import optimize
+from testbed.optimal.ocp import initial_state
+from testbed.optimal.simulate import delayed_segments, replay, rollout, simulate, verify
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,7 @@ def test_rollout_agrees_with_cvodes(models):
     m = models[("bsa", "calibrated")]
     p, x0 = m.p0(), initial_state(m)
     ph = rollout(m, p, x0, [("BRK", 0.2, lambda t, x: 1.5), ("SEA", 0.3, lambda t, x: -1.5)], dt=1e-3)
-    from testbed.simulate import Segment
+    from testbed.optimal.simulate import Segment
 
     segs = [Segment("BRK", 0.0, 0.2, np.array([1.5])), Segment("SEA", 0.2, 0.3, np.array([-1.5]))]
     sim = simulate(m, p, x0, segs)
@@ -90,7 +90,7 @@ def test_reset_map_applied_at_switch(models):
 
 
 def Segment_(m, mode, t0, h):
-    from testbed.simulate import Segment
+    from testbed.optimal.simulate import Segment
 
     return Segment(mode, t0, h, np.array([0.0]))
 
@@ -120,7 +120,8 @@ def test_replay_reports_losses(solutions):
 def test_exports(models, solutions, tmp_path):
     from scipy.io import loadmat
 
-    from testbed.solution import plot_solution, summary, trajectory_table, write_csv, write_json, write_mat
+    from testbed.report.plots import plot_solution
+    from testbed.report.writers import summary, trajectory_table, write_csv, write_json, write_mat
 
     m = models[("bsa", "calibrated")]
     sol = solutions["BRK,SEA"]

@@ -4,7 +4,7 @@ import pytest
 
 from testbed.errors import (EXIT_CODES, EvaluationError, InfeasibleProblemError, MaxIterationsError,
                             RestorationFailedError, SolverError, solver_error)
-from testbed.ocp import Collocation, OcpSpec, build_ocp
+from testbed.optimal.ocp import Collocation, OcpSpec, build_ocp
 
 from conftest import compiled
 

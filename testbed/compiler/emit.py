@@ -11,7 +11,7 @@ import casadi as ca
 import sympy as sp
 
 from testbed.errors import MechanicsError
-from testbed.mechanics import Mechanics
+from testbed.compiler.mechanics import Mechanics
 from testbed.model import BodyInfo, CasadiModel, ModeInfo, SpringInfo, SwitchInfo
 
 _FUNCS = {

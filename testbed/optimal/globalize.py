@@ -34,7 +34,7 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    fails: solve with ``model.eps`` x 10, re-solve from there at the true eps.
 
 Ipopt runs with the adaptive barrier (10x fewer iterations than monotone on
-these problems) and MUMPS scaling off (`testbed.ocp.IPOPT_DEFAULTS`).
+these problems) and MUMPS scaling off (`testbed.optimal.ocp.IPOPT_DEFAULTS`).
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ import numpy as np
 
 from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
-from testbed.ocp import Ocp, OcpSpec, PhaseTrajectory, Solution, initial_state, split_outputs
-from testbed.simulate import rollout
+from testbed.optimal.ocp import Ocp, OcpSpec, PhaseTrajectory, Solution, initial_state, split_outputs
+from testbed.optimal.simulate import rollout
 
 
 @dataclass(frozen=True)
@@ -346,7 +346,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     >>> round(sol.objective, 2)                                 # doctest: +SKIP
     5.89
     """
-    from testbed.ocp import build_ocp
+    from testbed.optimal.ocp import build_ocp
 
     ocp = ocp if ocp is not None else build_ocp(model, spec)
     p = ocp.params(params)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 from testbed.errors import RequestError, SolverError
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, load_model
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,7 @@ def prune_reason(model: CasadiModel, sequence: Sequence[str], q0: float = 0.0) -
 
 
 def _spec(sequence, tf, q0, tf_max):
-    from testbed.experiments import make_spec
+    from testbed.optimal.launch import make_spec
 
     if tf is not None:
         return make_spec(sequence, tf=tf, q0=q0)
@@ -111,7 +111,7 @@ def _spec(sequence, tf, q0, tf_max):
 
 
 def _solve_one(model, sequence, tf, q0, tf_max, params, baseline):
-    from testbed.globalize import optimize
+    from testbed.optimal.globalize import optimize
 
     t = time.perf_counter()
     try:
@@ -121,14 +121,12 @@ def _solve_one(model, sequence, tf, q0, tf_max, params, baseline):
         return None, exc.status, time.perf_counter() - t
 
 
-# --- process-pool workers: each compiles its model once ---------------------
+# --- process-pool workers: each loads the saved model once --------------------
 _WORKER: dict = {}
 
 
-def _init_worker(source: str, params_set: str | None):
-    from testbed.compiler import compile_text
-
-    _WORKER["model"] = compile_text(source, "<search>", params=params_set)
+def _init_worker(model_dir: str):
+    _WORKER["model"] = load_model(model_dir)
 
 
 def _work(args):
@@ -145,8 +143,6 @@ def search(
     params=None,
     tolerance: float = 2e-3,
     workers: int = 1,
-    source: str | None = None,
-    params_set: str | None = None,
     progress: Callable[[int, int, str], None] | None = None,
     references: Sequence[Sequence[str]] = (),
 ) -> SearchResult:
@@ -157,7 +153,7 @@ def search(
     tf : fixed final time [s], or None for a free final time up to `tf_max`.
     q0 : initial link angle [rad].
     tolerance : relative difference below which two results are a tie.
-    workers : processes (needs `source`, the .tb text, so workers can compile).
+    workers : processes (each loads the saved model, `CasadiModel.saved_copy`).
     references : sequences to compare the best against (e.g. the paper's and SEA-only).
     """
     if tf is not None and not tf > 0:
@@ -170,9 +166,7 @@ def search(
     results: dict[tuple, tuple] = {}
     pool = None
     if workers > 1:
-        if source is None:
-            raise RequestError("parallel search needs the configuration text (source=...)")
-        pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(source, params_set))
+        pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(str(model.saved_copy()),))
     done = 0
     try:
         for n in range(1, max_phases + 1):
@@ -229,7 +223,7 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
     `top` (relative) of the best are polished; each keeps its result if the
     polished one is not better.  Returns notes per improved sequence.
     """
-    from testbed.ocp import build_ocp
+    from testbed.optimal.ocp import build_ocp
 
     solved = {s: r for s, r in results.items() if r[0] is not None}
     if not solved:
@@ -271,7 +265,7 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
 
 def _rest_phase(mode: str, last):
     """A zero-length phase in `mode` starting where `last` ends."""
-    from testbed.ocp import PhaseTrajectory
+    from testbed.optimal.ocp import PhaseTrajectory
     import numpy as np
 
     x_end = last.x_at(np.array([last.duration]))

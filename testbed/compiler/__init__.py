@@ -1,6 +1,16 @@
-"""The whole pipeline in one call: text or file -> `CasadiModel`.
+"""The compiler: a `.tb` text in, a `CasadiModel` out, one module per stage.
 
-    parse -> assemble -> lump -> derive -> emit
+    syntax     the AST of a .tb file (dataclasses with source positions)
+    parser     stage 1: text -> syntax.Config                  (lark)
+    library    the module library and parameter sets (YAML)
+    units      values with units (pint)
+    assembly   stage 2: instances, ports, joins -> Assembly    (networkx)
+    lump       stage 3: rigid bodies with provenance -> Bodies
+    mechanics  stage 4: modes, EOM, lambda, impact maps -> Mechanics   (sympy)
+    emit       stage 5: CasADi Functions -> CasadiModel
+    codegen    optional C code of the Functions
+
+This module chains them: parse -> assemble -> lump -> derive -> emit.
 """
 
 from __future__ import annotations
@@ -8,13 +18,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from testbed.assembly import assemble
-from testbed.emit import emit
-from testbed.library import load_library, load_parameter_set
-from testbed.lump import Bodies, lump
-from testbed.mechanics import Mechanics, derive
+from testbed.compiler.assembly import assemble
+from testbed.compiler.emit import emit
+from testbed.compiler.library import load_library, load_parameter_set
+from testbed.compiler.lump import Bodies, lump
+from testbed.compiler.mechanics import Mechanics, derive
 from testbed.model import CasadiModel
-from testbed.parser import parse, read_source
+from testbed.compiler.parser import parse, read_source
 
 
 @dataclass(frozen=True)

@@ -74,13 +74,13 @@ def _sequence(text: str) -> tuple[str, ...]:
 
 
 def _model(args):
-    from testbed import compile_file
+    from testbed.compiler import compile_file
 
     return compile_file(args.file, params=args.params)
 
 
 def _spec(args, model):
-    from testbed.experiments import make_spec
+    from testbed.optimal.launch import make_spec
 
     for mode in args.sequence:
         model.mode(mode)  # UnknownModeError with a suggestion
@@ -128,8 +128,9 @@ def _report(sol) -> str:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    from testbed.experiments import solve_launch
-    from testbed.solution import plot_solution, summary, write_csv, write_mat
+    from testbed.optimal.launch import solve_launch
+    from testbed.report.plots import plot_solution
+    from testbed.report.writers import summary, write_csv, write_mat
 
     model = _model(args)
     spec = _spec(args, model)
@@ -137,7 +138,12 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         import dataclasses
 
         spec = dataclasses.replace(spec, ipopt={**spec.ipopt, "print_level": 5})
-    sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay)
+    hysteresis_model = None
+    if args.replay:
+        from testbed.compiler import compile_file
+
+        hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True)
+    sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
             writer(model, sol, flag)
@@ -211,8 +217,8 @@ class _CsvRecorder:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from testbed.experiments import sweep_with_baseline
-    from testbed.solution import plot_sweep
+    from testbed.studies.sweep import sweep_with_baseline
+    from testbed.report.plots import plot_sweep
 
     model = _model(args)
     for mode in args.sequence:
@@ -251,7 +257,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from testbed.experiments import DEFAULT_CONFIG, reproduce
+    from testbed.studies.paper import DEFAULT_CONFIG, reproduce
 
     rep = reproduce(params=args.params, out=args.out, source=args.file or DEFAULT_CONFIG, workers=args.workers)
     if args.json:

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from testbed.errors import LibraryError, suggest
-from testbed.units import parse_quantity
+from testbed.compiler.units import parse_quantity
 
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
 MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "switches", "actuator", "role", "variants"}
@@ -279,18 +279,18 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
 
 
 def default_library_path() -> Path:
-    return _data_path("modules.yaml")
+    return data_path("modules.yaml")
 
 
-def _data_path(name: str) -> Path:
-    """A file of configs/ from the installed package or the checkout."""
+def data_path(name: str) -> Path:
+    """A file or folder of configs/ from the installed package or the checkout."""
     try:
         candidate = resources.files("testbed.configs").joinpath(name)
-        if candidate.is_file():
+        if candidate.is_file() or candidate.is_dir():
             return Path(str(candidate))
     except (ModuleNotFoundError, TypeError):
         pass
-    return Path(__file__).resolve().parent.parent / "configs" / name
+    return Path(__file__).resolve().parents[2] / "configs" / name
 
 
 def load_library(path: str | Path | None = None) -> Library:
@@ -417,7 +417,7 @@ class ParameterSet:
 
 
 def available_parameter_sets() -> list[str]:
-    folder = _data_path("params")
+    folder = data_path("params")
     return sorted(p.stem for p in Path(folder).glob("*.yaml"))
 
 
@@ -426,10 +426,13 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
     if name_or_path is None:
         name_or_path = "paper"
     candidate = Path(name_or_path)
-    if candidate.suffix in (".yaml", ".yml") and candidate.exists():
+    if candidate.suffix in (".yaml", ".yml") or candidate.parent != Path("."):
+        if not candidate.is_file():
+            raise LibraryError(f"cannot read parameter set file {str(candidate)!r}: no such file "
+                               f"(a shipped set is named without .yaml: {', '.join(available_parameter_sets())})")
         path = candidate
     else:
-        path = _data_path(f"params/{name_or_path}.yaml")
+        path = data_path(f"params/{name_or_path}.yaml")
         if not path.exists():
             sets = available_parameter_sets()
             raise LibraryError(

@@ -36,13 +36,14 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
 import yaml
 
 from testbed.errors import RequestError, SolverError, TestbedError, suggest
+from testbed.model import load_model
 
 COLUMNS = [
     "key", "config", "params", "parameters", "experiment", "tf", "q0_deg", "tf_max", "sequence",
@@ -64,6 +65,7 @@ class Point:
     q0_deg: float
     tf_max: float | None
     sequence: tuple[str, ...]
+    model_dir: str = field(default="", compare=False)  # the compiled config, saved once (not part of the key)
 
     @property
     def key(self) -> str:
@@ -98,7 +100,7 @@ def _grid(spec, name: str) -> list[float]:
 def load_study(path: str | Path, output: str | Path | None = None) -> Study:
     """Read and validate a study YAML; expand it into points."""
     from testbed.compiler import compile_text
-    from testbed.search import admissible_sequences
+    from testbed.sequences.search import admissible_sequences
 
     path = Path(path)
     try:
@@ -136,6 +138,7 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
     points = []
     for cname, source in sources.items():
         model = compile_text(source, f"{path}:{cname}", params=params)  # validates the config early
+        model_dir = str(model.saved_copy())  # workers load it instead of recompiling
         for pname in grid:
             if pname not in model.param_names:
                 raise RequestError(f"{path}: config {cname} has no parameter {pname!r}{suggest(pname, model.param_names)}")
@@ -160,7 +163,8 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
                         model.mode(s)  # raises UnknownModeError with the valid names
                     for values in itertools.product(*grid.values()) if grid else [()]:
                         overrides = tuple(zip(grid.keys(), values))
-                        points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq)))
+                        points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq),
+                                            model_dir))
     out = Path(output) if output else path.with_suffix(".csv")
     if data.get("output") and not output:
         out = path.parent / str(data["output"])
@@ -168,16 +172,20 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
 
 
 @functools.lru_cache(maxsize=16)
-def _model(source: str, params: str):
-    from testbed.compiler import compile_text
+def _model(model_dir: str, source: str, params: str):
+    """The point's model: loaded from its saved copy, recompiled only where a
+    remote worker cannot see that folder (a Dask cluster without shared files)."""
+    if model_dir and (Path(model_dir) / "model.json").is_file():
+        return load_model(model_dir)
+    from testbed.compiler import compile_text  # only off a shared file system
 
     return compile_text(source, "<explore>", params=params)
 
 
 def solve_point(point: Point) -> dict:
     """Solve one point (in whatever process runs it) and return its table row."""
-    from testbed.experiments import make_spec
-    from testbed.globalize import optimize
+    from testbed.optimal.launch import make_spec
+    from testbed.optimal.globalize import optimize
 
     t = time.perf_counter()
     row = {
@@ -187,7 +195,7 @@ def solve_point(point: Point) -> dict:
         "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": "-".join(point.sequence),
     }
     try:
-        model = _model(point.source, point.params)
+        model = _model(point.model_dir, point.source, point.params)
         q0 = math.radians(point.q0_deg)
         spec = make_spec(point.sequence, tf=point.tf, q0=q0) if point.tf is not None else make_spec(point.sequence, tf_max=point.tf_max, q0=q0)
         sol = optimize(model, spec, params=dict(point.overrides))

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import networkx as nx
 
-from testbed.assembly import Assembly, Instance
+from testbed.compiler.assembly import Assembly, Instance
 from testbed.errors import AssemblyError
 from testbed.model import Parameter
 
@@ -88,9 +88,9 @@ def _full(inst: Instance, param: str | None) -> str | None:
 def lump(assembly: Assembly) -> Bodies:
     """Find the rigid bodies of an assembly.
 
-    >>> from testbed.parser import parse
-    >>> from testbed.library import load_library
-    >>> from testbed.assembly import assemble
+    >>> from testbed.compiler.parser import parse
+    >>> from testbed.compiler.library import load_library
+    >>> from testbed.compiler.assembly import assemble
     >>> b = lump(assemble(parse("M-S-B-C-L"), load_library()))
     >>> [body.inertia_expr for body in b.bodies]
     ['M.M + S.S_i', 'S.S_o + S.T_i + S.T_o + B.B + C.C_i', 'L.L']

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import lark
 
-from testbed import ast
+from testbed.compiler import syntax as ast
 from testbed.errors import ConfigSyntaxError, SourcePosition
 
 _GRAMMAR = "testbed.lark"
@@ -19,7 +19,7 @@ def _grammar_text() -> str:
     try:
         return resources.files("testbed.grammars").joinpath(_GRAMMAR).read_text()
     except (ModuleNotFoundError, FileNotFoundError, TypeError):
-        here = Path(__file__).resolve().parent.parent / "grammars" / _GRAMMAR
+        here = Path(__file__).resolve().parents[2] / "grammars" / _GRAMMAR
         return here.read_text()
 
 

@@ -266,7 +266,7 @@ def initial_state(model: CasadiModel, q0: float = 0.0) -> np.ndarray:
 
 @dataclass
 class Solution:
-    """Result of one OCP solve (see `testbed.solution` for the outputs).
+    """Result of one OCP solve (see `testbed.report` for the outputs).
 
     Attributes
     ----------

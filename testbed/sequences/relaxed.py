@@ -20,7 +20,7 @@ mixed-integer optimal control problems", Math. Program. 118, 2009; Sager,
    for each phase count K <= `max_phases`, the K-phase labelling closest to the
    weights in L1 (dynamic programming, `segmentations`).
 4. Each distinct rounded sequence is re-solved exactly by the multi-phase OCP
-   (`testbed.globalize.optimize`), and the best is returned.  The relaxed
+   (`testbed.optimal.globalize.optimize`), and the best is returned.  The relaxed
    value is an optimistic estimate, not a bound (the spread impacts and
    chattering make it loose).
 
@@ -95,7 +95,7 @@ def relaxed_sequence(
         substeps = max(substeps, int(math.ceil(h_nom * omega / 0.5)))
     tau_c = tau_c if tau_c is not None else max(2 * h_nom / substeps, 1e-3)
 
-    from testbed.ocp import initial_state
+    from testbed.optimal.ocp import initial_state
 
     x0 = initial_state(model, q0)
     direction = 1 if q0 == 0 else (-1 if q0 > 0 else 1)
@@ -234,11 +234,11 @@ def relaxed_sequence(
     result.info["X"] = sol_w[: nx * (N + 1)].reshape((nx, N + 1), order="F").T
     result.info["U"] = sol_w[nx * (N + 1): nx * (N + 1) + N]
     if resolve:
-        from testbed.globalize import optimize
-        from testbed.experiments import make_spec
+        from testbed.optimal.globalize import optimize
+        from testbed.optimal.launch import make_spec
 
         # re-solve each distinct rounding (one per phase count) exactly; keep the best
-        from testbed.search import prune_reason
+        from testbed.sequences.search import prune_reason
 
         tried = {}
         for cand, _, _ in segs:

@@ -4,7 +4,7 @@ open-loop replays on perturbed models (Bouc-Wen hysteresis, switch delays).
 Two integrators:
 
 * `rollout` -- fixed-step RK4 with a feedback law, cheap; used for
-  dynamically consistent initial guesses (`testbed.globalize`).
+  dynamically consistent initial guesses (`testbed.optimal.globalize`).
 * `simulate` -- CasADi CVODES (rel/abs tol 1e-10) over each control interval
   with the piecewise-constant optimal command and the impact map
   ``g_<MODE>`` at each switch; used for `verify` and `replay`.
@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from testbed.model import CasadiModel
-from testbed.ocp import PhaseTrajectory, Solution, _sx, initial_state
+from testbed.optimal.ocp import PhaseTrajectory, Solution, _sx, initial_state
 
 #: u = law(t_local, x) for one phase of a rollout
 Law = Callable[[float, np.ndarray], float]
@@ -172,7 +172,7 @@ def verify(model: CasadiModel, solution: Solution) -> dict:
         ``v_collocation``, ``v_simulation``, ``mismatch`` (relative), and the
         worst state deviation at the interval ends (``max_state_error``).
     """
-    from testbed.ocp import velocity_index
+    from testbed.optimal.ocp import velocity_index
 
     vidx = velocity_index(model, solution.spec.body)
     x0 = initial_state(model, solution.spec.q0)
@@ -186,14 +186,6 @@ def verify(model: CasadiModel, solution: Solution) -> dict:
 
 
 # --- replays on perturbed models ---------------------------------------------------------
-
-
-def hysteresis_variant(model: CasadiModel) -> CasadiModel:
-    """The same configuration compiled with Bouc-Wen spring hysteresis."""
-    from testbed import compile_file
-
-    params = model.options.get("parameter_set", model.options.get("params"))
-    return compile_file(model.source, params=params, hysteresis=True)
 
 
 def _map_params(src: CasadiModel, dst: CasadiModel, p: np.ndarray) -> np.ndarray:
@@ -249,8 +241,12 @@ def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> l
 def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel | None = None) -> dict:
     """Open-loop replays of the optimal command: nominal, with Bouc-Wen
     hysteresis, with uncompensated switch delays.  Speeds in rad/s along the
-    objective direction; ``*_loss`` = nominal simulation minus perturbed."""
-    from testbed.ocp import velocity_index
+    objective direction; ``*_loss`` = nominal simulation minus perturbed.
+
+    `hysteresis_model` is the same configuration compiled with Bouc-Wen
+    hysteresis (``compile_file(path, hysteresis=True)``); without it only the
+    delay replay runs.  The simulator never compiles: it reads models."""
+    from testbed.optimal.ocp import velocity_index
 
     d = solution.spec.objective_direction
     vidx = velocity_index(model, solution.spec.body)
@@ -259,11 +255,9 @@ def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel
     nominal = d * float(simulate(model, solution.params, x0, segs).x_final[vidx])
     out = {"nominal": nominal}
     if hysteresis_model is None:
-        try:
-            hysteresis_model = hysteresis_variant(model)
-        except Exception as exc:  # noqa: BLE001 - report, do not fail the solve
-            out["hysteresis_error"] = str(exc)
-    if hysteresis_model is not None:
+        out["hysteresis_error"] = ("no hysteresis model given: pass hysteresis_model="
+                                   "compile_file(..., hysteresis=True)")
+    else:
         ph = _map_params(model, hysteresis_model, solution.params)
         xh = _extend_state(model, hysteresis_model, x0)
         vh = velocity_index(hysteresis_model, solution.spec.body)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import networkx as nx
 
-from testbed import ast
+from testbed.compiler import syntax as ast
 from testbed.errors import (
     AssemblyError,
     InvalidValueError,
@@ -24,8 +24,8 @@ from testbed.errors import (
     UnitError,
     suggest,
 )
-from testbed.library import Library, ModuleDef, ModuleType, ParameterSet
-from testbed.units import to_si
+from testbed.compiler.library import Library, ModuleDef, ModuleType, ParameterSet
+from testbed.compiler.units import to_si
 
 
 @dataclass(frozen=True)
@@ -123,8 +123,8 @@ def _value(spec, node, what: str, example: str, errors: _Errors) -> float | None
 def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet | None = None) -> Assembly:
     """Resolve instances, join ports and build the rigid graph.
 
-    >>> from testbed.parser import parse
-    >>> from testbed.library import load_library
+    >>> from testbed.compiler.parser import parse
+    >>> from testbed.compiler.library import load_library
     >>> a = assemble(parse("M-S-L"), load_library())
     >>> [i.name for i in a.instances]
     ['M', 'S', 'L']

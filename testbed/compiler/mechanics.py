@@ -18,7 +18,7 @@ import networkx as nx
 import sympy as sp
 
 from testbed.errors import MechanicsError
-from testbed.lump import Bodies
+from testbed.compiler.lump import Bodies
 
 
 @dataclass(frozen=True)

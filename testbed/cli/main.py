@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from testbed.cli import optimal as optimal_commands
 from testbed.errors import TestbedError
 
 
@@ -86,7 +87,7 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"wrote {len(written)} files to {out}/ (model.json, {len(model.functions)} CasADi functions)", file=sys.stderr)
         if args.c:
-            from testbed.codegen import generate_c
+            from testbed.compiler.codegen import generate_c
 
             res = generate_c(model, out)
             if res["so"] is None:
@@ -125,12 +126,12 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
 def _cmd_search(args: argparse.Namespace) -> int:
 
     from testbed.compiler import compile_text
-    from testbed.parser import read_source
-    from testbed.search import format_table, search
+    from testbed.compiler.parser import read_source
+    from testbed.sequences.search import format_table, search
 
     source = read_source(args.file)
     model = compile_text(source, args.file, params=args.params)
-    from testbed.cli_ocp import parse_value
+    from testbed.cli.optimal import parse_value
 
     q0 = parse_value(args.q0, "--q0") if args.q0 else 0.0
     tf = None if args.q0 and args.tf is None else (args.tf if args.tf is not None else 1.0)
@@ -144,7 +145,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
     if args.method == "relaxed":
         return _relaxed(model, tf, q0, args)
     result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases, workers=args.workers,
-                    source=source, params_set=args.params, progress=progress, references=refs)
+                    progress=progress, references=refs)
     if args.json:
         print(json.dumps({
             "task": result.task,
@@ -168,7 +169,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
 
 def _relaxed(model, tf, q0, args) -> int:
-    from testbed.relaxed import relaxed_sequence
+    from testbed.sequences.relaxed import relaxed_sequence
 
     res = relaxed_sequence(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases)
     if args.json:
@@ -188,7 +189,7 @@ def _relaxed(model, tf, q0, args) -> int:
 
 
 def _cmd_explore(args: argparse.Namespace) -> int:
-    from testbed.explore import load_study, plot_study, run_study
+    from testbed.studies.explore import load_study, plot_study, run_study
 
     study = load_study(args.study, output=args.output)
     print(f"study {study.name}: {len(study.points)} OCPs -> {study.output}", file=sys.stderr)
@@ -239,12 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_explore)
-    try:
-        from testbed import cli_ocp
-    except ImportError:  # pragma: no cover - the OCP commands are optional
-        cli_ocp = None
-    if cli_ocp is not None and hasattr(cli_ocp, "register"):
-        cli_ocp.register(sub)
+    optimal_commands.register(sub)
     return parser
 
 

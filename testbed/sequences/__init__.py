@@ -1,0 +1,2 @@
+"""Which mode sequence is best: enumeration with pruning (`search`) and
+partial outer convexification with rounding (`relaxed`)."""

@@ -1,0 +1,190 @@
+"""The paper's two launch experiments (Sec. IV-B/C) and `reproduce`.
+
+* ``tf``: start at rest at xi = 0, fixed t_f in 0.1 ... 1.0 s, BRK->SEA vs SEA-only.
+* ``q0``: start at rest with the link at q0 = 10 ... 50 deg, free t_f <= 0.5 s,
+  maximize the speed in the direction the link falls, STG->SEA vs SEA-only.
+
+"SEA-only" is the same BSA hardware used in SEA mode only (as in the paper),
+so the consistency rules hold exactly: BSA >= SEA and BSA(t_f) non-decreasing.
+The separate M-S-L actuator (configs/sea.tb, lighter) is reported for reference.
+
+`reproduce` uses both cores with two balanced worker processes, each compiling
+the model and building each OCP once: worker A sweeps BRK->SEA over t_f;
+worker B sweeps SEA over t_f, then SEA and STG->SEA (with SEA embedded) over
+q0.  `repair` then embeds the SEA solutions into any BRK->SEA point below them
+(in practice none is).  Every sweep uses continuation (`sweep`).
+
+Entry points: `solve_launch` (one problem), `sweep` / `sweep_with_baseline`
+(a range), `reproduce` (the paper's table and figures).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from testbed.compiler.library import data_path
+from testbed.model import CasadiModel
+from testbed.optimal.launch import DEFAULT_TF_MAX
+from testbed.report.plots import plot_energy, plot_sweep
+from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
+
+#: the paper's reported values (hardware, Sec. IV)
+PAPER = {
+    "tf=1 BSA [rad/s]": 6.11,
+    "tf=1 SEA [rad/s]": 5.58,
+    "q0=30deg BSA [rad/s]": 4.88,
+    "q0=30deg SEA [rad/s]": 3.44,
+    "q0=30deg switch [s]": 0.126,
+}
+
+#: the shipped BSA configuration (from the installed package or the checkout)
+DEFAULT_CONFIG = str(data_path("bsa.tb"))
+
+TF_VALUES = tuple(np.round(np.arange(1, 11) * 0.1, 10))
+Q0_VALUES_DEG = (10.0, 20.0, 30.0, 40.0, 50.0)
+
+
+@dataclass
+class Reproduction:
+    """What `reproduce` found: both experiments, a comparison table, files written."""
+
+    params: str
+    tf: tuple  # (bsa SweepResult, sea SweepResult)
+    q0: tuple
+    table: list  # rows: (quantity, paper, testbed)
+    wall_time: float
+    files: list = field(default_factory=list)
+    checks: dict = field(default_factory=dict)
+
+    def format_table(self) -> str:
+        w = max(len(r[0]) for r in self.table)
+        lines = [f"{'quantity':<{w}}  {'paper':>8}  {'testbed':>8}"]
+        for name, paper, ours in self.table:
+            ptxt = f"{paper:>8.3f}" if paper == paper else f"{'-':>8}"
+            lines.append(f"{name:<{w}}  {ptxt}  {ours:>8.3f}")
+        lines.append("consistency: " + ", ".join(f"{k}={'ok' if v else 'VIOLATED'}" for k, v in self.checks.items()))
+        lines.append(f"wall time {self.wall_time:.1f} s (parameter set {self.params})")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        def sw(r):
+            return {"values": list(map(float, r.values)), "objectives": list(map(float, r.objectives)),
+                    "durations": [list(map(float, s.durations)) for s in r.solutions],
+                    "wall_time": r.wall_time}
+        return {"params": self.params,
+                "table": [{"quantity": a, "paper": (b if b == b else None), "testbed": c} for a, b, c in self.table],
+                "tf": {"BSA": sw(self.tf[0]), "SEA": sw(self.tf[1])},
+                "q0_deg": {"BSA": sw(self.q0[0]), "SEA": sw(self.q0[1])},
+                "checks": self.checks, "wall_time": self.wall_time, "files": [str(f) for f in self.files]}
+
+
+def consistency(bsa: SweepResult, sea: SweepResult, tol: float = 1e-6) -> dict:
+    """The rules any correct optimizer must satisfy on these sweeps."""
+    ok_dom = all(b >= s - tol for b, s in zip(bsa.objectives, sea.objectives))
+    out = {f"{bsa.kind}: BSA>=SEA": ok_dom}
+    if bsa.kind == "tf":
+        o = np.array(bsa.objectives)[np.argsort(bsa.values)]
+        out["tf: BSA non-decreasing"] = bool(np.all(np.diff(o) >= -tol))
+    return out
+
+
+def reproduce(params: str = "calibrated", out: str | Path | None = None, source=DEFAULT_CONFIG,
+              tf_values: Sequence[float] = TF_VALUES, q0_deg: Sequence[float] = Q0_VALUES_DEG,
+              workers: int = 2) -> Reproduction:
+    """Run both experiments for BSA and SEA; compare with the paper; write plots.
+
+    Parameters
+    ----------
+    params : str
+        Parameter set name (``paper`` or ``calibrated``).
+    out : path, optional
+        Folder for exp1_stat.png, exp2_stat.png, energy.png and reproduce.json.
+    source : str or callable
+        .tb path (default configs/bsa.tb) or model factory taking `params`.
+    workers : int
+        Processes (1 runs in-process).
+
+    Examples
+    --------
+    >>> rep = reproduce("calibrated", out="results")    # doctest: +SKIP
+    >>> print(rep.format_table())                       # doctest: +SKIP
+    """
+    t0 = time.perf_counter()
+    model = model_from_source(source, params)
+    saved = str(model.saved_copy())  # workers load this model instead of recompiling
+    q0 = [math.radians(v) for v in q0_deg]
+    tf_values = list(tf_values)
+    # balance two workers: BSA-tf alone; SEA-tf plus the whole q0 experiment.
+    # BSA-tf then gets the SEA embeddings in `repair` (only where needed).
+    tasks = [(saved, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None)], DEFAULT_TF_MAX),
+             (saved, params, [("sea_tf", ("SEA",), "tf", tf_values, None),
+                               ("sea_q0", ("SEA",), "q0", q0, None),
+                               ("bsa_q0", ("STG", "SEA"), "q0", q0, "sea_q0")], DEFAULT_TF_MAX)]
+    msl = Path(str(source)).with_name("sea.tb") if isinstance(source, (str, Path)) else None
+    if msl is not None and msl.is_file() and 1.0 in tf_values and any(abs(v - 30) < 1e-9 for v in q0_deg):
+        # for reference: the separate M-S-L actuator (lighter: no brake/clutch hubs)
+        tasks.append((str(msl), params, [("msl_tf", ("SEA",), "tf", [1.0], None),
+                                         ("msl_q0", ("SEA",), "q0", [math.radians(30)], None)], DEFAULT_TF_MAX))
+    res: dict = {}
+    for part in run_parallel(tasks, workers):
+        res.update(part)
+    tf_s, q_b, q_s = res["sea_tf"], res["bsa_q0"], res["sea_q0"]
+    tf_b = res["bsa_tf"]
+    if not all(consistency(tf_b, tf_s).values()):
+        tf_b = repair(model, tf_b, tf_s)
+
+    def at(r, v):
+        i = int(np.argmin(np.abs(np.array(r.values) - v)))
+        return r.solutions[i]
+
+    table = []
+    if any(abs(v - 1.0) < 1e-9 for v in tf_values):
+        table += [("tf=1 BSA [rad/s]", PAPER["tf=1 BSA [rad/s]"], at(tf_b, 1.0).objective),
+                  ("tf=1 SEA [rad/s]", PAPER["tf=1 SEA [rad/s]"], at(tf_s, 1.0).objective)]
+    if any(abs(v - 30.0) < 1e-9 for v in q0_deg):
+        s30 = at(q_b, math.radians(30))
+        table += [("q0=30deg BSA [rad/s]", PAPER["q0=30deg BSA [rad/s]"], s30.objective),
+                  ("q0=30deg SEA [rad/s]", PAPER["q0=30deg SEA [rad/s]"], at(q_s, math.radians(30)).objective),
+                  ("q0=30deg switch [s]", PAPER["q0=30deg switch [s]"], s30.durations[0])]
+    if "msl_tf" in res:
+        table += [("tf=1 M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_tf"].objectives[0]),
+                  ("q0=30deg M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_q0"].objectives[0])]
+    checks = {**consistency(tf_b, tf_s), **consistency(q_b, q_s)}
+    rep = Reproduction(params, (tf_b, tf_s), (q_b, q_s), table, time.perf_counter() - t0, checks=checks)
+    if out is not None:
+        rep.files = write_reproduction(rep, out, model=model)
+    rep.wall_time = time.perf_counter() - t0
+    return rep
+
+
+def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -> list:
+    """exp1_stat.png, exp2_stat.png, energy.png and reproduce.json into `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [
+        plot_sweep(rep.tf, out / "exp1_stat.png", r"$t_f$ [s]",
+                   paper=[(1.0, PAPER["tf=1 BSA [rad/s]"], "paper BSA"), (1.0, PAPER["tf=1 SEA [rad/s]"], "paper SEA")],
+                   title=f"max $\\dot q$ for fixed $t_f$ ({rep.params})"),
+        plot_sweep(rep.q0, out / "exp2_stat.png", r"$q_0$ [deg]", xscale=180 / math.pi,
+                   paper=[(30.0, PAPER["q0=30deg BSA [rad/s]"], "paper BSA"), (30.0, PAPER["q0=30deg SEA [rad/s]"], "paper SEA")],
+                   title=f"max $\\dot q$ from $q_0$, free $t_f \\leq 0.5$ s ({rep.params})"),
+    ]
+    model = model if model is not None else model_from_source(DEFAULT_CONFIG, rep.params)
+    pairs = []
+    for r in rep.tf:
+        for tf in (0.3, 0.7, 1.0):
+            if any(abs(v - tf) < 1e-9 for v in r.values):
+                i = [abs(v - tf) < 1e-9 for v in r.values].index(True)
+                pairs.append((f"t_f={tf:g}", r.solutions[i]))
+    if pairs:
+        files.append(plot_energy(model, pairs, out / "energy.png"))
+    (out / "reproduce.json").write_text(json.dumps(rep.to_dict(), indent=2, default=float) + "\n")
+    files.append(out / "reproduce.json")
+    return files

@@ -1,0 +1,198 @@
+"""Sweeps over t_f or q0 with continuation, on one or two processes.
+
+`sweep` solves one sequence along a range (each point warm-started from its
+neighbour, a rest phase prepended); `sweep_with_baseline` runs a sequence and
+its suffix on both cores and `repair`s the consistency rules; `run_parallel`
+spreads chains of sweeps over worker processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from testbed.errors import RequestError, SolverError
+from testbed.model import CasadiModel, load_model
+from testbed.optimal.globalize import optimize
+from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec
+from testbed.optimal.ocp import Ocp, OcpSpec, Solution, build_ocp
+
+
+@dataclass
+class SweepResult:
+    """Solutions of one sequence over a sweep (``kind`` "tf" or "q0")."""
+
+    kind: str
+    sequence: tuple
+    values: list
+    solutions: list
+    wall_time: float = 0.0
+
+    @property
+    def objectives(self) -> list:
+        return [s.objective for s in self.solutions]
+
+
+def model_from_source(source, params: str | None) -> CasadiModel:
+    """A model from a saved model folder, a .tb path or a factory taking `params`
+    (all picklable, for workers).  Workers get the folder of `CasadiModel.saved_copy`."""
+    if isinstance(source, CasadiModel):
+        return source
+    if callable(source):
+        return source(params) if params is not None else source()
+    if (Path(str(source)) / "model.json").is_file():
+        return load_model(source)
+    from testbed.compiler import compile_file  # a .tb path given by the user
+
+    return compile_file(source, params=params)
+
+
+def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float],
+          params=None, baseline: SweepResult | None = None, tf_max: float = DEFAULT_TF_MAX,
+          progress: Callable[[int, int, Solution], None] | None = None,
+          ocp: Ocp | None = None, n_starts: int | None = None) -> SweepResult:
+    """Solve `sequence` along a sweep with continuation (sequential, one OCP).
+
+    Parameters
+    ----------
+    kind : {"tf", "q0"}
+        ``tf``: fixed final times (values in s), start at rest at 0;
+        ``q0``: initial link angles (values in rad), free t_f <= `tf_max`.
+    baseline : SweepResult, optional
+        Solutions of a suffix sequence at the same values, embedded as starts.
+    n_starts : int, optional
+        Rollout starts per point (default 8 for t_f, 16 for the cheaper
+        free-t_f q0 problems).
+
+    Examples
+    --------
+    >>> res = sweep(model, ("SEA",), "tf", [0.5, 1.0])   # doctest: +SKIP
+    """
+    if kind not in ("tf", "q0"):
+        raise RequestError(f"unknown sweep kind {kind!r}; use 'tf' or 'q0'")
+    values = list(values)
+    if n_starts is None:
+        n_starts = 8 if kind == "tf" else 16
+    order = np.argsort(values, kind="stable") if kind == "tf" else np.argsort(np.abs(values), kind="stable")
+    H = max(values) if kind == "tf" else tf_max
+    base = make_spec(sequence, tf=H, horizon=H) if kind == "tf" else make_spec(sequence, tf_max=tf_max)
+    ocp = ocp if ocp is not None else build_ocp(model, base)
+    t0 = time.perf_counter()
+    sols: list = [None] * len(values)
+    prev = None
+    for n, i in enumerate(order):
+        v = values[i]
+        spec = (OcpSpec(base.sequence, tf=v, collocation=base.collocation) if kind == "tf"
+                else OcpSpec(base.sequence, tf_max=tf_max, q0=v, collocation=base.collocation))
+        b = baseline.solutions[baseline.values.index(v)] if baseline is not None and v in baseline.values else None
+        sol = optimize(model, spec, params=params, ocp=ocp, baseline=b, previous=prev, n_starts=n_starts)
+        sols[i] = sol
+        prev = sol
+        if progress is not None:
+            progress(n + 1, len(values), sol)
+    if kind == "q0" and len(values) > 1:
+        # backward pass: a neighbour's optimum (larger |q0|) as one more start
+        for a, b in zip(order[::-1][1:], order[::-1][:-1]):
+            spec = sols[a].spec
+            try:
+                cand = ocp.solve(params, sols[b].phases, spec=spec)
+            except SolverError:
+                continue
+            if cand.objective > sols[a].objective + 1e-6:
+                cand.info = dict(sols[a].info)
+                cand.info["starts"] = sols[a].info.get("starts", []) + [
+                    {"start": "continuation-backward", "status": cand.status, "objective": cand.objective,
+                     "iterations": cand.iterations, "wall_time": cand.wall_time}]
+                sols[a] = cand
+    return SweepResult(kind, tuple(sequence), values, sols, time.perf_counter() - t0)
+
+
+def _sweeps_task(args) -> dict:
+    """Worker: a chain of sweeps ``(name, sequence, kind, values, baseline name)``
+    on one model, in order (a later sweep may embed an earlier one)."""
+    source, params, chain, tf_max = args
+    model = model_from_source(source, params)
+    done: dict = {}
+    for name, sequence, kind, values, base in chain:
+        done[name] = sweep(model, sequence, kind, values, baseline=done.get(base), tf_max=tf_max)
+    return done
+
+
+def run_parallel(tasks: Sequence[tuple], workers: int = 2) -> list:
+    """Run `_sweeps_task` jobs on `workers` processes (each builds its own solvers)."""
+    if workers <= 1 or len(tasks) <= 1:
+        return [_sweeps_task(t) for t in tasks]
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+        return list(pool.map(_sweeps_task, tasks))
+
+
+def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None) -> SweepResult:
+    """Enforce the consistency rules on a sweep solved without its baseline.
+
+    Points where BSA < SEA are re-solved with the SEA solution embedded (and
+    as the floor); along t_f, points below their predecessor are re-solved
+    with the predecessor continued (rest prepended).  Both starts are feasible
+    with the bound's value, so the rules then hold for true optima.
+    """
+    ocp = None
+    order = np.argsort(bsa.values) if bsa.kind == "tf" else np.arange(len(bsa.values))
+    prev = None
+    for i in order:
+        sol = bsa.solutions[i]
+        s = sea.solutions[sea.values.index(bsa.values[i])] if sea is not None and bsa.values[i] in sea.values else None
+        bad = (s is not None and sol.objective < s.objective - 1e-6) or (
+            bsa.kind == "tf" and prev is not None and sol.objective < prev.objective - 1e-6)
+        if bad:
+            if ocp is None:
+                ocp = build_ocp(model, dataclasses.replace(sol.spec))
+            new = optimize(model, sol.spec, params=params, ocp=ocp, baseline=s,
+                           previous=prev if bsa.kind == "tf" else None, n_starts=0)
+            new.info["repaired_from"] = sol.objective
+            if new.objective > sol.objective:
+                bsa.solutions[i] = new
+        prev = bsa.solutions[i]
+    return bsa
+
+
+def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, values: Sequence[float],
+                        tf_max: float = DEFAULT_TF_MAX, progress=None, workers: int = 2) -> list:
+    """A user's sweep on both cores, consistent by construction.
+
+    Multi-phase sequence: the main process sweeps `sequence` (with progress)
+    while a worker sweeps its last mode alone (the baseline); then `repair`
+    enforces sequence >= baseline and, along t_f, monotonicity.  Single mode:
+    the two halves of the values are swept in parallel and joined by `repair`.
+
+    Returns
+    -------
+    list of SweepResult
+        ``[main]`` or ``[main, baseline]``.
+    """
+    values = list(values)
+    sequence = tuple(sequence)
+    model = model_from_source(source, params)
+    source = str(model.saved_copy())  # workers load this model instead of recompiling
+    if workers <= 1:
+        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max) if len(sequence) > 1 else None
+        main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=progress)
+        return [main] + ([base] if base is not None else [])
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        if len(sequence) > 1:
+            fut = pool.submit(_sweeps_task, (source, params, [("b", sequence[-1:], kind, values, None)], tf_max))
+            main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
+            base = fut.result()["b"]
+            return [repair(model, main, base), base]
+        order = sorted(values) if kind == "tf" else sorted(values, key=abs)
+        lo, hi = order[: (len(order) + 1) // 2], order[(len(order) + 1) // 2:]
+        fut = pool.submit(_sweeps_task, (source, params, [("hi", sequence, kind, hi, None)], tf_max)) if hi else None
+        a = sweep(model, sequence, kind, lo, tf_max=tf_max, progress=progress)
+        b = fut.result()["hi"] if fut is not None else None
+    sols = {v: s for r in (a, b) if r is not None for v, s in zip(r.values, r.solutions)}
+    main = SweepResult(kind, sequence, values, [sols[v] for v in values], a.wall_time + (b.wall_time if b else 0.0))
+    return [repair(model, main, None) if kind == "tf" else main]
