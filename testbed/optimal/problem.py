@@ -1,0 +1,408 @@
+"""The launch problem, stated: what is optimized, over which modes, within which bounds.
+
+`OcpSpec` states one problem (mode sequence, final time, initial angle,
+objective, grid); `ProblemData` holds the numbers that every method reads for
+it -- the parameter vector, the initial state, the objective's direction and
+state index, and the bounds (states, command, springs) taken from *that*
+parameter vector, so overrides of a bound reach every method.  The direct
+collocation (`testbed.optimal.transcription`), the relaxed sequence search
+(`testbed.sequences.relaxed`), the rollout laws (`testbed.optimal.globalize`)
+and the simulator read it instead of recomputing it.
+
+A new objective is one entry in `OBJECTIVES` (a function of the final state
+and the parameters, in CasADi or numpy) and its name in `OcpSpec.objective`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from testbed.errors import RequestError
+from testbed.model import CasadiModel
+
+
+def check_horizon(tf: float | None, what: str = "the final time") -> float:
+    """`tf` if it is a positive finite time, else `RequestError` (one wording everywhere).
+
+    >>> check_horizon(0.5)
+    0.5
+    """
+    if tf is None or not (tf > 0 and math.isfinite(tf)):
+        raise RequestError(f"{what} must be positive and finite, got {tf!r} s (a launch needs time)")
+    return float(tf)
+
+
+def final_velocity(model: CasadiModel, vidx: int, x_end, p):
+    """Objective ``velocity``: the objective body's velocity at t_f."""
+    return x_end[vidx]
+
+
+#: objective name -> f(model, velocity index, x(t_f), p), maximized times the direction
+OBJECTIVES: dict[str, Callable] = {"velocity": final_velocity}
+
+
+@dataclass(frozen=True)
+class Collocation:
+    """Collocation settings of one phase.
+
+    Parameters
+    ----------
+    scheme : {"radau", "legendre"}
+    degree : int
+        Polynomial degree (collocation points per interval).
+    intervals : int
+        Number of collocation intervals of the phase.
+    """
+
+    scheme: str = "radau"
+    degree: int = 3
+    intervals: int = 20
+
+    def __post_init__(self):
+        if self.scheme not in ("radau", "legendre"):
+            raise RequestError(f"unknown collocation scheme {self.scheme!r}; use 'radau' or 'legendre'")
+        if self.degree < 1 or self.intervals < 1:
+            raise RequestError("collocation degree and intervals must be >= 1")
+
+
+@dataclass(frozen=True)
+class OcpSpec:
+    """Declarative statement of one launch problem.
+
+    Parameters
+    ----------
+    sequence : tuple of str
+        Mode names, one phase each, e.g. ``("BRK", "SEA")``.
+    tf : float or None
+        Fixed final time [s].  Exactly one of `tf`, `tf_max` is given.
+    tf_max : float or None
+        Free final time in ``[tf_min, tf_max]``.
+    tf_min : float
+        Lower bound of a free final time.
+    q0 : float
+        Initial link angle [rad]; the system starts at rest.
+    direction : int or None
+        +1 or -1: maximize ``direction * v(t_f)``.  Default: +1 for q0 == 0,
+        else the direction the link falls (``-sign(q0)``).
+    body : str or None
+        Body whose velocity is maximized (body name or coordinate); default the link.
+    objective : str
+        Name of the maximized quantity in `OBJECTIVES` (default ``"velocity"``:
+        ``direction * v(t_f)`` of `body`).
+    collocation : Collocation or tuple of Collocation
+        One setting for all phases or one per phase.
+    ipopt : mapping
+        Extra Ipopt options (override `IPOPT_DEFAULTS`).
+
+    Examples
+    --------
+    >>> spec = OcpSpec(("BRK", "SEA"), tf=1.0)
+    >>> spec.objective_direction
+    1
+    """
+
+    sequence: tuple[str, ...]
+    tf: float | None = None
+    tf_max: float | None = None
+    tf_min: float = 0.0
+    q0: float = 0.0
+    direction: int | None = None
+    body: str | None = None
+    objective: str = "velocity"
+    collocation: Collocation | tuple[Collocation, ...] = Collocation()
+    ipopt: Mapping = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "sequence", tuple(self.sequence))
+        if not self.sequence:
+            raise RequestError("the mode sequence is empty")
+        if (self.tf is None) == (self.tf_max is None):
+            raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
+        check_horizon(self.tf if self.tf is not None else self.tf_max)
+        if self.tf_max is not None and not (0 <= self.tf_min <= self.tf_max):
+            raise RequestError(f"need 0 <= tf_min <= tf_max, got {self.tf_min} and {self.tf_max}")
+        if self.objective not in OBJECTIVES:
+            raise RequestError(f"unknown objective {self.objective!r}; known: {', '.join(OBJECTIVES)}")
+        if self.direction not in (None, 1, -1):
+            raise RequestError(f"direction must be +1 or -1, got {self.direction!r}")
+        if isinstance(self.collocation, Collocation):
+            object.__setattr__(self, "collocation", (self.collocation,) * len(self.sequence))
+        else:
+            object.__setattr__(self, "collocation", tuple(self.collocation))
+            if len(self.collocation) != len(self.sequence):
+                raise RequestError("give one Collocation per phase or a single one for all")
+
+    @property
+    def objective_direction(self) -> int:
+        return self.direction if self.direction is not None else default_direction(self.q0)
+
+    @property
+    def horizon(self) -> float:
+        """The fixed final time or the upper bound of a free one."""
+        return self.tf if self.tf is not None else self.tf_max
+
+    @property
+    def structure(self) -> tuple:
+        """What the transcription depends on (everything else is a bound)."""
+        return (self.sequence, self.collocation, self.body, self.objective, tuple(sorted(self.ipopt.items())))
+
+
+@dataclass
+class PhaseTrajectory:
+    """One phase of a trajectory in local time (0 ... duration).
+
+    ``x`` holds states at times ``t``; ``u`` the piecewise-constant control on
+    ``[tu[k], tu[k+1])``.
+    """
+
+    mode: str
+    duration: float
+    t: np.ndarray
+    x: np.ndarray
+    tu: np.ndarray
+    u: np.ndarray
+
+    def x_at(self, s: np.ndarray) -> np.ndarray:
+        s = np.atleast_1d(s)
+        if len(self.t) == 1 or self.duration <= 0:
+            return np.repeat(self.x[:1], len(s), axis=0)
+        return np.stack([np.interp(s, self.t, self.x[:, i]) for i in range(self.x.shape[1])], axis=1)
+
+    def u_at(self, s: np.ndarray) -> np.ndarray:
+        s = np.atleast_1d(s)
+        k = np.clip(np.searchsorted(self.tu, s, side="right") - 1, 0, len(self.tu) - 1)
+        return self.u[k]
+
+
+def split_outputs(model: CasadiModel, y) -> tuple:
+    """Split `outputs(x, u, p)` into (phi, tau_s, E_kin, E_pot), whether the
+    Function returns one stacked vector or four outputs."""
+    ns = len(model.springs)
+    if isinstance(y, (list, tuple)):
+        if len(y) == 4:
+            return tuple(y)
+        y = y[0]
+    return y[:ns], y[ns:2 * ns], y[2 * ns], y[2 * ns + 1]
+
+
+def velocity_of(model: CasadiModel, coordinate: str | None) -> int | None:
+    """Index in x of the velocity of a coordinate (``q`` -> ``q_dot``), None if it has none."""
+    if coordinate is None:
+        return None
+    for cand in (f"{coordinate}_dot", f"d{coordinate}", f"{coordinate}dot"):
+        if cand in model.state_names:
+            return model.state_names.index(cand)
+    return None
+
+
+def velocity_index(model: CasadiModel, body: str | None) -> int:
+    """Index in x of the velocity of `body` (name or coordinate); default the link."""
+    if body is None:
+        return model.link_velocity_index
+    for b in model.bodies:
+        if body in (b.name, b.coordinate) and velocity_of(model, b.coordinate) is not None:
+            return velocity_of(model, b.coordinate)
+    raise RequestError(f"no body named {body!r} with a velocity state; bodies: "
+                       + ", ".join(b.name for b in model.bodies))
+
+
+def initial_state(model: CasadiModel, q0: float = 0.0) -> np.ndarray:
+    """Rest state with the link at `q0` and every spring unloaded.
+
+    Angles start at 0 except the link (q0) and the bodies tied to it through
+    springs only (each spring's input body takes its output body's angle), so
+    that for M-S-L the motor starts at q0 and for M-S-B-C-L at 0.
+    """
+    x0 = np.zeros(model.nx)
+    coord = {b.name: b.coordinate for b in model.bodies}
+    angle = {model.state_names[model.link_angle_index]: q0}
+    changed = True
+    while changed:
+        changed = False
+        for s in model.springs:
+            ci, co = coord.get(s.input_body), coord.get(s.output_body)
+            if co in angle and ci not in angle and ci is not None:
+                angle[ci] = angle[co]
+                changed = True
+    for name, val in angle.items():
+        if name in model.state_names:
+            x0[model.state_names.index(name)] = val
+    return x0
+
+
+def spring_gain(model: CasadiModel, out: ca.Function, pv: np.ndarray, s: int) -> float | None:
+    """dtau_s/dphi of spring s if tau_s = k * phi at random states (no hysteresis), else None."""
+    rng = np.random.default_rng(0)
+    ks = []
+    for _ in range(3):
+        x = rng.normal(size=model.nx) * 0.1
+        phi, tau, _, _ = split_outputs(model, out(x, rng.normal(), pv))
+        phi, tau = float(np.array(phi).ravel()[s]), float(np.array(tau).ravel()[s])
+        if abs(phi) < 1e-9:
+            return None
+        ks.append(tau / phi)
+    if max(ks) - min(ks) > 1e-9 * max(1.0, abs(ks[0])):
+        return None
+    return ks[0]
+
+
+def params_vector(model: CasadiModel, params=None) -> np.ndarray:
+    """The full parameter vector from None (the model's set), overrides by name, or an array.
+
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-L")
+    >>> float(params_vector(m, {"S.K": 7.0})[m.param_index("S.K")])
+    7.0
+    """
+    if params is None:
+        return model.p0()
+    if isinstance(params, Mapping):
+        return model.p0(**params)
+    pv = np.asarray(params, dtype=float).ravel()
+    if len(pv) != model.np:
+        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.np}")
+    return pv
+
+
+def launch_refusal(model: CasadiModel, sequence: Sequence[str], q0: float = 0.0) -> str | None:
+    """Why `sequence` cannot move the link from rest at `q0` (None if it might).
+
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-B-C-L")
+    >>> launch_refusal(m, ("SEA", "BRK"))
+    'the link is held in the last mode BRK, so its final velocity is 0'
+    """
+    modes = [model.mode(s) for s in sequence]
+    if modes[-1].link_held:
+        return f"the link is held in the last mode {sequence[-1]}, so its final velocity is 0"
+    if q0 == 0.0 and not any(m.link_driven for m in modes):
+        return "no mode couples the motor to the link, and the link starts at rest hanging down"
+    return None
+
+
+def default_direction(q0: float) -> int:
+    """+1 from q0 = 0, else the direction the link falls (``-sign(q0)``)."""
+    return 1 if q0 == 0 else (-1 if q0 > 0 else 1)
+
+
+@dataclass(frozen=True)
+class SpringBound:
+    """The limits of one spring for one parameter vector.
+
+    ``phi`` already carries ``tau_max / |K|`` when tau_s = K phi (`linear`);
+    then ``tau`` is inf (one row carries both: two identical active rows make
+    the KKT system singular).  ``phi_raw`` / ``tau_raw`` are the stated limits.
+    """
+
+    name: str
+    phi: float
+    tau: float
+    phi_raw: float
+    tau_raw: float
+    gain: float | None  # K of tau_s = K phi, None with hysteresis
+
+
+@dataclass(frozen=True)
+class ProblemData:
+    """The numbers of one problem, from (model, parameter vector, q0, body).
+
+    Build with `problem_data`.  ``state_bounds`` maps a state index to its
+    bound (|x_i| <= bound: theta, and theta_dot for a torque-source motor);
+    ``u_max`` bounds the command.
+    """
+
+    model: CasadiModel
+    p: np.ndarray
+    values: dict
+    q0: float
+    x0: np.ndarray
+    direction: int
+    vidx: int
+    theta_index: int
+    state_bounds: dict
+    u_max: float
+    springs: tuple
+    objective: str = "velocity"
+
+    @property
+    def theta_max(self) -> float:
+        return self.state_bounds.get(self.theta_index, math.inf)
+
+    def limit(self, key: str) -> float:
+        """The bound named `key` in ``model.limits`` ("theta", "u", "theta_dot"), inf if none."""
+        name = self.model.limits.get(key)
+        return float(self.values[name]) if name is not None else math.inf
+
+    def objective_expr(self, x_end):
+        """The maximized quantity (before the direction) at the final state."""
+        return OBJECTIVES[self.objective](self.model, self.vidx, x_end, self.p)
+
+    def check_start(self) -> None:
+        """`RequestError` if the initial state violates a bound it is held to."""
+        model = self.model
+        phi0, tau0, _, _ = split_outputs(model, model.functions["outputs"](self.x0, 0.0, self.p))
+        phi0 = np.atleast_1d(np.array(phi0, dtype=float)).ravel()
+        tau0 = np.atleast_1d(np.array(tau0, dtype=float)).ravel()
+        for s, sb in enumerate(self.springs):
+            if abs(phi0[s]) > sb.phi_raw + 1e-12 or abs(tau0[s]) > sb.tau_raw + 1e-12:
+                raise RequestError(f"the initial state deflects spring {sb.name} by "
+                                   f"{phi0[s]:.4g} rad ({tau0[s]:.4g} N*m), beyond its limits "
+                                   f"{sb.phi_raw:.4g} rad / {sb.tau_raw:.4g} N*m")
+        for si, lim in self.state_bounds.items():
+            if abs(self.x0[si]) > lim + 1e-12:
+                raise RequestError(f"initial {model.state_names[si]} = {self.x0[si]:.4g} is outside "
+                                   f"its bound |{model.state_names[si]}| <= {lim:.4g}")
+
+
+def problem_data(model: CasadiModel, params=None, q0: float = 0.0, body: str | None = None,
+                 direction: int | None = None, objective: str = "velocity") -> ProblemData:
+    """The `ProblemData` of `model` with `params` (None, overrides by name, or a vector).
+
+    Examples
+    --------
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-L")
+    >>> d = problem_data(m, {"S.phi_max": 0.2})
+    >>> d.springs[0].phi_raw
+    0.2
+    """
+    pv = params_vector(model, params)
+    val = dict(zip(model.param_names, (float(v) for v in pv)))
+    for key, name in model.limits.items():
+        if val.get(name, 0.0) < 0:
+            raise RequestError(f"bound {key} = {name} = {val[name]} is negative: no trajectory can hold it")
+
+    def limit(key):
+        name = model.limits.get(key)
+        return float(val[name]) if name is not None else math.inf
+
+    state_bounds = {model.state_names.index(k): limit(k) for k in model.limits if k in model.state_names}
+    out = model.functions["outputs"]
+    springs = []
+    for s, spring in enumerate(model.springs):
+        phi_raw = float(val[spring.phi_max]) if spring.phi_max else math.inf
+        tau_raw = float(val[spring.tau_max]) if spring.tau_max else math.inf
+        gain = spring_gain(model, out, pv, s)
+        phi, tau = phi_raw, tau_raw
+        if gain is not None:
+            if abs(gain) > 0:
+                phi = min(phi, tau_raw / abs(gain))
+            tau = math.inf
+        springs.append(SpringBound(spring.name, phi, tau, phi_raw, tau_raw, gain))
+    return ProblemData(model=model, p=pv, values=val, q0=float(q0), x0=initial_state(model, q0),
+                       direction=direction if direction is not None else default_direction(q0),
+                       vidx=velocity_index(model, body), theta_index=model.state_names.index("theta")
+                       if "theta" in model.state_names else 0,
+                       state_bounds=state_bounds, u_max=limit("u"), springs=tuple(springs),
+                       objective=objective)
+
+
+def spec_data(model: CasadiModel, spec: "OcpSpec", params=None) -> ProblemData:
+    """`problem_data` for an `OcpSpec`."""
+    return problem_data(model, params, q0=spec.q0, body=spec.body, direction=spec.objective_direction,
+                        objective=spec.objective)

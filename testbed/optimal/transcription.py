@@ -1,0 +1,544 @@
+"""The method: direct collocation of a stated launch problem (`build_ocp`), solved
+with Ipopt (`Ocp.solve`).  The statement is `testbed.optimal.problem`.
+
+Transcription: one phase per mode of the user's sequence, direct collocation
+(Radau or Legendre, degree and interval count per phase), phase durations
+T_p >= 0 as decision variables.  The collocation equations are written as
+``sum_r C[r, j] X_r = h f(X_j, U)`` with ``h = T_p / N_p`` (multiplied, never
+divided), so a phase may shrink to exactly zero duration: that is how
+"SEA-only" is the BRK->SEA problem with T_BRK = 0.  At every phase boundary
+the reset map ``g_<MODE>`` of the entered mode joins the phases.
+
+Radau's last collocation point is the next interval's start, so those states
+are shared variables.  Path constraints: |theta| <= theta_max as variable
+bounds, one phi row per spring carrying min(phi_max, tau_max / K) when
+tau_s = K phi (two identical active rows would make the KKT system singular;
+with hysteresis both rows), |u| <= u_max (u = 0 in `motor_locked` modes).
+The NLP (CasADi SX) is built once per (model, sequence, collocation); its
+parameters are the physical parameter vector p and the objective direction.  Final time (fixed or
+free), the initial state (q0) and all bounds enter as numeric bounds at solve
+time, so one `Ocp` serves a whole sweep (fixed and free t_f alike).
+
+Ipopt's linear algebra (MUMPS on CasADi's OpenBLAS) is pinned to one thread
+(`pin_linear_solver_threads`): with several BLAS threads the pivoting order,
+and so the local optimum a start lands in, depended on ``OMP_NUM_THREADS``.
+Both cores are used by running starts in parallel processes instead.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from testbed.errors import RequestError, solver_error
+from testbed.model import CasadiModel
+from testbed.optimal.problem import (OBJECTIVES, OcpSpec, PhaseTrajectory, ProblemData, params_vector,
+                                     spec_data, split_outputs, velocity_index)
+
+#: Ipopt options that made single solves 10-100x faster (issue 3): the dense
+#: phase-duration columns upset MUMPS' scaling.
+IPOPT_DEFAULTS: dict = {
+    "mumps_scaling": 0,
+    "mumps_permuting_scaling": 0,
+    "mu_strategy": "adaptive",
+    "print_level": 0,
+    "sb": "yes",
+    "max_iter": 400,
+    "max_wall_time": 20.0,
+    "tol": 1e-8,
+    "acceptable_tol": 1e-6,
+    "acceptable_iter": 10,
+}
+
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+
+_PINNED: list = []
+
+
+def pin_linear_solver_threads(n: int = 1) -> None:
+    """Run CasADi's OpenBLAS (under MUMPS) on `n` threads, whatever ``OMP_NUM_THREADS`` says.
+
+    The result of a start must not depend on the machine's thread setting
+    (issue 9: 5.8575 with one thread, 5.8926 with two, for the same problem).
+    Loads the library CasADi's Ipopt plugin links (the same instance).
+    """
+    if _PINNED:
+        return
+    _PINNED.append(n)
+    path = os.path.join(os.path.dirname(ca.__file__), "libcasadi-tp-openblas.so.0")
+    try:
+        lib = ctypes.CDLL(path)
+        lib.openblas_set_num_threads(int(n))
+    except (OSError, AttributeError):  # another CasADi build: keep what the environment says
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", str(n))
+
+
+def _collocation_matrices(scheme: str, d: int):
+    tau = np.append(0.0, ca.collocation_points(d, scheme))
+    C = np.zeros((d + 1, d + 1))  # C[r, j]: derivative of basis r at tau_j
+    D = np.zeros(d + 1)  # basis r at tau = 1
+    for r in range(d + 1):
+        coeff = np.array([1.0])
+        for s in range(d + 1):
+            if s != r:
+                coeff = np.convolve(coeff, [1.0, -tau[s]]) / (tau[r] - tau[s])
+        D[r] = np.polyval(coeff, 1.0)
+        dcoeff = np.polyder(coeff)
+        for j in range(d + 1):
+            C[r, j] = np.polyval(dcoeff, tau[j])
+    return tau, C, D
+
+
+def _sx(fn: ca.Function) -> ca.Function:
+    return fn.expand() if fn.is_a("MXFunction") else fn
+
+
+@dataclass
+class Solution:
+    """Result of one OCP solve (see `testbed.report` for the outputs).
+
+    Attributes
+    ----------
+    status : str
+        Ipopt's return status.
+    objective : float
+        Achieved ``direction * v(t_f)`` (the maximized velocity) [rad/s].
+    final_velocity : float
+        Signed final velocity of the objective body [rad/s].
+    phases : list of PhaseTrajectory
+        Per-phase trajectory at the collocation points.
+    durations : list of float
+    iterations : int
+    wall_time : float
+        Seconds in Ipopt (this start only).
+    """
+
+    spec: OcpSpec
+    model_name: str
+    status: str
+    objective: float
+    final_velocity: float
+    phases: list
+    durations: list
+    iterations: int
+    wall_time: float
+    params: np.ndarray
+    w: np.ndarray = field(repr=False, default=None)
+    intervals: list = field(repr=False, default_factory=list)  # per phase: (tau, X (N,d+1,nx), U (N,nu), h)
+    info: dict = field(default_factory=dict)  # globalization record, simulation check, ...
+
+    @property
+    def success(self) -> bool:
+        return self.status in SUCCESS_STATUSES
+
+    @property
+    def tf(self) -> float:
+        return float(sum(self.durations))
+
+    @property
+    def switch_times(self) -> list:
+        return list(np.cumsum(self.durations)[:-1])
+
+    @property
+    def sequence(self) -> tuple:
+        return self.spec.sequence
+
+    def phase_index(self, t: np.ndarray) -> np.ndarray:
+        """Phase active at global times t (zero-length phases are skipped)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        starts = np.concatenate([[0.0], np.cumsum(self.durations)])
+        P = np.searchsorted(starts[1:-1], t, side="right")
+        nonzero = [i for i, T in enumerate(self.durations) if T > 0] or [len(self.durations) - 1]
+        # move indices of zero-length phases to the next phase with time in it
+        fix = {i: next((j for j in nonzero if j >= i), nonzero[-1]) for i in range(len(self.durations))}
+        return np.array([fix[int(i)] for i in P], dtype=int)
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """States (collocation polynomials), controls and phase index at global times t."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        nx, nu = self.phases[0].x.shape[1], self.phases[0].u.shape[1]
+        X = np.zeros((len(t), nx))
+        U = np.zeros((len(t), nu))
+        P = self.phase_index(t)
+        starts = np.concatenate([[0.0], np.cumsum(self.durations)])
+        for p in np.unique(P):
+            idx = np.where(P == p)[0]
+            tau, Xp, Up, h = self.intervals[p]
+            if h <= 0:
+                X[idx], U[idx] = Xp[0, 0], Up[0]
+                continue
+            s = t[idx] - starts[p]
+            k = np.clip((s // h).astype(int), 0, Xp.shape[0] - 1)
+            r = (s - k * h) / h
+            basis = np.ones((len(idx), len(tau)))
+            for a in range(len(tau)):
+                for b in range(len(tau)):
+                    if a != b:
+                        basis[:, a] *= (r - tau[b]) / (tau[a] - tau[b])
+            X[idx] = np.einsum("na,nax->nx", basis, Xp[k])
+            U[idx] = Up[k]
+        return X, U, P
+
+
+class Ocp:
+    """A transcribed multi-phase OCP; build with `build_ocp`, solve many times."""
+
+    def __init__(self, model: CasadiModel, spec: OcpSpec):
+        self.model = model
+        self.spec = spec
+        self.modes = [model.mode(m) for m in spec.sequence]  # raises UnknownModeError
+        self.vidx = velocity_index(model, spec.body)
+        self._build()
+
+    # --- transcription ------------------------------------------------------
+    def _build(self) -> None:
+        model, spec = self.model, self.spec
+        nx, nu = model.nx, model.nu
+        p = ca.SX.sym("p", model.np)
+        direction = ca.SX.sym("direction")
+        out_fn = _sx(model.functions["outputs"])
+        ns = len(model.springs)
+        nlp = _NlpBuilder()
+        var, add_g = nlp.var, nlp.add_g
+
+        # tau_s = k phi (no hysteresis): one row per spring carries both limits
+        self._linear_spring = [sb.gain is not None for sb in spec_data(model, spec).springs]
+
+        def path(xk, uk):
+            phi, tau, _, _ = split_outputs(model, out_fn(xk, uk, p))
+            for s in range(ns):
+                add_g(phi[s], ("phi", s))
+                if not self._linear_spring[s]:
+                    add_g(tau[s], ("tau", s))
+
+        self.idx_T, self.idx_X, self.idx_U, self.idx_end, self.colloc = [], [], [], [], []
+        T_all = []
+        x_prev_end = None
+        for ph, (mode, col) in enumerate(zip(self.modes, spec.collocation)):
+            nlp.phase = ph
+            f = _sx(model.f(mode.name))
+            gmap = _sx(model.g(mode.name))
+            tau, C, D = _collocation_matrices(col.scheme, col.degree)
+            self.colloc.append(tau)
+            d, N = col.degree, col.intervals
+            T, iT = var((1,))
+            T_all.append(T)
+            h = T / N
+            Xs, Us = [], []
+            iX = np.zeros((N, d + 1, nx), dtype=int)
+            iU = np.zeros((N, nu), dtype=int)
+            # Radau's last point is tau = 1: it *is* the next interval's start,
+            # so those states are shared variables (no continuity rows)
+            radau = col.scheme == "radau"
+            for k in range(N):
+                if radau and k > 0:
+                    xc, ic = var((d, nx))
+                    start, istart = Xs[k - 1][d], iX[k - 1, d]
+                    Xk = [start] + [xc[j * nx:(j + 1) * nx] for j in range(d)]
+                    iX[k, 0], iX[k, 1:] = istart, ic
+                else:
+                    xk, ik = var((d + 1, nx))
+                    Xk = [xk[j * nx:(j + 1) * nx] for j in range(d + 1)]
+                    iX[k] = ik
+                uk, iu = var((nu,))
+                iU[k] = iu
+                Xs.append(Xk)
+                Us.append(uk)
+            if radau:
+                xend, iend = Xs[-1][d], iX[N - 1, d]
+            else:
+                xend, iend = var((nx,))
+            # phase start: reset map of the entered mode
+            if x_prev_end is not None:
+                add_g(Xs[0][0] - gmap(x_prev_end, p), ("eq",))
+            path(Xs[0][0], Us[0])
+            for k in range(N):
+                Xk, uk = Xs[k], Us[k]
+                for j in range(1, d + 1):
+                    dx = sum(C[r, j] * Xk[r] for r in range(d + 1))
+                    add_g(dx - h * f(Xk[j], uk, p), ("eq",))
+                    path(Xk[j], uk)
+                if not radau:
+                    xe = sum(D[r] * Xk[r] for r in range(d + 1))
+                    nxt = Xs[k + 1][0] if k + 1 < N else xend
+                    add_g(nxt - xe, ("eq",))
+            if col.scheme == "legendre":
+                path(xend, Us[-1])
+            x_prev_end = xend
+            self.idx_T.append(int(iT[0]))
+            self.idx_X.append(iX)
+            self.idx_U.append(iU)
+            self.idx_end.append(iend)
+        nlp.phase = None
+        value = OBJECTIVES[spec.objective](model, self.vidx, x_prev_end, p)
+        add_g(sum(T_all), ("tf",))
+        add_g(direction * value, ("floor",))
+        self._g_kind, self._g_phase = nlp.kinds, nlp.phases
+        self.nw = nlp.nw
+        self.ng = len(self._g_kind)
+        self._nlp = {"x": ca.vertcat(*nlp.w), "p": ca.vertcat(p, direction), "f": -direction * value,
+                     "g": ca.vertcat(*nlp.g)}
+        self._solvers: dict[str, ca.Function] = {}
+        t0 = time.perf_counter()
+        self.solver = self._solver("fast")
+        self.build_time = time.perf_counter() - t0
+
+    def _solver(self, variant: str) -> ca.Function:
+        """The Ipopt instance of an option `variant` (built on first use).
+
+        ``fast``: adaptive barrier (10x fewer iterations on most starts);
+        ``careful`` / ``floor``: monotone barrier, warm start near the guess.
+        """
+        if variant not in self._solvers:
+            pin_linear_solver_threads()
+            ipopt = dict(IPOPT_DEFAULTS)
+            if variant in ("careful", "floor"):
+                ipopt.update({"mu_strategy": "monotone", "warm_start_init_point": "yes",
+                              "mu_init": 1e-3, "warm_start_bound_push": 1e-6,
+                              "warm_start_mult_bound_push": 1e-6, "max_iter": 1500})
+            ipopt.update(self.spec.ipopt)
+            self._solvers[variant] = ca.nlpsol(f"ocp_{variant}", "ipopt", self._nlp,
+                                               {"ipopt": ipopt, "print_time": False,
+                                                "error_on_fail": False})
+        return self._solvers[variant]
+
+    # --- bounds -------------------------------------------------------------
+    def _bounds(self, data: ProblemData, spec: OcpSpec):
+        """Variable and row bounds of `spec` from the problem's numbers."""
+        data.check_start()
+        for s, sb in enumerate(data.springs):
+            if self._linear_spring[s] and sb.gain is None:
+                raise RequestError(f"spring {sb.name}: tau_s is not proportional to phi for these "
+                                   "parameters; build the OCP with them as the model's values")
+        lbx = -np.inf * np.ones(self.nw)
+        ubx = np.inf * np.ones(self.nw)
+        for ph, mode in enumerate(self.modes):
+            iX, iU, iend = self.idx_X[ph], self.idx_U[ph], self.idx_end[ph]
+            for si, lim in data.state_bounds.items():
+                lbx[iX[:, :, si]], ubx[iX[:, :, si]] = -lim, lim
+                lbx[iend[si]], ubx[iend[si]] = -lim, lim
+            u_max = 0.0 if mode.motor_locked else data.u_max
+            lbx[iU], ubx[iU] = -u_max, u_max
+            lbx[self.idx_T[ph]] = 0.0
+            ubx[self.idx_T[ph]] = spec.horizon
+        lbx[self.idx_X[0][0, 0]] = data.x0
+        ubx[self.idx_X[0][0, 0]] = data.x0
+        lbg = np.zeros(self.ng)
+        ubg = np.zeros(self.ng)
+        for i, kind in enumerate(self._g_kind):
+            if kind[0] in ("phi", "tau"):
+                sb = data.springs[kind[1]]
+                lim = sb.phi if kind[0] == "phi" else sb.tau
+                lbg[i], ubg[i] = -lim, lim
+            elif kind[0] == "floor":
+                lbg[i], ubg[i] = -np.inf, np.inf
+            elif kind[0] == "tf":
+                if spec.tf is not None:
+                    lbg[i] = ubg[i] = spec.tf
+                else:
+                    lbg[i], ubg[i] = spec.tf_min, spec.tf_max
+        return lbx, ubx, lbg, ubg
+
+    # --- guesses --------------------------------------------------------------
+    def w_from_phases(self, phases: Sequence[PhaseTrajectory], x0: np.ndarray) -> np.ndarray:
+        """Decision vector interpolating a trajectory (phase by phase, by position)."""
+        w = np.zeros(self.nw)
+        for ph in range(len(self.modes)):
+            src = phases[ph] if ph < len(phases) else None
+            tau = self.colloc[ph]
+            iX, iU, iend = self.idx_X[ph], self.idx_U[ph], self.idx_end[ph]
+            N = iX.shape[0]
+            if src is None:
+                T = 0.0
+                xs = lambda s, _x=x0: np.repeat(_x[None], len(np.atleast_1d(s)), axis=0)  # noqa: E731
+                us = lambda s: np.zeros((len(np.atleast_1d(s)), self.model.nu))  # noqa: E731
+            else:
+                T = max(float(src.duration), 0.0)
+                xs, us = src.x_at, src.u_at
+            w[self.idx_T[ph]] = T
+            h = T / N
+            for k in range(N):
+                s = (k + tau) * h
+                w[iX[k].ravel()] = xs(s).ravel()
+                w[iU[k]] = us(np.array([(k + 0.5) * h]))[0]
+            w[iend] = xs(np.array([T]))[0]
+        return w
+
+    # --- solving ------------------------------------------------------------
+    def solve(self, params: np.ndarray | Mapping[str, float] | None = None,
+              guess: "Solution | Sequence[PhaseTrajectory] | np.ndarray | None" = None,
+              spec: OcpSpec | None = None, raise_on_failure: bool = True,
+              variant: str = "fast", floor: float | None = None) -> Solution:
+        """Solve once from `guess` (a Solution, phase trajectories or a raw vector).
+
+        Parameters
+        ----------
+        params : array or mapping, optional
+            Full parameter vector, or overrides of the model's set by name.
+        guess : Solution, list of PhaseTrajectory or ndarray, optional
+            Initial guess; default: rest at the initial state, equal phases.
+        spec : OcpSpec, optional
+            Same structure as the built spec, other t_f / q0 / direction.
+        raise_on_failure : bool
+            Raise `SolverError` on a non-success Ipopt status (default).
+        variant : {"fast", "careful", "floor"}
+            Ipopt option set (see `_solver`).
+        floor : float, optional
+            Require ``direction * v(t_f) >= floor`` (a value known attainable).
+
+        Examples
+        --------
+        >>> ocp = build_ocp(model, OcpSpec(("BRK", "SEA"), tf=1.0))   # doctest: +SKIP
+        >>> sol = ocp.solve(model.p0(), guess)                        # doctest: +SKIP
+        """
+        spec = self.spec if spec is None else spec
+        if spec.structure != self.spec.structure:
+            raise RequestError("spec differs from the built OCP in sequence, collocation or body; build a new Ocp")
+        data = spec_data(self.model, spec, params)
+        pv, x0 = data.p, data.x0
+        lbx, ubx, lbg, ubg = self._bounds(data, spec)
+        if floor is not None:
+            lbg[self._g_kind.index(("floor",))] = floor
+        if guess is None:
+            n = len(self.modes)
+            guess = [PhaseTrajectory(m.name, spec.horizon / n, np.array([0.0]), x0[None],
+                                     np.array([0.0]), np.zeros((1, self.model.nu))) for m in self.modes]
+        if isinstance(guess, Solution):
+            w0 = guess.w if guess.w is not None and len(guess.w) == self.nw and guess.spec.structure == self.spec.structure \
+                else self.w_from_phases(guess.phases, x0)
+        elif isinstance(guess, np.ndarray):
+            w0 = guess
+        else:
+            w0 = self.w_from_phases(guess, x0)
+        w0 = np.clip(w0, lbx, ubx)
+        direction = spec.objective_direction
+        t0 = time.perf_counter()
+        solver = self._solver(variant)
+        res = solver(x0=w0, p=np.append(pv, direction), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        wall = time.perf_counter() - t0
+        stats = solver.stats()
+        status = stats.get("return_status", "unknown")
+        w = np.array(res["x"]).ravel()
+        sol = self._solution(spec, pv, w, status, int(stats.get("iter_count", -1)), wall)
+        sol.info["variant"] = variant
+        if floor is not None:
+            sol.info["floor"] = floor
+        if not sol.success:
+            sol.info["worst_constraint"] = self._worst(np.array(res["g"]).ravel(), lbg, ubg, w, lbx, ubx)
+        if raise_on_failure and not sol.success:
+            raise solver_error(
+                status,
+                f"Ipopt did not converge for {self.model.name} {'->'.join(spec.sequence)} "
+                f"({_describe(spec)}): {status}; {sol.info['worst_constraint']}")
+        return sol
+
+    def _worst(self, gv, lbg, ubg, w, lbx, ubx) -> str:
+        """Where the returned point violates the problem most: phase and constraint, as text."""
+        gviol = np.maximum(np.maximum(lbg - gv, gv - ubg), 0.0)
+        xviol = np.maximum(np.maximum(lbx - w, w - ubx), 0.0)
+        if max(gviol.max(initial=0.0), xviol.max(initial=0.0)) <= 1e-6:
+            return "the last iterate satisfies every constraint (the failure is in optimality)"
+        names = {"eq": "dynamics/continuity (collocation or reset map)", "tf": "total time t_f",
+                 "floor": "final-velocity floor"}
+        if gviol.max(initial=0.0) >= xviol.max(initial=0.0):
+            i = int(np.argmax(gviol))
+            kind, ph = self._g_kind[i], self._g_phase[i]
+            if kind[0] in ("phi", "tau"):
+                spring = self.model.springs[kind[1]].name
+                what = f"spring {spring} {'deflection |phi|' if kind[0] == 'phi' else 'torque |tau_s|'} limit"
+            else:
+                what = names.get(kind[0], str(kind))
+            where = f"phase {ph + 1} ({self.modes[ph].name})" if ph is not None else "the whole horizon"
+            return f"largest violation {gviol[i]:.3g} in {where}: {what}"
+        i = int(np.argmax(xviol))
+        for ph, (iX, iU) in enumerate(zip(self.idx_X, self.idx_U)):
+            if i in iX:
+                state = self.model.state_names[int(np.argwhere(iX == i)[0][-1])]
+                return f"largest violation {xviol[i]:.3g} in phase {ph + 1} ({self.modes[ph].name}): bound on {state}"
+            if i in iU:
+                return f"largest violation {xviol[i]:.3g} in phase {ph + 1} ({self.modes[ph].name}): bound on u"
+        return f"largest violation {xviol[i]:.3g}: a phase duration bound"
+
+    def params(self, params=None) -> np.ndarray:
+        """The full parameter vector (see `testbed.optimal.problem.params_vector`)."""
+        return params_vector(self.model, params)
+
+    def _solution(self, spec, pv, w, status, iters, wall) -> Solution:
+        phases, intervals, durations = [], [], []
+        for ph, mode in enumerate(self.modes):
+            T = max(float(w[self.idx_T[ph]]), 0.0)
+            iX, iU = self.idx_X[ph], self.idx_U[ph]
+            N, d1, nx = iX.shape
+            tau = self.colloc[ph]
+            h = T / N
+            X = w[iX]
+            U = w[iU]
+            ts = ((np.arange(N)[:, None] + tau[None, :]) * h).ravel()
+            xs = X.reshape(N * d1, nx)
+            ts = np.append(ts, T)
+            xs = np.vstack([xs, w[self.idx_end[ph]]])
+            order = np.argsort(ts, kind="stable")
+            phases.append(PhaseTrajectory(mode.name, T, ts[order], xs[order], np.arange(N) * h, U))
+            intervals.append((tau, X, U, h))
+            durations.append(T)
+        x_end = w[self.idx_end[-1]]
+        v = float(x_end[self.vidx])
+        value = float(OBJECTIVES[spec.objective](self.model, self.vidx, x_end, pv))
+        return Solution(spec=spec, model_name=self.model.name, status=status,
+                        objective=spec.objective_direction * value, final_velocity=v,
+                        phases=phases, durations=durations, iterations=iters, wall_time=wall,
+                        params=pv, w=w, intervals=intervals)
+
+
+class _NlpBuilder:
+    """Collects decision variables and constraint rows while `Ocp._build` walks the phases.
+
+    ``kinds[i]`` names row i ("eq", ("phi", s), ("tau", s), "tf", "floor"),
+    ``phases[i]`` the phase it belongs to (None: the whole problem); `var`
+    returns the new symbols and their indices in the decision vector.
+    """
+
+    def __init__(self):
+        self.w, self.g, self.kinds, self.phases = [], [], [], []
+        self.nw = 0
+        self.phase: int | None = None
+
+    def var(self, shape) -> tuple:
+        n = int(np.prod(shape))
+        v = ca.SX.sym(f"w{self.nw}", n)
+        idx = np.arange(self.nw, self.nw + n).reshape(shape)
+        self.nw += n
+        self.w.append(v)
+        return v, idx
+
+    def add_g(self, expr, kind) -> None:
+        self.g.append(expr)
+        self.kinds.extend([kind] * expr.numel())
+        self.phases.extend([self.phase] * expr.numel())
+
+
+def _describe(spec: OcpSpec) -> str:
+    tf = f"t_f = {spec.tf:g} s" if spec.tf is not None else f"t_f <= {spec.tf_max:g} s"
+    return f"{tf}, q0 = {math.degrees(spec.q0):g} deg"
+
+
+def build_ocp(model: CasadiModel, spec: OcpSpec) -> Ocp:
+    """Transcribe `spec` for `model` into a reusable Ipopt solver.
+
+    Examples
+    --------
+    >>> ocp = build_ocp(model, OcpSpec(("SEA",), tf=1.0))    # doctest: +SKIP
+    >>> ocp.solve().objective                               # doctest: +SKIP
+    """
+    return Ocp(model, spec)
+
+
