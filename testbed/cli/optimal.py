@@ -102,7 +102,9 @@ def _spec(args, model):
 def _report(sol) -> str:
     sim = sol.info.get("simulation", {})
     lines = [
-        f"{sol.model_name}  {' -> '.join(sol.sequence)}   status {sol.status}",
+        f"{sol.model_name}  {' -> '.join(sol.sequence)}   status {sol.status}"
+        + (f"   ({', '.join(sol.collapsed)} collapsed: same as {' -> '.join(sol.effective_sequence)})"
+           if sol.collapsed else ""),
         f"  final link velocity  {sol.final_velocity:+.4f} rad/s  (objective {sol.objective:.4f})",
         f"  t_f                  {sol.tf:.4f} s" + ("" if sol.spec.tf is not None else f"  (free, <= {sol.spec.tf_max:g} s)"),
         "  phase durations      " + ", ".join(f"{m} {T:.4f} s" for m, T in zip(sol.sequence, sol.durations)),
@@ -124,6 +126,12 @@ def _report(sol) -> str:
     starts = sol.info.get("starts", [])
     lines.append(f"  effort               {len(starts)} starts, {sol.info.get('iterations_total', sol.iterations)} "
                  f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt")
+    cert = sol.info.get("certificate")
+    if cert:
+        second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"
+        lines.append(f"  confidence           {cert['confidence']}: {cert['agree']} of {cert['starts']} starts "
+                     f"within 0.1 % of the best, next basin {second} rad/s, embeddings "
+                     f"{', '.join(cert['embeddings']) or 'none'}")
     return "\n".join(lines)
 
 

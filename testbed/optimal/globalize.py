@@ -39,16 +39,19 @@ these problems) and MUMPS scaling off (`testbed.optimal.ocp.IPOPT_DEFAULTS`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
-from testbed.errors import RequestError, solver_error
+from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel
-from testbed.optimal.ocp import Ocp, OcpSpec, PhaseTrajectory, Solution, initial_state, split_outputs
+from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
+                                     split_outputs, velocity_of)
 from testbed.optimal.simulate import rollout
+from testbed.optimal.transcription import Ocp, Solution, build_ocp
 
 
 @dataclass(frozen=True)
@@ -60,36 +63,34 @@ class Start:
 
 
 class Laws:
-    """Feedback laws for guesses, aware of the model's bounds."""
+    """Feedback laws for guesses, aware of the problem's bounds (`ProblemData`)."""
 
-    def __init__(self, model: CasadiModel, p: np.ndarray):
-        self.model = model
-        val = dict(zip(model.param_names, p))
-        self.u_max = float(val[model.limits["u"]]) if "u" in model.limits else 1.0
-        self.theta_max = float(val[model.limits["theta"]]) if "theta" in model.limits else math.inf
-        sp = model.springs[0] if model.springs else None
-        self.phi_max = float(val[sp.phi_max]) if sp and sp.phi_max else math.inf
-        if sp and sp.tau_max:
-            # keep |tau_s| inside its bound too (K from the outputs at phi = 1 rad-equivalent)
-            self.phi_max = min(self.phi_max, self._phi_for_tau(p, float(val[sp.tau_max])))
-        coord = {b.name: b.coordinate for b in model.bodies}
-        out_c = coord.get(sp.output_body) if sp else None
-        self.v_out = _velocity_of(model, out_c)
+    def __init__(self, data: ProblemData):
+        model = self.model = data.model
+        self.p = data.p
         self.out = model.functions["outputs"]
-        self.p = p
+        self.u_max = data.u_max if math.isfinite(data.u_max) else 1.0
+        self.theta_max = data.theta_max
+        self.ti = data.theta_index
+        sb = data.springs[0] if data.springs else None
+        self.phi_max = sb.phi if sb else math.inf  # tau_max / K already folded in for linear springs
+        if sb is not None and sb.gain is None and math.isfinite(sb.tau_raw):
+            self.phi_max = min(self.phi_max, self._phi_for_tau(sb.tau_raw))
+        coord = {b.name: b.coordinate for b in model.bodies}
+        self.v_out = velocity_of(model, coord.get(model.springs[0].output_body)) if sb else None
         self.torque = model.motor_source == "torque"
         if self.torque:
             # torque-source motor: a velocity law becomes tau_m = tau_s + J_m (u_des - theta_dot) / t_v
-            self.tau_max = float(val[model.limits["u"]]) if "u" in model.limits else math.inf
-            vel = model.limits.get("theta_dot")
-            self.u_max = float(val[vel]) if vel else float(val.get("M.u_max", 1.5))
-            self.theta_dot = _velocity_of(model, model.bodies[0].coordinate)
+            self.tau_max = data.u_max
+            vel = data.limit("theta_dot")
+            self.u_max = vel if math.isfinite(vel) else float(data.values.get("M.u_max", 1.5))
+            self.theta_dot = velocity_of(model, model.bodies[0].coordinate)
             self.j_m = float(model.bodies[0].inertia)
 
-    def _phi_for_tau(self, p, tau_max):
+    def _phi_for_tau(self, tau_max):
         x = np.zeros(self.model.nx)
-        x[0] = 0.1
-        phi, tau, _, _ = split_outputs(self.model, self.model.functions["outputs"](x, 0.0, p))
+        x[self.ti] = 0.1
+        phi, tau, _, _ = split_outputs(self.model, self.out(x, 0.0, self.p))
         phi, tau = float(np.array(phi).ravel()[0]), float(np.array(tau).ravel()[0])
         if abs(tau) < 1e-12:
             return math.inf
@@ -104,7 +105,7 @@ class Laws:
         s = np.sign(u)
         if s == 0:
             return 0.0
-        if s * x[0] >= 0.97 * self.theta_max or s * self._phi(x) >= 0.95 * self.phi_max:
+        if s * x[self.ti] >= 0.97 * self.theta_max or s * self._phi(x) >= 0.95 * self.phi_max:
             return 0.0
         return u
 
@@ -134,65 +135,64 @@ class Laws:
         return self._command(law)
 
 
-def _velocity_of(model: CasadiModel, coordinate: str | None) -> int | None:
-    if coordinate is None:
-        return None
-    for cand in (f"{coordinate}_dot", f"d{coordinate}", f"{coordinate}dot"):
-        if cand in model.state_names:
-            return model.state_names.index(cand)
-    return None
+def _then(first: Callable, T1: float, second: Callable) -> Callable:
+    """`first` until local time T1, then `second` (a two-stage law inside one phase)."""
+    return lambda t, x: first(t, x) if t < T1 else second(t, x)
 
 
 def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int = 6) -> list[Start]:
     """Dynamically consistent starts: charge / push / pump / hold laws over a few
-    switching times, simulated forward (`rollout`)."""
-    laws = Laws(model, p)
-    x0 = initial_state(model, spec.q0)
+    switching times, simulated forward (`rollout`).
+
+    A single-phase problem gets the same charge-then-X structures as a
+    multi-phase one (the law switches inside the phase), after the plain
+    laws, so SEA-only is searched as widely as the sequences that embed it.
+    """
+    data = spec_data(model, spec, p)
+    laws = Laws(data)
     d = spec.objective_direction
     H = spec.horizon
     n = len(spec.sequence)
-    combos: list[tuple[str, list[float], list[Callable]]] = []
+    # first-phase (or first-stage) durations: fractions of the horizon and the time
+    # to charge the spring fully at u_max (t_c), ranked; near-duplicates dropped
+    t_c = min(laws.phi_max, laws.theta_max) / max(laws.u_max, 1e-9)
+    T1s = []
+    for T1 in (0.3 * H, t_c, 0.45 * H, 0.6 * H, H - t_c, 0.15 * H, 0.75 * H):
+        if 0.05 * H <= T1 <= 0.9 * H and all(abs(T1 - o) > 0.04 * H for o in T1s):
+            T1s.append(T1)
+    horizons = (1.0,) if spec.tf is not None else (1.0, 0.6)
+    ranked = []
+    # ranked so that the first few cover different structures: the sum of
+    # the ranks of (switch fraction, law, horizon) orders them
+    for fi, T1 in enumerate(T1s):
+        f = T1 / H
+        for si, sg in enumerate((-d, d)):
+            for hi, hf in enumerate(horizons):
+                for li, (lab, law) in enumerate((("hold", laws.hold()), ("push", laws.push(d)),
+                                                 ("pump", laws.pump(-sg)))):
+                    name = f"charge{'+' if sg > 0 else '-'}@{f * H * hf:.3g}s/{lab}" + ("" if hf == 1 else f"/T{hf:g}")
+                    if n > 1:
+                        T = [f * H * hf] + [(1 - f) * H * hf / (n - 1)] * (n - 1)
+                        ls = [laws.push(sg)] + [law] * (n - 1)
+                    else:
+                        T, ls = [H * hf], [_then(laws.push(sg), f * H * hf, law)]
+                    ranked.append((fi + li + hi, fi, si, name, T, ls))
+    ranked.sort(key=lambda r: (r[0], r[1]))
+    # alternate the charge direction: which one wins flips with the horizon
+    by_sign = [[r for r in ranked if r[2] == 0], [r for r in ranked if r[2] == 1]]
+    combos = [(name, T, ls) for pair in zip(*by_sign) for _, _, _, name, T, ls in pair]
     if n == 1:
+        plain = []
         for lab, law in (("pump-", laws.pump(-d)), ("push+", laws.push(d)), ("pump+", laws.pump(d)),
                          ("push-", laws.push(-d)), ("hold", laws.hold())):
-            combos.append((lab, [H], [law]))
+            plain.append((lab, [H], [law]))
             if spec.tf is None:
-                combos.append((lab + "/half", [0.6 * H], [law]))
-    else:
-        # ranked so that the first few cover different structures: the sum of
-        # the ranks of (switch fraction, law, charge sign, horizon) orders them
-        # first-phase durations: fractions of the horizon and the time to charge
-        # the spring fully at u_max (t_c), ranked; near-duplicates dropped
-        t_c = min(laws.phi_max, laws.theta_max) / max(laws.u_max, 1e-9)
-        T1s = []
-        for T1 in (0.3 * H, t_c, 0.45 * H, 0.6 * H, H - t_c, 0.15 * H, 0.75 * H):
-            if 0.05 * H <= T1 <= 0.9 * H and all(abs(T1 - o) > 0.04 * H for o in T1s):
-                T1s.append(T1)
-        horizons = (1.0,) if spec.tf is not None else (1.0, 0.6)
-        ranked = []
-        for fi, T1 in enumerate(T1s):
-            f = T1 / H
-            for si, sg in enumerate((-d, d)):
-                for hi, hf in enumerate(horizons):
-                    for li, (lab, law) in enumerate((("hold", laws.hold()), ("push", laws.push(d)),
-                                                     ("pump", laws.pump(-sg)))):
-                        T = [f * H * hf] + [(1 - f) * H * hf / (n - 1)] * (n - 1)
-                        name = f"charge{'+' if sg > 0 else '-'}@{f * H * hf:.3g}s/{lab}" + ("" if hf == 1 else f"/T{hf:g}")
-                        ranked.append((fi + li + hi, fi, si, name, T, [laws.push(sg)] + [law] * (n - 1)))
-        ranked.sort(key=lambda r: (r[0], r[1]))
-        # alternate the charge direction: which one wins flips with the horizon
-        by_sign = [[r for r in ranked if r[2] == 0], [r for r in ranked if r[2] == 1]]
-        ranked = [r for pair in zip(*by_sign) for r in pair]
-        combos = [(name, T, ls) for _, _, _, name, T, ls in ranked]
-    order = list(range(len(combos))) if n > 1 else _diverse_order(len(combos))
+                plain.append((lab + "/half", [0.6 * H], [law]))
+        combos = [plain[i] for i in _diverse_order(len(plain))] + combos
     if spec.tf is None:
         n_max = int(round(1.5 * n_max))  # two horizons per structure; these solves are short
-    starts = []
-    for i in order[:n_max]:
-        lab, T, ls = combos[i]
-        phases = rollout(model, p, x0, list(zip(spec.sequence, T, ls)))
-        starts.append(Start(lab, phases))
-    return starts
+    return [Start(lab, rollout(model, data.p, data.x0, list(zip(spec.sequence, T, ls))))
+            for lab, T, ls in combos[:n_max]]
 
 
 def _diverse_order(n: int) -> list[int]:
@@ -261,10 +261,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     record = []
     best: Solution | None = None
     for st in starts:
-        try:
-            sol = ocp.solve(p, st.phases, spec=spec, raise_on_failure=False)
-        except RequestError:
-            raise
+        sol = ocp.solve(p, st.phases, spec=spec, raise_on_failure=False)
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
                        "iterations": sol.iterations, "wall_time": sol.wall_time})
         if sol.success and (best is None or sol.objective > best.objective):
@@ -320,9 +317,53 @@ def _fmt(spec: OcpSpec) -> str:
     return f"{tf}, q0 = {math.degrees(spec.q0):.4g} deg"
 
 
+def certify(best: Solution, record: Sequence[dict], tol: float = 1e-3) -> dict:
+    """How `best` was certified: starts, agreement, the runner-up basin, a `confidence` word.
+
+    ``agree`` counts the successful starts within `tol` (relative) of the best;
+    ``second_basin`` is the best value of a start that converged elsewhere
+    (below the best by more than `tol`), None if every start agreed.
+    ``confidence`` is ``high`` when three or more starts agree, ``medium`` with
+    two, ``low`` when a single start reached the best value.
+
+    >>> sol = type("S", (), {"objective": 2.0})()
+    >>> rec = [{"start": s, "status": "Solve_Succeeded", "objective": v} for s, v in
+    ...        (("a", 2.0), ("b", 1.9995), ("c", 1.5), ("embedding", 2.0))]
+    >>> c = certify(sol, rec)
+    >>> c["agree"], c["second_basin"], c["confidence"], c["embeddings"]
+    (3, 1.5, 'high', ['embedding'])
+    """
+    ok = [r for r in record if r["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")]
+    scale = max(abs(best.objective), 1e-9)
+    agree = [r for r in ok if r["objective"] >= best.objective - tol * scale]
+    others = [r["objective"] for r in ok if r["objective"] < best.objective - tol * scale]
+    n = len(agree)
+    return {
+        "starts": len(record),
+        "converged": len(ok),
+        "agree": n,
+        "second_basin": max(others) if others else None,
+        "embeddings": sorted({r["start"].split("/")[0] for r in record
+                              if r["start"].split("/")[0] in STRUCTURAL}),
+        "confidence": "high" if n >= 3 else ("medium" if n == 2 else "low"),
+    }
+
+
+#: labels of the structural starts (continuation and embedding), as in ``info["starts"]``
+STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder")
+
+#: fractions of t_f at which the internal continuation ladder solves first
+LADDER = (0.5, 0.75)
+
+
+def suffix_spec(spec: OcpSpec) -> OcpSpec:
+    """`spec` without its first phase (same bounds, the grid of the remaining phases)."""
+    return dataclasses.replace(spec, sequence=spec.sequence[1:], collocation=spec.collocation[1:])
+
+
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
              baseline: Solution | None = None, previous: Solution | None = None,
-             n_starts: int = 12) -> Solution:
+             n_starts: int = 12, suffixes: bool = True, ladder: bool = True) -> Solution:
     """Globalized solve of one problem.
 
     Parameters
@@ -334,11 +375,23 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         A built OCP with `spec`'s structure (reused across calls).
     baseline : Solution, optional
         Solution of a suffix of the sequence (e.g. SEA-only) at the same
-        t_f / q0: embedded as a start and used as the floor.
+        t_f / q0: embedded as a start and used as the floor.  Without one
+        (and with `suffixes`) the suffix ``sequence[1:]`` is solved first by
+        this same function, so every suffix is embedded, down to the last mode.
     previous : Solution, optional
         Neighbouring sweep point (shorter t_f, or another q0) for continuation.
+        Without one (and with `ladder`), a fixed-t_f problem whose first mode
+        holds the system at rest solves itself at ``LADDER`` fractions of t_f
+        first and continues from there with a rest phase prepended.
     n_starts : int
         Number of rollout starts (fewer are used when continuation applies).
+
+    Raises
+    ------
+    RequestError
+        The sequence cannot launch (`launch_refusal`), before Ipopt runs.
+    SolverError
+        No start converged.
 
     Examples
     --------
@@ -346,11 +399,22 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     >>> round(sol.objective, 2)                                 # doctest: +SKIP
     5.89
     """
-    from testbed.optimal.ocp import build_ocp
-
+    reason = launch_refusal(model, spec.sequence, spec.q0)
+    if reason:
+        raise RequestError(f"{'->'.join(spec.sequence)} cannot launch: {reason}")
     ocp = ocp if ocp is not None else build_ocp(model, spec)
     p = ocp.params(params)
-    x0 = initial_state(model, spec.q0)
+    x0 = spec_data(model, spec, p).x0
+    if baseline is None and suffixes and len(spec.sequence) > 1:
+        sub = suffix_spec(spec)
+        if launch_refusal(model, sub.sequence, sub.q0) is None:
+            try:
+                baseline = optimize(model, sub, params=p, n_starts=n_starts, ladder=ladder)
+            except SolverError:
+                baseline = None
+    rungs = []
+    if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
+        previous = _ladder(model, ocp, p, spec, n_starts, rungs)
     starts: list[Start] = []
     floor, floor_start = None, None
     if previous is not None:
@@ -371,5 +435,36 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     # with a continuation start the rollouts only need to cover other structures
     n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
     starts.extend(rollout_starts(model, p, spec, n_max=n_roll))
-    return solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
+    sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
+    sol.info["certificate"] = certify(sol, sol.info["starts"])
+    if rungs:
+        sol.info["ladder"] = rungs
+    if baseline is not None:
+        sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
+        sol.info["effort_suffixes"] = {
+            "starts": len(baseline.info.get("starts", [])) + baseline.info.get("effort_suffixes", {}).get("starts", 0),
+            "iterations": baseline.info.get("iterations_total", 0)
+            + baseline.info.get("effort_suffixes", {}).get("iterations", 0)}
+    return sol
 
+
+def _ladder(model, ocp, p, spec, n_starts, rungs) -> Solution | None:
+    """The internal continuation ladder: solve at ``LADDER`` fractions of t_f, each
+    rung continuing from the one below (rest prepended); returns the top rung."""
+    prev = None
+    for frac in LADDER:
+        rung = dataclasses.replace(spec, tf=spec.tf * frac)
+        starts = []
+        if prev is not None:
+            starts.append(Start("ladder", prepend_rest(prev.phases, rung.tf - prev.tf)))
+        starts.extend(rollout_starts(model, p, rung, n_max=max(2, n_starts // 3)))
+        try:
+            sol = solve_point(ocp, p, rung, starts,
+                              floor=prev.objective if prev is not None else None,
+                              floor_start=starts[0] if prev is not None else None)
+        except SolverError:
+            continue
+        rungs.append({"tf": rung.tf, "objective": sol.objective, "starts": len(sol.info["starts"]),
+                      "iterations": sol.info["iterations_total"]})
+        prev = sol
+    return prev

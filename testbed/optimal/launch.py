@@ -13,13 +13,13 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 
-from testbed.errors import RequestError, SolverError
+from testbed.errors import SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.optimal.audit import energy_audit
-from testbed.optimal.globalize import optimize
-from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, Solution
+from testbed.optimal.globalize import optimize, suffix_spec
+from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, params_vector
+from testbed.optimal.transcription import Ocp, Solution
 from testbed.optimal.simulate import replay as _replay
 from testbed.optimal.simulate import verify
 
@@ -45,20 +45,11 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
 
     `horizon` fixes the grid for a whole sweep (so one solver serves it).
     """
-    if tf is not None and tf <= 0:
-        raise RequestError(f"t_f must be positive, got {tf:g} s")
-    H = horizon if horizon is not None else (tf if tf is not None else tf_max)
-    if H is None or H <= 0:
-        raise RequestError("give a positive t_f or t_f max")
+    if tf is not None:
+        check_horizon(tf, "t_f")
+    H = check_horizon(horizon if horizon is not None else (tf if tf is not None else tf_max), "t_f (or t_f max)")
     col = collocation if collocation is not None else default_collocation(sequence, H)
     return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col)
-
-
-def ocp_params(model: CasadiModel, params) -> np.ndarray:
-    """Parameter vector from an array or overrides by name."""
-    if isinstance(params, dict):
-        return model.p0(**params)
-    return np.asarray(params, dtype=float)
 
 
 def _optimize_task(args):
@@ -111,34 +102,25 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
     >>> sol = solve_launch(model, make_spec(("BRK", "SEA"), tf=1.0))  # doctest: +SKIP
     """
     baseline, sol = None, None
-    if len(spec.sequence) > 1:
-        sub = OcpSpec((spec.sequence[-1],), tf=spec.tf, tf_max=spec.tf_max, tf_min=spec.tf_min, q0=spec.q0,
-                      direction=spec.direction, body=spec.body, collocation=spec.collocation[-1:],
-                      ipopt=spec.ipopt)
-        if workers > 1:
-            # the baseline on the second core while this one runs the sequence's own starts
-            with ProcessPoolExecutor(max_workers=1) as pool:
-                fut = pool.submit(_optimize_task, (str(model.saved_copy()), sub,
-                                                   None if params is None else ocp_params(model, params), n_starts))
-                try:
-                    sol = optimize(model, spec, params=params, ocp=ocp, n_starts=n_starts)
-                except SolverError:
-                    sol = None
-                baseline = fut.result()
-            if baseline is not None and (sol is None or sol.objective < baseline.objective - 1e-6):
-                fixed = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=0)
-                if sol is None or fixed.objective > sol.objective:
-                    fixed.info["starts"] = (sol.info.get("starts", []) if sol else []) + fixed.info["starts"]
-                    sol = fixed
-        else:
+    if len(spec.sequence) > 1 and workers > 1:
+        # the suffix on the second core while this one runs the sequence's own starts
+        sub = suffix_spec(spec)
+        with ProcessPoolExecutor(max_workers=1) as pool:
+            fut = pool.submit(_optimize_task, (str(model.saved_copy()), sub,
+                                               None if params is None else params_vector(model, params),
+                                               n_starts))
             try:
-                baseline = optimize(model, sub, params=params, n_starts=n_starts)
+                sol = optimize(model, spec, params=params, ocp=ocp, n_starts=n_starts, suffixes=False)
             except SolverError:
-                baseline = None
+                sol = None
+            baseline = fut.result()
+        if baseline is not None and (sol is None or sol.objective < baseline.objective - 1e-6):
+            fixed = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=0, ladder=False)
+            if sol is None or fixed.objective > sol.objective:
+                fixed.info["starts"] = (sol.info.get("starts", []) if sol else []) + fixed.info["starts"]
+                sol = fixed
     if sol is None:
         sol = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=n_starts)
-    if baseline is not None:
-        sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
     if check:
         sol.info["simulation"] = verify(model, sol)
         sol.info["energy"] = energy_audit(model, sol)

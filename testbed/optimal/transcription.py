@@ -59,6 +59,9 @@ IPOPT_DEFAULTS: dict = {
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
+#: a phase shorter than this [s] is reported as collapsed (the trajectory is the shorter sequence's)
+COLLAPSED = 1e-3
+
 
 
 _PINNED: list = []
@@ -151,6 +154,27 @@ class Solution:
     @property
     def sequence(self) -> tuple:
         return self.spec.sequence
+
+    @property
+    def collapsed(self) -> list[str]:
+        """Modes of the phases shorter than `COLLAPSED` (none for a single phase)."""
+        if len(self.durations) < 2:
+            return []
+        return [m for m, T in zip(self.sequence, self.durations) if T < COLLAPSED]
+
+    @property
+    def effective_sequence(self) -> tuple:
+        """The sequence without its collapsed phases: what the trajectory really is."""
+        kept = tuple(m for m, T in zip(self.sequence, self.durations) if T >= COLLAPSED)
+        return kept or self.sequence[-1:]
+
+    @property
+    def label(self) -> str:
+        """``BRK→SEA``, or ``BRK→SEA (BRK collapsed: same as SEA)`` when a phase shrank below 1 ms."""
+        text = "→".join(self.sequence)
+        if self.collapsed:
+            text += f" ({', '.join(self.collapsed)} collapsed: same as {'→'.join(self.effective_sequence)})"
+        return text
 
     def phase_index(self, t: np.ndarray) -> np.ndarray:
         """Phase active at global times t (zero-length phases are skipped)."""

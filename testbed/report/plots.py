@@ -69,7 +69,7 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
         h, lab = ax.get_legend_handles_labels()
         uniq = dict(zip(lab, h))
         ax.legend(uniq.values(), uniq.keys(), fontsize=7, loc="best")
-    fig.suptitle(f"{sol.model_name} {'→'.join(sol.sequence)}: v(t_f) = {sol.final_velocity:.3f} rad/s")
+    fig.suptitle(f"{sol.model_name} {sol.label}: v(t_f) = {sol.final_velocity:.3f} rad/s")
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
     plt.close(fig)

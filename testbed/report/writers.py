@@ -118,6 +118,10 @@ def summary(sol: Solution) -> dict:
         "replay": sol.info.get("replay"),
         "energy": sol.info.get("energy"),
         "starts": sol.info.get("starts", []),
+        "label": sol.label,
+        "collapsed_phases": sol.collapsed,
+        "certificate": sol.info.get("certificate"),
+        "confidence": (sol.info.get("certificate") or {}).get("confidence"),
     }
 
 

@@ -18,8 +18,14 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
+import numpy as np
+
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
+from testbed.optimal.globalize import optimize
+from testbed.optimal.launch import make_spec
+from testbed.optimal.problem import PhaseTrajectory, launch_refusal
+from testbed.optimal.transcription import build_ocp
 
 
 @dataclass(frozen=True)
@@ -93,26 +99,18 @@ def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -
 
 
 def prune_reason(model: CasadiModel, sequence: Sequence[str], q0: float = 0.0) -> str | None:
-    """Why `sequence` cannot move the link (None if it might)."""
-    modes = {m.name: m for m in model.modes}
-    if modes[sequence[-1]].link_held:
-        return f"the link is held in the last mode {sequence[-1]}, so its final velocity is 0"
-    if q0 == 0.0 and not any(modes[s].link_driven for s in sequence):
-        return "no mode couples the motor to the link, and the link starts at rest hanging down"
-    return None
+    """Why `sequence` cannot move the link (None if it might): `launch_refusal`,
+    the same reason `testbed solve` refuses it with."""
+    return launch_refusal(model, sequence, q0)
 
 
 def _spec(sequence, tf, q0, tf_max):
-    from testbed.optimal.launch import make_spec
-
     if tf is not None:
         return make_spec(sequence, tf=tf, q0=q0)
     return make_spec(sequence, tf_max=tf_max, q0=q0)
 
 
 def _solve_one(model, sequence, tf, q0, tf_max, params, baseline):
-    from testbed.optimal.globalize import optimize
-
     t = time.perf_counter()
     try:
         sol = optimize(model, _spec(sequence, tf, q0, tf_max), params=params, baseline=baseline)
@@ -223,8 +221,6 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
     `top` (relative) of the best are polished; each keeps its result if the
     polished one is not better.  Returns notes per improved sequence.
     """
-    from testbed.optimal.ocp import build_ocp
-
     solved = {s: r for s, r in results.items() if r[0] is not None}
     if not solved:
         return {}
@@ -265,9 +261,6 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
 
 def _rest_phase(mode: str, last):
     """A zero-length phase in `mode` starting where `last` ends."""
-    from testbed.optimal.ocp import PhaseTrajectory
-    import numpy as np
-
     x_end = last.x_at(np.array([last.duration]))
     return PhaseTrajectory(mode, 0.0, np.array([0.0]), x_end, np.array([0.0]), last.u[-1:].copy())
 
