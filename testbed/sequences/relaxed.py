@@ -36,8 +36,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from testbed.errors import RequestError, SolverError, solver_error
+from testbed.errors import SolverError, solver_error
 from testbed.model import CasadiModel
+from testbed.optimal.globalize import optimize
+from testbed.optimal.launch import make_spec
+from testbed.optimal.problem import ProblemData, check_horizon, launch_refusal, problem_data, split_outputs
+from testbed.optimal.transcription import pin_linear_solver_threads
 
 
 @dataclass
@@ -72,6 +76,10 @@ def relaxed_sequence(
 ) -> RelaxedResult:
     """Relaxed (convexified) OCP, rounded to a mode sequence and re-solved exactly.
 
+    The steps: `relaxed_problem` (the NLP, its bounds from `ProblemData`),
+    `_solve_relaxed` (starts, then the penalty continuation), rounding by
+    `segmentations`, `_resolve_roundings` (the exact multi-phase OCP).
+
     Examples
     --------
     >>> import testbed                                           # doctest: +SKIP
@@ -79,10 +87,56 @@ def relaxed_sequence(
     >>> relaxed_sequence(m, tf=1.0).sequence                     # doctest: +SKIP
     ('STG', 'SEA')
     """
-    if tf is not None and not tf > 0:
-        raise RequestError(f"t_f must be positive, got {tf}")
+    if tf is not None:
+        check_horizon(tf, "t_f")
     t_start = time.perf_counter()
-    p = model.p0() if params is None else (model.p0(**params) if isinstance(params, dict) else np.asarray(params, float))
+    data = problem_data(model, params, q0=q0)
+    rp = relaxed_problem(model, data, tf=tf, tf_max=tf_max, intervals=intervals, substeps=substeps, tau_c=tau_c)
+    sol_w, status, attempts = _solve_relaxed(rp, rho)
+    N, nx, nm, vi = rp.intervals, model.nx, len(rp.modes), data.vidx
+    relaxed_obj = float(data.direction * sol_w[N * nx + vi])
+    Wsol = sol_w[nx * (N + 1) + N: nx * (N + 1) + N + nm * N].reshape((nm, N), order="F").T
+    T_sol = float(sol_w[-1]) if rp.free_tf else rp.horizon
+    grid = np.linspace(0, T_sol, N + 1)[:N]
+    segs = segmentations(Wsol, rp.modes, T_sol / N, max_phases, model)
+    # also the closest roundings that end in a mode driving the link (how launches end)
+    segs += [sg for sg in segmentations(Wsol, rp.modes, T_sol / N, max_phases, model, last_driven=True)
+             if sg[0] not in {x[0] for x in segs}]
+    if not segs:
+        raise SolverError("relaxed problem: no rounding ends in a mode that can launch the link", status=status)
+    seq, durs, _ = min(segs, key=lambda s: s[2])
+    result = RelaxedResult(seq, durs, relaxed_obj, Wsol, grid, status, time.perf_counter() - t_start)
+    result.info["segmentations"] = segs
+    result.info["attempts"] = attempts
+    result.info["X"] = sol_w[: nx * (N + 1)].reshape((nx, N + 1), order="F").T
+    result.info["U"] = sol_w[nx * (N + 1): nx * (N + 1) + N]
+    if resolve:
+        _resolve_roundings(model, data, result, segs, tf, q0, tf_max)
+        result.wall_time = time.perf_counter() - t_start
+    return result
+
+
+@dataclass
+class RelaxedProblem:
+    """The relaxed NLP of one problem: solver, bounds, the RK4 step, the grid."""
+
+    solver: ca.Function
+    step: ca.Function
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    modes: list
+    intervals: int
+    horizon: float
+    free_tf: bool
+    data: ProblemData
+
+
+def relaxed_problem(model: CasadiModel, data: ProblemData, tf: float | None = None, tf_max: float = 0.5,
+                    intervals: int = 30, substeps: int = 3, tau_c: float | None = None) -> RelaxedProblem:
+    """The relaxed NLP; every bound comes from `data` (so ``params`` overrides reach it)."""
+    p, x0 = data.p, data.x0
     modes = list(model.mode_names)
     nm, nx = len(modes), model.nx
     N = intervals
@@ -94,34 +148,9 @@ def relaxed_sequence(
     if omega > 0:
         substeps = max(substeps, int(math.ceil(h_nom * omega / 0.5)))
     tau_c = tau_c if tau_c is not None else max(2 * h_nom / substeps, 1e-3)
-
-    from testbed.optimal.ocp import initial_state
-
-    x0 = initial_state(model, q0)
-    direction = 1 if q0 == 0 else (-1 if q0 > 0 else 1)
-    vi = model.link_velocity_index
-
-    # symbolic relaxed dynamics
-    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.np)
-    rhs = 0
-    locked = [model.mode(m).motor_locked for m in modes]
-    for k, m in enumerate(modes):
-        uk = 0 if locked[k] else us
-        rhs = rhs + ws[k] * (model.f(m)(xs, uk, ps) + (model.g(m)(xs, ps) - xs) / tau_c)
-    dyn = ca.Function("relaxed", [xs, us, ws, ps], [rhs])
-    hs = ca.SX.sym("h")
-    xk = xs
-    for _ in range(substeps):
-        dt = hs / substeps
-        k1 = dyn(xk, us, ws, ps)
-        k2 = dyn(xk + dt / 2 * k1, us, ws, ps)
-        k3 = dyn(xk + dt / 2 * k2, us, ws, ps)
-        k4 = dyn(xk + dt * k3, us, ws, ps)
-        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    step = ca.Function("step", [xs, us, ws, ps, hs], [xk])
+    step = _relaxed_step(model, modes, tau_c, substeps)
     out = model.functions["outputs"]
 
-    # NLP
     X = ca.SX.sym("X", nx, N + 1)
     U = ca.SX.sym("U", N)
     W = ca.SX.sym("W", nm, N)
@@ -140,123 +169,131 @@ def relaxed_sequence(
     g.append(ca.sum1(W).T - 1)
     lbg += [0.0] * N
     ubg += [0.0] * N
-    # spring bounds at the nodes
-    lim = {pp.name: pp.value for pp in model.parameters}
+    # spring bounds at the nodes (one row per limit; a linear spring's phi row carries both)
     for k in range(1, N + 1):
-        phi, tau_s, _, _ = out(X[:, k], 0, p)
-        for s_idx, spring in enumerate(model.springs):
-            if spring.phi_max:
-                g.append(phi[s_idx])
-                lbg.append(-lim[spring.phi_max])
-                ubg.append(lim[spring.phi_max])
-            if spring.tau_max:
-                g.append(tau_s[s_idx])
-                lbg.append(-lim[spring.tau_max])
-                ubg.append(lim[spring.tau_max])
+        phi, tau_s, _, _ = split_outputs(model, out(X[:, k], 0, p))
+        for s_idx, sb in enumerate(data.springs):
+            for expr, lim in ((phi[s_idx], sb.phi), (tau_s[s_idx], sb.tau)):
+                if math.isfinite(lim):
+                    g.append(expr)
+                    lbg.append(-lim)
+                    ubg.append(lim)
     # a mode that holds the motor enters the mixture with u = 0 (see rhs), so the motor moves
     # at (1 - sum of those weights) * u: no bilinear w*u = 0 constraints (they degenerate Ipopt)
-    obj = -direction * X[vi, N] + rho_p * ca.sum1(ca.sum2(W * (1 - W))) / N
-    wvars = [ca.vec(X), U, ca.vec(W)] + ([T] if free_tf else [])
-    wv = ca.vertcat(*wvars)
+    value = data.objective_expr(X[:, N])
+    obj = -data.direction * value + rho_p * ca.sum1(ca.sum2(W * (1 - W))) / N
+    wv = ca.vertcat(*([ca.vec(X), U, ca.vec(W)] + ([T] if free_tf else [])))
     nlp = {"x": wv, "f": obj, "g": ca.vertcat(*g), "p": rho_p}
+    pin_linear_solver_threads()
     solver = ca.nlpsol(
         "relaxed", "ipopt", nlp,
         {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 3000, "ipopt.tol": 1e-6,
          "ipopt.mumps_scaling": 0, "ipopt.mumps_permuting_scaling": 0},
     )
-    umax = lim[model.limits["u"]] if "u" in model.limits else np.inf
-    thmax = lim[model.limits["theta"]] if "theta" in model.limits else np.inf
+    umax = data.u_max
     lbx_X = np.full((nx, N + 1), -np.inf)
     ubx_X = np.full((nx, N + 1), np.inf)
-    lbx_X[0, :], ubx_X[0, :] = -thmax, thmax
-    lbw = np.concatenate([lbx_X.ravel(order="F"), np.full(N, -umax), np.zeros(nm * N)] + ([np.array([0.05 * horizon])] if free_tf else []))
-    ubw = np.concatenate([ubx_X.ravel(order="F"), np.full(N, umax), np.ones(nm * N)] + ([np.array([horizon])] if free_tf else []))
-    # initial guess: rest, a gentle pumping control, uniform weights
-    tgrid = np.linspace(0, horizon, N + 1)
-    driven = [j for j, m in enumerate(modes) if model.mode(m).link_driven]
+    for si, lim in data.state_bounds.items():  # theta, and theta_dot of a torque-source motor
+        lbx_X[si, :], ubx_X[si, :] = -lim, lim
+    lbw = np.concatenate([lbx_X.ravel(order="F"), np.full(N, -umax), np.zeros(nm * N)]
+                         + ([np.array([0.05 * horizon])] if free_tf else []))
+    ubw = np.concatenate([ubx_X.ravel(order="F"), np.full(N, umax), np.ones(nm * N)]
+                         + ([np.array([horizon])] if free_tf else []))
+    return RelaxedProblem(solver, step, lbw, ubw, np.array(lbg), np.array(ubg), modes, N, horizon, free_tf, data)
 
-    def guess(kind: int) -> np.ndarray:
-        """Starts 0-3: the uniform mixture of modes under four pumping commands;
-        then one start per link-driven mode, all weight on it (a real trajectory)."""
-        amp = 0.5 * umax if np.isfinite(umax) else 1.0
-        freq = (1.0, 1.0, 2.0, 0.5)[kind % 4]
-        sign = 1.0 if kind % 2 == 0 else -1.0
-        u_guess = sign * amp * np.sin(2 * math.pi * freq * tgrid[:N] / horizon)
-        w_guess = np.full((nm, N), 1.0 / nm)
-        if kind >= 4:
-            w_guess = np.zeros((nm, N))
-            w_guess[driven[kind - 4], :] = 1.0
-        x_guess = np.zeros((nx, N + 1))
-        x_guess[:, 0] = x0
-        for k in range(N):  # dynamically consistent guess: simulate the uniform mixture
-            x_guess[:, k + 1] = np.ravel(step(x_guess[:, k], u_guess[k], w_guess[:, k], p, h_nom))
-            if not np.all(np.isfinite(x_guess[:, k + 1])):
-                x_guess[:, k + 1:] = x_guess[:, [k]]
-                break
-        return np.concatenate([x_guess.ravel(order="F"), u_guess, w_guess.ravel(order="F")] + ([np.array([horizon])] if free_tf else []))
 
+def _relaxed_step(model: CasadiModel, modes: list, tau_c: float, substeps: int) -> ca.Function:
+    """One RK4 interval of the convexified dynamics (impact maps spread over `tau_c`)."""
+    nm, nx = len(modes), model.nx
+    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.np)
+    rhs = 0
+    for k, m in enumerate(modes):
+        uk = 0 if model.mode(m).motor_locked else us
+        rhs = rhs + ws[k] * (model.f(m)(xs, uk, ps) + (model.g(m)(xs, ps) - xs) / tau_c)
+    dyn = ca.Function("relaxed", [xs, us, ws, ps], [rhs])
+    hs = ca.SX.sym("h")
+    xk = xs
+    for _ in range(substeps):
+        dt = hs / substeps
+        k1 = dyn(xk, us, ws, ps)
+        k2 = dyn(xk + dt / 2 * k1, us, ws, ps)
+        k3 = dyn(xk + dt / 2 * k2, us, ws, ps)
+        k4 = dyn(xk + dt * k3, us, ws, ps)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("step", [xs, us, ws, ps, hs], [xk])
+
+
+def _guess(rp: RelaxedProblem, kind: int) -> np.ndarray:
+    """Starts 0-3: the uniform mixture of modes under four pumping commands;
+    then one start per link-driven mode, all weight on it (a real trajectory)."""
+    model, data = rp.data.model, rp.data
+    nm, nx, N, H = len(rp.modes), model.nx, rp.intervals, rp.horizon
+    driven = [j for j, m in enumerate(rp.modes) if model.mode(m).link_driven]
+    tgrid = np.linspace(0, H, N + 1)
+    amp = 0.5 * data.u_max if np.isfinite(data.u_max) else 1.0
+    freq = (1.0, 1.0, 2.0, 0.5)[kind % 4]
+    sign = 1.0 if kind % 2 == 0 else -1.0
+    u_guess = sign * amp * np.sin(2 * math.pi * freq * tgrid[:N] / H)
+    w_guess = np.full((nm, N), 1.0 / nm)
+    if kind >= 4:
+        w_guess = np.zeros((nm, N))
+        w_guess[driven[kind - 4], :] = 1.0
+    x_guess = np.zeros((nx, N + 1))
+    x_guess[:, 0] = data.x0
+    for k in range(N):  # dynamically consistent guess: simulate the mixture
+        x_guess[:, k + 1] = np.ravel(rp.step(x_guess[:, k], u_guess[k], w_guess[:, k], data.p, H / N))
+        if not np.all(np.isfinite(x_guess[:, k + 1])):
+            x_guess[:, k + 1:] = x_guess[:, [k]]
+            break
+    return np.concatenate([x_guess.ravel(order="F"), u_guess, w_guess.ravel(order="F")]
+                          + ([np.array([H])] if rp.free_tf else []))
+
+
+def _solve_relaxed(rp: RelaxedProblem, rho: tuple[float, ...]) -> tuple[np.ndarray, str, list]:
+    """A few starts for the unpenalized relaxation, then the penalty continuation
+    (a failed stage keeps the previous weights)."""
     def run(w_init, r):
-        res = solver(x0=w_init, lbx=lbw, ubx=ubw, lbg=np.array(lbg), ubg=np.array(ubg), p=r)
-        st = solver.stats()
+        res = rp.solver(x0=w_init, lbx=rp.lbw, ubx=rp.ubw, lbg=rp.lbg, ubg=rp.ubg, p=r)
+        st = rp.solver.stats()
         ok = st["success"] or st["return_status"] == "Solved_To_Acceptable_Level"
         return ok, st["return_status"], np.array(res["x"]).ravel()
 
-    attempts = []
-    sol_w = None
-    for kind in range(4 + len(driven)):  # a few starts for the unpenalized relaxation
-        ok, status, w_sol = run(guess(kind), rho[0])
+    n_driven = sum(rp.data.model.mode(m).link_driven for m in rp.modes)
+    attempts, sol_w, status = [], None, None
+    for kind in range(4 + n_driven):
+        ok, status, w_sol = run(_guess(rp, kind), rho[0])
         attempts.append(status)
         if ok:
             sol_w = w_sol
             break
     if sol_w is None:
         raise solver_error(attempts[-1], f"relaxed problem failed from every start: {', '.join(attempts)}")
-    for r in rho[1:]:  # penalty continuation; a failed stage keeps the previous weights
+    for r in rho[1:]:
         ok, st_r, w_sol = run(sol_w, r)
         if not ok:
             attempts.append(f"rho={r:g}: {st_r}")
             break
         sol_w, status = w_sol, st_r
-    relaxed_obj = float(direction * sol_w[N * nx + vi])
-    Wsol = sol_w[nx * (N + 1) + N: nx * (N + 1) + N + nm * N].reshape((nm, N), order="F").T
-    T_sol = float(sol_w[-1]) if free_tf else horizon
-    grid = np.linspace(0, T_sol, N + 1)[:N]
-    segs = segmentations(Wsol, modes, T_sol / N, max_phases, model)
-    # also the closest roundings that end in a mode driving the link (how launches end)
-    segs += [sg for sg in segmentations(Wsol, modes, T_sol / N, max_phases, model, last_driven=True)
-             if sg[0] not in {x[0] for x in segs}]
-    if not segs:
-        raise SolverError("relaxed problem: no rounding ends in a mode that can launch the link", status=status)
-    seq, durs, _ = min(segs, key=lambda s: s[2])
-    result = RelaxedResult(seq, durs, relaxed_obj, Wsol, grid, status, time.perf_counter() - t_start)
-    result.info["segmentations"] = segs
-    result.info["attempts"] = attempts
-    result.info["X"] = sol_w[: nx * (N + 1)].reshape((nx, N + 1), order="F").T
-    result.info["U"] = sol_w[nx * (N + 1): nx * (N + 1) + N]
-    if resolve:
-        from testbed.optimal.globalize import optimize
-        from testbed.optimal.launch import make_spec
+    return sol_w, status, attempts
 
-        # re-solve each distinct rounding (one per phase count) exactly; keep the best
-        from testbed.sequences.search import prune_reason
 
-        tried = {}
-        for cand, _, _ in segs:
-            if cand in tried or prune_reason(model, cand, q0):
-                continue
-            spec = make_spec(cand, tf=tf, q0=q0) if tf is not None else make_spec(cand, tf_max=tf_max, q0=q0)
-            try:
-                tried[cand] = optimize(model, spec, params=p)
-            except SolverError as exc:
-                result.info.setdefault("failed", {})[cand] = exc.status
-        if not tried:
-            raise SolverError("every rounded sequence failed to solve exactly", status="rounding_failed")
-        best = max(tried.values(), key=lambda sol: sol.objective)
-        result.sequence, result.exact = best.spec.sequence, best
-        result.durations = list(best.durations)
-        result.info["resolved"] = {"→".join(k): v.objective for k, v in tried.items()}
-        result.wall_time = time.perf_counter() - t_start
-    return result
+def _resolve_roundings(model, data, result: RelaxedResult, segs, tf, q0, tf_max) -> None:
+    """Re-solve each distinct rounding (one per phase count) exactly; keep the best in `result`."""
+    tried = {}
+    for cand, _, _ in segs:
+        if cand in tried or launch_refusal(model, cand, q0):
+            continue
+        spec = make_spec(cand, tf=tf, q0=q0) if tf is not None else make_spec(cand, tf_max=tf_max, q0=q0)
+        try:
+            tried[cand] = optimize(model, spec, params=data.p)
+        except SolverError as exc:
+            result.info.setdefault("failed", {})[cand] = exc.status
+    if not tried:
+        raise SolverError("every rounded sequence failed to solve exactly", status="rounding_failed")
+    best = max(tried.values(), key=lambda sol: sol.objective)
+    result.sequence, result.exact = best.spec.sequence, best
+    result.durations = list(best.durations)
+    result.info["resolved"] = {"→".join(k): v.objective for k, v in tried.items()}
 
 
 def _fastest_spring(model: CasadiModel, p: np.ndarray) -> float:

@@ -1,0 +1,137 @@
+"""Globalization: refusal before Ipopt, embeddings, the certificate, the regression cases of issue 9."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, ROOT, compiled
+from testbed.errors import RequestError
+from testbed.optimal.globalize import certify, embed, optimize, prepend_rest
+from testbed.optimal.launch import make_spec, solve_launch
+from testbed.optimal.problem import PhaseTrajectory
+from testbed.optimal.transcription import Ocp
+
+
+def test_a_sequence_that_cannot_launch_is_refused_before_ipopt(monkeypatch):
+    model = compiled("M-S-B-C-L").model
+
+    def no_ipopt(*a, **k):
+        raise AssertionError("Ipopt ran for a sequence that cannot launch")
+
+    monkeypatch.setattr(Ocp, "solve", no_ipopt)
+    with pytest.raises(RequestError, match="held in the last mode BRK"):
+        optimize(model, make_spec(("SEA", "BRK"), tf=1.0))
+    with pytest.raises(RequestError, match="no mode couples the motor"):
+        optimize(model, make_spec(("DEC",), tf=1.0))
+
+
+def test_cli_solve_refuses_sea_brk_with_exit_2_and_the_search_reason():
+    from testbed.sequences.search import prune_reason
+
+    model = compiled("M-S-B-C-L").model
+    reason = prune_reason(model, ("SEA", "BRK"))
+    out = subprocess.run([sys.executable, "-m", "testbed", "solve", str(CONFIGS / "bsa.tb"),
+                          "--sequence", "SEA,BRK"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 2
+    assert reason in out.stderr
+    assert "Solve_Succeeded" not in out.stdout
+
+
+def _phase(mode, T, n, nx, rng):
+    t = np.linspace(0, T, n)
+    return PhaseTrajectory(mode, T, t, rng.normal(size=(n, nx)), t[:-1], rng.normal(size=(n - 1, 1)))
+
+
+def test_prepend_rest_and_embed_keep_the_trajectory():
+    rng = np.random.default_rng(3)
+    ph = [_phase("SEA", 0.4, 6, 5, rng)]
+    longer = prepend_rest(ph, 0.1)
+    assert longer[0].duration == pytest.approx(0.5)
+    # the end state and the late command are the same, shifted by the rest
+    assert np.allclose(longer[0].x_at(np.array([0.5])), ph[0].x_at(np.array([0.4])))
+    assert np.allclose(longer[0].x_at(np.array([0.05])), ph[0].x[0])
+    assert np.allclose(longer[0].u_at(np.array([0.1 + 0.2])), ph[0].u_at(np.array([0.2])))
+    emb = embed(ph, ("BRK", "STG", "SEA"))
+    assert [p.mode for p in emb] == ["BRK", "STG", "SEA"]
+    assert [p.duration for p in emb[:2]] == [0.0, 0.0]
+    assert embed(ph, ("SEA", "BRK")) is None
+
+
+def test_certificate_counts_agreeing_starts_and_the_next_basin():
+    best = type("S", (), {"objective": 4.0})()
+    ok = "Solve_Succeeded"
+    rec = [{"start": "a", "status": ok, "objective": 4.0}, {"start": "b", "status": ok, "objective": 3.0},
+           {"start": "c", "status": "Infeasible_Problem_Detected", "objective": 9.0},
+           {"start": "embedding", "status": ok, "objective": 3.9999}]
+    c = certify(best, rec)
+    assert (c["starts"], c["converged"], c["agree"]) == (4, 3, 2)
+    assert c["second_basin"] == 3.0 and c["confidence"] == "medium"
+    assert c["embeddings"] == ["embedding"]
+    assert certify(best, rec[:2])["confidence"] == "low"
+
+
+@pytest.fixture(scope="module")
+def bsa_cal():
+    from testbed import compile_file
+
+    return compile_file(CONFIGS / "bsa.tb", params="calibrated")
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_brk_sea_at_tf_07_reaches_its_tf_06_value(bsa_cal):
+    """Issue 9: a plain solve at t_f = 0.7 gave 5.386, below its own t_f = 0.6 result."""
+    s6 = solve_launch(bsa_cal, make_spec(("BRK", "SEA"), tf=0.6), check=False)
+    s7 = solve_launch(bsa_cal, make_spec(("BRK", "SEA"), tf=0.7), check=False)
+    assert s7.objective >= s6.objective * (1 - 1e-3)
+    sea = solve_launch(bsa_cal, make_spec(("SEA",), tf=0.7), check=False)
+    assert s7.objective >= sea.objective - 1e-6  # never below its suffix
+    cert = s7.info["certificate"]
+    assert cert["starts"] == len(s7.info["starts"]) and cert["confidence"] in ("high", "medium", "low")
+    assert "embedding" in cert["embeddings"]
+
+
+_THREADS = """
+import json, sys
+sys.path.insert(0, {root!r})
+from testbed import compile_file
+from testbed.optimal.globalize import optimize
+from testbed.optimal.launch import make_spec
+m = compile_file({cfg!r}, params="calibrated")
+s = optimize(m, make_spec(("BRK", "SEA"), tf=1.0), n_starts=4, suffixes=False, ladder=False)
+print(json.dumps([s.objective, s.durations]))
+"""
+
+
+@pytest.mark.slow
+def test_the_optimum_does_not_depend_on_omp_num_threads():
+    code = _THREADS.format(root=str(ROOT), cfg=str(CONFIGS / "bsa.tb"))
+    outs = []
+    for threads in ("1", None):
+        env = dict(os.environ)
+        env.pop("OMP_NUM_THREADS", None)
+        env.pop("OPENBLAS_NUM_THREADS", None)
+        if threads:
+            env["OMP_NUM_THREADS"] = threads
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+        assert r.returncode == 0, r.stderr
+        outs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    assert outs[0][0] == pytest.approx(outs[1][0], rel=1e-9)
+    assert outs[0][1] == pytest.approx(outs[1][1], abs=1e-7)
+
+
+def test_collapsed_phase_is_said_plainly():
+    from testbed.optimal.transcription import Solution
+
+    spec = make_spec(("BRK", "SEA"), tf=1.0)
+    sol = Solution(spec, "m", "Solve_Succeeded", 1.0, 1.0, [], [2e-4, 0.9998], 1, 0.1, np.zeros(1))
+    assert sol.collapsed == ["BRK"]
+    assert sol.label == "BRK→SEA (BRK collapsed: same as SEA)"
+    sol.durations = [0.3, 0.7]
+    assert sol.collapsed == [] and sol.label == "BRK→SEA"

@@ -1,0 +1,60 @@
+"""The relaxed (convexified) sequence search: its bounds come from the problem data,
+and the fast path (relax, round) runs in CI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, compiled
+from testbed.optimal.problem import problem_data
+from testbed.sequences.relaxed import relaxed_problem, relaxed_sequence
+
+
+def _phi_rows(rp):
+    """Bounds of the spring rows: every g row after the dynamics and weight rows."""
+    model, N = rp.data.model, rp.intervals
+    skip = model.nx * (N + 1) + N
+    return rp.ubg[skip:]
+
+
+def test_params_override_of_phi_max_reaches_the_relaxed_bound():
+    model = compiled("M-S-B-C-L").model
+    K = float(model.p0()[model.param_index("S.K")])
+    tau_max = float(model.p0()[model.param_index("S.tau_max")])
+    for phi_max in (0.05, 0.11):
+        data = problem_data(model, {"S.phi_max": phi_max})
+        rp = relaxed_problem(model, data, tf=0.5, intervals=4)
+        rows = _phi_rows(rp)
+        # one row per node per spring (tau_s = K phi: the phi row carries both limits)
+        assert len(rows) == 4
+        assert rows == pytest.approx(min(phi_max, tau_max / K))
+
+
+def test_relaxed_bounds_hold_theta_dot_of_a_torque_motor_and_find_theta_by_name():
+    from testbed import compile_file
+
+    model = compile_file(CONFIGS / "clutched_sea.tb")
+    data = problem_data(model, {"M.u_max": 1.25})
+    rp = relaxed_problem(model, data, tf=0.5, intervals=4)
+    nx, N = model.nx, 4
+    ub_X = rp.ubw[: nx * (N + 1)].reshape((nx, N + 1), order="F")
+    i_td = model.state_names.index("theta_dot")
+    i_th = model.state_names.index("theta")
+    assert ub_X[i_td] == pytest.approx(1.25)
+    assert ub_X[i_th] == pytest.approx(data.limit("theta"))
+    free = [i for i in range(nx) if i not in (i_td, i_th)]
+    assert np.all(np.isinf(ub_X[free]))
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_relaxed_rounding_is_a_launching_sequence_with_weights_on_the_simplex():
+    model = compiled("M-S-B-C-L", params="calibrated").model
+    res = relaxed_sequence(model, tf=0.5, intervals=12, rho=(0.0, 1.0), max_phases=2, resolve=False)
+    assert res.weights.shape == (12, len(model.mode_names))
+    assert np.allclose(res.weights.sum(axis=1), 1.0, atol=1e-6)
+    assert np.all(res.weights >= -1e-8)
+    assert not model.mode(res.sequence[-1]).link_held
+    assert sum(res.durations) == pytest.approx(0.5)
+    assert res.relaxed_objective > 0
