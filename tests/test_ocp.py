@@ -210,10 +210,21 @@ def test_cli_value_parsing():
         parse_values("1:0.1:0.1", "--tf", "time")
 
 
-def test_cli_sweep_uses_two_workers_and_stays_monotone(capsys):
+def test_cli_sweep_stays_monotone(capsys):
     code, out, err = _cli(["sweep", str(CONFIGS / "sea.tb"), "--sequence", "SEA", "--tf", "0.2:0.6:0.2",
                            "--params", "calibrated", "--json"], capsys)
     assert code == 0, err
     res = json.loads(out)["results"][0]
     assert len(res["objectives"]) == 3
     assert all(b >= a - 1e-6 for a, b in zip(res["objectives"], res["objectives"][1:]))
+
+
+def test_sweep_uses_two_workers(sea_cal):
+    """The single-mode sweep splits its values over this process and a worker: both must have solved."""
+    import os
+
+    from testbed.studies.sweep import sweep_with_baseline
+
+    res = sweep_with_baseline(sea_cal, None, ("SEA",), "tf", [0.2, 0.4, 0.6], workers=2)
+    pids = {s.info["pid"] for s in res[0].solutions}
+    assert len(pids) == 2 and os.getpid() in pids

@@ -2,6 +2,8 @@
 
 import pytest
 
+from testbed.optimal.launch import make_spec, solve_launch
+
 from testbed.sequences.search import Ranked, admissible_sequences, rank, search
 from testbed.sequences.relaxed import relaxed_sequence, segmentations
 
@@ -53,7 +55,9 @@ def test_search_finds_at_least_brk_sea_on_the_bsa():
     result = search(model, tf=1.0, max_phases=2, references=[("BRK", "SEA"), ("SEA",)])
     brk_sea, sea = result.row(("BRK", "SEA")), result.row(("SEA",))
     assert brk_sea.status == "Solve_Succeeded" and sea.status == "Solve_Succeeded"
-    assert result.best.objective >= brk_sea.objective - 1e-9
+    # "at least BRK->SEA": the best is no worse than an independent single solve of BRK->SEA
+    solo = solve_launch(model, make_spec(("BRK", "SEA"), tf=1.0), check=False)
+    assert result.best.objective >= solo.objective * (1 - 1e-3)
     assert brk_sea.objective >= sea.objective - 1e-3 * sea.objective  # the embedding floor holds
     assert result.best.rank == 1 and len(result.pruned) == 10
     assert "BRK→SEA" in result.comparison(("BRK", "SEA"))
@@ -77,6 +81,7 @@ def test_search_finds_at_least_stg_sea_for_the_raised_link():
     result = search(model, q0=math.radians(30), tf_max=0.5, max_phases=2)
     stg_sea, sea = result.row(("STG", "SEA")), result.row(("SEA",))
     assert stg_sea.objective >= sea.objective - 1e-6
-    assert result.best.objective >= stg_sea.objective - 1e-9
+    solo = solve_launch(model, make_spec(("STG", "SEA"), tf_max=0.5, q0=math.radians(30)), check=False)
+    assert result.best.objective >= solo.objective * (1 - 1e-3)
     # sequences ending in a decoupled mode are not pruned here: gravity moves a free link
     assert result.row(("DEC",)) is not None and result.row(("DEC",)).objective > 0

@@ -33,6 +33,7 @@ def test_iteration_limit_is_reported_as_such():
 def test_infeasible_floor_is_reported_with_its_class():
     model = compiled("M-S-L\nL: Link(a = rigid)", "calibrated").model
     ocp = build_ocp(model, OcpSpec(("SEA",), tf=0.2, collocation=Collocation(intervals=10)))
-    with pytest.raises(SolverError) as info:
-        ocp.solve(floor=100.0)
-    assert info.value.exit_code in (3, 4, 5, 6) and info.value.status in info.value.message
+    with pytest.raises(InfeasibleProblemError) as info:
+        ocp.solve(floor=100.0)  # 100 rad/s in 0.2 s: Ipopt proves it infeasible (deterministic: one BLAS thread)
+    assert info.value.exit_code == 6 and info.value.status == "Infeasible_Problem_Detected"
+    assert info.value.status in info.value.message

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -437,6 +438,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     starts.extend(rollout_starts(model, p, spec, n_max=n_roll))
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
+    sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
     if rungs:
         sol.info["ladder"] = rungs
     if baseline is not None:

@@ -91,7 +91,9 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
         spec = (OcpSpec(base.sequence, tf=v, collocation=base.collocation) if kind == "tf"
                 else OcpSpec(base.sequence, tf_max=tf_max, q0=v, collocation=base.collocation))
         b = baseline.solutions[baseline.values.index(v)] if baseline is not None and v in baseline.values else None
-        sol = optimize(model, spec, params=params, ocp=ocp, baseline=b, previous=prev, n_starts=n_starts)
+        # the suffix is the `baseline` sweep (or `repair` against it), not re-solved at every point
+        sol = optimize(model, spec, params=params, ocp=ocp, baseline=b, previous=prev, n_starts=n_starts,
+                       suffixes=False)
         sols[i] = sol
         prev = sol
         if progress is not None:
