@@ -126,6 +126,13 @@ def _report(sol) -> str:
     starts = sol.info.get("starts", [])
     lines.append(f"  effort               {len(starts)} starts, {sol.info.get('iterations_total', sol.iterations)} "
                  f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt")
+    disc = sol.info.get("discretization")
+    if disc:
+        err = f"{100 * disc['error_estimate']:.3f} %" if disc["error_estimate"] is not None else "not estimated"
+        lines.append(f"  discretization       error {err} (last refinement), grid {'+'.join(map(str, disc['grid']))} "
+                     f"intervals ({disc['scheme']}), path bounds in the 1 kHz simulation "
+                     f"{'held' if disc['path_violation'] < 1e-3 else 'exceeded by ' + format(100 * disc['path_violation'], '.2f') + ' % (' + disc['path_worst'] + ')'}"
+                     + ("" if disc["converged"] else "; NOT converged"))
     cert = sol.info.get("certificate")
     if cert:
         second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"

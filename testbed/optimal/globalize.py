@@ -51,8 +51,10 @@ from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
                                      split_outputs, velocity_of)
+from testbed.optimal.refine import cached_ocp
+from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.simulate import rollout
-from testbed.optimal.transcription import Ocp, Solution, build_ocp
+from testbed.optimal.transcription import Ocp, Solution
 
 
 @dataclass(frozen=True)
@@ -261,10 +263,13 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     """
     record = []
     best: Solution | None = None
+    found: list[Solution] = []
     for st in starts:
         sol = ocp.solve(p, st.phases, spec=spec, raise_on_failure=False)
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
                        "iterations": sol.iterations, "wall_time": sol.wall_time})
+        if sol.success:
+            found.append((sol, st))
         if sol.success and (best is None or sol.objective > best.objective):
             best = sol
     tol = 1e-6
@@ -288,10 +293,35 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
         status = max(set(kinds), key=kinds.count) if kinds else "no start"  # the most frequent status
         raise solver_error(status, f"no start converged for {ocp.model.name} {'->'.join(spec.sequence)} "
                                    f"({_fmt(spec)}); {statuses}")
+    best.alternatives = _other_basins(best, found)
     best.info["starts"] = record
     best.info["wall_time_total"] = float(sum(r["wall_time"] for r in record))
     best.info["iterations_total"] = int(sum(max(r["iterations"], 0) for r in record))
     return best
+
+
+def _other_basins(best: Solution, found: Sequence[tuple], n: int = 3, near: float = 0.02) -> list:
+    """Guesses the mesh refinement re-solves on each finer grid besides the best itself.
+
+    A coarse grid merges near basins (SEA at t_f = 0.4 s: the starts that give
+    3.689 on 20 intervals give 3.7165 on 80, while the 3.689 solution refined
+    warm stays at 3.709), so the refinement re-solves, on the finer grid, the
+    *starts* (not the coarse solutions) that reached the best value or a
+    basin within `near` (relative) of it: up to `n`, one per distinct value
+    first, then the agreeing ones.
+    """
+    ranked = sorted(found, key=lambda r: -r[0].objective)
+    ranked = [r for r in ranked if r[0].objective >= best.objective - near * max(abs(best.objective), 1e-9)]
+    firsts, rest, seen = [], [], []
+    for sol, st in ranked:
+        if st.label in STRUCTURAL:
+            continue
+        if all(abs(sol.objective - v) > 1e-3 * max(abs(v), 1e-9) for v in seen):
+            seen.append(sol.objective)
+            firsts.append(st)
+        else:
+            rest.append(st)
+    return [st.phases for st in (firsts + rest)[:n]]
 
 
 def _smoothed(ocp, p, spec, starts, record):
@@ -354,7 +384,7 @@ def certify(best: Solution, record: Sequence[dict], tol: float = 1e-3) -> dict:
 STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder")
 
 #: fractions of t_f at which the internal continuation ladder solves first
-LADDER = (0.5, 0.75)
+LADDER = (0.5, 0.7, 0.9)
 
 
 def suffix_spec(spec: OcpSpec) -> OcpSpec:
@@ -364,7 +394,8 @@ def suffix_spec(spec: OcpSpec) -> OcpSpec:
 
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
              baseline: Solution | None = None, previous: Solution | None = None,
-             n_starts: int = 12, suffixes: bool = True, ladder: bool = True) -> Solution:
+             n_starts: int = 12, suffixes: bool = True, ladder: bool = True,
+             refine: bool = False) -> Solution:
     """Globalized solve of one problem.
 
     Parameters
@@ -386,6 +417,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         first and continues from there with a rest phase prepended.
     n_starts : int
         Number of rollout starts (fewer are used when continuation applies).
+    refine : bool
+        Refine the mesh of the best solution until its discretization error is
+        controlled (`testbed.optimal.refine`; `solve_launch` does by default);
+        the ladder and suffix solves stay on the starting grid.
 
     Raises
     ------
@@ -403,14 +438,14 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     reason = launch_refusal(model, spec.sequence, spec.q0)
     if reason:
         raise RequestError(f"{'->'.join(spec.sequence)} cannot launch: {reason}")
-    ocp = ocp if ocp is not None else build_ocp(model, spec)
+    ocp = ocp if ocp is not None else cached_ocp(model, spec)
     p = ocp.params(params)
     x0 = spec_data(model, spec, p).x0
     if baseline is None and suffixes and len(spec.sequence) > 1:
         sub = suffix_spec(spec)
         if launch_refusal(model, sub.sequence, sub.q0) is None:
             try:
-                baseline = optimize(model, sub, params=p, n_starts=n_starts, ladder=ladder)
+                baseline = optimize(model, sub, params=p, n_starts=n_starts, ladder=ladder, refine=False)
             except SolverError:
                 baseline = None
     rungs = []
@@ -439,6 +474,8 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
+    if refine:
+        sol = refine_mesh(model, sol)
     if rungs:
         sol.info["ladder"] = rungs
     if baseline is not None:

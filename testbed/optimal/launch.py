@@ -64,7 +64,8 @@ def _optimize_task(args):
 
 def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int = 12,
                  check: bool = True, replay: bool = False, ocp: Ocp | None = None,
-                 workers: int = 1, hysteresis_model: CasadiModel | None = None) -> Solution:
+                 workers: int = 1, hysteresis_model: CasadiModel | None = None,
+                 refine: bool = True) -> Solution:
     """Globalized solve of one launch problem, verified by forward simulation.
 
     The single-problem entry point of the API and of ``testbed solve``.  For a
@@ -84,6 +85,11 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
         Also replay with hysteresis and uncompensated delays (``info["replay"]``).
     hysteresis_model : CasadiModel, optional
         The same configuration compiled with ``hysteresis=True``, for the replay.
+    refine : bool
+        Refine the mesh until the objective changes by < 0.05 %, the forward
+        simulation agrees within 0.1 % and the path bounds hold in the 1 kHz
+        simulation within 0.1 % (`testbed.optimal.refine`); the record is
+        ``info["discretization"]``.
     workers : int
         1 (default): everything in this process; 2: the suffix baseline runs
         in a second process (which loads the saved model).  Measured
@@ -110,19 +116,22 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
                                                None if params is None else params_vector(model, params),
                                                n_starts))
             try:
-                sol = optimize(model, spec, params=params, ocp=ocp, n_starts=n_starts, suffixes=False)
+                sol = optimize(model, spec, params=params, ocp=ocp, n_starts=n_starts, suffixes=False,
+                               refine=refine)
             except SolverError:
                 sol = None
             baseline = fut.result()
         if baseline is not None and (sol is None or sol.objective < baseline.objective - 1e-6):
-            fixed = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=0, ladder=False)
+            fixed = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=0, ladder=False,
+                             refine=refine)
             if sol is None or fixed.objective > sol.objective:
                 fixed.info["starts"] = (sol.info.get("starts", []) if sol else []) + fixed.info["starts"]
                 sol = fixed
     if sol is None:
-        sol = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=n_starts)
+        sol = optimize(model, spec, params=params, ocp=ocp, baseline=baseline, n_starts=n_starts, refine=refine)
     if check:
-        sol.info["simulation"] = verify(model, sol)
+        if "simulation" not in sol.info:  # the mesh refinement has simulated the final grid already
+            sol.info["simulation"] = verify(model, sol)
         sol.info["energy"] = energy_audit(model, sol)
     if replay:
         sol.info["replay"] = _replay(model, sol, hysteresis_model=hysteresis_model)

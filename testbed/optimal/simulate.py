@@ -12,6 +12,7 @@ Two integrators:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -19,7 +20,8 @@ import casadi as ca
 import numpy as np
 
 from testbed.model import CasadiModel
-from testbed.optimal.ocp import PhaseTrajectory, Solution, _sx, initial_state
+from testbed.optimal.problem import PhaseTrajectory, ProblemData, initial_state, spec_data, split_outputs, velocity_index
+from testbed.optimal.transcription import Solution, _sx
 
 #: u = law(t_local, x) for one phase of a rollout
 Law = Callable[[float, np.ndarray], float]
@@ -134,9 +136,12 @@ def segments_of(solution: Solution) -> list[Segment]:
 
 
 def simulate(model: CasadiModel, p: np.ndarray, x0: np.ndarray, segments: Sequence[Segment],
-             n_out: int = 4) -> SimResult:
+             n_out: int = 4, rate: float | None = None) -> SimResult:
     """Integrate the hybrid system over `segments`, applying ``g_<MODE>`` at
-    every mode change (and on entering the first mode)."""
+    every mode change (and on entering the first mode).
+
+    Samples `n_out` points per segment, or (with `rate`, in Hz) at least one
+    every ``1 / rate`` seconds."""
     x = np.asarray(x0, dtype=float).copy()
     ts, xs, ms = [0.0], [x.copy()], []
     mode = None
@@ -151,38 +156,69 @@ def simulate(model: CasadiModel, p: np.ndarray, x0: np.ndarray, segments: Sequen
             ms.append(mode)
         if seg.h <= 0:
             continue
-        F = _interval_integrator(model, seg.mode, n_out)
+        n = n_out if rate is None else max(n_out, int(np.ceil(seg.h * rate - 1e-9)))
+        F = _interval_integrator(model, seg.mode, n)
         res = F(x0=x, p=np.concatenate([np.atleast_1d(seg.u), [seg.h], p]))
         xf = np.array(res["xf"])
-        for j in range(n_out):
-            ts.append(seg.t0 + seg.h * (j + 1) / n_out)
+        for j in range(n):
+            ts.append(seg.t0 + seg.h * (j + 1) / n)
             xs.append(xf[:, j].copy())
             ms.append(seg.mode)
         x = xf[:, -1].copy()
     return SimResult(np.array(ts), np.array(xs), ms, x, switches)
 
 
-def verify(model: CasadiModel, solution: Solution) -> dict:
-    """Replay the optimal command on the nominal model; relative mismatch of
-    the final objective-body velocity against the collocation solution.
+def verify(model: CasadiModel, solution: Solution, rate: float = 1000.0) -> dict:
+    """Replay the optimal command on the nominal model, sampled at `rate` Hz.
 
     Returns
     -------
     dict
-        ``v_collocation``, ``v_simulation``, ``mismatch`` (relative), and the
-        worst state deviation at the interval ends (``max_state_error``).
+        ``v_collocation``, ``v_simulation``, ``mismatch`` (relative, of the
+        final objective-body velocity), the worst state deviation from the
+        collocation polynomials (``max_state_error``), per phase
+        (``phase_state_error``), and the path bounds in the simulation:
+        ``path_violation`` (worst relative excess of |theta|, |phi|, |tau_s|
+        over its bound, 0 if all hold) and ``path_worst`` (which bound).
     """
-    from testbed.optimal.ocp import velocity_index
-
-    vidx = velocity_index(model, solution.spec.body)
-    x0 = initial_state(model, solution.spec.q0)
-    sim = simulate(model, solution.params, x0, segments_of(solution))
-    v_sim = float(sim.x_final[vidx])
+    data = spec_data(model, solution.spec, solution.params)
+    sim = simulate(model, data.p, data.x0, segments_of(solution), rate=rate)
+    v_sim = float(sim.x_final[data.vidx])
     v_col = float(solution.final_velocity)
-    X, _, _ = solution.sample(sim.t)
-    err = float(np.max(np.abs(X - sim.x))) if len(sim.t) else 0.0
+    X, _, P = solution.sample(sim.t)
+    dev = np.max(np.abs(X - sim.x), axis=1) if len(sim.t) else np.zeros(0)
+    per_phase = [float(dev[P == ph].max(initial=0.0)) for ph in range(len(solution.durations))]
+    excess, worst = path_excess(data, sim.x)
     return {"v_collocation": v_col, "v_simulation": v_sim,
-            "mismatch": abs(v_sim - v_col) / max(abs(v_col), 1e-9), "max_state_error": err}
+            "mismatch": abs(v_sim - v_col) / max(abs(v_col), 1e-9), "max_state_error": float(dev.max(initial=0.0)),
+            "phase_state_error": per_phase, "path_violation": excess, "path_worst": worst,
+            "samples": int(len(sim.t))}
+
+
+def path_excess(data: ProblemData, X: np.ndarray) -> tuple[float, str]:
+    """Worst relative excess of the path bounds over the states `X` (rows), and its name.
+
+    ``max(|x| / bound) - 1`` over theta (and theta_dot), |phi| and |tau_s| of
+    every spring, clipped at 0: 0.001 means 0.1 % beyond a bound.
+    """
+    model = data.model
+    worst, name = 0.0, "none"
+    for si, lim in data.state_bounds.items():
+        if math.isfinite(lim) and lim > 0:
+            e = float(np.max(np.abs(X[:, si]))) / lim - 1
+            if e > worst:
+                worst, name = e, f"|{model.state_names[si]}| <= {lim:g}"
+    if model.springs and len(X):
+        out = model.functions["outputs"].map(len(X))
+        phi, tau, _, _ = split_outputs(model, out(X.T, np.zeros((model.nu, len(X))), data.p))
+        phi, tau = np.array(phi).reshape(-1, len(X)), np.array(tau).reshape(-1, len(X))
+        for s, sb in enumerate(data.springs):
+            for vals, lim, what in ((phi[s], sb.phi_raw, "phi"), (tau[s], sb.tau_raw, "tau_s")):
+                if math.isfinite(lim) and lim > 0:
+                    e = float(np.max(np.abs(vals))) / lim - 1
+                    if e > worst:
+                        worst, name = e, f"|{what}_{sb.name}| <= {lim:g}"
+    return max(worst, 0.0), name
 
 
 # --- replays on perturbed models ---------------------------------------------------------
@@ -246,8 +282,6 @@ def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel
     `hysteresis_model` is the same configuration compiled with Bouc-Wen
     hysteresis (``compile_file(path, hysteresis=True)``); without it only the
     delay replay runs.  The simulator never compiles: it reads models."""
-    from testbed.optimal.ocp import velocity_index
-
     d = solution.spec.objective_direction
     vidx = velocity_index(model, solution.spec.body)
     x0 = initial_state(model, solution.spec.q0)

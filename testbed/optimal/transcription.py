@@ -138,6 +138,7 @@ class Solution:
     w: np.ndarray = field(repr=False, default=None)
     intervals: list = field(repr=False, default_factory=list)  # per phase: (tau, X (N,d+1,nx), U (N,nu), h)
     info: dict = field(default_factory=dict)  # globalization record, simulation check, ...
+    alternatives: list = field(repr=False, default_factory=list)  # best solutions of other basins
 
     @property
     def success(self) -> bool:
@@ -186,6 +187,21 @@ class Solution:
         fix = {i: next((j for j in nonzero if j >= i), nonzero[-1]) for i in range(len(self.durations))}
         return np.array([fix[int(i)] for i in P], dtype=int)
 
+    def phase_x(self, ph: int, s: np.ndarray) -> np.ndarray:
+        """States of phase `ph` at local times `s`, on its collocation polynomials."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        tau, Xp, _, h = self.intervals[ph]
+        if h <= 0:
+            return np.repeat(Xp[0, :1], len(s), axis=0)
+        k = np.clip((s // h).astype(int), 0, Xp.shape[0] - 1)
+        r = (s - k * h) / h
+        basis = np.ones((len(s), len(tau)))
+        for a in range(len(tau)):
+            for b in range(len(tau)):
+                if a != b:
+                    basis[:, a] *= (r - tau[b]) / (tau[a] - tau[b])
+        return np.einsum("na,nax->nx", basis, Xp[k])
+
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """States (collocation polynomials), controls and phase index at global times t."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -202,13 +218,7 @@ class Solution:
                 continue
             s = t[idx] - starts[p]
             k = np.clip((s // h).astype(int), 0, Xp.shape[0] - 1)
-            r = (s - k * h) / h
-            basis = np.ones((len(idx), len(tau)))
-            for a in range(len(tau)):
-                for b in range(len(tau)):
-                    if a != b:
-                        basis[:, a] *= (r - tau[b]) / (tau[a] - tau[b])
-            X[idx] = np.einsum("na,nax->nx", basis, Xp[k])
+            X[idx] = self.phase_x(p, s)
             U[idx] = Up[k]
         return X, U, P
 
@@ -373,8 +383,14 @@ class Ocp:
         return lbx, ubx, lbg, ubg
 
     # --- guesses --------------------------------------------------------------
-    def w_from_phases(self, phases: Sequence[PhaseTrajectory], x0: np.ndarray) -> np.ndarray:
-        """Decision vector interpolating a trajectory (phase by phase, by position)."""
+    def w_from_phases(self, phases: Sequence[PhaseTrajectory], x0: np.ndarray,
+                      polynomial: "Solution | None" = None) -> np.ndarray:
+        """Decision vector interpolating a trajectory (phase by phase, by position).
+
+        With `polynomial` (a solution of the same sequence on another grid) the
+        states come from its collocation polynomials: a warm start for a
+        refined grid that is as accurate as the coarse solution itself.
+        """
         w = np.zeros(self.nw)
         for ph in range(len(self.modes)):
             src = phases[ph] if ph < len(phases) else None
@@ -388,6 +404,8 @@ class Ocp:
             else:
                 T = max(float(src.duration), 0.0)
                 xs, us = src.x_at, src.u_at
+                if polynomial is not None and polynomial.intervals and ph < len(polynomial.intervals):
+                    xs = (lambda s, _ph=ph: polynomial.phase_x(_ph, s))
             w[self.idx_T[ph]] = T
             h = T / N
             for k in range(N):
@@ -438,7 +456,8 @@ class Ocp:
                                      np.array([0.0]), np.zeros((1, self.model.nu))) for m in self.modes]
         if isinstance(guess, Solution):
             w0 = guess.w if guess.w is not None and len(guess.w) == self.nw and guess.spec.structure == self.spec.structure \
-                else self.w_from_phases(guess.phases, x0)
+                else self.w_from_phases(guess.phases, x0,
+                                        polynomial=guess if guess.sequence == spec.sequence else None)
         elif isinstance(guess, np.ndarray):
             w0 = guess
         else:

@@ -122,6 +122,7 @@ def summary(sol: Solution) -> dict:
         "collapsed_phases": sol.collapsed,
         "certificate": sol.info.get("certificate"),
         "confidence": (sol.info.get("certificate") or {}).get("confidence"),
+        "discretization": sol.info.get("discretization"),
     }
 
 
