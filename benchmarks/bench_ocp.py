@@ -25,7 +25,7 @@ from testbed import compile_file
 from testbed.optimal.launch import make_spec, solve_launch
 from testbed.studies.paper import reproduce
 from testbed.optimal.globalize import optimize
-from testbed.optimal.ocp import build_ocp
+from testbed.optimal.transcription import build_ocp
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "bsa.tb"
 
@@ -110,6 +110,43 @@ def bench_point(model, spec, repeats, label):
     return sol, statistics.median(per_start), statistics.median(glob)
 
 
+def bench_certified(model, repeats):
+    """Issue 9's figure: the in-process globalized and certified BRK->SEA solve at t_f = 1 s
+    (suffix embedding, ladder, starts, mesh refinement, simulation), median over repeats;
+    the first run builds the NLPs, later ones reuse them (`testbed.optimal.refine.cached_ocp`)."""
+    walls, sol = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sol = solve_launch(model, make_spec(("BRK", "SEA"), tf=1.0))
+        walls.append(time.perf_counter() - t0)
+    d, c = sol.info["discretization"], sol.info["certificate"]
+    eff = sol.info.get("effort", {})
+    print(f"certified solve_launch BRK->SEA t_f = 1 s: v = {sol.objective:.4f} rad/s ({sol.label}), "
+          f"first {walls[0]:.2f} s, median {statistics.median(walls):.2f} s over {repeats}; "
+          f"Ipopt runs {eff.get('ipopt_runs', '?')}, iterations {eff.get('iterations', '?')}; grid {d['grid']}, "
+          f"error {d['error_estimate']}, confidence {c['confidence']} ({c['agree']}/{c['starts']})")
+    return statistics.median(walls)
+
+
+def bench_cli(repeats):
+    """A whole `testbed solve` (a fresh process) against `python -c "import testbed"`."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+
+    def run(cmd):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=root, check=True, capture_output=True)
+        return time.perf_counter() - t0
+
+    floor = statistics.median(run([sys.executable, "-c", "import testbed"]) for _ in range(repeats))
+    whole = statistics.median(run([sys.executable, "-m", "testbed", "solve", str(CONFIG), "--sequence", "BRK,SEA",
+                                   "--tf", "1", "--params", "calibrated"]) for _ in range(max(1, repeats // 2)))
+    print(f"testbed solve BRK,SEA --tf 1: median {whole:.2f} s; import floor {floor:.2f} s; "
+          f"above the floor {whole - floor:.2f} s")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--params", default="calibrated")
@@ -119,6 +156,8 @@ def main():
     model = compile_file(CONFIG, params=args.params)
     print(f"== testbed OCP benchmark, parameter set {args.params} ==")
     t0 = time.perf_counter()
+    bench_certified(model, args.repeats)
+    bench_cli(args.repeats)
     b, b_single, b_glob = bench_point(model, make_spec(("BRK", "SEA"), tf=1.0), args.repeats, "BSA BRK->SEA t_f = 1 s")
     s, _, _ = bench_point(model, make_spec(("SEA",), tf=1.0), args.repeats, "SEA t_f = 1 s")
     q0 = math.radians(30)

@@ -140,3 +140,84 @@ def test_collapsed_phase_is_said_plainly():
     assert sol.label == "BRK→SEA (BRK collapsed: same as SEA)"
     sol.durations = [0.3, 0.7]
     assert sol.collapsed == [] and sol.label == "BRK→SEA"
+
+
+# --- issue 9 regression cases ------------------------------------------------------------
+
+STIFF_HEAVY = "M-S-B-C-L\nS: Spring(K = 25 N*m/rad)\nL: Link(L = 0.08 kg*m^2, L_m = 1.6 kg)"
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_stiffer_spring_heavier_link_single_solves_find_the_brake_phase():
+    """Issue 9: BRK,SEA at t_f = 0.6 returned 4.477 with BRK collapsed (30 starts: 4.635, BRK 0.261 s),
+    and SEA alone 4.040, below the SEA-only trajectory of that first solve."""
+    model = compiled(STIFF_HEAVY, "calibrated").model
+    brk_sea = solve_launch(model, make_spec(("BRK", "SEA"), tf=0.6))
+    sea = solve_launch(model, make_spec(("SEA",), tf=0.6))
+    many = optimize(model, make_spec(("BRK", "SEA"), tf=0.6), n_starts=30, suffixes=False, ladder=False,
+                    refine=True)
+    assert brk_sea.objective >= many.objective * (1 - 1e-3)
+    assert brk_sea.objective >= sea.objective - 1e-6
+    assert brk_sea.durations[0] > 0.1 and not brk_sea.collapsed
+    # SEA alone is at least the SEA-only solution the BRK,SEA solve embedded
+    assert sea.objective >= brk_sea.info["baseline"]["objective"] * (1 - 1e-3)
+
+
+def _fine_reference(model, spec_kw, n_starts=30):
+    """Best of many starts on a fine grid (80 intervals), then refined: an independent reference."""
+    from testbed.optimal.problem import Collocation, OcpSpec
+    from testbed.optimal.refine import refine
+
+    spec = OcpSpec(("SEA",), collocation=Collocation("radau", 3, 80), **spec_kw)
+    return refine(model, optimize(model, spec, n_starts=n_starts, ladder=False)).objective
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("spec_kw", [dict(tf=0.4), dict(tf_max=0.5, q0=0.5235987755982988)],
+                         ids=["tf=0.4", "q0=30deg"])
+def test_sea_only_reaches_the_fine_grid_many_start_optimum(bsa_cal, spec_kw):
+    """Issue 9: SEA-only was about 1 % low on 20 intervals (3.689 at t_f = 0.4, 4.789 at q0 = 30 deg)."""
+    sol = solve_launch(bsa_cal, make_spec(("SEA",), **spec_kw))
+    ref = _fine_reference(bsa_cal, spec_kw)
+    assert sol.objective >= ref * (1 - 1e-3)
+    disc = sol.info["discretization"]
+    assert disc["converged"] and disc["error_estimate"] < 5e-4
+    assert disc["path_violation"] < 1e-3 and sol.info["simulation"]["mismatch"] < 1e-3
+
+
+@pytest.mark.slow
+def test_refinement_converges_to_the_fine_grid_value():
+    from testbed import compile_file
+    from testbed.optimal.problem import Collocation, OcpSpec
+    from testbed.optimal.refine import refine
+
+    model = compile_file(CONFIGS / "sea.tb", params="calibrated")
+    coarse = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 8)), n_starts=8)
+    fine = refine(model, coarse)
+    grid = fine.info["discretization"]["grid"][0]
+    ref = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 2 * grid)), n_starts=8)
+    assert abs(coarse.objective - ref.objective) > 5e-4 * ref.objective  # the coarse grid is not enough
+    assert abs(fine.objective - ref.objective) < 5e-4 * ref.objective
+    assert fine.info["discretization"]["converged"]
+
+
+def _rules(model, tfs, seq, suffix):
+    """Single solves: non-decreasing in t_f, and the sequence never below its suffix."""
+    vals = [solve_launch(model, make_spec(seq, tf=tf), check=False).objective for tf in tfs]
+    assert all(b >= a * (1 - 1e-3) for a, b in zip(vals, vals[1:])), vals
+    suf = solve_launch(model, make_spec(suffix, tf=tfs[-1]), check=False).objective
+    assert vals[-1] >= suf * (1 - 1e-3)
+
+
+@pytest.mark.slow
+def test_consistency_rules_on_single_solves_of_other_configs():
+    from testbed import compile_file
+
+    _rules(compile_file(CONFIGS / "clutched_sea.tb"), (0.3, 0.5), ("DEC", "SEA"), ("SEA",))
+    heavy = compiled(STIFF_HEAVY, "calibrated").model
+    _rules(heavy, (0.4, 0.6), ("BRK", "SEA"), ("SEA",))
+    q0 = 0.5235987755982988
+    stg = solve_launch(heavy, make_spec(("STG", "SEA"), tf_max=0.5, q0=q0), check=False)
+    sea = solve_launch(heavy, make_spec(("SEA",), tf_max=0.5, q0=q0), check=False)
+    assert stg.objective >= sea.objective * (1 - 1e-3)

@@ -124,8 +124,10 @@ def _report(sol) -> str:
                      f"(loss {rp.get('hysteresis_loss', float('nan')):+.4f}), uncompensated delays "
                      f"{rp['delayed']:.4f} (loss {rp['delay_loss']:+.4f}) rad/s")
     starts = sol.info.get("starts", [])
+    eff = sol.info.get("effort")
     lines.append(f"  effort               {len(starts)} starts, {sol.info.get('iterations_total', sol.iterations)} "
-                 f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt")
+                 f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt"
+                 + (f" (whole solve: {eff['ipopt_runs']} Ipopt runs, {eff['iterations']} iterations)" if eff else ""))
     disc = sol.info.get("discretization")
     if disc:
         err = f"{100 * disc['error_estimate']:.3f} %" if disc["error_estimate"] is not None else "not estimated"

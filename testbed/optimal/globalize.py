@@ -99,10 +99,23 @@ class Laws:
             return math.inf
         return tau_max * abs(phi / tau)
 
+    def _phi_casadi(self, x):
+        return float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[0]).ravel()[0])
+
+    def _phi_row(self) -> np.ndarray | None:
+        """phi of the first spring as a row vector c (phi = c x) if it is linear in x, else None:
+        a dot product per rollout step instead of a CasADi call."""
+        nx = self.model.nx
+        c = np.array([self._phi_casadi(e) for e in np.eye(nx)]) - self._phi_casadi(np.zeros(nx))
+        x = np.random.default_rng(1).normal(size=nx)
+        return c if abs(c @ x - self._phi_casadi(x)) < 1e-9 * (1 + abs(c @ x)) else None
+
     def _phi(self, x):
         if not self.model.springs:
             return 0.0
-        return float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[0]).ravel()[0])
+        if not hasattr(self, "_c"):
+            self._c = self._phi_row()
+        return float(self._c @ x) if self._c is not None else self._phi_casadi(x)
 
     def _safe(self, u, x):
         s = np.sign(u)
@@ -300,7 +313,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     return best
 
 
-def _other_basins(best: Solution, found: Sequence[tuple], n: int = 3, near: float = 0.02) -> list:
+def _other_basins(best: Solution, found: Sequence[tuple], n: int = 6, near: float = 0.02) -> list:
     """Guesses the mesh refinement re-solves on each finer grid besides the best itself.
 
     A coarse grid merges near basins (SEA at t_f = 0.4 s: the starts that give
@@ -478,12 +491,14 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         sol = refine_mesh(model, sol)
     if rungs:
         sol.info["ladder"] = rungs
+    effort = {"ipopt_runs": len(sol.info["starts"]) + sum(r["starts"] for r in rungs),
+              "iterations": sol.info["iterations_total"] + sum(r["iterations"] for r in rungs)}
     if baseline is not None:
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
-        sol.info["effort_suffixes"] = {
-            "starts": len(baseline.info.get("starts", [])) + baseline.info.get("effort_suffixes", {}).get("starts", 0),
-            "iterations": baseline.info.get("iterations_total", 0)
-            + baseline.info.get("effort_suffixes", {}).get("iterations", 0)}
+        if baseline.info.get("effort") and suffixes:  # solved here (not handed in by a search or sweep)
+            for k in effort:
+                effort[k] += baseline.info["effort"][k]
+    sol.info["effort"] = effort
     return sol
 
 

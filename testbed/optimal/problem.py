@@ -255,7 +255,7 @@ def params_vector(model: CasadiModel, params=None) -> np.ndarray:
     """The full parameter vector from None (the model's set), overrides by name, or an array.
 
     >>> import testbed
-    >>> m = testbed.compile_text("M-S-L")
+    >>> m = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")
     >>> float(params_vector(m, {"S.K": 7.0})[m.param_index("S.K")])
     7.0
     """
@@ -366,7 +366,7 @@ def problem_data(model: CasadiModel, params=None, q0: float = 0.0, body: str | N
     Examples
     --------
     >>> import testbed
-    >>> m = testbed.compile_text("M-S-L")
+    >>> m = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")
     >>> d = problem_data(m, {"S.phi_max": 0.2})
     >>> d.springs[0].phi_raw
     0.2

@@ -13,8 +13,9 @@ ICLOCS do, h-refines where the error is largest:
 2. If the last refinement changed the objective by less than `tol_objective`
    (0.05 %), the simulation agrees within `tol_simulation` (0.1 %) and every
    path bound holds within `tol_path` (0.1 % of the bound), stop.
-3. Else double the intervals of the phases whose state error is at least a
-   quarter of the worst (always the worst one), keep zero-length phases as
+3. Else multiply the intervals of the phases whose state error is at least a
+   quarter of the worst by 4 (the first time: the default grid is coarse by
+   design) or 2 (later), keep zero-length phases as
    they are, and re-solve warm from the current solution (its collocation
    polynomials interpolated onto the new grid: one short Ipopt run, same
    basin).  With a path excess, the spring and angle bounds are also
@@ -91,20 +92,21 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
                "path_violation": check["path_violation"]}]
     change = None
     backoff = 0.0
+    runs = [0]
     for _ in range(max_rounds):
         if _converged(check, change, tol_objective, tol_simulation, tol_path):
             break
-        spec = _refined_spec(current, check, max_intervals)
+        spec = _refined_spec(current, check, max_intervals, factor=4 if len(rounds) == 1 else 2)
         if spec is None:
             break
         if check["path_violation"] >= tol_path and change is not None and change < 4 * tol_objective:
             # the grid is nearly converged and a bound is still exceeded between the points: back off
             backoff = min(backoff + check["path_violation"] + 0.25 * tol_path, 0.05)
-        nxt = _resolve(model, spec, current, backoff, sol.params)
+        nxt = _resolve(model, spec, current, backoff, sol.params, runs)
         # basins reorder on the first refinement; later ones only move the best (warm)
         alternatives = current.alternatives if len(rounds) < 2 else []
         for alt in alternatives:  # starts of the best and near basins, re-solved on the finer grid
-            cand = _resolve(model, spec, alt, backoff, sol.params)
+            cand = _resolve(model, spec, alt, backoff, sol.params, runs)
             if cand is not None and (nxt is None or cand.objective > nxt.objective * (1 + 1e-6)):
                 rounds.append({"grid": _grid(spec), "basin_switch": cand.objective,
                                "from": None if nxt is None else nxt.objective})
@@ -120,6 +122,10 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         rounds.append({"grid": _grid(spec), "objective": current.objective, "change": change,
                        "mismatch": check["mismatch"], "path_violation": check["path_violation"],
                        "backoff": backoff, "iterations": current.iterations})
+    if "effort" in current.info:  # the whole solve's Ipopt effort, refinement included
+        current.info["effort"] = {"ipopt_runs": current.info["effort"]["ipopt_runs"] + runs[0],
+                                  "iterations": current.info["effort"]["iterations"]
+                                  + sum(r.get("iterations", 0) for r in rounds)}
     current.info["simulation"] = check
     current.info["discretization"] = {
         "grid": _grid(current.spec),
@@ -130,6 +136,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         "path_worst": check["path_worst"],
         "converged": _converged(check, change, tol_objective, tol_simulation, tol_path),
         "iterations": int(sum(r.get("iterations", 0) for r in rounds)),
+        "ipopt_runs": runs[0],
         "rounds": rounds,
     }
     return current
@@ -139,8 +146,8 @@ def _grid(spec: OcpSpec) -> list[int]:
     return [c.intervals for c in spec.collocation]
 
 
-def _refined_spec(sol: Solution, check: dict, max_intervals: int) -> OcpSpec | None:
-    """Double the intervals of the phases with the largest simulation error."""
+def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 2) -> OcpSpec | None:
+    """Multiply by `factor` the intervals of the phases with the largest simulation error."""
     errs = check["phase_state_error"]
     live = [ph for ph, T in enumerate(sol.durations) if T > 0]
     if not live:
@@ -150,20 +157,21 @@ def _refined_spec(sol: Solution, check: dict, max_intervals: int) -> OcpSpec | N
     changed = False
     for ph in live:
         if (errs[ph] >= 0.25 * worst or ph == live[-1] and worst == 0) and cols[ph].intervals * 2 <= max_intervals:
-            cols[ph] = dataclasses.replace(cols[ph], intervals=cols[ph].intervals * 2)
+            cols[ph] = dataclasses.replace(cols[ph], intervals=min(cols[ph].intervals * factor, max_intervals))
             changed = True
     if not changed:
         return None
     return dataclasses.replace(sol.spec, collocation=tuple(cols))
 
 
-def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -> Solution | None:
+def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params, runs: list) -> Solution | None:
     """Re-solve on the new grid from `guess` (a solution: warm; phases: a start),
     path bounds tightened by `backoff` (relative)."""
     ocp = cached_ocp(model, spec)
     tight = _tightened(model, params, backoff) if backoff > 0 else params
     for variant in ("fast", "careful") if isinstance(guess, Solution) else ("fast",):
         nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant)
+        runs[0] += 1
         if nxt.success:
             nxt.params = params  # report against the stated bounds
             return nxt

@@ -123,6 +123,7 @@ def summary(sol: Solution) -> dict:
         "certificate": sol.info.get("certificate"),
         "confidence": (sol.info.get("certificate") or {}).get("confidence"),
         "discretization": sol.info.get("discretization"),
+        "effort": sol.info.get("effort"),
     }
 
 

@@ -24,7 +24,8 @@ from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
-from testbed.optimal.problem import PhaseTrajectory, launch_refusal
+from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
+from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.transcription import build_ocp
 
 
@@ -143,6 +144,7 @@ def search(
     workers: int = 1,
     progress: Callable[[int, int, str], None] | None = None,
     references: Sequence[Sequence[str]] = (),
+    refine: bool = True,
 ) -> SearchResult:
     """Solve every admissible sequence and rank them.
 
@@ -153,9 +155,11 @@ def search(
     tolerance : relative difference below which two results are a tie.
     workers : processes (each loads the saved model, `CasadiModel.saved_copy`).
     references : sequences to compare the best against (e.g. the paper's and SEA-only).
+    refine : mesh-refine the leading sequences (within 2 % of the best, at most 5) as
+        `solve_launch` does, so the best row is the value a single solve reports.
     """
-    if tf is not None and not tf > 0:
-        raise RequestError(f"t_f must be positive, got {tf}")
+    if tf is not None:
+        check_horizon(tf, "t_f")
     t0 = time.perf_counter()
     cands = admissible_sequences(model, max_phases, q0)
     todo = [c.sequence for c in cands if c.pruned is None]
@@ -192,6 +196,8 @@ def search(
             pool.shutdown()
 
     notes = _polish(model, results, tf, q0, tf_max, params, tolerance)
+    if refine:
+        _refine_leaders(model, results)
 
     rows = []
     for seq, (sol, status, wall) in results.items():
@@ -257,6 +263,20 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
             solved[seq] = results[seq]
             notes[seq] = f"polished from {'→'.join(origin.sequence)}"
     return notes
+
+
+def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 5) -> None:
+    """Mesh-refine the solved sequences within `near` (relative) of the best, in place."""
+    solved = sorted(((s, r) for s, r in results.items() if r[0] is not None), key=lambda kv: -kv[1][0].objective)
+    if not solved:
+        return
+    best = solved[0][1][0].objective
+    for seq, (sol, status, wall) in solved[:most]:
+        if sol.objective < best - near * abs(best):
+            break
+        t = time.perf_counter()
+        fine = refine_mesh(model, sol)
+        results[seq] = (fine, fine.status, wall + time.perf_counter() - t)
 
 
 def _rest_phase(mode: str, last):
