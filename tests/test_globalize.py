@@ -195,8 +195,8 @@ def test_refinement_converges_to_the_fine_grid_value():
     model = compile_file(CONFIGS / "sea.tb", params="calibrated")
     coarse = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 8)), n_starts=8)
     fine = refine(model, coarse)
-    grid = fine.info["discretization"]["grid"][0]
-    ref = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 2 * grid)), n_starts=8)
+    # independent: many starts directly on a fine grid
+    ref = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 256)), n_starts=12)
     assert abs(coarse.objective - ref.objective) > 5e-4 * ref.objective  # the coarse grid is not enough
     assert abs(fine.objective - ref.objective) < 5e-4 * ref.objective
     assert fine.info["discretization"]["converged"]

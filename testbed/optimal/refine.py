@@ -10,8 +10,8 @@ ICLOCS do, h-refines where the error is largest:
 1. Simulate the optimal command at 1 kHz (CVODES, `verify`): the mismatch of
    the final velocity, the worst state deviation per phase, and the worst
    path-bound excess in the simulation.
-2. If the last refinement changed the objective by less than `tol_objective`
-   (0.05 %), the simulation agrees within `tol_simulation` (0.1 %) and every
+2. If the last two refinements each changed the objective by less than
+   `tol_objective` (0.05 %), the simulation agrees within `tol_simulation` (0.1 %) and every
    path bound holds within `tol_path` (0.1 % of the bound), stop.
 3. Else multiply the intervals of the phases whose state error is at least a
    quarter of the worst by 4 (the first time: the default grid is coarse by
@@ -25,6 +25,9 @@ ICLOCS do, h-refines where the error is largest:
    starts of the best and near basins (`Solution.alternatives`) are re-solved
    on the finer grid too: a coarse grid merges near basins, and the best
    fine-grid basin is not always the refined coarse best.
+4. Once converged, the same starts are re-solved once more on the final grid
+   (a certificate of the basin on that grid); if one beats the refined best
+   by more than `tol_objective`, it takes over and the refinement goes on.
 
 The record is ``solution.info["discretization"]``: the final grid (intervals
 per phase), the estimated discretization error (the relative objective change
@@ -65,8 +68,10 @@ def cached_ocp(model: CasadiModel, spec: OcpSpec) -> Ocp:
     return ocp
 
 
-def _converged(check: dict, change: float | None, tol_objective, tol_simulation, tol_path) -> bool:
-    return (change is not None and change < tol_objective and check["mismatch"] < tol_simulation
+def _converged(check: dict, changes: list, tol_objective, tol_simulation, tol_path) -> bool:
+    """The last two refinements each moved the objective by < `tol_objective` (one small step can
+    be luck: a basin that the finer grid then leaves), and the simulation and path bounds agree."""
+    return (len(changes) >= 2 and max(changes[-2:]) < tol_objective and check["mismatch"] < tol_simulation
             and check["path_violation"] < tol_path)
 
 
@@ -91,15 +96,32 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     rounds = [{"grid": _grid(current.spec), "objective": current.objective, "mismatch": check["mismatch"],
                "path_violation": check["path_violation"]}]
     change = None
+    changes: list = []
     backoff = 0.0
     runs = [0]
-    for _ in range(max_rounds):
-        if _converged(check, change, tol_objective, tol_simulation, tol_path):
-            break
+    checked = False
+    seeds = list(sol.alternatives)
+    for _ in range(max_rounds + 1):
+        if _converged(check, changes, tol_objective, tol_simulation, tol_path):
+            if checked or not seeds:
+                break
+            # certify the converged grid: the seeds re-solved cold on it must not find a better basin
+            checked = True
+            rival = _best_of(model, current.spec, seeds, sol.params, runs)
+            rounds.append({"grid": _grid(current.spec), "final_check": None if rival is None else rival.objective})
+            if rival is None or rival.objective <= current.objective * (1 + tol_objective):
+                break
+            change = (rival.objective - current.objective) / max(abs(current.objective), 1e-9)
+            changes.append(change)
+            rival.info = {**current.info, **{k: v for k, v in rival.info.items() if k not in current.info}}
+            rival.alternatives = []
+            current = rival
+            check = verify(model, current)
+            continue
         spec = _refined_spec(current, check, max_intervals, factor=4 if len(rounds) == 1 else 2)
         if spec is None:
             break
-        if check["path_violation"] >= tol_path and change is not None and change < 4 * tol_objective:
+        if check["path_violation"] >= tol_path and changes and changes[-1] < 4 * tol_objective:
             # the grid is nearly converged and a bound is still exceeded between the points: back off
             backoff = min(backoff + check["path_violation"] + 0.25 * tol_path, 0.05)
         nxt = _resolve(model, spec, current, backoff, sol.params, runs)
@@ -116,6 +138,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
             break
         nxt.alternatives = alternatives
         change = abs(nxt.objective - current.objective) / max(abs(current.objective), 1e-9)
+        changes.append(change)
         nxt.info = {**current.info, **{k: v for k, v in nxt.info.items() if k not in current.info}}
         current = nxt
         check = verify(model, current)
@@ -134,7 +157,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         "simulation_mismatch": check["mismatch"],
         "path_violation": check["path_violation"],
         "path_worst": check["path_worst"],
-        "converged": _converged(check, change, tol_objective, tol_simulation, tol_path),
+        "converged": _converged(check, changes, tol_objective, tol_simulation, tol_path),
         "iterations": int(sum(r.get("iterations", 0) for r in rounds)),
         "ipopt_runs": runs[0],
         "rounds": rounds,
@@ -144,6 +167,15 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
 
 def _grid(spec: OcpSpec) -> list[int]:
     return [c.intervals for c in spec.collocation]
+
+
+def _best_of(model: CasadiModel, spec: OcpSpec, guesses, params, runs: list) -> Solution | None:
+    best = None
+    for g in guesses:
+        cand = _resolve(model, spec, g, 0.0, params, runs)
+        if cand is not None and (best is None or cand.objective > best.objective):
+            best = cand
+    return best
 
 
 def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 2) -> OcpSpec | None:
