@@ -77,7 +77,7 @@ def _converged(check: dict, changes: list, tol_objective, tol_simulation, tol_pa
 
 def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTIVE,
            tol_simulation: float = TOL_SIMULATION, tol_path: float = TOL_PATH,
-           max_rounds: int = 5, max_intervals: int = 640) -> Solution:
+           max_rounds: int = 4, max_intervals: int = 320) -> Solution:
     """h-refine `sol` until its objective, simulation and path bounds are converged.
 
     Returns the refined solution (or `sol` itself if no refinement succeeded),
@@ -196,15 +196,22 @@ def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 
     return dataclasses.replace(sol.spec, collocation=tuple(cols))
 
 
+#: a warm re-solve on a finer grid that loses more than this (relative) has left its basin
+DROP = 0.01
+
+
 def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params, runs: list) -> Solution | None:
     """Re-solve on the new grid from `guess` (a solution: warm; phases: a start),
-    path bounds tightened by `backoff` (relative)."""
+    path bounds tightened by `backoff` (relative).  A warm re-solve must stay
+    within `DROP` of the guess's value (else it wandered off: None)."""
     ocp = cached_ocp(model, spec)
     tight = _tightened(model, params, backoff) if backoff > 0 else params
-    for variant in ("fast", "careful") if isinstance(guess, Solution) else ("fast",):
+    warm = isinstance(guess, Solution)
+    floor = guess.objective - (DROP + backoff) * abs(guess.objective) if warm else -math.inf
+    for variant in ("fast", "careful") if warm else ("fast",):
         nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant)
         runs[0] += 1
-        if nxt.success:
+        if nxt.success and nxt.objective >= floor:
             nxt.params = params  # report against the stated bounds
             return nxt
     return None
