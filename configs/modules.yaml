@@ -9,7 +9,8 @@
 #               (inertias, by parameter name) they hold, friction, gravity.
 #               A port that no shaft carries is a free-running bearing.
 #   springs     between two shafts: stiffness, limits, Bouc-Wen hysteresis factors
-#   switches    brake (shaft to frame) or clutch (shaft to shaft), with engagement delay
+#   switches    brake (shaft to frame) or clutch (shaft to shaft), with the delays from a
+#               command to engagement (delay_engage) and to release (delay_release)
 #   actuator    the motor: which shaft it drives and its limits
 #   role: link  the shaft whose velocity the optimizer maximizes
 #   variants    name: {default, options: {option: patch}}; a patch is merged into the module
@@ -80,11 +81,12 @@ modules:
     ports: [a^f, a^m]
     parameters:
       B:     {value: 7.0e-4, unit: kg*m^2, doc: brake hub inertia, min: 0}
-      delay: {value: 0.022, unit: s, doc: engagement delay (Sec. III-D), min: 0}
+      delay_engage:  {value: 0.022, unit: s, doc: "delay from the engage command to engagement (Sec. III-D)", min: 0}
+      delay_release: {value: 0.022, unit: s, doc: "delay from the release command to release (Sec. III-D gives one value)", min: 0}
     shafts:
       hub: {ports: [a^f, a^m], parts: [B]}
     switches:
-      - {kind: brake, shaft: hub, delay: delay}
+      - {kind: brake, shaft: hub, delay_engage: delay_engage, delay_release: delay_release}
 
   Clutch:
     letter: C
@@ -92,12 +94,13 @@ modules:
     ports: [a^f, a^m, b^m]
     parameters:
       C_i:   {value: 1.0e-3, unit: kg*m^2, doc: clutch hub inertia, min: 0}
-      delay: {value: 0.023, unit: s, doc: engagement delay (Sec. III-D), min: 0}
+      delay_engage:  {value: 0.023, unit: s, doc: "delay from the engage command to engagement (Sec. III-D)", min: 0}
+      delay_release: {value: 0.023, unit: s, doc: "delay from the release command to release (Sec. III-D gives one value)", min: 0}
     shafts:
       hub:    {ports: [a^f, a^m], parts: [C_i]}
       output: {ports: [b^m]}
     switches:
-      - {kind: clutch, between: [hub, output], delay: delay}
+      - {kind: clutch, between: [hub, output], delay_engage: delay_engage, delay_release: delay_release}
 
   Link:
     letter: L

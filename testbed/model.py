@@ -56,7 +56,8 @@ class SwitchInfo:
     name: str  # instance name ("B", "C", ...)
     kind: str  # "brake" | "clutch"
     bodies: tuple[str, ...]  # one body (brake: body to frame) or two (clutch)
-    delay: str | None  # parameter name of the engagement delay
+    delay_engage: str | None  # parameter name of the delay from an engage command to engagement
+    delay_release: str | None = None  # ... from a release command to release
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,8 @@ class CasadiModel:
                 for s in self.springs
             ],
             "switches": [
-                {"name": s.name, "kind": s.kind, "bodies": list(s.bodies), "delay": s.delay}
+                {"name": s.name, "kind": s.kind, "bodies": list(s.bodies),
+                 "delay_engage": s.delay_engage, "delay_release": s.delay_release}
                 for s in self.switches
             ],
             "modes": [
@@ -294,7 +296,8 @@ def load_model(directory: str | Path) -> CasadiModel:
                 for b in d["bodies"]],
         springs=[SpringInfo(s["name"], s["input_body"], s["output_body"], s["phi_max"], s["tau_max"])
                  for s in d["springs"]],
-        switches=[SwitchInfo(s["name"], s["kind"], tuple(s["bodies"]), s["delay"]) for s in d["switches"]],
+        switches=[SwitchInfo(s["name"], s["kind"], tuple(s["bodies"]), s.get("delay_engage", s.get("delay")),
+                             s.get("delay_release", s.get("delay"))) for s in d["switches"]],
         modes=[ModeInfo(m["name"], tuple(m["engaged"]), tuple(tuple(r) for r in m["constraint_matrix"]),
                         m["motor_locked"], tuple(m["dropped_rows"]), m["link_held"], m["link_driven"])
                for m in d["modes"]],

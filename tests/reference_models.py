@@ -37,8 +37,10 @@ PARAMS: tuple[tuple[str, float, str], ...] = (
     ("M.theta_max", 1.2, "rad"),
     ("M.u_max", 1.5, "rad/s"),
     ("M.tau_max", 5.0, "N*m"),
-    ("B.delay", 0.022, "s"),
-    ("C.delay", 0.023, "s"),
+    ("B.delay_engage", 0.022, "s"),
+    ("B.delay_release", 0.022, "s"),
+    ("C.delay_engage", 0.023, "s"),
+    ("C.delay_release", 0.023, "s"),
     ("model.g", 9.81, "m/s^2"),
     ("model.eps", 0.01, "rad/s"),
 )
@@ -162,7 +164,8 @@ def bsa(params: str = "calibrated", hysteresis: bool = False) -> CasadiModel:
         [["S"], ["L"]],
         {"DEC": [], "SEA": [[1, -1]], "STG": [[1, 0]], "BRK": [[1, 0], [1, -1]]},
         {"DEC": (), "SEA": ("C",), "STG": ("B",), "BRK": ("B", "C")},
-        [SwitchInfo("B", "brake", ("s",), "B.delay"), SwitchInfo("C", "clutch", ("s", "l"), "C.delay")],
+        [SwitchInfo("B", "brake", ("s",), "B.delay_engage", "B.delay_release"),
+         SwitchInfo("C", "clutch", ("s", "l"), "C.delay_engage", "C.delay_release")],
         ["s", "l"], hysteresis,
     )
 

@@ -45,8 +45,8 @@ def test_random_tokens_only_raise_testbed_errors(tokens):
 MODULE_ARGS = {
     "M": ["source = velocity", "source = torque", "M = 1e-6 kg*m^2", "u_max = 2 rad/s"],
     "S": ["input = a", "input = b", "K = 5 N*m/rad", "K = 30 N*m/rad", "S_o = 0 kg*m^2", "phi_max = 20 deg", "K = -1 N*m/rad"],
-    "B": ["B = 1e-3 kg*m^2", "delay = 10 ms"],
-    "C": ["C_i = 0 kg*m^2", "delay = 23 ms"],
+    "B": ["B = 1e-3 kg*m^2", "delay_engage = 10 ms"],
+    "C": ["C_i = 0 kg*m^2", "delay_release = 23 ms"],
     "L": ["a = rigid", "a = free", "L = 0.05 kg*m^2", "L_m = 2 kg", "L = 3 m"],
 }
 

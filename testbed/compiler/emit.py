@@ -127,7 +127,8 @@ def emit(mech: Mechanics) -> CasadiModel:
     springs = [
         SpringInfo(s.name, b.bodies[s.input].name, b.bodies[s.output].name, s.phi_max, s.tau_max) for s in b.springs
     ]
-    switches = [SwitchInfo(s.name, s.kind, tuple(b.bodies[i].name for i in s.bodies), s.delay) for s in b.switches]
+    switches = [SwitchInfo(s.name, s.kind, tuple(b.bodies[i].name for i in s.bodies), s.delay_engage, s.delay_release)
+                for s in b.switches]
     act = b.actuator
     limits = {}
     if act.angle_limit:

@@ -25,7 +25,7 @@ PORT_RE = re.compile(r"^([a-z])\^([fm])$")
 MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "switches", "actuator", "role", "variants"}
 SHAFT_KEYS = {"ports", "parts", "friction", "gravity"}
 SPRING_KEYS = {"between", "stiffness", "deflection_limit", "torque_limit", "hysteresis"}
-SWITCH_KEYS = {"kind", "shaft", "between", "delay"}
+SWITCH_KEYS = {"kind", "shaft", "between", "delay_engage", "delay_release", "delay"}  # delay: both at once
 ACTUATOR_KEYS = {"shaft", "source", "angle_limit", "velocity_limit", "torque_limit"}
 PARAM_KEYS = {"value", "unit", "doc", "min", "min_exclusive"}
 
@@ -73,7 +73,8 @@ class SpringDef:
 class SwitchDef:
     kind: str  # "brake" | "clutch"
     shafts: tuple[str, ...]  # brake: (hub,), clutch: (hub, output)
-    delay: str | None
+    delay_engage: str | None  # parameter: command -> engaged
+    delay_release: str | None  # parameter: command -> released
 
 
 @dataclass(frozen=True)
@@ -253,7 +254,9 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             sh = (shaft_ref(between[0], "clutch"), shaft_ref(between[1], "clutch"))
         else:
             raise LibraryError(f"{where}: switches[{i}].kind must be 'brake' or 'clutch', got {kind!r}")
-        switches.append(SwitchDef(kind, sh, param_ref(sw.get("delay"), "switch delay", optional=True)))
+        both = sw.get("delay")  # one parameter for both directions (the library format before delay_engage)
+        switches.append(SwitchDef(kind, sh, param_ref(sw.get("delay_engage", both), "delay_engage", optional=True),
+                                  param_ref(sw.get("delay_release", both), "delay_release", optional=True)))
     if len(switches) > 1:
         raise LibraryError(f"{where}: at most one switch per module (a mode names switches by instance)")
 

@@ -53,7 +53,8 @@ class Switch:
     name: str
     kind: str  # "brake" | "clutch"
     bodies: tuple[int, ...]  # brake: (body,), clutch: (hub body, output body)
-    delay: str | None
+    delay_engage: str | None  # parameter names of the command-to-switch delays
+    delay_release: str | None
 
 
 @dataclass(frozen=True)
@@ -263,7 +264,7 @@ def lump(assembly: Assembly) -> Bodies:
                     f"so it can never be disengaged",
                     inst.pos, src,
                 )
-            switches.append(Switch(inst.name, sw.kind, bs, _full(inst, sw.delay)))
+            switches.append(Switch(inst.name, sw.kind, bs, _full(inst, sw.delay_engage), _full(inst, sw.delay_release)))
 
     # --- the link must be reachable from the motor --------------------------
     links = [b.index for b in bodies if b.is_link]

@@ -202,10 +202,12 @@ def _extend_state(src: CasadiModel, dst: CasadiModel, x: np.ndarray) -> np.ndarr
 
 
 def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> list[Segment]:
-    """The optimal command with each switch changing state `delay` seconds
-    after its (uncompensated) command edge at the optimal switching time."""
+    """The optimal command with each switch changing state after its
+    (uncompensated) command edge at the optimal switching time: `delay_engage`
+    seconds later where it engages, `delay_release` where it releases."""
     val = dict(zip(model.param_names, p))
-    delays = {s.name: (float(val[s.delay]) if s.delay else 0.0) for s in model.switches}
+    delays = {(s.name, on): (float(val[name]) if name else 0.0) for s in model.switches
+              for on, name in ((True, s.delay_engage), (False, s.delay_release))}
     engaged = {m.name: frozenset(m.engaged) for m in model.modes}
     by_set = {v: k for k, v in engaged.items()}
     bounds = np.concatenate([[0.0], np.cumsum(solution.durations)])
@@ -215,7 +217,7 @@ def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> l
     for i in range(1, len(solution.phases)):
         a, b = engaged[solution.phases[i - 1].mode], engaged[solution.phases[i].mode]
         for sw in a ^ b:
-            edges.append((bounds[i] + delays.get(sw, 0.0), sw, sw in b))
+            edges.append((bounds[i] + delays.get((sw, sw in b), 0.0), sw, sw in b))
     edges.sort()
     first = engaged[solution.phases[0].mode]
 

@@ -20,8 +20,9 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     """The trajectory resampled at `rate` Hz (collocation polynomials).
 
     Columns: ``t``, ``mode`` (phase mode name), ``cmd_<switch>`` (1 engaged,
-    0 released; edges moved earlier by the switch's engagement delay so that
-    engagement happens at the optimal switching time), the states, ``phi_<s>``,
+    0 released; engage edges moved earlier by the switch's ``delay_engage``,
+    release edges by its ``delay_release``, so that the switch changes state
+    at the optimal switching time), the states, ``phi_<s>``,
     the controls, ``tau_s_<s>``, ``lambda_<i>`` (constraint torques of the
     active mode, 0 for absent rows), ``E_kin``, ``E_pot``.
     """
@@ -33,9 +34,9 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     val = dict(zip(model.param_names, p))
     engaged = [set(model.mode(m).engaged) for m in sol.sequence]
     for sw in model.switches:
-        delay = float(val[sw.delay]) if sw.delay else 0.0
-        Pd = sol.phase_index(np.minimum(t + delay, sol.tf))
-        cols[f"cmd_{sw.name}"] = np.array([1 if sw.name in engaged[i] else 0 for i in Pd])
+        cols[f"cmd_{sw.name}"] = _command(sol, t, [sw.name in e for e in engaged],
+                                          float(val[sw.delay_engage]) if sw.delay_engage else 0.0,
+                                          float(val[sw.delay_release]) if sw.delay_release else 0.0)
     for i, name in enumerate(model.state_names):
         cols[name] = X[:, i]
     out = model.functions["outputs"].map(n)
@@ -61,6 +62,22 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     cols["E_kin"] = np.array(ekin).ravel()
     cols["E_pot"] = np.array(epot).ravel()
     return cols
+
+
+def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, delay_release: float) -> np.ndarray:
+    """One switch's 0/1 command at times t: every change of its state between phases
+    (zero-length phases skipped) is commanded the direction's delay earlier."""
+    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
+    kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
+    state = on[kept[0]]
+    edges = []
+    for a, b in zip(kept[:-1], kept[1:]):
+        if on[b] != on[a]:
+            edges.append((starts[b] - (delay_engage if on[b] else delay_release), on[b]))
+    cmd = np.full(len(t), 1 if state else 0)
+    for te, new in sorted(edges):
+        cmd[t >= te - 1e-12] = 1 if new else 0
+    return cmd
 
 
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
