@@ -98,6 +98,11 @@ class UnknownModeError(TestbedError):
     """A mode name that the model does not have."""
 
 
+class DataError(TestbedError):
+    """A measured run log (CSV / .mat) that cannot be used: a missing column, time
+    going backwards, NaNs, a sampling rate far from the commands' own."""
+
+
 class RequestError(TestbedError):
     """An optimization request that cannot be posed (t_f <= 0, bounds that cannot hold)."""
 
