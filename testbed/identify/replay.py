@@ -264,12 +264,14 @@ class Replayer:
         return Replay(run.t, X.T, {c: Y[i] for i, c in enumerate(chans)}, sched)
 
     def sensitivities(self, run: Run, p: np.ndarray, names: list[str], channels: tuple[str, ...],
-                      x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, Schedule]:
-        """Simulated channels Y (n_ch, n) and dY/d(names) (n_ch, n, len(names)).
+                      x0: np.ndarray | None = None, x0_free: tuple[int, ...] = ()
+                      ) -> tuple[np.ndarray, np.ndarray, Schedule]:
+        """Simulated channels Y (n_ch, n) and dY/d(names, x0[x0_free]) (n_ch, n, len(names) + len(x0_free)).
 
         A delay parameter acts through the instants of its events; any other
-        parameter through p.  Forward sensitivities, one direction per name
-        and per event."""
+        parameter through p; `x0_free` are entries of the initial state (angles:
+        the reset map does not move them).  Forward sensitivities, one direction
+        per name, per free initial angle and per event."""
         model = self.model
         p = np.asarray(p, dtype=float)
         sched = schedule(model, run, p)
@@ -279,7 +281,11 @@ class Replayer:
         delay_names = {n for sw in model.switches for n in (sw.delay_engage, sw.delay_release) if n}
         pidx = {n: i for i, n in enumerate(model.param_names)}
         plain = [n for n in names if n not in delay_names]
-        dirs_p = np.zeros((model.np, len(plain) + len(sched.events)))
+        nfree = len(x0_free)
+        dirs_p = np.zeros((model.np, len(plain) + len(sched.events) + nfree))
+        dirs_x = np.zeros((model.nx, dirs_p.shape[1]))
+        for j, i in enumerate(x0_free):
+            dirs_x[i, len(plain) + len(sched.events) + j] = 1.0
         dirs_a = np.zeros((1, (run.n - 1) * dirs_p.shape[1]))
         for j, n in enumerate(plain):
             dirs_p[pidx[n], j] = 1.0
@@ -291,14 +297,16 @@ class Replayer:
         # the initial state depends on p through g(initial mode) only for inconsistent starts; ignore that
         fwd = F.forward(nd)
         X, Y = F(*inputs)
-        zeros = [np.zeros((model.nx, nd)), dirs_p, np.zeros((model.nu, (run.n - 1) * nd)),
+        zeros = [dirs_x, dirs_p, np.zeros((model.nu, (run.n - 1) * nd)),
                  np.zeros((1, (run.n - 1) * nd)), dirs_a, np.zeros((1, (run.n - 1) * nd)),
                  np.zeros((1, (run.n - 1) * nd))]
         out = fwd(*inputs, X, Y, *zeros)
         dY = np.array(out[1]).reshape(len(channels), nd, run.n).transpose(0, 2, 1)
         # an event moving through a sample interval boundary: one interval later its fraction
         # restarts at 0, so the one-sided derivative (moving later) is the one taken here
-        J = np.zeros((len(channels), run.n, len(names)))
+        J = np.zeros((len(channels), run.n, len(names) + nfree))
+        for j in range(nfree):
+            J[:, :, len(names) + j] = dY[:, :, len(plain) + len(sched.events) + j]
         for j, n in enumerate(names):
             if n in plain:
                 J[:, :, j] = dY[:, :, plain.index(n)]

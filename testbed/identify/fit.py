@@ -1,0 +1,435 @@
+"""Identification: fit chosen parameters to one or several runs by nonlinear
+least squares over the hybrid simulation, within the library's bounds.
+
+Method (justified by ``benchmarks/bench_identify.py``): single shooting on the
+logged command sequence (`testbed.identify.replay`), scipy's trust-region
+reflective ``least_squares`` for the bounds, with the exact Jacobian from
+CasADi forward sensitivities (one direction per fitted parameter and per
+switch event; the delays act through their events' instants).  Residuals are
+the simulated minus measured channels divided by a noise level per channel
+(defaults: 1e-3 rad for angles, 1e-2 rad/s for velocities, 1 % of the largest
+measured torque); after a first fit the levels are re-estimated from the
+residuals and the fit is repeated from there, so that the covariance
+``s² (JᵀJ)⁻¹`` at the optimum gives standard errors on the data's own scale.
+
+A parameter the data cannot see -- a Jacobian column that is (nearly) zero, a
+direction of (nearly) singular ``JᵀJ``, or a standard error larger than half
+the estimate -- is flagged ``identifiable = False`` with the reason, and its
+standard error is reported as infinite rather than as a confident number.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from testbed.errors import RequestError, UnknownParameterError, suggest
+from testbed.identify.data import Run
+from testbed.identify.replay import Replayer, initial_state_of
+from testbed.model import CasadiModel
+
+__all__ = ["FitResult", "fit", "library_bounds", "write_parameter_set", "default_sigma"]
+
+#: singular values of the column-normalized Jacobian below this (relative) mark a near-singular direction
+SINGULAR_TOL = 1e-3
+#: a standard error above this fraction of |estimate| marks a poorly determined parameter
+RELATIVE_SE_TOL = 0.5
+
+
+@dataclass
+class FitResult:
+    names: list[str]
+    start: np.ndarray
+    estimate: np.ndarray
+    std_error: np.ndarray
+    correlation: np.ndarray
+    identifiable: list[bool]
+    reasons: list[str]
+    p: np.ndarray  # the full parameter vector at the optimum
+    cost: float
+    iterations: int  # Jacobian evaluations (Gauss-Newton steps) over both rounds
+    evaluations: int  # residual evaluations
+    wall_time: float
+    sigma: list[dict[str, float]]  # per run, the noise level per channel used in the final round
+    rms: list[dict[str, float]]  # per run, per channel, at the optimum
+    status: str
+    singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def to_dict(self) -> dict:
+        return {
+            "status": self.status,
+            "parameters": [
+                {"name": n, "start": float(s), "estimate": float(e), "std_error": float(se),
+                 "identifiable": ok, "reason": why}
+                for n, s, e, se, ok, why in zip(self.names, self.start, self.estimate, self.std_error,
+                                               self.identifiable, self.reasons)
+            ],
+            "correlation": [[None if not math.isfinite(v) else float(v) for v in row] for row in self.correlation],
+            "cost": self.cost,
+            "iterations": self.iterations,
+            "evaluations": self.evaluations,
+            "wall_time": self.wall_time,
+            "time_per_iteration": self.wall_time / max(self.iterations, 1),
+            "sigma": self.sigma,
+            "rms": self.rms,
+            "singular_values": [float(v) for v in self.singular_values],
+        }
+
+    def format(self, units: dict[str, str] | None = None) -> str:
+        units = units or {}
+        w = max(len(n) for n in self.names)
+        lines = [f"fit: {self.status}; {self.iterations} iterations, {self.evaluations} simulations, "
+                 f"{self.wall_time:.2f} s",
+                 f"  {'parameter':<{w}}  {'start':>11}  {'estimate':>11}  {'std error':>10}  unit"]
+        for n, s, e, se, ok, why in zip(self.names, self.start, self.estimate, self.std_error,
+                                       self.identifiable, self.reasons):
+            se_text = f"{se:10.3g}" if math.isfinite(se) else f"{'-':>10}"
+            lines.append(f"  {n:<{w}}  {s:11.5g}  {e:11.5g}  {se_text}  {units.get(n, '')}"
+                         + ("" if ok else f"   NOT IDENTIFIABLE: {why}"))
+        if len(self.names) > 1:
+            lines.append("  correlation")
+            for n, row in zip(self.names, self.correlation):
+                lines.append(f"  {n:<{w}}  " + " ".join(f"{v:+6.2f}" if math.isfinite(v) else "     -" for v in row))
+        return "\n".join(lines)
+
+
+def default_sigma(name: str, values: np.ndarray) -> float:
+    """Noise level assumed for a channel before the residuals say better.
+
+    >>> default_sigma("q", np.zeros(3)), default_sigma("tau_s_S", np.array([0.0, -2.0]))
+    (0.001, 0.02)
+    """
+    if name.startswith("tau_s_"):
+        return max(0.01 * float(np.max(np.abs(values))), 1e-3)
+    if name.endswith("_dot"):
+        return 1e-2
+    return 1e-3
+
+
+def library_bounds(model: CasadiModel, source_text: str, path: str = "<string>",
+                   library: str | None = None) -> dict[str, tuple[float, float]]:
+    """Bounds of every parameter from the library (``min`` / ``min_exclusive``;
+    no upper bound).  A strict lower bound 0 becomes a small positive floor.
+
+    >>> from testbed.compiler import compile_text
+    >>> b = library_bounds(compile_text("M-S-B-C-L"), "M-S-B-C-L")
+    >>> b["L.L"][0] > 0, b["B.delay_engage"], b["S.alpha"]
+    (True, (0.0, inf), (-inf, inf))
+    """
+    from testbed.compiler.assembly import assemble
+    from testbed.compiler.library import load_library, load_parameter_set
+    from testbed.compiler.parser import parse
+
+    lib = load_library(library)
+    asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
+    specs = {f"model.{k}": v for k, v in lib.model_parameters.items()}
+    for inst in asm.instances:
+        for pname, spec in inst.type.parameters.items():
+            specs[f"{inst.name}.{pname}"] = spec
+    out = {}
+    for name in model.param_names:
+        spec = specs.get(name)
+        lo = -math.inf
+        if spec is not None and spec.min is not None:
+            lo = float(spec.min)
+        if spec is not None and spec.min_exclusive is not None:
+            lo = max(lo, float(spec.min_exclusive))
+        out[name] = (lo, math.inf)
+    for body in model.bodies:  # an inertia may not reach 0: the replay would divide by it
+        for part in body.parts:
+            if part in out:
+                lo, hi = out[part]
+                out[part] = (max(lo, 1e-7), hi)
+    return out
+
+
+def _instance_types(source_text: str, path: str, library: str | None) -> dict[str, str]:
+    from testbed.compiler.assembly import assemble
+    from testbed.compiler.library import load_library, load_parameter_set
+    from testbed.compiler.parser import parse
+
+    lib = load_library(library)
+    asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
+    return {inst.name: inst.type.name for inst in asm.instances}
+
+
+class _Problem:
+    """Residuals and Jacobian of the stacked runs for the fitted names."""
+
+    def __init__(self, model: CasadiModel, runs: Sequence[Run], names: list[str], p_base: np.ndarray,
+                 replayer: Replayer):
+        self.model, self.runs, self.names = model, list(runs), names
+        self.p_base = np.asarray(p_base, dtype=float)
+        self.idx = [model.param_index(n) for n in names]
+        self.replayer = replayer
+        self.channels = [tuple(r.measured) for r in self.runs]
+        self.sigma = [{c: default_sigma(c, y) for c, y in r.measured.items()} for r in self.runs]
+        # the initial angles of each run are known only to the encoders' noise: fitted along
+        # (nuisance parameters, not reported), else that noise biases every estimate
+        self.free = []
+        coord = {b.name: b.coordinate for b in model.bodies}
+        for r in self.runs:
+            derived = {coord[s.output_body] for s in model.springs if f"phi_{s.name}" in r.measured}
+            self.free.append(tuple(i for i, s in enumerate(model.state_names)
+                                   if not s.endswith("_dot") and not s.startswith("h_")
+                                   and (s in r.measured or s in derived)))
+        self.x0 = [initial_state_of(model, r) for r in self.runs]
+        self.free_all, self.free = self.free, [() for _ in self.runs]  # the first round keeps x0 fixed
+        self.nfev = 0
+        self.njev = 0
+        self._last = None
+
+    @property
+    def n_nuisance(self) -> int:
+        return sum(len(f) for f in self.free)
+
+    def p_of(self, theta: np.ndarray) -> np.ndarray:
+        p = self.p_base.copy()
+        p[self.idx] = theta[: len(self.idx)]
+        return p
+
+    def x0_of(self, theta: np.ndarray) -> list[np.ndarray]:
+        out, k = [], len(self.idx)
+        for x0, free in zip(self.x0, self.free):
+            x = x0.copy()
+            x[list(free)] = theta[k:k + len(free)]
+            k += len(free)
+            out.append(x)
+        return out
+
+    def theta0(self, p: np.ndarray) -> np.ndarray:
+        return np.concatenate([p[self.idx]] + [x0[list(f)] for x0, f in zip(self.x0, self.free)])
+
+    def _eval(self, theta: np.ndarray, jac: bool):
+        key = (tuple(theta), jac)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        p = self.p_of(theta)
+        res, jacs = [], []
+        k = len(self.names)
+        for run, chans, x0, free, sigma in zip(self.runs, self.channels, self.x0_of(theta), self.free, self.sigma):
+            if jac:
+                Y, Jr, _ = self.replayer.sensitivities(run, p, self.names, chans, x0=x0, x0_free=free)
+                J = np.zeros(Jr.shape[:2] + (len(theta),))
+                nn = len(self.names)
+                J[:, :, :nn] = Jr[:, :, :nn]
+                J[:, :, k:k + len(free)] = Jr[:, :, nn:]
+                k += len(free)
+            else:
+                rep = self.replayer.replay(run, p, x0=x0, channels=chans)
+                Y, J = np.array([rep.channels[c] for c in chans]), None
+            w = np.array([1.0 / sigma[c] for c in chans])[:, None]
+            meas = np.array([run.measured[c] for c in chans])
+            r = ((Y - meas) * w).ravel()
+            res.append(r)
+            if jac:
+                jacs.append((J * w[:, :, None]).reshape(-1, len(theta)))
+        r = np.concatenate(res)
+        bad = ~np.isfinite(r)
+        if bad.any():  # a diverged simulation (parameters far off): a large, finite residual
+            r[bad] = 1e6
+        out = (r, np.nan_to_num(np.vstack(jacs), nan=0.0, posinf=0.0, neginf=0.0) if jac else None)
+        self._last = (key, out)
+        return out
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        self.nfev += 1
+        return self._eval(np.asarray(theta, dtype=float), False)[0]
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        self.njev += 1
+        return self._eval(np.asarray(theta, dtype=float), True)[1]
+
+    def rms(self, theta: np.ndarray) -> list[dict[str, float]]:
+        p = self.p_of(theta)
+        out = []
+        for run, chans, x0 in zip(self.runs, self.channels, self.x0_of(theta)):
+            rep = self.replayer.replay(run, p, x0=x0, channels=chans)
+            out.append({c: float(np.sqrt(np.mean((rep.channels[c] - run.measured[c]) ** 2))) for c in chans})
+        return out
+
+
+def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.ndarray | None = None,
+        bounds: dict[str, tuple[float, float]] | None = None, jacobian: str = "casadi",
+        reweight: bool = True, max_iterations: int = 100, replayer: Replayer | None = None) -> FitResult:
+    """Fit `names` (``"L.L"``, ``"S.alpha"``, ``"B.delay_engage"``, ...) to `runs`.
+
+    Parameters
+    ----------
+    model : the model (compiled with ``hysteresis=True`` to fit Bouc-Wen factors).
+    runs : measured runs (`testbed.identify.data.read_run`).
+    names : parameters to fit; the others keep their value in `p0`.
+    p0 : starting parameter vector (default ``model.p0()``, the chosen set).
+    bounds : {name: (lo, hi)}; default: no bounds except positive inertias
+        (the CLI passes `library_bounds`).
+    jacobian : ``"casadi"`` (exact forward sensitivities) or ``"2-point"``
+        (scipy's finite differences; for the benchmark).
+    reweight : re-estimate each channel's noise level from the first fit's
+        residuals and fit again from there.
+
+    Examples
+    --------
+    >>> res = fit(model, [run], ["L.L", "L.tau_C"])   # doctest: +SKIP
+    >>> res.estimate, res.std_error, res.identifiable  # doctest: +SKIP
+    """
+    from scipy.optimize import least_squares
+
+    names = list(names)
+    if not names:
+        raise RequestError("nothing to fit: give parameters, e.g. --fit L.L,L.tau_C")
+    for n in names:
+        if n not in model.param_names:
+            raise UnknownParameterError(f"--fit: the model has no parameter {n!r}{suggest(n, model.param_names)}")
+    if len(set(names)) != len(names):
+        raise RequestError(f"--fit lists a parameter twice: {', '.join(names)}")
+    hyst = [n for n in names if n.split(".")[-1] in ("alpha", "beta", "gamma")]
+    if hyst and not model.options.get("hysteresis"):
+        raise RequestError(f"fitting {', '.join(hyst)} needs the model compiled with hysteresis "
+                           f"(compile_file(..., hysteresis=True) or --hysteresis)")
+    p0 = model.p0() if p0 is None else np.asarray(p0, dtype=float)
+    replayer = replayer or Replayer(model)
+    prob = _Problem(model, runs, names, p0, replayer)
+    b = bounds or {}
+    lo_p = np.array([b.get(n, (-math.inf, math.inf))[0] for n in names])
+    hi_p = np.array([b.get(n, (-math.inf, math.inf))[1] for n in names])
+    for body in model.bodies:
+        for j, n in enumerate(names):
+            if n in body.parts:
+                lo_p[j] = max(lo_p[j], 1e-7)
+    delay_names = {d for sw in model.switches for d in (sw.delay_engage, sw.delay_release) if d}
+    scale_p = np.array([0.01 if n in delay_names else max(abs(v), 1e-3) for n, v in zip(names, p0[prob.idx])])
+    start = time.perf_counter()
+    jac = prob.jacobian if jacobian == "casadi" else "2-point"
+
+    def solve(theta):
+        nn = prob.n_nuisance
+        lo = np.concatenate([lo_p, np.full(nn, -math.inf)])
+        hi = np.concatenate([hi_p, np.full(nn, math.inf)])
+        scale = np.concatenate([scale_p, np.full(nn, 1e-3)])
+        prob._last = None
+        return least_squares(prob.residual, np.clip(theta, lo, hi), jac=jac, bounds=(lo, hi), x_scale=scale,
+                             method="trf", ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=max_iterations), scale
+
+    # round 1: x0 as measured, assumed noise levels; round 2: from there with each
+    # channel's noise level estimated from round 1's residuals and the initial angles free
+    sol, scale = solve(prob.theta0(p0))
+    njev = int(sol.njev or 0)
+    if reweight:
+        prob.sigma = [{c: max(v, 1e-12) for c, v in d.items()} for d in prob.rms(sol.x)]
+    prob.free = prob.free_all
+    sol, scale = solve(prob.theta0(prob.p_of(sol.x)))
+    njev += int(sol.njev or 0)
+    nn = prob.n_nuisance
+    wall = time.perf_counter() - start
+    theta = sol.x
+    J = prob.jacobian(theta)
+    r = prob.residual(theta)
+    m, n = J.shape
+    dof = max(m - n, 1)
+    s2 = float(r @ r) / dof
+    se, corr, ok, why, sv = _statistics(J, theta, scale, s2, names + [f"x0[{i}]" for i in range(nn)])
+    k = len(names)
+    se, corr, ok, why = se[:k], corr[:k, :k], ok[:k], why[:k]
+    status = sol.message if sol.success else f"not converged: {sol.message}"
+    return FitResult(names, p0[prob.idx].copy(), theta[:k], se, corr, ok, why, prob.p_of(theta), float(sol.cost),
+                     njev, prob.nfev, wall, prob.sigma, prob.rms(theta), status, sv)
+
+
+def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, names: list[str]):
+    n = J.shape[1]
+    Js = J * scale  # columns in the parameters' own scale
+    norms = np.linalg.norm(Js, axis=0)
+    ok = [True] * n
+    why = [""] * n
+    top = float(norms.max()) if n else 0.0
+    for j in range(n):
+        if norms[j] <= 1e-8 * max(top, 1e-300):
+            ok[j] = False
+            why[j] = "the data do not depend on it (zero sensitivity)"
+    live = [j for j in range(n) if ok[j]]
+    sv = np.zeros(0)
+    if live:
+        Jn = Js[:, live] / norms[live]
+        _, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
+        for k in np.nonzero(sv < SINGULAR_TOL * sv[0])[0]:
+            involved = [live[i] for i in np.nonzero(np.abs(Vt[k]) > 0.3)[0]]
+            for j in involved:
+                ok[j] = False
+                others = [names[i] for i in involved if i != j]
+                why[j] = ("cannot be told apart from " + ", ".join(others)) if others else "near-singular direction"
+    cov = np.full((n, n), np.nan)
+    live = [j for j in range(n) if ok[j] or why[j].startswith("cannot")]
+    live = [j for j in range(n) if not why[j].startswith("the data")]
+    if live:
+        JtJ = J[:, live].T @ J[:, live]
+        cov_live = s2 * np.linalg.pinv(JtJ, rcond=1e-12)
+        for a, ja in enumerate(live):
+            for b, jb in enumerate(live):
+                cov[ja, jb] = cov_live[a, b]
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    se = np.where(np.isnan(se), np.inf, se)
+    for j in range(n):
+        if ok[j] and math.isfinite(se[j]) and se[j] > RELATIVE_SE_TOL * max(abs(theta[j]), 1e-12):
+            ok[j] = False
+            why[j] = f"standard error {se[j]:.3g} is more than {RELATIVE_SE_TOL:.0%} of the estimate"
+        if not ok[j] and why[j].startswith("the data"):
+            se[j] = np.inf
+    d = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(d, d)
+    return se, corr, ok, why, sv
+
+
+def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, source_text: str,
+                        source_path: str = "<string>", name: str | None = None, doc: str = "",
+                        fitted: Sequence[str] = (), library: str | None = None, comments: Sequence[str] = ()) -> Path:
+    """Write `p` as a parameter-set YAML that ``--params FILE`` accepts: every
+    parameter whose value differs from the library's default, by module type.
+
+    Raises
+    ------
+    RequestError
+        Two instances of one module type would need different values (a
+        parameter set holds one value per module type and parameter).
+    """
+    import yaml
+
+    from testbed.compiler.library import load_library
+
+    lib = load_library(library)
+    types = _instance_types(source_text, source_path, library)
+    sections: dict[str, dict[str, str]] = {}
+    owner: dict[tuple[str, str], tuple[str, float]] = {}
+    for par, value in zip(model.parameters, p):
+        inst, pname = par.name.split(".", 1)
+        if inst == "model":
+            tname, spec = "model", lib.model_parameters.get(pname)
+        else:
+            tname = types.get(inst)
+            spec = lib.modules[tname].parameters.get(pname) if tname else None
+        if spec is None:
+            continue
+        value = float(value)
+        if par.name not in fitted and math.isclose(value, spec.value, rel_tol=1e-12, abs_tol=0.0):
+            continue
+        key = (tname, pname)
+        if key in owner and not math.isclose(owner[key][1], value, rel_tol=1e-12):
+            raise RequestError(f"cannot write {par.name} = {value:g} and {owner[key][0]} = {owner[key][1]:g} into "
+                               f"one parameter set: it holds one value per module type ({tname}.{pname})")
+        owner[key] = (par.name, value)
+        unit = par.unit if par.unit not in ("", "1", "dimensionless") else ""
+        sections.setdefault(tname, {})[pname] = f"{value!r} {unit}".strip()
+    data = {"name": name or Path(path).stem, "doc": doc or "identified by testbed identify"}
+    mods = {k: v for k, v in sections.items() if k != "model"}
+    data["modules"] = mods
+    if "model" in sections:
+        data["model"] = sections["model"]
+    path = Path(path)
+    text = "".join(f"# {c}\n" for c in comments) + yaml.safe_dump(data, sort_keys=False)
+    path.write_text(text)
+    return path
