@@ -1,0 +1,173 @@
+"""The way back from hardware: ``compare``, ``identify`` and ``experiment``.
+
+`register(subparsers)` adds them to the main parser; each handler takes the
+argparse namespace and returns an exit code.  Bad data files are
+`DataError`s, which the main CLI prints without a traceback (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from testbed.errors import RequestError
+
+_BOUC_WEN = ("alpha", "beta", "gamma")
+
+
+def _compile(args, hysteresis: bool):
+    from testbed.compiler import compile_file
+    from testbed.compiler.parser import read_source
+
+    return compile_file(args.file, params=args.params, hysteresis=hysteresis), read_source(args.file)
+
+
+def _runs(args, model, require_measured: bool = True):
+    from testbed.identify.data import read_run
+
+    return [read_run(path, model, columns=args.columns, rate=args.rate, require_measured=require_measured)
+            for path in args.data]
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from testbed.identify.compare import compare
+    from testbed.identify.replay import Replayer
+
+    model, _ = _compile(args, args.hysteresis)
+    runs = _runs(args, model)
+    replayer = Replayer(model)
+    results = [compare(model, run, replayer=replayer) for run in runs]
+    if args.plot:
+        from testbed.identify.plot import plot_comparisons
+
+        plot_comparisons(model, results, args.plot)
+    if args.output:
+        from testbed.identify.data import Run, write_run
+
+        if len(runs) > 1:
+            raise RequestError("-o writes one simulated run: give one --data file")
+        rep = results[0].replay
+        sim = Run(f"simulated:{runs[0].path}", runs[0].t, runs[0].u, runs[0].commands,
+                  {c: rep.channels[c] for c in runs[0].measured}, runs[0].rate)
+        write_run(sim, model, args.output, comments=[f"testbed compare: {args.file} (--params {args.params}) "
+                                                      f"replaying {runs[0].path}"])
+    if args.json:
+        json.dump({"model": args.file, "params": args.params, "hysteresis": bool(model.options.get("hysteresis")),
+                   "runs": [r.to_dict() for r in results]}, sys.stdout, indent=2, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"{args.file} (--params {args.params}{', hysteresis' if model.options.get('hysteresis') else ''})")
+        for r in results:
+            print(r.format())
+    return 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from testbed.identify.compare import compare
+    from testbed.identify.fit import fit, library_bounds, write_parameter_set
+    from testbed.identify.replay import Replayer
+
+    names = [n.strip() for n in args.fit.split(",") if n.strip()]
+    hysteresis = args.hysteresis or any(n.split(".")[-1] in _BOUC_WEN for n in names)
+    model, source = _compile(args, hysteresis)
+    runs = _runs(args, model)
+    bounds = library_bounds(model, source, args.file)
+    replayer = Replayer(model)
+    res = fit(model, runs, names, bounds=bounds, replayer=replayer, max_iterations=args.max_iterations)
+    units = {p.name: p.unit for p in model.parameters}
+    written = None
+    if args.output:
+        lines = [f"testbed identify {args.file} --params {args.params} --fit {args.fit}",
+                 "data: " + ", ".join(args.data)]
+        lines += [f"{n} = {e:.6g} +- {se:.2g} {units[n]}" + ("" if ok else f"  NOT IDENTIFIABLE: {why}")
+                  for n, e, se, ok, why in zip(res.names, res.estimate, res.std_error, res.identifiable, res.reasons)]
+        written = write_parameter_set(model, res.p, args.output, source, args.file, name=Path(args.output).stem,
+                                      doc=f"identified from {', '.join(Path(d).name for d in args.data)} "
+                                          f"starting from '{args.params}'",
+                                      fitted=names, comments=lines)
+    if args.plot:
+        from testbed.identify.plot import plot_comparisons
+
+        plot_comparisons(model, [compare(model, r, res.p, replayer=replayer) for r in runs], args.plot)
+    if args.json:
+        out = res.to_dict()
+        out.update({"model": args.file, "params": args.params, "data": args.data,
+                    "units": {n: units[n] for n in names}, "output": str(written) if written else None})
+        json.dump(out, sys.stdout, indent=2, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"{args.file}: {len(runs)} run(s), {sum(r.n for r in runs)} samples, fitting {', '.join(names)} "
+              f"from '{args.params}'")
+        print(res.format(units))
+        if written:
+            print(f"wrote {written} (use it with --params {written})")
+    flagged = [n for n, ok in zip(res.names, res.identifiable) if not ok]
+    if flagged and not args.json:
+        print(f"warning: the data cannot identify {', '.join(flagged)}; their values are not confident estimates",
+              file=sys.stderr)
+    return 0 if res.status and not res.status.startswith("not converged") else 3
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from testbed.identify.data import write_run
+    from testbed.identify.plans import plan
+
+    model, _ = _compile(args, False)
+    pl = plan(model, args.kind, speed=args.speed, cycles=args.cycles, rate=args.rate)
+    x0 = ", ".join(f"{n} = {v:.6g}" for n, v in zip(model.state_names, pl.x0) if v)
+    comments = [f"testbed experiment {args.kind} {args.file} (--params {args.params}), "
+                f"{pl.run.n} samples at {pl.run.rate:g} Hz, {pl.run.duration:.3f} s",
+                f"setup: {pl.setup}", f"initial state: {x0 or 'rest, all angles 0'}",
+                "run the commands on the hardware, log the measured channels beside them, then: "
+                f"testbed identify {args.file} --data LOG.csv --fit ..."]
+    write_run(pl.run, model, args.output, comments=comments)
+    print(f"wrote {args.output}: {args.kind} experiment, {pl.run.n} samples ({pl.run.duration:.3f} s at "
+          f"{pl.run.rate:g} Hz)\n  setup: {pl.setup}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``compare``, ``identify`` and ``experiment`` to the `testbed` parser."""
+    from testbed.identify.data import CONTROLLER_RATE
+    from testbed.identify.plans import EXPERIMENTS
+
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("file", help="configuration file (.tb)")
+    common.add_argument("--params", default="paper", metavar="NAME",
+                        help="parameter set: paper (default), calibrated, or a YAML file (e.g. from identify -o)")
+    data = argparse.ArgumentParser(add_help=False)
+    data.add_argument("--data", action="append", required=True, metavar="RUN",
+                      help="run log (CSV with t, the commands and measured channels, or .mat); repeatable")
+    data.add_argument("--columns", metavar="MAP", help="map model names to the log's columns, "
+                                                      "e.g. q=link_angle,tau_s_S=torque (a [unit] may follow)")
+    data.add_argument("--rate", type=float, default=CONTROLLER_RATE,
+                      help=f"rate the commands were sent at [Hz] (default {CONTROLLER_RATE:g}); "
+                           f"a log sampled more than 5 %% away from it is refused, never resampled")
+    data.add_argument("--hysteresis", action="store_true", help="replay on the model with Bouc-Wen hysteresis")
+    data.add_argument("--json", action="store_true", help="print results as JSON")
+    data.add_argument("--plot", metavar="F", help="write a PNG: measured solid, simulated dotted, mode bands")
+
+    c = subparsers.add_parser("compare", parents=[common, data],
+                              help="replay a measured run's commands on the model and compare")
+    c.add_argument("-o", "--output", metavar="F", help="write the simulated run as CSV")
+    c.set_defaults(func=_cmd_compare)
+
+    i = subparsers.add_parser("identify", parents=[common, data],
+                              help="fit parameters to measured runs (nonlinear least squares)")
+    i.add_argument("--fit", required=True, metavar="LIST",
+                   help="parameters to fit, e.g. L.L,L.tau_C,L.d,S.alpha,B.delay_engage,C.delay_engage")
+    i.add_argument("-o", "--output", metavar="F", help="write the fitted parameter set (YAML for --params)")
+    i.add_argument("--max-iterations", type=int, default=100, help="residual evaluations per round (default 100)")
+    i.set_defaults(func=_cmd_identify)
+
+    e = subparsers.add_parser("experiment", help="1 kHz command plans for the paper's identification tests")
+    e.add_argument("kind", choices=EXPERIMENTS, help="delay (clutch drop/catch, brake ramp), hysteresis, friction")
+    e.add_argument("file", help="configuration file (.tb)")
+    e.add_argument("--params", default="paper", metavar="NAME", help="parameter set the plan is computed with")
+    e.add_argument("-o", "--output", required=True, metavar="F", help="write the plan as CSV")
+    e.add_argument("--speed", type=float, default=1.0, help="hysteresis: motor speed [rad/s] (default 1.0)")
+    e.add_argument("--cycles", type=int, default=10, help="hysteresis: loading cycles (default 10)")
+    e.add_argument("--rate", type=float, default=CONTROLLER_RATE, help="command rate [Hz] (default 1000)")
+    e.set_defaults(func=_cmd_experiment)
