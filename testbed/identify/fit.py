@@ -212,13 +212,16 @@ class _Problem:
         p = self.p_of(theta)
         res, jacs = [], []
         k = len(self.names)
-        for run, chans, x0, free, sigma in zip(self.runs, self.channels, self.x0_of(theta), self.free, self.sigma):
+        for run, chans, x0, free, every, sigma in zip(self.runs, self.channels, self.x0_of(theta), self.free,
+                                                      self.free_all, self.sigma):
             if jac:
-                Y, Jr, _ = self.replayer.sensitivities(run, p, self.names, chans, x0=x0, x0_free=free)
+                # always the directions of every initial angle: one CasADi graph per run for both rounds
+                Y, Jr, _ = self.replayer.sensitivities(run, p, self.names, chans, x0=x0, x0_free=every)
                 J = np.zeros(Jr.shape[:2] + (len(theta),))
                 nn = len(self.names)
                 J[:, :, :nn] = Jr[:, :, :nn]
-                J[:, :, k:k + len(free)] = Jr[:, :, nn:]
+                if free:
+                    J[:, :, k:k + len(free)] = Jr[:, :, nn:]
                 k += len(free)
             else:
                 rep = self.replayer.replay(run, p, x0=x0, channels=chans)

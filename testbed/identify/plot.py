@@ -16,14 +16,14 @@ from testbed.report.plots import _mode_colour, _plt
 __all__ = ["plot_comparisons"]
 
 
-def _bands(ax, t: np.ndarray, modes: list[str]) -> None:
+def _bands(ax, t: np.ndarray, modes: list[str], label: bool) -> None:
     start = 0
     seen: set[str] = set()
     for k in range(1, len(modes) + 1):
         if k == len(modes) or modes[k] != modes[start]:
             m = modes[start]
             ax.axvspan(t[start], t[min(k, len(t) - 1)], color=_mode_colour(m, len(seen)), alpha=0.6, lw=0,
-                       label=m if m not in seen else None)
+                       label=m if label and m not in seen else None)
             seen.add(m)
             start = k
 
@@ -51,7 +51,7 @@ def plot_comparisons(model: CasadiModel, comparisons: Sequence[Comparison], path
         modes = cmp.replay.schedule.mode_at_samples()
         for a, (label, pick) in enumerate(used):
             ax = axes[r][a]
-            _bands(ax, t, modes)
+            _bands(ax, t, modes, label=a == 0)
             chans = [c for c in cmp.run.measured if pick(c)]
             for i, c in enumerate(chans):
                 col = colours[i % len(colours)]

@@ -140,6 +140,18 @@ def initial_state_of(model: CasadiModel, run: Run) -> np.ndarray:
     return x
 
 
+def _rk4_sx(f: ca.Function, x, u, p, h, n_sub: int):
+    dt = h / n_sub
+    xk = x
+    for _ in range(n_sub):
+        k1 = f(xk, u, p)
+        k2 = f(xk + dt / 2 * k1, u, p)
+        k3 = f(xk + dt / 2 * k2, u, p)
+        k4 = f(xk + dt * k3, u, p)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return xk
+
+
 def _rk4(f: ca.Function, nx: int, n_sub: int) -> ca.Function:
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", f.size1_in(1))
@@ -241,6 +253,70 @@ class Replayer:
                                            ["x0", "p", "U", "H", "A", "MO", "MN"], ["X", "Y"])
         return self._cache[key]
 
+    def _sens_graph(self, n: int, channels: tuple[str, ...], nd: int) -> ca.Function:
+        """(x0, S0, p, P, U, H, A, DA, MO, MN) -> (Y, dY): the replay with `nd` forward
+        sensitivity directions propagated step by step (S_{k+1} = dstep/dx S_k + dstep/dp P
+        + dstep/da da_k), every derivative an SX expression inside the mode's own
+        function -- several times cheaper than CasADi's forward mode over the MX graph."""
+        key = ("sens", n, channels, nd)
+        if key in self._cache:
+            return self._cache[key]
+        model = self.model
+        nx, npar, nu = model.nx, model.np, model.nu
+        x = ca.SX.sym("x", nx)
+        S = ca.SX.sym("S", nx, nd)
+        u = ca.SX.sym("u", nu)
+        p = ca.SX.sym("p", npar)
+        P = ca.SX.sym("P", npar, nd)
+        h = ca.SX.sym("h")
+        dh = ca.SX.sym("dh", 1, nd)
+        rks, gs = [], []
+        for m in model.modes:
+            f = model.f(m.name)
+            xn = _rk4_sx(f, x, u, p, h, self.n_sub)
+            Sn = ca.jtimes(xn, ca.vertcat(x, p, h), ca.vertcat(S, P, dh))
+            rks.append(ca.Function(f"rks_{m.name}", [x, S, u, p, P, h, dh], [xn, Sn]))
+            g = model.g(m.name)(x, p)
+            gs.append(ca.Function(f"gs_{m.name}", [x, S, p, P], [g, ca.jtimes(g, ca.vertcat(x, p), ca.vertcat(S, P))]))
+        RKS = ca.Function.conditional("rks_mode", rks, rks[0])
+        GS = ca.Function.conditional("gs_mode", gs, gs[0])
+        xm = ca.MX.sym("x", nx)
+        Sm = ca.MX.sym("S", nx, nd)
+        um = ca.MX.sym("u", nu)
+        pm = ca.MX.sym("p", npar)
+        Pm = ca.MX.sym("P", npar, nd)
+        hm = ca.MX.sym("h")
+        am = ca.MX.sym("a")
+        dam = ca.MX.sym("da", 1, nd)
+        mo = ca.MX.sym("mo")
+        mn = ca.MX.sym("mn")
+        x1, S1 = RKS(mo, xm, Sm, um, pm, Pm, am * hm, dam * hm)
+        x2, S2 = GS(mn, x1, S1, pm, Pm)
+        x3, S3 = RKS(mn, x2, S2, um, pm, Pm, (1 - am) * hm, -dam * hm)
+        step = ca.Function("step_s", [xm, Sm, um, pm, Pm, hm, am, dam, mo, mn], [x3, S3])
+        sim = step.mapaccum("sim_s", n - 1, 2)
+        y = ca.vertcat(*[self._outputs[c] for c in channels])
+        xs, us, ps = self._xs, self._us, self._ps
+        Ss = ca.SX.sym("S", nx, nd)
+        Ps = ca.SX.sym("P", npar, nd)
+        ych = ca.Function("ys", [xs, Ss, us, ps, Ps], [y, ca.jtimes(y, ca.vertcat(xs, ps), ca.vertcat(Ss, Ps))])
+        x0 = ca.MX.sym("x0", nx)
+        S0 = ca.MX.sym("S0", nx, nd)
+        p0 = ca.MX.sym("p", npar)
+        P0 = ca.MX.sym("P", npar, nd)
+        U = ca.MX.sym("U", nu, n - 1)
+        H = ca.MX.sym("H", 1, n - 1)
+        A = ca.MX.sym("A", 1, n - 1)
+        DA = ca.MX.sym("DA", 1, nd * (n - 1))
+        MO = ca.MX.sym("MO", 1, n - 1)
+        MN = ca.MX.sym("MN", 1, n - 1)
+        X, SX_ = sim(x0, S0, U, ca.repmat(p0, 1, n - 1), ca.repmat(P0, 1, n - 1), H, A, DA, MO, MN)
+        Y, dY = ych.map(n)(ca.horzcat(x0, X), ca.horzcat(S0, SX_), ca.horzcat(U, U[:, -1]),
+                            ca.repmat(p0, 1, n), ca.repmat(P0, 1, n))
+        F = ca.Function("replay_s", [x0, S0, p0, P0, U, H, A, DA, MO, MN], [Y, dY])
+        self._cache[key] = F
+        return F
+
     def _inputs(self, run: Run, p: np.ndarray, sched: Schedule, x0: np.ndarray) -> list:
         g0 = np.array(self.model.g(sched.initial_mode)(x0, p)).ravel()
         U = np.atleast_2d(run.u[:-1]).reshape(self.model.nu, -1)
@@ -276,7 +352,6 @@ class Replayer:
         p = np.asarray(p, dtype=float)
         sched = schedule(model, run, p)
         x0 = initial_state_of(model, run) if x0 is None else np.asarray(x0, dtype=float)
-        F = self._graph(run.n, channels)
         inputs = self._inputs(run, p, sched, x0)
         delay_names = {n for sw in model.switches for n in (sw.delay_engage, sw.delay_release) if n}
         pidx = {n: i for i, n in enumerate(model.param_names)}
@@ -295,13 +370,12 @@ class Replayer:
             dirs_a[0, col * (run.n - 1) + ev.step] = 1.0 / H[ev.step]
         nd = dirs_p.shape[1]
         # the initial state depends on p through g(initial mode) only for inconsistent starts; ignore that
-        fwd = F.forward(nd)
-        X, Y = F(*inputs)
-        zeros = [dirs_x, dirs_p, np.zeros((model.nu, (run.n - 1) * nd)),
-                 np.zeros((1, (run.n - 1) * nd)), dirs_a, np.zeros((1, (run.n - 1) * nd)),
-                 np.zeros((1, (run.n - 1) * nd))]
-        out = fwd(*inputs, X, Y, *zeros)
-        dY = np.array(out[1]).reshape(len(channels), nd, run.n).transpose(0, 2, 1)
+        g0, _, U, Hs, A, MO, MN = inputs
+        # DA: per step a block of nd seeds (step-major), 1/h at an event's step in its direction
+        DA = dirs_a.reshape(nd, run.n - 1).T.reshape(1, -1)
+        Fs = self._sens_graph(run.n, channels, nd)
+        Y, dYm = Fs(g0, dirs_x, p, dirs_p, U, Hs, A, DA, MO, MN)
+        dY = np.array(dYm).reshape(len(channels), run.n, nd)
         # an event moving through a sample interval boundary: one interval later its fraction
         # restarts at 0, so the one-sided derivative (moving later) is the one taken here
         J = np.zeros((len(channels), run.n, len(names) + nfree))
