@@ -156,7 +156,7 @@ def test_replay_matches_adaptive_integration(cal_h):
     cc = (t < 0.35).astype(int)
     run = Run("x", t, u, {"B": cb, "C": cc}, {}, 1000.0)
     p = m.p0()
-    rep = Replayer(m, n_sub=4).replay(run, p)
+    rep = Replayer(m).replay(run, p)  # the default 2 RK4 steps per part
     # by hand: B engages at 0.2 + 22 ms, C releases at 0.35 + 23 ms, B releases at 0.5 + 22 ms
     events = [(0.222, "BRK"), (0.373, "STG"), (0.522, "DEC")]
     cuts = sorted(set(t.tolist()) | {e for e, _ in events})
