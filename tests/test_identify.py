@@ -427,3 +427,24 @@ def test_cli_experiment_identify_compare(tmp_path, capsys):
     cmp = json.loads(capsys.readouterr().out)
     noise = 0.01 * np.max(np.abs(run.measured["tau_s_S"]))  # what synthetic_run added
     assert cmp["runs"][0]["rms"]["tau_s_S"] < 1.1 * noise and (tmp_path / "c.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("config", ["clutched_sea", "sea", "two_springs"])
+def test_other_configurations_replay_and_fit(config):
+    """A torque-source motor (u = tau_m), a chain without switches, two springs:
+    replaying a run made by the model gives it back and a fit finds the damping."""
+    import testbed
+    from testbed.identify.compare import compare
+    from testbed.identify.fit import fit
+
+    m = testbed.compile_file(CONFIGS / f"{config}.tb", params="calibrated")
+    t = np.arange(501) / 1000.0
+    u = (0.5 if m.motor_source == "torque" else 1.0) * np.sin(8 * t)
+    cmds = {s.name: ((t >= 0.1) & (s.kind == "clutch")).astype(int) for s in m.switches}  # into SEA at 0.1 s
+    sim = Replayer(m).replay(Run("x", t, u, cmds, {}, 1000.0), m.p0())
+    assert np.max(np.abs(sim.x[:, m.link_angle_index])) > 0.05  # the link moves
+    chans = {c: sim.channels[c] for c in ("q",) + tuple(f"tau_s_{s.name}" for s in m.springs)}
+    run = Run("x", t, u, cmds, chans, 1000.0)
+    assert max(compare(m, run).rms.values()) < 1e-12
+    res = fit(m, [run], ["L.d"], p0=m.p0(**{"L.d": 0.1}))
+    assert res.estimate[0] == pytest.approx(0.08, rel=1e-4) and res.identifiable == [True]

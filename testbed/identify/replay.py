@@ -82,6 +82,9 @@ def schedule(model: CasadiModel, run: Run, p: np.ndarray) -> Schedule:
     >>> s.initial_mode, [(e.switch, e.engage, round(e.time, 4)) for e in s.events]
     ('BRK', [('B', False, 0.072)])
     """
+    missing = [sw.name for sw in model.switches if sw.name not in run.commands]
+    if missing:
+        raise DataError(f"{run.path}: no command for switch(es) {', '.join(missing)} of the model")
     val = dict(zip(model.param_names, p))
     index = _mode_index(model)
     names = model.mode_names
