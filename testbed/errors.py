@@ -8,8 +8,9 @@ caret, and exit non-zero without a traceback.
 from __future__ import annotations
 
 import difflib
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, Iterator
 
 
 @dataclass(frozen=True, order=True)
@@ -50,6 +51,90 @@ class TestbedError(Exception):
 
     def __str__(self) -> str:
         return f"{self.pos}: {self.message}" if self.pos else self.message
+
+
+def _position_key(err: TestbedError) -> tuple:
+    """Sort key: errors with a position first, by (path, line, column); the rest keep their order."""
+    return (err.pos is None, err.pos or SourcePosition("", 0, 0))
+
+
+class MultipleErrors(TestbedError):
+    """Several diagnostics of one pass, sorted by position (miniwdl's ``MultipleValidationErrors``).
+
+    `pos` and `message` are those of the first error; `errors` holds all of them and
+    `render` shows every one, so the CLI prints them all.
+
+    >>> a = TestbedError("second", SourcePosition("f.tb", 2, 1))
+    >>> b = TestbedError("first", SourcePosition("f.tb", 1, 5))
+    >>> print(MultipleErrors([a, b]).render())
+    f.tb:1:5: error: first
+    f.tb:2:1: error: second
+    """
+
+    def __init__(self, errors: Iterable[TestbedError]):
+        flat: list[TestbedError] = []
+        for err in errors:
+            flat.extend(err.errors if isinstance(err, MultipleErrors) else [err])
+        if not flat:
+            raise ValueError("MultipleErrors needs at least one error")
+        self.errors: tuple[TestbedError, ...] = tuple(sorted(flat, key=_position_key))
+        first = self.errors[0]
+        super().__init__(first.message, first.pos, first.source)
+        self.exit_code = max(e.exit_code for e in self.errors)
+
+    def render(self) -> str:
+        return "\n".join(e.render() for e in self.errors)
+
+    def __str__(self) -> str:
+        return "\n".join(str(e) for e in self.errors)
+
+
+class Diagnostics:
+    """Collects the errors of one pass, so that one run reports all of them sorted by position.
+
+    `check` raises nothing when there are none, the error itself when there is
+    one, and a `MultipleErrors` when there are several.
+
+    >>> diags = Diagnostics("M-S-X-L")
+    >>> diags.add(UnknownModuleError, "unknown module 'X'", SourcePosition("f.tb", 1, 5))
+    >>> with diags.catch():
+    ...     raise UnitError("no unit", SourcePosition("f.tb", 1, 1))
+    >>> try:
+    ...     diags.check()
+    ... except MultipleErrors as exc:
+    ...     print([type(e).__name__ for e in exc.errors])
+    ['UnitError', 'UnknownModuleError']
+    """
+
+    def __init__(self, source: str | None = None):
+        self.source = source
+        self.errors: list[TestbedError] = []
+
+    def add(self, cls: type[TestbedError], message: str, pos: SourcePosition | None) -> None:
+        """Record one diagnostic of class `cls`."""
+        self.errors.append(cls(message, pos, self.source))
+
+    def append(self, err: TestbedError) -> None:
+        """Record an error raised elsewhere (several, if it is a `MultipleErrors`)."""
+        self.errors.extend(err.errors if isinstance(err, MultipleErrors) else [err])
+
+    @contextmanager
+    def catch(self) -> Iterator[None]:
+        """Record a `TestbedError` raised inside the block instead of letting it through."""
+        try:
+            yield
+        except TestbedError as err:
+            self.append(err)
+
+    def __len__(self) -> int:
+        return len(self.errors)
+
+    def check(self) -> None:
+        """Raise what was collected: nothing, the one error, or all of them sorted by position."""
+        if len(self.errors) == 1:
+            raise self.errors[0]
+        if self.errors:
+            raise MultipleErrors(self.errors)
 
 
 class ConfigSyntaxError(TestbedError):

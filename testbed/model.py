@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import tempfile
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 
 import casadi as ca
@@ -21,6 +22,36 @@ from testbed.errors import RequestError, UnknownModeError, UnknownParameterError
 
 #: version of the model.json layout; `load_model` refuses any other
 FORMAT_VERSION = 1
+
+
+class MotorSource(str, Enum):
+    """What the motor imposes on its body: a velocity (u = θ̇) or a torque (u = τ_m).
+
+    A `str`, so that JSON output and comparisons with the bare strings stay as they were:
+
+    >>> MotorSource("torque") == "torque", f"{MotorSource.VELOCITY}-source", json.dumps(MotorSource.TORQUE)
+    (True, 'velocity-source', '"torque"')
+    """
+
+    VELOCITY = "velocity"
+    TORQUE = "torque"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class SwitchKind(str, Enum):
+    """A brake holds a body to the frame; a clutch joins two bodies.
+
+    >>> SwitchKind("brake") is SwitchKind.BRAKE, f"{SwitchKind.CLUTCH}"
+    (True, 'clutch')
+    """
+
+    BRAKE = "brake"
+    CLUTCH = "clutch"
+
+    def __str__(self) -> str:
+        return self.value
 
 
 @dataclass(frozen=True)
@@ -54,7 +85,7 @@ class SpringInfo:
 @dataclass(frozen=True)
 class SwitchInfo:
     name: str  # instance name ("B", "C", ...)
-    kind: str  # "brake" | "clutch"
+    kind: SwitchKind
     bodies: tuple[str, ...]  # one body (brake: body to frame) or two (clutch)
     delay: str | None  # parameter name of the engagement delay
 
@@ -88,7 +119,7 @@ class CasadiModel:
 
     name: str
     source: str  # source file
-    motor_source: str  # "velocity" | "torque"
+    motor_source: MotorSource
     state_names: list[str]
     control_names: list[str]
     parameters: list[Parameter]
@@ -112,7 +143,8 @@ class CasadiModel:
         return len(self.control_names)
 
     @property
-    def np(self) -> int:
+    def n_params(self) -> int:
+        """Length of the parameter vector p."""
         return len(self.parameters)
 
     @property
@@ -286,7 +318,7 @@ def load_model(directory: str | Path) -> CasadiModel:
     return CasadiModel(
         name=d["name"],
         source=d["source"],
-        motor_source=d["motor_source"],
+        motor_source=MotorSource(d["motor_source"]),
         state_names=list(d["states"]),
         control_names=list(d["controls"]),
         parameters=[Parameter(p["name"], float(p["value"]), p["unit"], p.get("doc", "")) for p in d["parameters"]],
@@ -294,7 +326,7 @@ def load_model(directory: str | Path) -> CasadiModel:
                 for b in d["bodies"]],
         springs=[SpringInfo(s["name"], s["input_body"], s["output_body"], s["phi_max"], s["tau_max"])
                  for s in d["springs"]],
-        switches=[SwitchInfo(s["name"], s["kind"], tuple(s["bodies"]), s["delay"]) for s in d["switches"]],
+        switches=[SwitchInfo(s["name"], SwitchKind(s["kind"]), tuple(s["bodies"]), s["delay"]) for s in d["switches"]],
         modes=[ModeInfo(m["name"], tuple(m["engaged"]), tuple(tuple(r) for r in m["constraint_matrix"]),
                         m["motor_locked"], tuple(m["dropped_rows"]), m["link_held"], m["link_driven"])
                for m in d["modes"]],

@@ -29,7 +29,10 @@ def test_bad_config_api(path):
     with pytest.raises(errors.TestbedError) as info:
         compile_file(path)
     err = info.value
-    assert type(err) is cls, err.render()
+    # several diagnostics come as one MultipleErrors, sorted by position: the header names the first
+    first = err.errors[0] if isinstance(err, errors.MultipleErrors) else err
+    assert type(first) is cls, err.render()
+    assert (first.pos, first.message) == (err.pos, err.message)
     assert (err.pos.line, err.pos.column) == (line, col), err.render()
     assert fragment in err.message
 

@@ -91,3 +91,28 @@ def test_new_module_type_needs_only_yaml(tmp_path):
     b = build_bodies("M-S-D-L\nL: Link(a = rigid)", library=str(path))
     assert b.bodies[1].parts == ("S.S_o", "S.T_i", "S.T_o", "D.J_d", "L.L")
     assert ("D.c", "D.c") in b.bodies[1].frictions
+
+
+def test_lumping_collects_every_diagnostic_sorted_by_position():
+    """Two clutches that act on nothing: both reported (a MultipleErrors), in source order."""
+    from testbed.errors import AssemblyError, MultipleErrors
+
+    with pytest.raises(MultipleErrors) as info:
+        build_bodies("M-S-C-B-S-C-B-L")
+    errs = info.value.errors
+    assert [type(e) for e in errs] == [AssemblyError, AssemblyError]
+    assert [(e.pos.line, e.pos.column) for e in errs] == [(1, 5), (1, 11)]
+    assert "clutch C1 acts on nothing" in errs[0].message and "clutch C2 acts on nothing" in errs[1].message
+    assert (info.value.pos, info.value.message) == (errs[0].pos, errs[0].message)
+
+
+def test_cli_prints_every_collected_diagnostic(tmp_path, capsys):
+    from testbed.cli import main
+
+    path = tmp_path / "two.tb"
+    path.write_text("M-S-C-C-S-C-C-L\n")
+    assert main(["compile", str(path)]) == 2
+    err = capsys.readouterr().err
+    heads = [line for line in err.splitlines() if ": error: " in line]
+    assert [h.split(": error: ")[0] for h in heads] == [f"{path}:1:5", f"{path}:1:7", f"{path}:1:11"]
+    assert "Traceback" not in err

@@ -19,7 +19,7 @@ MODES_TAB1 = {"DEC": (), "SEA": ((1, -1),), "STG": ((1, 0),), "BRK": ((1, 0), (1
 
 
 def random_point(model, rng, scale=1.0):
-    p = model.p0() * rng.uniform(0.5, 2.0, model.np)
+    p = model.p0() * rng.uniform(0.5, 2.0, model.n_params)
     x = rng.normal(0.0, scale, model.nx)
     u = rng.normal(0.0, 1.0)
     return x, u, p

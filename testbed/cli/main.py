@@ -250,9 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except TestbedError as exc:
-        print(exc.render(), file=sys.stderr)
-        for other in getattr(exc, "others", [])[:9]:
-            print(other.render(), file=sys.stderr)
+        print(exc.render(), file=sys.stderr)  # a MultipleErrors renders every diagnostic
         return exc.exit_code
     except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
         import os

@@ -7,17 +7,17 @@ variants and parameter values), joins ports (the chain rule and explicit
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import networkx as nx
 
 from testbed.compiler import syntax as ast
 from testbed.errors import (
     AssemblyError,
+    Diagnostics,
     InvalidValueError,
     PortMismatchError,
     SourcePosition,
-    TestbedError,
     UnknownModuleError,
     UnknownParameterError,
     UnknownPortError,
@@ -37,12 +37,6 @@ class Instance:
     values: dict[str, float]  # SI values of every parameter of the type
     pos: SourcePosition  # where it was declared or first used
     order: int  # position in chain order (0 = first seen)
-
-    def port_gender(self, port: str) -> str | None:
-        for p in self.definition.ports:
-            if p == port:
-                return p[-1]
-        return None
 
 
 @dataclass(frozen=True)
@@ -76,7 +70,6 @@ class Assembly:
     model_values: dict[str, float]
     mode_names: list[ModeName]
     parameter_set: str
-    options: dict = field(default_factory=dict)
 
     def instance(self, name: str) -> Instance:
         for inst in self.instances:
@@ -85,37 +78,28 @@ class Assembly:
         raise KeyError(name)
 
 
-class _Errors:
-    """Collects semantic errors so that one run reports them sorted by position."""
+@dataclass(frozen=True)
+class _Names:
+    """Every module instance a config uses: chain elements resolved to instance names."""
 
-    def __init__(self, source: str):
-        self.source = source
-        self.items: list[TestbedError] = []
-
-    def add(self, cls: type[TestbedError], msg: str, pos: SourcePosition | None) -> None:
-        self.items.append(cls(msg, pos, self.source))
-
-    def raise_if_any(self) -> None:
-        if self.items:
-            self.items.sort(key=lambda e: (e.pos is None, e.pos or SourcePosition("", 0, 0)))
-            first = self.items[0]
-            first.others = self.items[1:]  # type: ignore[attr-defined]
-            raise first
+    declared: dict[str, ast.InstanceDecl]
+    chains: list[list[tuple[str | None, ast.Name]]]  # per chain: (instance name or None, element)
+    order: dict[str, tuple[int, SourcePosition, str]]  # name -> (order, first position, type)
 
 
-def _value(spec, node, what: str, example: str, errors: _Errors) -> float | None:
+def _value(spec, node, what: str, example: str, diags: Diagnostics) -> float | None:
     """A written value -> SI magnitude, checked against the parameter's unit and bounds."""
     if not isinstance(node, ast.Quantity):
-        errors.add(UnitError, f"{what} needs a number with a unit, e.g. `{example}{spec.value:g} {spec.unit}`", node.pos)
+        diags.add(UnitError, f"{what} needs a number with a unit, e.g. `{example}{spec.value:g} {spec.unit}`", node.pos)
         return None
-    try:
-        value = to_si(node.number, node.unit, spec.unit, what, node.pos, errors.source)
-    except TestbedError as exc:
-        errors.items.append(exc)
+    value = None
+    with diags.catch():
+        value = to_si(node.number, node.unit, spec.unit, what, node.pos, diags.source)
+    if value is None:
         return None
     problem = spec.check(value, what)
     if problem:
-        errors.add(InvalidValueError, problem, node.pos)
+        diags.add(InvalidValueError, problem, node.pos)
         return None
     return value
 
@@ -123,42 +107,54 @@ def _value(spec, node, what: str, example: str, errors: _Errors) -> float | None
 def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet | None = None) -> Assembly:
     """Resolve instances, join ports and build the rigid graph.
 
+    Each step collects its diagnostics; a step whose input has errors is not run,
+    and the errors found so far are raised together, sorted by position.
+
     >>> from testbed.compiler.parser import parse
     >>> from testbed.compiler.library import load_library
     >>> a = assemble(parse("M-S-L"), load_library())
     >>> [i.name for i in a.instances]
     ['M', 'S', 'L']
     """
-    errors = _Errors(config.source)
+    diags = Diagnostics(config.source)
     set_values = parameter_set.values if parameter_set else {}
 
-    # --- declared instances ----------------------------------------------
-    declared: dict[str, ast.InstanceDecl] = {}
-    for decl in config.instances:
-        if decl.name.text in declared:
-            errors.add(AssemblyError, f"instance {decl.name.text!r} is declared twice (first at {declared[decl.name.text].pos})", decl.name.pos)
-            continue
-        if decl.type.text not in library.modules:
-            errors.add(
-                UnknownModuleError,
-                f"unknown module type {decl.type.text!r}{suggest(decl.type.text, library.modules)}; "
-                f"the library has {', '.join(library.modules)}",
-                decl.type.pos,
-            )
-            continue
-        if len(decl.name.text) == 1 and decl.name.text.islower():
-            errors.add(AssemblyError, f"instance name {decl.name.text!r} is too short: one lower-case letter is read as a port letter in `X -b- Y`", decl.name.pos)
-            continue
-        declared[decl.name.text] = decl
+    names = _resolve_names(config, library, diags)
+    diags.check()
+    instances = _build_instances(names, library, set_values, diags)
+    diags.check()
+    by_name = {i.name: i for i in instances}
+    connections = _connect(config, names, by_name, diags)
+    _check_motors(config, instances, diags)
+    mode_names = _mode_names(config, instances, by_name, diags)
+    model_values = _model_values(config, library, set_values, diags)
+    diags.check()
 
-    # --- chain elements -> instance names ---------------------------------
+    return Assembly(
+        path=config.path,
+        source=config.source,
+        library=library,
+        instances=instances,
+        connections=connections,
+        graph=_graph(instances, connections),
+        model_values=model_values,
+        mode_names=mode_names,
+        parameter_set=parameter_set.name if parameter_set else "paper",
+    )
+
+
+# --- declared instances and chain elements -> instance names ---------------------
+
+def _resolve_names(config: ast.Config, library: Library, diags: Diagnostics) -> _Names:
+    """Declarations, chain letters (numbered when a letter repeats) and wire ends -> instance names."""
+    declared = _declarations(config, library, diags)
     letter_count: dict[str, int] = {}
     for chain in config.chains:
         for el in chain.elements:
             if el.text not in declared and library.by_letter(el.text) is not None:
                 letter_count[el.text] = letter_count.get(el.text, 0) + 1
     letter_seen: dict[str, int] = {}
-    chain_names: list[list[tuple[str, ast.Name]]] = []
+    chain_names: list[list[tuple[str | None, ast.Name]]] = []
     order: dict[str, tuple[int, SourcePosition, str]] = {}  # name -> (order, pos, type)
 
     def note(name: str, pos: SourcePosition, type_name: str) -> None:
@@ -166,7 +162,7 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
             order[name] = (len(order), pos, type_name)
 
     for chain in config.chains:
-        names = []
+        names: list[tuple[str | None, ast.Name]] = []
         for el in chain.elements:
             if el.text in declared:
                 decl = declared[el.text]
@@ -176,7 +172,7 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
             mtype = library.by_letter(el.text)
             if mtype is None:
                 candidates = list(declared) + library.letters
-                errors.add(
+                diags.add(
                     UnknownModuleError,
                     f"unknown module or instance {el.text!r}{suggest(el.text, candidates)}; "
                     f"use a library letter ({', '.join(library.letters)}) or declare it, e.g. `{el.text}: Spring()`",
@@ -189,7 +185,7 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
             name = el.text if letter_count[el.text] == 1 else f"{el.text}{k}"
             if name in declared and declared[name].type.text != mtype.name:
                 decl = declared[name]
-                errors.add(
+                diags.add(
                     PortMismatchError,
                     f"letter mismatch: the chain letter {el.text} means {mtype.name}, "
                     f"but {name} is declared as {decl.type.text} at {decl.pos}",
@@ -204,150 +200,212 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
             if n in declared:
                 note(n, ref.instance.pos, declared[n].type.text)
             elif n not in order:
-                errors.add(UnknownModuleError, f"unknown instance {n!r} in connect{suggest(n, list(order) + list(declared))}", ref.instance.pos)
+                diags.add(UnknownModuleError, f"unknown instance {n!r} in connect{suggest(n, list(order) + list(declared))}", ref.instance.pos)
     for name, decl in declared.items():
         if name not in order:
             hint = ""
             if library.by_letter(name) is not None and letter_count.get(name, 0) > 1:
                 hint = f"; the chain has {letter_count[name]} {name}'s, numbered {name}1..{name}{letter_count[name]}"
-            errors.add(AssemblyError, f"instance {name!r} is declared but never used in a chain or connect{hint}", decl.name.pos)
-    errors.raise_if_any()
+            diags.add(AssemblyError, f"instance {name!r} is declared but never used in a chain or connect{hint}", decl.name.pos)
+    return _Names(declared, chain_names, order)
 
-    # --- build instances --------------------------------------------------
+
+def _declarations(config: ast.Config, library: Library, diags: Diagnostics) -> dict[str, ast.InstanceDecl]:
+    """The `X: Type(...)` lines, each name once, each type from the library."""
+    declared: dict[str, ast.InstanceDecl] = {}
+    for decl in config.instances:
+        if decl.name.text in declared:
+            diags.add(AssemblyError, f"instance {decl.name.text!r} is declared twice (first at {declared[decl.name.text].pos})", decl.name.pos)
+            continue
+        if decl.type.text not in library.modules:
+            diags.add(
+                UnknownModuleError,
+                f"unknown module type {decl.type.text!r}{suggest(decl.type.text, library.modules)}; "
+                f"the library has {', '.join(library.modules)}",
+                decl.type.pos,
+            )
+            continue
+        if len(decl.name.text) == 1 and decl.name.text.islower():
+            diags.add(AssemblyError, f"instance name {decl.name.text!r} is too short: one lower-case letter is read as a port letter in `X -b- Y`", decl.name.pos)
+            continue
+        declared[decl.name.text] = decl
+    return declared
+
+
+# --- build instances ------------------------------------------------------------
+
+def _build_instances(names: _Names, library: Library, set_values: dict, diags: Diagnostics) -> list[Instance]:
+    """One `Instance` per name, in chain order, with its variants and SI parameter values."""
     instances: list[Instance] = []
-    for name, (idx, pos, type_name) in sorted(order.items(), key=lambda kv: kv[1][0]):
+    for name, (idx, pos, type_name) in sorted(names.order.items(), key=lambda kv: kv[1][0]):
         mtype = library.modules[type_name]
-        decl = declared.get(name)
-        variants: dict[str, str] = {}
+        decl = names.declared.get(name)
         values = {p: set_values.get((mtype.name, p), spec.value) for p, spec in mtype.parameters.items()}
-        for arg in decl.arguments if decl else ():
-            key = arg.name.text
-            if key in mtype.variants:
-                variant = mtype.variants[key]
-                if not isinstance(arg.value, ast.Word) or arg.value.text not in variant.options:
-                    shown = arg.value.text if isinstance(arg.value, ast.Word) else f"{arg.value.number:g}"
-                    errors.add(
-                        UnknownParameterError,
-                        f"{name}: variant {key} = {shown} is not an option; choose one of {', '.join(variant.options)}",
-                        arg.value.pos,
-                    )
-                    continue
-                variants[key] = arg.value.text
-            elif key in mtype.parameters:
-                value = _value(mtype.parameters[key], arg.value, f"{name}.{key}", f"{key} = ", errors)
-                if value is not None:
-                    values[key] = value
-            else:
-                choices = list(mtype.parameters) + list(mtype.variants)
-                errors.add(
-                    UnknownParameterError,
-                    f"{mtype.name} has no parameter or variant {key!r}{suggest(key, choices)}; "
-                    f"parameters: {', '.join(mtype.parameters)}"
-                    + (f"; variants: {', '.join(mtype.variants)}" if mtype.variants else ""),
-                    arg.name.pos,
-                )
+        variants = _apply_arguments(name, mtype, decl.arguments if decl else (), values, diags)
         definition = mtype.resolve(variants, where=f"{name} ({mtype.name})")
         instances.append(Instance(name, mtype, definition, variants, values, decl.pos if decl else pos, idx))
-    errors.raise_if_any()
-    by_name = {i.name: i for i in instances}
+    return instances
 
-    # --- connections ------------------------------------------------------
-    connections: list[Connection] = []
-    joined: dict[tuple[str, str], SourcePosition] = {}
 
-    def join(src: tuple[str, str], dst: tuple[str, str], pos: SourcePosition) -> None:
+def _apply_arguments(name: str, mtype: ModuleType, arguments, values: dict[str, float],
+                     diags: Diagnostics) -> dict[str, str]:
+    """Check a declaration's arguments; write parameter values into `values`, return the variants."""
+    variants: dict[str, str] = {}
+    for arg in arguments:
+        key = arg.name.text
+        if key in mtype.variants:
+            variant = mtype.variants[key]
+            if not isinstance(arg.value, ast.Word) or arg.value.text not in variant.options:
+                shown = arg.value.text if isinstance(arg.value, ast.Word) else f"{arg.value.number:g}"
+                diags.add(
+                    UnknownParameterError,
+                    f"{name}: variant {key} = {shown} is not an option; choose one of {', '.join(variant.options)}",
+                    arg.value.pos,
+                )
+                continue
+            variants[key] = arg.value.text
+        elif key in mtype.parameters:
+            value = _value(mtype.parameters[key], arg.value, f"{name}.{key}", f"{key} = ", diags)
+            if value is not None:
+                values[key] = value
+        else:
+            choices = list(mtype.parameters) + list(mtype.variants)
+            diags.add(
+                UnknownParameterError,
+                f"{mtype.name} has no parameter or variant {key!r}{suggest(key, choices)}; "
+                f"parameters: {', '.join(mtype.parameters)}"
+                + (f"; variants: {', '.join(mtype.variants)}" if mtype.variants else ""),
+                arg.name.pos,
+            )
+    return variants
+
+
+# --- connections ----------------------------------------------------------------
+
+class _Joints:
+    """The port joins found so far; a port joined twice is diagnosed at the second join."""
+
+    def __init__(self, diags: Diagnostics):
+        self.diags = diags
+        self.connections: list[Connection] = []
+        self.joined: dict[tuple[str, str], SourcePosition] = {}
+
+    def join(self, src: tuple[str, str], dst: tuple[str, str], pos: SourcePosition) -> None:
         for end in (src, dst):
-            if end in joined:
-                errors.add(
+            if end in self.joined:
+                self.diags.add(
                     PortMismatchError,
-                    f"port {end[0]}.{end[1]} is joined twice (first at {joined[end]})",
+                    f"port {end[0]}.{end[1]} is joined twice (first at {self.joined[end]})",
                     pos,
                 )
                 return
-        joined[src] = pos
-        joined[dst] = pos
-        connections.append(Connection(src, dst, pos))
+        self.joined[src] = pos
+        self.joined[dst] = pos
+        self.connections.append(Connection(src, dst, pos))
 
-    for chain, names in zip(config.chains, chain_names):
+
+def _connect(config: ast.Config, names: _Names, by_name: dict[str, Instance], diags: Diagnostics) -> list[Connection]:
+    """Join ports: the chain rule first, then the explicit ``connect`` lines."""
+    joints = _Joints(diags)
+    for chain, chain_names in zip(config.chains, names.chains):
         for k, jn in enumerate(chain.joins):
-            (xn, _), (yn, _) = names[k], names[k + 1]
-            x, y = by_name[xn], by_name[yn]
-            outs = [p for p in x.definition.ports if p.endswith("^m")]
-            ins = [p for p in y.definition.ports if p.endswith("^f")]
-            if jn.letter is None:
-                pairs = [(p, p[0] + "^f") for p in outs if p[0] + "^f" in ins]
-                if not pairs:
-                    errors.add(
-                        PortMismatchError,
-                        f"{xn} - {yn} joins nothing: {xn} ({x.type.name}) has outputs "
-                        f"{', '.join(outs) or 'none'}, {yn} ({y.type.name}) has inputs {', '.join(ins) or 'none'}",
-                        jn.pos,
-                    )
-                    continue
-            else:
-                letter = jn.letter
-                problems = []
-                if f"{letter}^m" not in outs:
-                    problems.append(f"{xn} ({x.type.name}) has no output {letter}^m (outputs: {', '.join(outs) or 'none'})")
-                if f"{letter}^f" not in ins:
-                    problems.append(f"{yn} ({y.type.name}) has no input {letter}^f (inputs: {', '.join(ins) or 'none'})")
-                if problems:
-                    errors.add(UnknownPortError, f"{xn} -{letter}- {yn}: " + "; ".join(problems), jn.pos)
-                    continue
-                pairs = [(f"{letter}^m", f"{letter}^f")]
-            for po, pi in pairs:
-                join((xn, po), (yn, pi), jn.pos)
-
+            (xn, _), (yn, _) = chain_names[k], chain_names[k + 1]
+            _chain_join(by_name[xn], by_name[yn], jn, joints, diags)
     for wire in config.wires:
-        src, dst = wire.source, wire.target
-        ok = True
-        for ref, gender, role in ((src, "m", "source"), (dst, "f", "target")):
-            inst = by_name.get(ref.instance.text)
-            if inst is None:
-                ok = False
-                continue
-            letters = {p[0] for p in inst.definition.ports}
-            letter = ref.port.text
-            if len(letter) != 1 or letter not in letters:
-                errors.add(
-                    UnknownPortError,
-                    f"{inst.type.name} {inst.name} has no port {letter!r}; its ports are {', '.join(inst.definition.ports)}",
-                    ref.port.pos,
-                )
-                ok = False
-            elif f"{letter}^{gender}" not in inst.definition.ports:
-                other = "input (f)" if gender == "m" else "output (m)"
-                errors.add(
-                    PortMismatchError,
-                    f"gender mismatch: {inst.name}.{letter} is an {other} port; a connection runs from an "
-                    f"output (m) port to an input (f) port, so the {role} must be {letter}^{gender}",
-                    ref.port.pos,
-                )
-                ok = False
-        if ok and src.port.text != dst.port.text:
-            errors.add(
+        _wire_join(wire, by_name, joints, diags)
+    return joints.connections
+
+
+def _chain_join(x: Instance, y: Instance, jn, joints: _Joints, diags: Diagnostics) -> None:
+    """``X - Y`` joins every output of X to the input of the same letter of Y; ``X -b- Y`` only b."""
+    xn, yn = x.name, y.name
+    outs = [p for p in x.definition.ports if p.endswith("^m")]
+    ins = [p for p in y.definition.ports if p.endswith("^f")]
+    if jn.letter is None:
+        pairs = [(p, p[0] + "^f") for p in outs if p[0] + "^f" in ins]
+        if not pairs:
+            diags.add(
                 PortMismatchError,
-                f"letter mismatch: {src.instance.text}.{src.port.text}^m cannot join "
-                f"{dst.instance.text}.{dst.port.text}^f; connections join ports of the same letter",
-                dst.port.pos,
+                f"{xn} - {yn} joins nothing: {xn} ({x.type.name}) has outputs "
+                f"{', '.join(outs) or 'none'}, {yn} ({y.type.name}) has inputs {', '.join(ins) or 'none'}",
+                jn.pos,
+            )
+            return
+    else:
+        letter = jn.letter
+        problems = []
+        if f"{letter}^m" not in outs:
+            problems.append(f"{xn} ({x.type.name}) has no output {letter}^m (outputs: {', '.join(outs) or 'none'})")
+        if f"{letter}^f" not in ins:
+            problems.append(f"{yn} ({y.type.name}) has no input {letter}^f (inputs: {', '.join(ins) or 'none'})")
+        if problems:
+            diags.add(UnknownPortError, f"{xn} -{letter}- {yn}: " + "; ".join(problems), jn.pos)
+            return
+        pairs = [(f"{letter}^m", f"{letter}^f")]
+    for po, pi in pairs:
+        joints.join((xn, po), (yn, pi), jn.pos)
+
+
+def _wire_join(wire, by_name: dict[str, Instance], joints: _Joints, diags: Diagnostics) -> None:
+    """``connect X.a -> Y.a``: an output (m) port to an input (f) port of the same letter."""
+    src, dst = wire.source, wire.target
+    ok = True
+    for ref, gender, role in ((src, "m", "source"), (dst, "f", "target")):
+        inst = by_name.get(ref.instance.text)
+        if inst is None:
+            ok = False
+            continue
+        letters = {p[0] for p in inst.definition.ports}
+        letter = ref.port.text
+        if len(letter) != 1 or letter not in letters:
+            diags.add(
+                UnknownPortError,
+                f"{inst.type.name} {inst.name} has no port {letter!r}; its ports are {', '.join(inst.definition.ports)}",
+                ref.port.pos,
             )
             ok = False
-        if ok:
-            join((src.instance.text, src.port.text + "^m"), (dst.instance.text, dst.port.text + "^f"), wire.pos)
+        elif f"{letter}^{gender}" not in inst.definition.ports:
+            other = "input (f)" if gender == "m" else "output (m)"
+            diags.add(
+                PortMismatchError,
+                f"gender mismatch: {inst.name}.{letter} is an {other} port; a connection runs from an "
+                f"output (m) port to an input (f) port, so the {role} must be {letter}^{gender}",
+                ref.port.pos,
+            )
+            ok = False
+    if ok and src.port.text != dst.port.text:
+        diags.add(
+            PortMismatchError,
+            f"letter mismatch: {src.instance.text}.{src.port.text}^m cannot join "
+            f"{dst.instance.text}.{dst.port.text}^f; connections join ports of the same letter",
+            dst.port.pos,
+        )
+        ok = False
+    if ok:
+        joints.join((src.instance.text, src.port.text + "^m"), (dst.instance.text, dst.port.text + "^f"), wire.pos)
 
-    # --- motors -----------------------------------------------------------
+
+# --- motors ---------------------------------------------------------------------
+
+def _check_motors(config: ast.Config, instances: list[Instance], diags: Diagnostics) -> None:
+    """Exactly one motor."""
     motors = [i for i in instances if i.definition.actuator is not None]
     if not motors:
         where = config.chains[0].pos if config.chains else SourcePosition(config.path, 1, 1)
-        errors.add(AssemblyError, "no motor: the chain needs exactly one M (Motor), e.g. `M-S-L`", where)
+        diags.add(AssemblyError, "no motor: the chain needs exactly one M (Motor), e.g. `M-S-L`", where)
     elif len(motors) > 1:
-        errors.add(
+        diags.add(
             AssemblyError,
             f"two motors: {', '.join(m.name for m in motors)}; a configuration has exactly one motor",
             motors[1].pos,
         )
 
-    # --- mode names -------------------------------------------------------
+
+# --- mode names -----------------------------------------------------------------
+
+def _mode_names(config: ast.Config, instances: list[Instance], by_name: dict[str, Instance],
+                diags: Diagnostics) -> list[ModeName]:
+    """``mode NAME = B + C`` lines: switches that exist, each name and each switch set once."""
     switch_instances = {i.name: i for i in instances if i.definition.switches}
     mode_names: list[ModeName] = []
     seen_mode: dict[str, SourcePosition] = {}
@@ -356,36 +414,45 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
         bad = False
         for sw in md.switches:
             if sw.text not in by_name:
-                errors.add(UnknownModuleError, f"mode {md.name.text}: no instance {sw.text!r}{suggest(sw.text, switch_instances)}; switches: {', '.join(switch_instances) or 'none'}", sw.pos)
+                diags.add(UnknownModuleError, f"mode {md.name.text}: no instance {sw.text!r}{suggest(sw.text, switch_instances)}; switches: {', '.join(switch_instances) or 'none'}", sw.pos)
                 bad = True
             elif sw.text not in switch_instances:
-                errors.add(AssemblyError, f"mode {md.name.text}: {sw.text} is a {by_name[sw.text].type.name}, not a switch (brake or clutch); switches: {', '.join(switch_instances) or 'none'}", sw.pos)
+                diags.add(AssemblyError, f"mode {md.name.text}: {sw.text} is a {by_name[sw.text].type.name}, not a switch (brake or clutch); switches: {', '.join(switch_instances) or 'none'}", sw.pos)
                 bad = True
         if md.name.text in seen_mode:
-            errors.add(AssemblyError, f"mode {md.name.text} is named twice (first at {seen_mode[md.name.text]})", md.name.pos)
+            diags.add(AssemblyError, f"mode {md.name.text} is named twice (first at {seen_mode[md.name.text]})", md.name.pos)
             bad = True
         key = frozenset(s.text for s in md.switches)
         if key in seen_set:
-            errors.add(AssemblyError, f"mode {md.name.text} engages the same switches as mode {seen_set[key]}", md.name.pos)
+            diags.add(AssemblyError, f"mode {md.name.text} engages the same switches as mode {seen_set[key]}", md.name.pos)
             bad = True
         if not bad:
             seen_mode[md.name.text] = md.name.pos
             seen_set[key] = md.name.text
             mode_names.append(ModeName(md.name.text, key, md.name.pos))
+    return mode_names
 
-    # --- options ----------------------------------------------------------
+
+# --- options --------------------------------------------------------------------
+
+def _model_values(config: ast.Config, library: Library, set_values: dict, diags: Diagnostics) -> dict[str, float]:
+    """The model-wide parameters (``option g = 9.81 m/s^2``) over the parameter set's values."""
     model_values = {p: set_values.get(("model", p), spec.value) for p, spec in library.model_parameters.items()}
     for opt in config.options:
         key = opt.name.text
         if key not in library.model_parameters:
-            errors.add(UnknownParameterError, f"unknown option {key!r}{suggest(key, library.model_parameters)}; options: {', '.join(library.model_parameters)}", opt.name.pos)
+            diags.add(UnknownParameterError, f"unknown option {key!r}{suggest(key, library.model_parameters)}; options: {', '.join(library.model_parameters)}", opt.name.pos)
             continue
-        value = _value(library.model_parameters[key], opt.value, f"option {key}", f"option {key} = ", errors)
+        value = _value(library.model_parameters[key], opt.value, f"option {key}", f"option {key} = ", diags)
         if value is not None:
             model_values[key] = value
-    errors.raise_if_any()
+    return model_values
 
-    # --- graph ------------------------------------------------------------
+
+# --- graph ----------------------------------------------------------------------
+
+def _graph(instances: list[Instance], connections: list[Connection]) -> nx.Graph:
+    """Shafts carry their ports, connections join ports: every edge is rigid."""
     graph = nx.Graph()
     for inst in instances:
         for port in inst.definition.ports:
@@ -397,16 +464,4 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
                 graph.add_edge(node, ("port", inst.name, port))
     for conn in connections:
         graph.add_edge(("port", *conn.source), ("port", *conn.target))
-
-    return Assembly(
-        path=config.path,
-        source=config.source,
-        library=library,
-        instances=instances,
-        connections=connections,
-        graph=graph,
-        model_values=model_values,
-        mode_names=mode_names,
-        parameter_set=parameter_set.name if parameter_set else "paper",
-    )
-
+    return graph

@@ -12,7 +12,7 @@ import sympy as sp
 
 from testbed.errors import MechanicsError
 from testbed.compiler.mechanics import Mechanics
-from testbed.model import BodyInfo, CasadiModel, ModeInfo, SpringInfo, SwitchInfo
+from testbed.model import BodyInfo, CasadiModel, ModeInfo, MotorSource, SpringInfo, SwitchInfo
 
 _FUNCS = {
     sp.sin: ca.sin,
@@ -132,11 +132,11 @@ def emit(mech: Mechanics) -> CasadiModel:
     limits = {}
     if act.angle_limit:
         limits["theta"] = act.angle_limit
-    if mech.motor_source == "velocity" and act.velocity_limit:
+    if mech.motor_source == MotorSource.VELOCITY and act.velocity_limit:
         limits["u"] = act.velocity_limit
-    if mech.motor_source == "torque" and act.torque_limit:
+    if mech.motor_source == MotorSource.TORQUE and act.torque_limit:
         limits["u"] = act.torque_limit
-    if mech.motor_source == "torque" and act.velocity_limit:
+    if mech.motor_source == MotorSource.TORQUE and act.velocity_limit:
         limits["theta_dot"] = act.velocity_limit  # the motor speed limit bounds the state
     state_names = [str(s) for s in mech.x]
     link = b.bodies[b.link]
@@ -145,7 +145,7 @@ def emit(mech: Mechanics) -> CasadiModel:
         source=b.path,
         motor_source=mech.motor_source,
         state_names=state_names,
-        control_names=["u"] if mech.motor_source == "velocity" else ["tau_m"],
+        control_names=["u"] if mech.motor_source == MotorSource.VELOCITY else ["tau_m"],
         parameters=list(b.parameters),
         bodies=bodies,
         springs=springs,
@@ -159,6 +159,6 @@ def emit(mech: Mechanics) -> CasadiModel:
             "parameter_set": b.parameter_set,
             "hysteresis": mech.hysteresis,
             "dynamic_coordinates": dyn_names,
-            "control": "u = theta_dot" if mech.motor_source == "velocity" else "u = tau_m",
+            "control": "u = theta_dot" if mech.motor_source == MotorSource.VELOCITY else "u = tau_m",
         },
     )

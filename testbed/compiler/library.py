@@ -20,6 +20,7 @@ import yaml
 
 from testbed.errors import LibraryError, suggest
 from testbed.compiler.units import parse_quantity
+from testbed.model import MotorSource, SwitchKind
 
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
 MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "switches", "actuator", "role", "variants"}
@@ -71,7 +72,7 @@ class SpringDef:
 
 @dataclass(frozen=True)
 class SwitchDef:
-    kind: str  # "brake" | "clutch"
+    kind: SwitchKind
     shafts: tuple[str, ...]  # brake: (hub,), clutch: (hub, output)
     delay: str | None
 
@@ -79,7 +80,7 @@ class SwitchDef:
 @dataclass(frozen=True)
 class ActuatorDef:
     shaft: str
-    source: str  # "velocity" | "torque"
+    source: MotorSource
     angle_limit: str | None
     velocity_limit: str | None
     torque_limit: str | None
@@ -253,7 +254,7 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             sh = (shaft_ref(between[0], "clutch"), shaft_ref(between[1], "clutch"))
         else:
             raise LibraryError(f"{where}: switches[{i}].kind must be 'brake' or 'clutch', got {kind!r}")
-        switches.append(SwitchDef(kind, sh, param_ref(sw.get("delay"), "switch delay", optional=True)))
+        switches.append(SwitchDef(SwitchKind(kind), sh, param_ref(sw.get("delay"), "switch delay", optional=True)))
     if len(switches) > 1:
         raise LibraryError(f"{where}: at most one switch per module (a mode names switches by instance)")
 
@@ -265,7 +266,7 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             raise LibraryError(f"{where}: actuator.source must be 'velocity' or 'torque', got {source!r}")
         actuator = ActuatorDef(
             shaft_ref(act.get("shaft"), "actuator"),
-            source,
+            MotorSource(source),
             param_ref(act.get("angle_limit"), "angle_limit", optional=True),
             param_ref(act.get("velocity_limit"), "velocity_limit", optional=True),
             param_ref(act.get("torque_limit"), "torque_limit", optional=True),

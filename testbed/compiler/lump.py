@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import networkx as nx
 
 from testbed.compiler.assembly import Assembly, Instance
-from testbed.errors import AssemblyError
-from testbed.model import Parameter
+from testbed.errors import AssemblyError, Diagnostics
+from testbed.model import MotorSource, Parameter, SwitchKind
 
 Node = tuple[str, str, str]
 
@@ -51,7 +51,7 @@ class Spring:
 @dataclass(frozen=True)
 class Switch:
     name: str
-    kind: str  # "brake" | "clutch"
+    kind: SwitchKind
     bodies: tuple[int, ...]  # brake: (body,), clutch: (hub body, output body)
     delay: str | None
 
@@ -60,7 +60,7 @@ class Switch:
 class Actuator:
     instance: str
     body: int
-    source: str
+    source: MotorSource
     angle_limit: str | None
     velocity_limit: str | None
     torque_limit: str | None
@@ -85,8 +85,29 @@ def _full(inst: Instance, param: str | None) -> str | None:
     return None if param is None else f"{inst.name}.{param}"
 
 
+@dataclass
+class _Components:
+    """The connected components of the rigid graph that hold a shaft, and what each carries.
+
+    Indexed by component number; `of` maps (instance, shaft) to its component.
+    """
+
+    nodes: list[set[Node]]
+    of: dict[tuple[str, str], int]
+    parts: dict[int, list[str]]  # inertia parameter names
+    values: dict[int, float]  # their sum in the chosen parameter set
+    frictions: dict[int, list]
+    gravities: dict[int, list]
+    is_link: dict[int, bool]
+    attached: dict[int, list[str]]  # what makes a massless component a problem, for messages
+    sort_key: dict[int, tuple]  # (instance order, shaft index) of its first shaft
+
+
 def lump(assembly: Assembly) -> Bodies:
     """Find the rigid bodies of an assembly.
+
+    Each step collects its diagnostics; a step whose input has errors is not run,
+    and the errors found so far are raised together, sorted by position.
 
     >>> from testbed.compiler.parser import parse
     >>> from testbed.compiler.library import load_library
@@ -95,8 +116,41 @@ def lump(assembly: Assembly) -> Bodies:
     >>> [body.inertia_expr for body in b.bodies]
     ['M.M + S.S_i', 'S.S_o + S.T_i + S.T_o + B.B + C.C_i', 'L.L']
     """
-    by_name = {i.name: i for i in assembly.instances}
-    src = assembly.source
+    diags = Diagnostics(assembly.source)
+    comps = _components(assembly)
+    motor = next(i for i in assembly.instances if i.definition.actuator is not None)
+    act = motor.definition.actuator
+    motor_comp = comps.of[(motor.name, act.shaft)]
+
+    keep = _check_components(assembly, comps, motor, motor_comp, diags)
+    diags.check()
+    bodies, index_of = _name_bodies(assembly, comps, keep, motor_comp)
+    springs = _springs(assembly, comps, bodies, index_of, diags)
+    switches = _switches(assembly, comps, bodies, index_of, diags)
+    diags.check()
+    links = _check_links(assembly, bodies, springs, switches, motor, diags)
+    diags.check()
+
+    mode_names = {m.switches: m.name for m in assembly.mode_names}
+    return Bodies(
+        path=assembly.path,
+        bodies=tuple(bodies),
+        springs=tuple(springs),
+        switches=tuple(switches),
+        actuator=Actuator(motor.name, 0, act.source, _full(motor, act.angle_limit), _full(motor, act.velocity_limit), _full(motor, act.torque_limit)),
+        parameters=tuple(_parameters(assembly)),
+        link=links[-1],
+        mode_names=mode_names,
+        parameter_set=assembly.parameter_set,
+        source=assembly.source,
+        positions={i.name: i.pos for i in assembly.instances},
+    )
+
+
+# --- components and what is attached to each -------------------------------------
+
+def _components(assembly: Assembly) -> _Components:
+    """Rigidly joined shafts, with the inertias, frictions and gravity each one carries."""
     shaft_def = {
         (inst.name, s.name): (inst, s, k) for inst in assembly.instances for k, s in enumerate(inst.definition.shafts)
     }
@@ -106,102 +160,115 @@ def lump(assembly: Assembly) -> Bodies:
         for node in comp:
             if node[0] == "shaft":
                 comp_of[(node[1], node[2])] = ci
-
-    motor = next(i for i in assembly.instances if i.definition.actuator is not None)
-    act = motor.definition.actuator
-    motor_comp = comp_of[(motor.name, act.shaft)]
-
-    # what is attached to each component
-    parts: dict[int, list[str]] = {ci: [] for ci in range(len(components))}
-    values: dict[int, float] = {ci: 0.0 for ci in range(len(components))}
-    frictions: dict[int, list] = {ci: [] for ci in range(len(components))}
-    gravities: dict[int, list] = {ci: [] for ci in range(len(components))}
-    is_link: dict[int, bool] = {ci: False for ci in range(len(components))}
-    attached: dict[int, list[str]] = {ci: [] for ci in range(len(components))}
-    sort_key: dict[int, tuple] = {}
+    count = range(len(components))
+    c = _Components(
+        nodes=components, of=comp_of, parts={ci: [] for ci in count}, values={ci: 0.0 for ci in count},
+        frictions={ci: [] for ci in count}, gravities={ci: [] for ci in count},
+        is_link={ci: False for ci in count}, attached={ci: [] for ci in count}, sort_key={},
+    )
     for (iname, sname), (inst, shaft, k) in shaft_def.items():
         ci = comp_of[(iname, sname)]
         key = (inst.order, k)
-        sort_key[ci] = min(sort_key.get(ci, key), key)
+        c.sort_key[ci] = min(c.sort_key.get(ci, key), key)
         for part in shaft.parts:
-            parts[ci].append(f"{iname}.{part}")
-            values[ci] += inst.values[part]
+            c.parts[ci].append(f"{iname}.{part}")
+            c.values[ci] += inst.values[part]
         if shaft.friction:
-            frictions[ci].append((_full(inst, shaft.friction[0]), _full(inst, shaft.friction[1])))
-            attached[ci].append(f"the friction of {iname}")
+            c.frictions[ci].append((_full(inst, shaft.friction[0]), _full(inst, shaft.friction[1])))
+            c.attached[ci].append(f"the friction of {iname}")
         if shaft.gravity:
-            gravities[ci].append((_full(inst, shaft.gravity[0]), _full(inst, shaft.gravity[1])))
+            c.gravities[ci].append((_full(inst, shaft.gravity[0]), _full(inst, shaft.gravity[1])))
         if inst.definition.role == "link" and (shaft.parts or shaft.gravity):
-            is_link[ci] = True
+            c.is_link[ci] = True
     for inst in assembly.instances:
         for sp in inst.definition.springs:
-            attached[comp_of[(inst.name, sp.input)]].append(f"the input of spring {inst.name}")
-            attached[comp_of[(inst.name, sp.output)]].append(f"the output of spring {inst.name}")
+            c.attached[comp_of[(inst.name, sp.input)]].append(f"the input of spring {inst.name}")
+            c.attached[comp_of[(inst.name, sp.output)]].append(f"the output of spring {inst.name}")
+    return c
 
-    # --- diagnostics on components ------------------------------------------
+
+# --- diagnostics on components ----------------------------------------------------
+
+def _check_components(assembly: Assembly, comps: _Components, motor: Instance, motor_comp: int,
+                      diags: Diagnostics) -> list[int]:
+    """The components that become bodies; a massless one that carries something is an error."""
+    by_name = {i.name: i for i in assembly.instances}
+    src = assembly.source
+    act = motor.definition.actuator
     keep: list[int] = []
-    for ci, comp in enumerate(components):
+    for ci, comp in enumerate(comps.nodes):
         shafts = [f"{n[1]}.{n[2]}" for n in sorted((n for n in comp if n[0] == "shaft"), key=lambda n: (by_name[n[1]].order, n[2]))]
         switch_uses = [
             (inst, sw)
             for inst in assembly.instances
             for sw in inst.definition.switches
-            if any(comp_of[(inst.name, s)] == ci for s in sw.shafts)
+            if any(comps.of[(inst.name, s)] == ci for s in sw.shafts)
         ]
-        massive = values[ci] > 0.0
+        massive = comps.values[ci] > 0.0
         if ci == motor_comp:
-            if act.source == "torque" and not massive:
-                raise AssemblyError(
+            if act.source == MotorSource.TORQUE and not massive:
+                diags.add(
+                    AssemblyError,
                     f"the motor body ({', '.join(shafts)}) has no inertia, which the torque-source motor needs; "
                     f"give {motor.name}.{motor.definition.shafts[0].parts[0] if motor.definition.shafts[0].parts else 'M'} a positive value",
-                    motor.pos, src,
+                    motor.pos,
                 )
             keep.append(ci)
             continue
         if massive:
             keep.append(ci)
             continue
-        if attached[ci]:
+        if comps.attached[ci]:
             inst = by_name[shafts[0].split(".")[0]]
-            raise AssemblyError(
-                f"massless free body: {', '.join(shafts)} carries {', '.join(attached[ci])} but has no inertia "
-                f"(parts: {', '.join(parts[ci]) or 'none'}); give it inertia or connect it to a body that has some",
-                inst.pos, src,
+            diags.add(
+                AssemblyError,
+                f"massless free body: {', '.join(shafts)} carries {', '.join(comps.attached[ci])} but has no inertia "
+                f"(parts: {', '.join(comps.parts[ci]) or 'none'}); give it inertia or connect it to a body that has some",
+                inst.pos,
             )
+            continue
         if switch_uses:
             inst, sw = switch_uses[0]
-            ports = [n for n in comp if n[0] == "port" and n[1] == inst.name]
-            port_txt = ", ".join(f"{inst.name}.{p[2]}" for p in ports) or inst.name
-            other = [(n[1], n[2]) for n in comp if n[0] == "port" and n[1] != inst.name]
-            why = (
-                f"{port_txt} is connected only to {', '.join(f'{a}.{b}' for a, b in other)}, a free-running bearing"
-                if other
-                else f"{port_txt} is not connected"
-            )
-            fixes = [f for a, b in other if (f := _variant_fix(by_name[a], b))]
-            fix = (
-                f"; to drive {other[0][0]} from it use {fixes[0]}"
-                if fixes
-                else "; connect it to a module input that carries inertia (e.g. put the clutch directly before the link)"
-            )
-            raise AssemblyError(
-                f"{sw.kind} {inst.name} acts on nothing: {why}, so engaging it would move no mass{fix}, "
-                f"or remove {inst.name}",
-                inst.pos, src,
-            )
+            diags.append(AssemblyError(_acts_on_nothing(inst, sw, comp, by_name), inst.pos, src))
         # a bare stub (unconnected bearing): nothing to model
+    return keep
 
-    # --- order and name bodies ----------------------------------------------
-    others = sorted((ci for ci in keep if ci != motor_comp), key=lambda ci: sort_key[ci])
+
+def _acts_on_nothing(inst: Instance, sw, comp: set[Node], by_name: dict[str, Instance]) -> str:
+    """Why a switch on a massless component moves nothing, and the variant that would fix it."""
+    ports = [n for n in comp if n[0] == "port" and n[1] == inst.name]
+    port_txt = ", ".join(f"{inst.name}.{p[2]}" for p in ports) or inst.name
+    other = [(n[1], n[2]) for n in comp if n[0] == "port" and n[1] != inst.name]
+    why = (
+        f"{port_txt} is connected only to {', '.join(f'{a}.{b}' for a, b in other)}, a free-running bearing"
+        if other
+        else f"{port_txt} is not connected"
+    )
+    fixes = [f for a, b in other if (f := _variant_fix(by_name[a], b))]
+    fix = (
+        f"; to drive {other[0][0]} from it use {fixes[0]}"
+        if fixes
+        else "; connect it to a module input that carries inertia (e.g. put the clutch directly before the link)"
+    )
+    return f"{sw.kind} {inst.name} acts on nothing: {why}, so engaging it would move no mass{fix}, or remove {inst.name}"
+
+
+# --- order and name bodies --------------------------------------------------------
+
+def _name_bodies(assembly: Assembly, comps: _Components, keep: list[int],
+                 motor_comp: int) -> tuple[list[Body], dict[int, int]]:
+    """Motor body first, then chain order; named m, s, l (spring outputs, links) or r, numbered when repeated."""
+    by_name = {i.name: i for i in assembly.instances}
+    others = sorted((ci for ci in keep if ci != motor_comp), key=lambda ci: comps.sort_key[ci])
     ordered = [motor_comp] + others
     spring_outputs = {
-        comp_of[(inst.name, sp.output)] for inst in assembly.instances for sp in inst.definition.springs
+        comps.of[(inst.name, sp.output)] for inst in assembly.instances for sp in inst.definition.springs
     }
     category = {}
     for ci in ordered:
         if ci == motor_comp:
             category[ci] = ("m", "theta")
-        elif is_link[ci]:
+        elif comps.is_link[ci]:
             category[ci] = ("l", "q")
         elif ci in spring_outputs:
             category[ci] = ("s", "psi")
@@ -219,99 +286,116 @@ def lump(assembly: Assembly) -> Bodies:
             seen[name] = seen.get(name, 0) + 1
             name, coord = f"{name}{seen[name]}", f"{coord}{seen[name]}"
         index_of[ci] = k
-        comp = components[ci]
+        comp = comps.nodes[ci]
         bodies.append(
             Body(
                 index=k,
                 name=name,
                 coordinate=coord,
-                parts=tuple(sorted(parts[ci], key=lambda p: (by_name[p.split(".")[0]].order,))),
+                parts=tuple(sorted(comps.parts[ci], key=lambda p: (by_name[p.split(".")[0]].order,))),
                 shafts=tuple(sorted(((n[1], n[2]) for n in comp if n[0] == "shaft"), key=lambda s: (by_name[s[0]].order, s[1]))),
-                frictions=tuple(frictions[ci]),
-                gravities=tuple(gravities[ci]),
+                frictions=tuple(comps.frictions[ci]),
+                gravities=tuple(comps.gravities[ci]),
                 is_motor=ci == motor_comp,
-                is_link=is_link[ci],
-                inertia_value=values[ci],
+                is_link=comps.is_link[ci],
+                inertia_value=comps.values[ci],
             )
         )
+    return bodies, index_of
 
-    # --- springs and switches between bodies --------------------------------
+
+# --- springs and switches between bodies ------------------------------------------
+
+def _springs(assembly: Assembly, comps: _Components, bodies: list[Body], index_of: dict[int, int],
+             diags: Diagnostics) -> list[Spring]:
+    """Every spring between two different bodies (one whose ends are rigidly joined is an error)."""
     springs = []
     for inst in assembly.instances:
         for sp in inst.definition.springs:
-            bi, bo = index_of[comp_of[(inst.name, sp.input)]], index_of[comp_of[(inst.name, sp.output)]]
+            bi, bo = index_of[comps.of[(inst.name, sp.input)]], index_of[comps.of[(inst.name, sp.output)]]
             if bi == bo:
-                raise AssemblyError(
+                diags.add(
+                    AssemblyError,
                     f"spring {inst.name} is short-circuited: its input and output are rigidly joined "
                     f"(both on body J_{bodies[bi].name}: {', '.join(f'{a}.{b}' for a, b in bodies[bi].shafts)})",
-                    inst.pos, src,
+                    inst.pos,
                 )
+                continue
             springs.append(
                 Spring(
                     inst.name, bi, bo, _full(inst, sp.stiffness), _full(inst, sp.deflection_limit),
                     _full(inst, sp.torque_limit), tuple(_full(inst, h) for h in sp.hysteresis) if sp.hysteresis else None,
                 )
             )
+    return springs
+
+
+def _switches(assembly: Assembly, comps: _Components, bodies: list[Body], index_of: dict[int, int],
+              diags: Diagnostics) -> list[Switch]:
+    """Every brake (body to frame) and clutch (body to body; one joining a body to itself is an error)."""
     switches = []
     for inst in assembly.instances:
         for sw in inst.definition.switches:
-            bs = tuple(index_of[comp_of[(inst.name, s)]] for s in sw.shafts)
+            bs = tuple(index_of[comps.of[(inst.name, s)]] for s in sw.shafts)
             if len(bs) == 2 and bs[0] == bs[1]:
-                raise AssemblyError(
+                diags.add(
+                    AssemblyError,
                     f"clutch {inst.name} joins body J_{bodies[bs[0]].name} to itself: its hub and its output "
                     f"are already rigidly connected ({', '.join(f'{a}.{b}' for a, b in bodies[bs[0]].shafts)}), "
                     f"so it can never be disengaged",
-                    inst.pos, src,
+                    inst.pos,
                 )
+                continue
             switches.append(Switch(inst.name, sw.kind, bs, _full(inst, sw.delay)))
+    return switches
 
-    # --- the link must be reachable from the motor --------------------------
+
+# --- the link must be reachable from the motor ------------------------------------
+
+def _check_links(assembly: Assembly, bodies: list[Body], springs: list[Spring], switches: list[Switch],
+                 motor: Instance, diags: Diagnostics) -> list[int]:
+    """The link bodies; each must be driven by the motor through springs or clutches."""
+    by_name = {i.name: i for i in assembly.instances}
+    act = motor.definition.actuator
     links = [b.index for b in bodies if b.is_link]
     if not links:
-        raise AssemblyError(
+        diags.add(
+            AssemblyError,
             "no link: the configuration needs an L (Link) whose velocity the launch maximizes, e.g. `M-S-L`",
-            assembly.instances[-1].pos, src,
+            assembly.instances[-1].pos,
         )
+        return links
     reach = nx.Graph()
     reach.add_nodes_from(range(len(bodies)))
     for sp in springs:
         reach.add_edge(sp.input, sp.output)
     for sw in switches:
-        if sw.kind == "clutch":
+        if sw.kind == SwitchKind.CLUTCH:
             reach.add_edge(*sw.bodies)
     for li in links:
-        if li == 0 and act.source == "velocity":
+        if li == 0 and act.source == MotorSource.VELOCITY:
             link_inst = next(i for i, _ in bodies[0].shafts if by_name[i].definition.role == "link")
-            raise AssemblyError(
+            diags.add(
+                AssemblyError,
                 f"link {link_inst} is rigidly joined to the motor body ({bodies[0].inertia_expr}), so with the "
                 f"velocity-source motor its velocity is simply u; put a spring between them (e.g. M-S-L) "
                 f"or use `{motor.name}: Motor(source = torque)`",
-                by_name[link_inst].pos, src,
+                by_name[link_inst].pos,
             )
-        if not nx.has_path(reach, 0, li):
-            raise _undriven(assembly, bodies[li])
+        elif not nx.has_path(reach, 0, li):
+            diags.append(_undriven(assembly, bodies[li]))
+    return links
 
+
+def _parameters(assembly: Assembly) -> list[Parameter]:
+    """The parameter vector p: every instance's parameters in chain order, then the model's."""
     parameters = []
     for inst in assembly.instances:
         for pname, spec in inst.type.parameters.items():
             parameters.append(Parameter(f"{inst.name}.{pname}", inst.values[pname], spec.unit, spec.doc))
     for pname, spec in assembly.library.model_parameters.items():
         parameters.append(Parameter(f"model.{pname}", assembly.model_values[pname], spec.unit, spec.doc))
-
-    mode_names = {m.switches: m.name for m in assembly.mode_names}
-    return Bodies(
-        path=assembly.path,
-        bodies=tuple(bodies),
-        springs=tuple(springs),
-        switches=tuple(switches),
-        actuator=Actuator(motor.name, 0, act.source, _full(motor, act.angle_limit), _full(motor, act.velocity_limit), _full(motor, act.torque_limit)),
-        parameters=tuple(parameters),
-        link=links[-1],
-        mode_names=mode_names,
-        parameter_set=assembly.parameter_set,
-        source=assembly.source,
-        positions={i.name: i.pos for i in assembly.instances},
-    )
+    return parameters
 
 
 def _undriven(assembly: Assembly, body: Body) -> AssemblyError:

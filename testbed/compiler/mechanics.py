@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import networkx as nx
 import sympy as sp
 
-from testbed.errors import MechanicsError
+from testbed.errors import MechanicsError, UnknownModeError, suggest
 from testbed.compiler.lump import Bodies
+from testbed.model import MotorSource, SwitchKind
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class Mode:
 @dataclass(frozen=True)
 class Mechanics:
     bodies: Bodies
-    motor_source: str  # "velocity" | "torque"
+    motor_source: MotorSource
     hysteresis: bool
     x: tuple[sp.Symbol, ...]
     u: sp.Symbol
@@ -59,13 +60,26 @@ class Mechanics:
         return [str(s) for s in self.x]
 
     def mode(self, name: str) -> Mode:
-        return next(m for m in self.modes if m.name == name)
+        """The mode called `name`.
+
+        >>> from testbed.compiler import build_bodies
+        >>> derive(build_bodies("M-S-B-C-L")).mode("STG").engaged
+        ('B',)
+        >>> derive(build_bodies("M-S-B-C-L")).mode("SAE")
+        Traceback (most recent call last):
+        testbed.errors.UnknownModeError: no mode named 'SAE' (did you mean 'SEA'?); valid modes: DEC, SEA, STG, BRK
+        """
+        for m in self.modes:
+            if m.name == name:
+                return m
+        names = [m.name for m in self.modes]
+        raise UnknownModeError(f"no mode named {name!r}{suggest(name, names)}; valid modes: {', '.join(names)}")
 
     def latex(self) -> str:
         """The model as LaTeX: B, tau, and per mode C_p, lambda_p, f_p, g_p."""
         names = {s: _latex_name(str(s)) for s in self.p}
         names.update({s: _latex_state(str(s)) for s in self.x})
-        names[self.u] = "u" if self.motor_source == "velocity" else r"\tau_m"
+        names[self.u] = "u" if self.motor_source == MotorSource.VELOCITY else r"\tau_m"
 
         def tex(m) -> str:
             return sp.latex(m, symbol_names=names)
@@ -112,6 +126,32 @@ def _latex_state(name: str) -> str:
     return rf"\dot{{{sym}}}" if dot else sym
 
 
+@dataclass(frozen=True)
+class _Symbols:
+    """The symbols of one derivation: parameters, coordinates, velocities, control, hysteresis states."""
+
+    source: MotorSource
+    psym: dict[str, sp.Symbol]  # parameter name -> symbol
+    pos: list[sp.Symbol]  # one coordinate per body
+    vel: list[sp.Symbol]
+    u: sp.Symbol
+    h: list[sp.Symbol]  # one hysteresis state per spring (empty without hysteresis)
+    dynamic: tuple[int, ...]  # body indices with dynamics (velocity source: all but the motor)
+    x: list[sp.Symbol]  # the state vector
+    v_all: list[sp.Expr]  # velocity of every body (the velocity-source motor's is u)
+
+
+@dataclass(frozen=True)
+class _Forces:
+    """Spring deflections and torques, the applied torque on every body, and the power terms."""
+
+    phi: sp.Matrix
+    tau_s: sp.Matrix
+    torque: list[sp.Expr]  # over all bodies
+    motor_power: sp.Expr
+    friction_power: sp.Expr
+
+
 def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
     """Derive every mode's equations of motion, constraint torques and impact map.
 
@@ -120,6 +160,47 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
     >>> [m.name for m in mech.modes]
     ['DEC', 'SEA', 'STG', 'BRK']
     """
+    sym = _symbols(bodies, hysteresis)
+    forces = _forces(bodies, sym)
+    dynamic = sym.dynamic
+    inertia = [sp.Add(*[sym.psym[part] for part in b.parts]) for b in bodies.bodies]
+    B = sp.diag(*[inertia[k] for k in dynamic])
+    tau = sp.Matrix([forces.torque[k] for k in dynamic])
+    hdot = _hysteresis_rates(bodies, sym) if hysteresis else []
+
+    rows = _switch_rows(bodies, sym.source)
+    roles = mode_roles(bodies)
+    names = _mode_names(bodies, roles)
+    Binv = sp.diag(*[1 / inertia[k] for k in dynamic])
+    modes = tuple(
+        _mode(engaged, names[frozenset(engaged)], roles[frozenset(engaged)], rows, sym, Binv, tau, hdot)
+        for engaged in switch_combinations(bodies)
+    )
+    kinetic, potential = _energies(bodies, sym, inertia, forces.phi)
+    return Mechanics(
+        bodies=bodies,
+        motor_source=sym.source,
+        hysteresis=hysteresis,
+        x=tuple(sym.x),
+        u=sym.u,
+        p=tuple(sym.psym[p.name] for p in bodies.parameters),
+        dynamic=dynamic,
+        mass_matrix=B,
+        applied=tau,
+        modes=modes,
+        phi=forces.phi,
+        tau_s=forces.tau_s,
+        kinetic=kinetic,
+        potential=potential,
+        motor_power=forces.motor_power,
+        friction_power=forces.friction_power,
+    )
+
+
+# --- symbols and the state vector -------------------------------------------------
+
+def _symbols(bodies: Bodies, hysteresis: bool) -> _Symbols:
+    """x = [θ, ξ..., ξ'...] for the velocity source, [θ, ξ..., θ', ξ'...] for the torque source, then h."""
     source = bodies.actuator.source
     psym = {p.name: sp.Symbol(p.name, real=True) for p in bodies.parameters}
     n = len(bodies.bodies)
@@ -131,21 +212,26 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
         missing = [s.name for s in bodies.springs if s.hysteresis is None]
         if missing:
             raise MechanicsError(f"hysteresis requested, but spring(s) {', '.join(missing)} have no Bouc-Wen factors in the library")
-
-    if source == "velocity":
+    if source == MotorSource.VELOCITY:
         dynamic = tuple(range(1, n))
         x = [pos[0]] + pos[1:] + vel[1:] + h
     else:
         dynamic = tuple(range(n))
         x = pos + vel + h
-    # velocity of every body as an expression (the velocity-source motor's is u)
-    v_all = [u if (source == "velocity" and k == 0) else vel[k] for k in range(n)]
+    v_all = [u if (source == MotorSource.VELOCITY and k == 0) else vel[k] for k in range(n)]
+    return _Symbols(source, psym, pos, vel, u, h, dynamic, x, v_all)
 
-    # --- spring torques, gravity, friction ---------------------------------
+
+# --- spring torques, gravity, friction --------------------------------------------
+
+def _forces(bodies: Bodies, sym: _Symbols) -> _Forces:
+    """tau = tau_s - g - tau_f (+ tau_m) on every body, and the motor's and friction's power."""
+    psym, pos, vel, u, h, v_all, source = sym.psym, sym.pos, sym.vel, sym.u, sym.h, sym.v_all, sym.source
+    n = len(bodies.bodies)
     eps, g0 = psym["model.eps"], psym["model.g"]
     phi = sp.Matrix([pos[s.input] - pos[s.output] for s in bodies.springs])
     tau_s = sp.Matrix(
-        [psym[s.stiffness] * (phi[k] - (h[k] if hysteresis else 0)) for k, s in enumerate(bodies.springs)]
+        [psym[s.stiffness] * (phi[k] - (h[k] if h else 0)) for k, s in enumerate(bodies.springs)]
     )
     torque = [sp.Integer(0)] * n
     for k, s in enumerate(bodies.springs):
@@ -158,40 +244,43 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
         for coulomb, viscous in b.frictions:
             loss = psym[coulomb] * sp.tanh(v_all[b.index] / eps) + psym[viscous] * v_all[b.index]
             torque[b.index] -= loss
-            if source == "torque" or b.index != 0:
+            if source == MotorSource.TORQUE or b.index != 0:
                 friction_power += loss * v_all[b.index]
-    if source == "velocity":  # the motor holds its velocity against the springs on its body
+    if source == MotorSource.VELOCITY:  # the motor holds its velocity against the springs on its body
         spring_on_motor = sum((tau_s[k] * (1 if s.input == 0 else 0) - tau_s[k] * (1 if s.output == 0 else 0)
                                for k, s in enumerate(bodies.springs)), sp.Integer(0))
         motor_power = spring_on_motor * u
     else:
         motor_power = u * vel[0]
-    if source == "torque":
         torque[0] += u
-    inertia = [sp.Add(*[psym[part] for part in b.parts]) for b in bodies.bodies]
-    B = sp.diag(*[inertia[k] for k in dynamic])
-    Binv = sp.diag(*[1 / inertia[k] for k in dynamic])
-    tau = sp.Matrix([torque[k] for k in dynamic])
-    v_dyn = sp.Matrix([vel[k] for k in dynamic])
+    return _Forces(phi, tau_s, torque, motor_power, friction_power)
 
-    # hysteresis states: h' = alpha phi' - beta |phi'| h - gamma phi' |h|
-    def hdot() -> list:  # a held velocity-source motor is handled by substituting u = 0 below
-        out = []
-        for k, s in enumerate(bodies.springs):
-            a, b_, c = (psym[q] for q in s.hysteresis)
-            dphi = v_all[s.input] - v_all[s.output]
-            out.append(a * dphi - b_ * sp.Abs(dphi) * h[k] - c * dphi * sp.Abs(h[k]))
-        return out
 
-    # --- switches as rows over all bodies -----------------------------------
-    switch_rows = []
+def _hysteresis_rates(bodies: Bodies, sym: _Symbols) -> list[sp.Expr]:
+    """Bouc-Wen: h' = alpha phi' - beta |phi'| h - gamma phi' |h| per spring.
+
+    A held velocity-source motor is handled by substituting u = 0 in the mode.
+    """
+    out = []
+    for k, s in enumerate(bodies.springs):
+        a, b_, c = (sym.psym[q] for q in s.hysteresis)
+        dphi = sym.v_all[s.input] - sym.v_all[s.output]
+        out.append(a * dphi - b_ * sp.Abs(dphi) * sym.h[k] - c * dphi * sp.Abs(sym.h[k]))
+    return out
+
+
+# --- switches as rows over all bodies ---------------------------------------------
+
+def _switch_rows(bodies: Bodies, source: MotorSource) -> dict[str, list[int]]:
+    """Each switch's constraint row over all bodies: a brake holds its body, a clutch equates two."""
+    rows = {}
     for sw in bodies.switches:
-        row = [0] * n
-        if sw.kind == "brake":
+        row = [0] * len(bodies.bodies)
+        if sw.kind == SwitchKind.BRAKE:
             row[sw.bodies[0]] = 1
         else:
             row[sw.bodies[0]], row[sw.bodies[1]] = 1, -1
-        if source == "velocity" and sw.kind == "clutch" and 0 in sw.bodies:
+        if source == MotorSource.VELOCITY and sw.kind == SwitchKind.CLUTCH and 0 in sw.bodies:
             other = bodies.bodies[sw.bodies[1] if sw.bodies[0] == 0 else sw.bodies[0]]
             raise MechanicsError(
                 f"clutch {sw.name} couples body J_{other.name} ({other.inertia_expr}) to the motor body; the "
@@ -200,89 +289,91 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
                 bodies.positions.get(sw.name) if bodies.positions else None,
                 bodies.source,
             )
-        switch_rows.append((sw.name, row))
+        rows[sw.name] = row
+    return rows
 
-    names = _mode_names(bodies)
-    roles = mode_roles(bodies)
-    modes = []
+
+def switch_combinations(bodies: Bodies) -> list[tuple[str, ...]]:
+    """Every set of engaged switches, in binary order over the chain's switches (none engaged first).
+
+    >>> from testbed.compiler import build_bodies
+    >>> switch_combinations(build_bodies("M-S-B-C-L"))
+    [(), ('C',), ('B',), ('B', 'C')]
+    """
     nsw = len(bodies.switches)
-    for combo in range(2**nsw):
-        engaged = tuple(bodies.switches[k].name for k in range(nsw) if combo >> (nsw - 1 - k) & 1)
-        rows = [(name, row) for name, row in switch_rows if name in engaged]
-        locked = False
-        kept_rows, kept_names, dropped = [], [], []
-        for name, row in rows:
-            if source == "velocity" and row[0] != 0:
-                locked = True  # a brake on the motor body: the motor is held, u = 0
-                continue
-            cand = [row[k] for k in dynamic]
-            trial = sp.Matrix(kept_rows + [cand])
-            if trial.rank() > len(kept_rows):
-                kept_rows.append(cand)
-                kept_names.append(name)
-            else:
-                dropped.append(f"{name}: {cand} (implied by {', '.join(kept_names)})")
-        C = sp.Matrix(kept_rows) if kept_rows else sp.zeros(0, len(dynamic))
-        if C.rows:
-            A = C * Binv * C.T
-            lam = A.LUsolve(-C * Binv * tau)
-            acc = Binv * (tau + C.T * lam)
-            Lam = A.LUsolve(-C * v_dyn)
-            v_plus = v_dyn + Binv * C.T * Lam
-        else:
-            lam = sp.zeros(0, 1)
-            acc = Binv * tau
-            v_plus = v_dyn
-        if source == "velocity":
-            theta_rate = sp.Integer(0) if locked else u
-            f = [theta_rate] + [vel[k] for k in dynamic] + list(acc)
-            g = [pos[0]] + [pos[k] for k in dynamic] + list(v_plus)
-        else:
-            f = [vel[k] for k in range(n)] + list(acc)
-            g = list(pos) + list(v_plus)
-        if hysteresis:
-            f += hdot()
-            g += list(h)
-        if locked:
-            f = [e.subs(u, 0) for e in f]
-        modes.append(
-            Mode(
-                name=names[frozenset(engaged)],
-                engaged=engaged,
-                constraint_matrix=C,
-                rows=tuple(kept_names),
-                dropped_rows=tuple(dropped),
-                motor_locked=locked,
-                lam=sp.Matrix(lam),
-                f=sp.Matrix(f),
-                g=sp.Matrix(g),
-                role=roles[frozenset(engaged)],
-            )
-        )
+    return [
+        tuple(bodies.switches[k].name for k in range(nsw) if combo >> (nsw - 1 - k) & 1) for combo in range(2**nsw)
+    ]
 
-    kinetic = sp.Rational(1, 2) * sum((inertia[k] * vel[k] ** 2 for k in dynamic), sp.Integer(0))
+
+# --- one mode ----------------------------------------------------------------------
+
+def _mode(engaged: tuple[str, ...], name: str, role: "ModeRole", switch_rows: dict[str, list[int]],
+          sym: _Symbols, Binv: sp.Matrix, tau: sp.Matrix, hdot: list[sp.Expr]) -> Mode:
+    """C_p (independent rows only), lambda_p, f_p and the impact map g_p of one switch combination."""
+    source, dynamic, pos, vel, u = sym.source, sym.dynamic, sym.pos, sym.vel, sym.u
+    locked = False
+    kept_rows, kept_names, dropped = [], [], []
+    for sw_name, row in switch_rows.items():
+        if sw_name not in engaged:
+            continue
+        if source == MotorSource.VELOCITY and row[0] != 0:
+            locked = True  # a brake on the motor body: the motor is held, u = 0
+            continue
+        cand = [row[k] for k in dynamic]
+        trial = sp.Matrix(kept_rows + [cand])
+        if trial.rank() > len(kept_rows):
+            kept_rows.append(cand)
+            kept_names.append(sw_name)
+        else:
+            dropped.append(f"{sw_name}: {cand} (implied by {', '.join(kept_names)})")
+    v_dyn = sp.Matrix([vel[k] for k in dynamic])
+    C = sp.Matrix(kept_rows) if kept_rows else sp.zeros(0, len(dynamic))
+    if C.rows:
+        A = C * Binv * C.T
+        lam = A.LUsolve(-C * Binv * tau)
+        acc = Binv * (tau + C.T * lam)
+        Lam = A.LUsolve(-C * v_dyn)
+        v_plus = v_dyn + Binv * C.T * Lam
+    else:
+        lam = sp.zeros(0, 1)
+        acc = Binv * tau
+        v_plus = v_dyn
+    if source == MotorSource.VELOCITY:
+        theta_rate = sp.Integer(0) if locked else u
+        f = [theta_rate] + [vel[k] for k in dynamic] + list(acc)
+        g = [pos[0]] + [pos[k] for k in dynamic] + list(v_plus)
+    else:
+        f = [vel[k] for k in range(len(pos))] + list(acc)
+        g = list(pos) + list(v_plus)
+    if hdot:
+        f += hdot
+        g += list(sym.h)
+    if locked:
+        f = [e.subs(u, 0) for e in f]
+    return Mode(
+        name=name,
+        engaged=engaged,
+        constraint_matrix=C,
+        rows=tuple(kept_names),
+        dropped_rows=tuple(dropped),
+        motor_locked=locked,
+        lam=sp.Matrix(lam),
+        f=sp.Matrix(f),
+        g=sp.Matrix(g),
+        role=role,
+    )
+
+
+def _energies(bodies: Bodies, sym: _Symbols, inertia: list[sp.Expr], phi: sp.Matrix) -> tuple[sp.Expr, sp.Expr]:
+    """Kinetic energy of the dynamic bodies; potential energy of the springs and of gravity."""
+    psym, pos, vel = sym.psym, sym.pos, sym.vel
+    kinetic = sp.Rational(1, 2) * sum((inertia[k] * vel[k] ** 2 for k in sym.dynamic), sp.Integer(0))
     potential = sum((sp.Rational(1, 2) * psym[s.stiffness] * phi[k] ** 2 for k, s in enumerate(bodies.springs)), sp.Integer(0))
     for b in bodies.bodies:
         for mass, com in b.gravities:
-            potential += psym[mass] * g0 * psym[com] * (1 - sp.cos(pos[b.index]))
-    return Mechanics(
-        bodies=bodies,
-        motor_source=source,
-        hysteresis=hysteresis,
-        x=tuple(x),
-        u=u,
-        p=tuple(psym[p.name] for p in bodies.parameters),
-        dynamic=dynamic,
-        mass_matrix=B,
-        applied=tau,
-        modes=tuple(modes),
-        phi=phi,
-        tau_s=tau_s,
-        kinetic=kinetic,
-        potential=potential,
-        motor_power=motor_power,
-        friction_power=friction_power,
-    )
+            potential += psym[mass] * sym.psym["model.g"] * psym[com] * (1 - sp.cos(pos[b.index]))
+    return kinetic, potential
 
 
 @dataclass(frozen=True)
@@ -296,18 +387,14 @@ class ModeRole:
 
 def mode_roles(bodies: Bodies) -> dict[frozenset, ModeRole]:
     """The role of every switch combination (used for names and for pruning sequences)."""
-    nsw = len(bodies.switches)
-    combos = [
-        frozenset(bodies.switches[k].name for k in range(nsw) if c >> (nsw - 1 - k) & 1) for c in range(2**nsw)
-    ]
     link = bodies.link
     roles = {}
-    for engaged in combos:
+    for engaged in map(frozenset, switch_combinations(bodies)):
         rigid = nx.Graph()
         rigid.add_nodes_from(list(range(len(bodies.bodies))) + ["frame"])
         for sw in bodies.switches:
             if sw.name in engaged:
-                rigid.add_edge(sw.bodies[0], "frame" if sw.kind == "brake" else sw.bodies[1])
+                rigid.add_edge(sw.bodies[0], "frame" if sw.kind == SwitchKind.BRAKE else sw.bodies[1])
         held = nx.node_connected_component(rigid, "frame")
         elastic = rigid.copy()
         elastic.remove_nodes_from(["frame"] + [k for k in held if k not in ("frame", 0)])
@@ -320,7 +407,7 @@ def mode_roles(bodies: Bodies) -> dict[frozenset, ModeRole]:
     return roles
 
 
-def _mode_names(bodies: Bodies) -> dict[frozenset, str]:
+def _mode_names(bodies: Bodies, roles: dict[frozenset, ModeRole]) -> dict[frozenset, str]:
     """Default mode names: the paper's (Tab. I) where the role of the mode is clear.
 
     BRK: the link is held to the frame; SEA: the motor drives the link; STG: the
@@ -328,7 +415,6 @@ def _mode_names(bodies: Bodies) -> dict[frozenset, str]:
     the link is decoupled and nothing is held.  Names a .tb file gives win;
     where two modes would share a name, both get the names of their switches.
     """
-    roles = mode_roles(bodies)
     combos = list(roles)
     guess = {}
     for engaged, role in roles.items():

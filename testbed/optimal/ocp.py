@@ -365,7 +365,7 @@ class Ocp:
     def _build(self) -> None:
         model, spec = self.model, self.spec
         nx, nu = model.nx, model.nu
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         direction = ca.SX.sym("direction")
         out_fn = _sx(model.functions["outputs"])
         ns = len(model.springs)
@@ -692,8 +692,8 @@ class Ocp:
         if isinstance(params, Mapping):
             return self.model.p0(**params)
         pv = np.asarray(params, dtype=float).ravel()
-        if len(pv) != self.model.np:
-            raise RequestError(f"parameter vector has {len(pv)} entries, the model {self.model.np}")
+        if len(pv) != self.model.n_params:
+            raise RequestError(f"parameter vector has {len(pv)} entries, the model {self.model.n_params}")
         return pv
 
     def _solution(self, spec, pv, w, status, iters, wall) -> Solution:

@@ -68,7 +68,7 @@ def _rk4_step(model: CasadiModel, mode: str) -> ca.Function:
         f = _sx(model.f(mode))
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         h = ca.SX.sym("h")
         k1 = f(x, u, p)
         k2 = f(x + h / 2 * k1, u, p)
@@ -92,7 +92,7 @@ def _interval_integrator(model: CasadiModel, mode: str, n_out: int = 4) -> ca.Fu
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
         h = ca.SX.sym("h")
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         dae = {"x": x, "p": ca.vertcat(u, h, p), "ode": h * f(x, u, p)}
         grid = list(np.linspace(0, 1, n_out + 1)[1:])
         _INTEGRATORS[key] = ca.integrator(f"sim_{mode}", "cvodes", dae, 0.0, grid,

@@ -102,7 +102,7 @@ def relaxed_sequence(
     vi = model.link_velocity_index
 
     # symbolic relaxed dynamics
-    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.np)
+    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.n_params)
     rhs = 0
     locked = [model.mode(m).motor_locked for m in modes]
     for k, m in enumerate(modes):
