@@ -138,14 +138,13 @@ def _cmd_search(args: argparse.Namespace) -> int:
     refs = [r for r in (("BRK", "SEA"), ("STG", "SEA"), ("SEA",)) if all(m in model.mode_names for m in r)]
     paper = ("STG", "SEA") if q0 else ("BRK", "SEA")
 
-    def progress(i, n, label):
-        if not args.json:
-            print(f"\r[{i}/{n}] {label:<20}", end="" if i < n else "\n", file=sys.stderr, flush=True)
-
     if args.method == "relaxed":
         return _relaxed(model, tf, q0, args)
-    result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases, workers=args.workers,
-                    progress=progress, references=refs)
+    from testbed.report.progress import progress_bar
+
+    with progress_bar("search", quiet=args.json) as progress:
+        result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases,
+                        workers=args.workers, progress=progress, references=refs)
     if args.json:
         print(json.dumps({
             "task": result.task,

@@ -17,54 +17,9 @@ import sys
 from pathlib import Path
 
 from testbed.errors import RequestError
-
-_UNITS = {"": 1.0, "rad": 1.0, "deg": math.pi / 180, "s": 1.0, "ms": 1e-3}
-_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-
-
-def parse_value(text: str, what: str, kind: str = "angle") -> float:
-    """``30deg``, ``0.5 rad``, ``0.5`` (SI: rad or s), ``200ms`` -> SI float.
-
-    >>> round(parse_value("30deg", "q0"), 6)
-    0.523599
-    """
-    m = re.fullmatch(rf"\s*({_NUM})\s*([a-z]*)\s*", str(text))
-    if not m or m.group(2) not in _UNITS:
-        raise RequestError(f"{what}: cannot read {text!r}; write e.g. "
-                           + ("30deg or 0.52rad" if kind == "angle" else "1.0 or 1.0s or 500ms"))
-    unit = m.group(2)
-    if (kind == "angle" and unit in ("s", "ms")) or (kind == "time" and unit in ("rad", "deg")):
-        raise RequestError(f"{what}: {text!r} has the wrong unit for {'an angle' if kind == 'angle' else 'a time'}")
-    value = float(m.group(1)) * _UNITS[unit]
-    if kind == "angle" and unit == "" and abs(value) > 2 * math.pi:
-        raise RequestError(f"{what}: a bare {text.strip()} is read as radians ({math.degrees(value):.0f} deg); "
-                           f"write {text.strip()}deg for degrees")
-    return value
-
-
-def parse_values(text: str, what: str, kind: str) -> list[float]:
-    """``START:STOP:STEP[unit]`` (inclusive) or a comma list -> SI floats.
-
-    >>> parse_values("0.1:0.3:0.1", "tf", "time")
-    [0.1, 0.2, 0.3]
-    """
-    text = str(text).strip()
-    m = re.fullmatch(rf"({_NUM}):({_NUM}):({_NUM})\s*([a-z]*)", text)
-    if m:
-        unit = m.group(4)
-        a, b, st = (parse_value(m.group(i) + unit, what, kind) for i in (1, 2, 3))
-        if st <= 0 or b < a:
-            raise RequestError(f"{what}: range {text!r} needs START <= STOP and STEP > 0")
-        n = int(math.floor((b - a) / st + 1e-9)) + 1
-        return [round(a + i * st, 12) for i in range(n)]
-    unit = re.search(r"[a-z]+$", text)
-    suffix = unit.group(0) if unit else ""
-    items = [x for x in text[: len(text) - len(suffix)].split(",") if x.strip()]
-    if not items:
-        raise RequestError(f"{what}: no values in {text!r}")
-    return [parse_value(x.strip() + suffix if not re.search(r"[a-z]$", x.strip()) else x, what, kind)
-            for x in items]
-
+from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
+from testbed.report.incremental import IncrementalCsv
+from testbed.report.progress import progress_bar
 
 def _sequence(text: str) -> tuple[str, ...]:
     seq = tuple(s.strip() for s in re.split(r"[,>\-]+", text) if s.strip())
@@ -155,65 +110,31 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Progress:
-    """Plain-text progress bar on stderr."""
-
-    def __init__(self, label: str, quiet: bool = False):
-        self.label, self.quiet = label, quiet
-
-    def __call__(self, done: int, total: int, sol) -> None:
-        if self.quiet:
-            return
-        width = 24
-        fill = int(width * done / max(total, 1))
-        sys.stderr.write(f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}  "
-                         f"last {sol.objective:.3f} rad/s")
-        if done == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 class _CsvRecorder:
     """Appends each finished sweep point to a CSV at once, so an interrupted sweep keeps them."""
 
-    def __init__(self, path: str, kind: str, inner):
-        import csv
-
-        self.inner, self.kind = inner, kind
-        self.fh = open(path, "w", newline="")
-        self.writer = csv.writer(self.fh)
-        self.writer.writerow(self.HEADER)
-        self.fh.flush()
-
     HEADER = ["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"]
 
-    @staticmethod
-    def row(sol) -> list:
-        return ["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
-                f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}", json.dumps([round(float(d), 6) for d in sol.durations])]
+    def __init__(self, path: str, inner):
+        self.inner = inner
+        self.table = IncrementalCsv(path, self.HEADER)
+
+    @classmethod
+    def row(cls, sol) -> dict:
+        return dict(zip(cls.HEADER, [
+            "-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
+            f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}", json.dumps([round(float(d), 6) for d in sol.durations]),
+        ]))
 
     def __call__(self, done: int, total: int, sol) -> None:
-        import os
-
-        self.writer.writerow(self.row(sol))
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
+        self.table.add(self.row(sol))
         self.inner(done, total, sol)
 
     def finish(self, results) -> None:
         """Rewrite the file with the final (repaired) results of every sweep, atomically."""
-        import csv
-        import os
-
-        self.fh.close()
-        tmp = self.fh.name + ".tmp"
-        with open(tmp, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(self.HEADER)
-            for r in results:
-                for sol in r.solutions:
-                    writer.writerow(self.row(sol))
-        os.replace(tmp, self.fh.name)
+        self.table.close()
+        IncrementalCsv.rewrite(self.table.path, self.HEADER,
+                               (self.row(sol) for r in results for sol in r.solutions))
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -230,13 +151,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if kind == "tf" and min(values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(values):g} s")
     tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else 0.5
-    progress = _Progress(f"sweep {kind}", quiet=args.json)
-    if args.csv:
-        progress = _CsvRecorder(args.csv, kind, progress)
-    results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values, tf_max=tf_max,
-                                  progress=progress)
-    if args.csv:
-        progress.finish(results)
+    with progress_bar(f"sweep {kind}", quiet=args.json) as update:
+        def progress(done: int, total: int, sol) -> None:
+            update(done, total, f"last {sol.objective:.3f} rad/s")
+
+        recorder = _CsvRecorder(args.csv, progress) if args.csv else None
+        try:
+            results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values,
+                                          tf_max=tf_max, progress=recorder or progress)
+        finally:
+            if recorder:
+                recorder.table.close()  # the points solved so far stay in the file
+    if recorder:
+        recorder.finish(results)
     if args.plot:
         plot_sweep(results, args.plot, r"$t_f$ [s]" if kind == "tf" else r"$q_0$ [deg]",
                    xscale=1.0 if kind == "tf" else 180 / math.pi)

@@ -5,4 +5,5 @@ globalize  many starts, embeddings and continuation: the best of many local opti
 simulate   forward simulation of the hybrid system; replays with hysteresis and delays
 audit      energy audit of a solution
 launch     `make_spec` and `solve_launch`: one launch problem, stated, solved and verified
+values     request values from text (30deg, 200ms) and ranges (0.1:1.0:0.1), for the CLI and studies
 """

@@ -26,14 +26,12 @@ finish; a rerun skips points whose key is already in the table (resume).
 
 from __future__ import annotations
 
-import csv
 import functools
 import hashlib
 import itertools
 import json
 import math
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -44,6 +42,9 @@ import yaml
 
 from testbed.errors import RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
+from testbed.optimal.values import parse_values
+from testbed.report.incremental import IncrementalCsv, read_rows
+from testbed.report.progress import progress_bar
 
 COLUMNS = [
     "key", "config", "params", "parameters", "experiment", "tf", "q0_deg", "tf_max", "sequence",
@@ -83,13 +84,9 @@ class Study:
 
 
 def _grid(spec, name: str) -> list[float]:
-    if isinstance(spec, str) and ":" in spec:
-        parts = [float(v) for v in spec.split(":")]
-        if len(parts) != 3 or parts[2] <= 0:
-            raise RequestError(f"study: {name}: range must be start:stop:step with step > 0, got {spec!r}")
-        start, stop, step = parts
-        n = int(math.floor((stop - start) / step + 1e-9)) + 1
-        return [round(start + k * step, 12) for k in range(n)]
+    """A YAML grid: a number, a list of numbers, or ``"start:stop:step"`` (stop included), SI values."""
+    if isinstance(spec, str):
+        return parse_values(spec, f"study: {name}", "number")
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         return [float(spec)]
     if isinstance(spec, list) and spec and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
@@ -210,22 +207,8 @@ def solve_point(point: Point) -> dict:
 
 
 def read_table(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with path.open(newline="") as fh:
-        return [r for r in csv.DictReader(fh) if r.get("key")]
-
-
-def _progress(done: int, total: int, started: float, stream=sys.stderr) -> None:
-    elapsed = time.perf_counter() - started
-    eta = elapsed / done * (total - done) if done else float("nan")
-    width = 30
-    filled = int(width * done / total) if total else width
-    stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
-                 f"{elapsed:6.1f} s elapsed, ETA {eta:6.1f} s ")
-    if done == total:
-        stream.write("\n")
-    stream.flush()
+    """The rows of a study table (those with a key)."""
+    return [r for r in read_rows(path) if r.get("key")]
 
 
 def run_study(study: Study, workers: int | None = None, scheduler: str | None = None,
@@ -243,24 +226,15 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
     todo = [p for p in study.points if p.key not in done_rows]
     if limit is not None:
         todo = todo[:limit]
-    study.output.parent.mkdir(parents=True, exist_ok=True)
-    new_file = not study.output.exists() or study.output.stat().st_size == 0
-    started = time.perf_counter()
-    with study.output.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
-        if new_file:
-            writer.writeheader()
-            fh.flush()
+    with IncrementalCsv(study.output, COLUMNS, resume=True) as out, \
+            progress_bar(f"study {study.name}", quiet=not progress) as update:
 
         def record(row: dict, k: int) -> None:
-            writer.writerow(row)
-            fh.flush()  # a finished point survives an interruption
-            os.fsync(fh.fileno())
+            out.add(row)  # a finished point survives an interruption
             done_rows[row["key"]] = {c: str(v) for c, v in row.items()}
             if on_row:
                 on_row(row)
-            if progress:
-                _progress(k, len(todo), started)
+            update(k, len(todo), f"{row['config']} {row['sequence']} {row['status']}")
 
         if not todo:
             pass
@@ -286,19 +260,8 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
                     record(fut.result(), k)
     order = {p.key: i for i, p in enumerate(study.points)}
     table = sorted((r for r in done_rows.values() if r["key"] in order), key=lambda r: order[r["key"]])
-    _rewrite_sorted(study.output, table)
+    IncrementalCsv.rewrite(study.output, COLUMNS, table)  # in point order
     return table
-
-
-def _rewrite_sorted(path: Path, table: list[dict]) -> None:
-    """Rewrite the table in point order (atomically: write a temp file, then rename)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
-        writer.writeheader()
-        for row in table:
-            writer.writerow({c: row.get(c, "") for c in COLUMNS})
-    tmp.replace(path)
 
 
 def best_table(table: Iterable[dict]) -> list[dict]:
