@@ -207,7 +207,7 @@ class Replayer:
         G = ca.Function.conditional("g_mode", gs, gs[0])
         x = ca.MX.sym("x", nx)
         u = ca.MX.sym("u", model.nu)
-        p = ca.MX.sym("p", model.np)
+        p = ca.MX.sym("p", model.n_params)
         h = ca.MX.sym("h")
         a = ca.MX.sym("a")
         mo = ca.MX.sym("mo")
@@ -221,7 +221,7 @@ class Replayer:
         chans = channels_of(model)
         xs = ca.SX.sym("x", nx)
         us = ca.SX.sym("u", model.nu)
-        ps = ca.SX.sym("p", model.np)
+        ps = ca.SX.sym("p", model.n_params)
         out = model.functions["outputs"](xs, us, ps)
         ns = len(model.springs)
         outputs = {}
@@ -241,7 +241,7 @@ class Replayer:
             ych = ca.Function("y", [self._xs, self._us, self._ps],
                               [ca.vertcat(*[self._outputs[c] for c in channels])])
             x0 = ca.MX.sym("x0", model.nx)
-            p = ca.MX.sym("p", model.np)
+            p = ca.MX.sym("p", model.n_params)
             U = ca.MX.sym("U", model.nu, n - 1)
             H = ca.MX.sym("H", 1, n - 1)
             A = ca.MX.sym("A", 1, n - 1)
@@ -265,7 +265,7 @@ class Replayer:
         if key in self._cache:
             return self._cache[key]
         model = self.model
-        nx, npar, nu = model.nx, model.np, model.nu
+        nx, npar, nu = model.nx, model.n_params, model.nu
         x = ca.SX.sym("x", nx)
         S = ca.SX.sym("S", nx, nd)
         u = ca.SX.sym("u", nu)
@@ -360,7 +360,7 @@ class Replayer:
         pidx = {n: i for i, n in enumerate(model.param_names)}
         plain = [n for n in names if n not in delay_names]
         nfree = len(x0_free)
-        dirs_p = np.zeros((model.np, len(plain) + len(sched.events) + nfree))
+        dirs_p = np.zeros((model.n_params, len(plain) + len(sched.events) + nfree))
         dirs_x = np.zeros((model.nx, dirs_p.shape[1]))
         for j, i in enumerate(x0_free):
             dirs_x[i, len(plain) + len(sched.events) + j] = 1.0
