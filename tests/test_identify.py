@@ -282,6 +282,16 @@ def test_compare_on_testbeds_own_csv_export(cal, tmp_path):
         assert e.time == pytest.approx(sol.switch_times[0], abs=1.01e-3)
         assert e.time - e.command_time == pytest.approx(0.022 if e.switch == "B" else 0.023)
     assert cmp.rms["q"] < 0.01 and abs(cmp.final_speed["difference"]) < 0.05 * abs(sol.final_velocity)
+    # the uncompensated replay (solve --replay) with different engage and release delays:
+    # the brake releases 10 ms after the optimal switch, the clutch engages 30 ms after it,
+    # so for 20 ms both are released (DEC)
+    from testbed.optimal.simulate import delayed_segments
+
+    pd = cal.p0(**{"B.delay_release": 0.010, "C.delay_engage": 0.030})
+    segs = delayed_segments(cal, sol, pd)
+    ts = sol.switch_times[0]
+    first = {mode: next(s.t0 for s in segs if s.mode == mode) for mode in ("DEC", "SEA")}
+    assert first["DEC"] == pytest.approx(ts + 0.010, abs=1e-9) and first["SEA"] == pytest.approx(ts + 0.030, abs=1e-9)
     # the replay of the export, written as a run, is reproduced at round-off
     sim = Run("sim", run.t, run.u, run.commands, {c: cmp.replay.channels[c] for c in run.measured}, run.rate)
     again = compare(cal, read_run(write_run(sim, cal, tmp_path / "replayed.csv"), cal))
@@ -345,6 +355,21 @@ def test_unseen_parameter_is_flagged(cal_h, synthetic):
     j = res.names.index("S.tau_C")
     assert math.isinf(res.std_error[j]) and "do not depend" in res.reasons[j]
     assert res.estimate[0] == pytest.approx(0.08, rel=0.1)
+
+
+@pytest.mark.slow
+def test_parameters_seen_only_as_a_product_are_flagged(cal, synthetic):
+    """A falling link feels gravity through L_m * L_cm only: the two cannot be told apart."""
+    import testbed
+    from testbed.identify.fit import fit
+
+    _, runs = synthetic
+    m = testbed.compile_text(BSA, params="calibrated", hysteresis=True)
+    res = fit(m, [runs[0]], ["L.L_m", "L.L_cm"], p0=m.p0(**{"L.L_m": 1.0}))
+    assert res.identifiable == [False, False]
+    assert "L.L_cm" in res.reasons[0] and "L.L_m" in res.reasons[1]
+    assert all(math.isinf(s) for s in res.std_error)
+    assert res.estimate[0] * res.estimate[1] == pytest.approx(1.2 * 0.2, rel=1e-3)  # the product is seen
 
 
 def test_fit_rejects_bad_requests(cal):

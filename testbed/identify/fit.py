@@ -366,7 +366,6 @@ def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, 
                 others = [names[i] for i in involved if i != j]
                 why[j] = ("cannot be told apart from " + ", ".join(others)) if others else "near-singular direction"
     cov = np.full((n, n), np.nan)
-    live = [j for j in range(n) if ok[j] or why[j].startswith("cannot")]
     live = [j for j in range(n) if not why[j].startswith("the data")]
     if live:
         JtJ = J[:, live].T @ J[:, live]
@@ -380,8 +379,8 @@ def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, 
         if ok[j] and math.isfinite(se[j]) and se[j] > RELATIVE_SE_TOL * max(abs(theta[j]), 1e-12):
             ok[j] = False
             why[j] = f"standard error {se[j]:.3g} is more than {RELATIVE_SE_TOL:.0%} of the estimate"
-        if not ok[j] and why[j].startswith("the data"):
-            se[j] = np.inf
+        if not ok[j] and not why[j].startswith("standard error"):
+            se[j] = np.inf  # zero sensitivity or a near-singular direction: no confident number
     d = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(d, d)
