@@ -306,7 +306,18 @@ def _factor(unit: str, target: str, what: str) -> float:
 
 def write_run(run: Run, model: CasadiModel, path: str | Path, comments: list[str] | None = None) -> Path:
     """Write a run (commands and measured channels) as CSV with ``[unit]`` headers
-    and ``#`` comment lines, readable by `read_run` and by ``pandas.read_csv(comment="#")``."""
+    and ``#`` comment lines, readable by `read_run` and by ``pandas.read_csv(comment="#")``.
+
+    Examples
+    --------
+    >>> import os, tempfile, numpy as np, testbed
+    >>> m = testbed.compile_text("M-S-B-C-L")
+    >>> t = np.arange(3) / 1000.0
+    >>> run = Run("x", t, 0 * t, {"B": np.zeros(3, int), "C": np.ones(3, int)}, {"q": t}, 1000.0)
+    >>> f = write_run(run, m, os.path.join(tempfile.mkdtemp(), "r.csv"), comments=["made by hand"])
+    >>> f.read_text().splitlines()[:2]
+    ['# made by hand', 't [s],u [rad/s],cmd_B,cmd_C,q [rad]']
+    """
     path = Path(path)
     units = channels_of(model)
     control = model.control_names[0]

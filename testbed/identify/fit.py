@@ -398,6 +398,23 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     RequestError
         Two instances of one module type would need different values (a
         parameter set holds one value per module type and parameter).
+
+    Examples
+    --------
+    >>> import os, tempfile, testbed
+    >>> m = testbed.compile_text("M-S-B-C-L", params="calibrated")
+    >>> f = write_parameter_set(m, m.p0(**{"L.d": 0.07}), os.path.join(tempfile.mkdtemp(), "fit.yaml"),
+    ...                         "M-S-B-C-L", fitted=["L.d"])
+    >>> print(f.read_text())
+    name: fit
+    doc: identified by testbed identify
+    modules:
+      Link:
+        L: 0.052 kg*m^2
+        d: 0.07 N*m*s/rad
+    <BLANKLINE>
+    >>> float(testbed.compile_text("M-S-B-C-L", params=str(f)).p0()[m.param_index("L.d")])
+    0.07
     """
     import yaml
 
