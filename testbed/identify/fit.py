@@ -11,6 +11,17 @@ the simulated minus measured channels divided by a noise level per channel
 measured torque); after a first fit the levels are re-estimated from the
 residuals and the fit is repeated from there, so that the covariance
 ``s² (JᵀJ)⁻¹`` at the optimum gives standard errors on the data's own scale.
+Each run's initial angles are fitted in the second round as well (nuisance
+parameters, not reported): the first sample is only known to the encoders'
+noise, and holding it fixed biases every estimate beyond its standard error.
+
+Why single shooting and not multiple shooting with Ipopt: the runs are short
+(1-2 s) and the open-loop replay is stable (friction, plastic impacts, a
+velocity-commanded motor), so the single-shooting residual is well
+conditioned, and it has only the fitted parameters as unknowns (a few, against
+nx per shooting node); Gauss-Newton with the exact Jacobian converges in
+10-25 iterations from the `paper` set.  The benchmark compares the exact
+Jacobian with scipy's finite differences.
 
 A parameter the data cannot see -- a Jacobian column that is (nearly) zero, a
 direction of (nearly) singular ``JᵀJ``, or a standard error larger than half
