@@ -386,6 +386,7 @@ def test_fit_rejects_bad_requests(cal):
 
 def test_fitted_parameter_set_is_accepted_by_params(cal, tmp_path):
     import testbed
+    from testbed.errors import RequestError
     from testbed.identify.fit import write_parameter_set
 
     p = cal.p0(**{"L.tau_C": 0.3141, "B.delay_engage": 0.0187, "model.eps": 0.02})
@@ -393,10 +394,17 @@ def test_fitted_parameter_set_is_accepted_by_params(cal, tmp_path):
                             comments=["identified"])
     again = testbed.compile_text(BSA, params=str(f))
     np.testing.assert_allclose(again.p0(), p, rtol=1e-15)  # L.L = 0.052 from 'calibrated' is kept too
-    with pytest.raises(Exception, match="one value per module type"):
-        text = (CONFIGS / "two_springs.tb").read_text()
-        m2 = testbed.compile_text(text)
-        write_parameter_set(m2, m2.p0(**{"S1.K": 10.0, "S2.K": 20.0}), tmp_path / "x.yaml", text)
+    text = "M-S-B-C-S-L\nS2: Spring(input = b, K = 30 N*m/rad)\nL: Link(a = rigid)"
+    m2 = testbed.compile_text(text)
+    # S2.K = 30 comes from the .tb file (which wins over a parameter set): not written, S1's K is
+    f2 = write_parameter_set(m2, m2.p0(**{"S1.K": 12.5}), tmp_path / "two.yaml", text, fitted=["S1.K"])
+    np.testing.assert_allclose(testbed.compile_text(text, params=str(f2)).p0(), m2.p0(**{"S1.K": 12.5}))
+    with pytest.raises(RequestError, match="overrides any parameter set"):
+        write_parameter_set(m2, m2.p0(**{"S2.K": 28.0}), tmp_path / "x.yaml", text, fitted=["S2.K"])
+    m3 = testbed.compile_text("M-S-B-C-S-L\nS2: Spring(input = b)\nL: Link(a = rigid)")
+    with pytest.raises(RequestError, match="one value per module type"):
+        write_parameter_set(m3, m3.p0(**{"S1.K": 10.0, "S2.K": 20.0}), tmp_path / "y.yaml",
+                            "M-S-B-C-S-L\nS2: Spring(input = b)\nL: Link(a = rigid)")
 
 
 # --- experiment plans ------------------------------------------------------------------

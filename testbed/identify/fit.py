@@ -159,14 +159,19 @@ def library_bounds(model: CasadiModel, source_text: str, path: str = "<string>",
     return out
 
 
-def _instance_types(source_text: str, path: str, library: str | None) -> dict[str, str]:
+def _file_values(source_text: str, path: str, library: str | None) -> tuple[dict[str, str], dict[str, float]]:
+    """Module type per instance, and every parameter's value from the library and
+    the .tb file alone (no parameter set): ``"S2.K" -> 30.0``, ``"model.eps" -> ...``."""
     from testbed.compiler.assembly import assemble
     from testbed.compiler.library import load_library, load_parameter_set
     from testbed.compiler.parser import parse
 
     lib = load_library(library)
     asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
-    return {inst.name: inst.type.name for inst in asm.instances}
+    values = {f"model.{k}": float(v) for k, v in asm.model_values.items()}
+    for inst in asm.instances:
+        values.update({f"{inst.name}.{k}": float(v) for k, v in inst.values.items()})
+    return {inst.name: inst.type.name for inst in asm.instances}, values
 
 
 class _Problem:
@@ -432,7 +437,7 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     from testbed.compiler.library import load_library
 
     lib = load_library(library)
-    types = _instance_types(source_text, source_path, library)
+    types, in_file = _file_values(source_text, source_path, library)
     sections: dict[str, dict[str, str]] = {}
     owner: dict[tuple[str, str], tuple[str, float]] = {}
     for par, value in zip(model.parameters, p):
@@ -445,6 +450,13 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
         if spec is None:
             continue
         value = float(value)
+        here = in_file.get(par.name, spec.value)
+        if not math.isclose(here, spec.value, rel_tol=1e-12, abs_tol=0.0):
+            # the .tb file sets this one, and a .tb value wins over any parameter set
+            if not math.isclose(value, here, rel_tol=1e-12, abs_tol=0.0):
+                raise RequestError(f"{source_path} sets {par.name} = {here:g} {par.unit}, which overrides any "
+                                   f"parameter set; write the identified {value!r} {par.unit} there instead")
+            continue
         if par.name not in fitted and math.isclose(value, spec.value, rel_tol=1e-12, abs_tol=0.0):
             continue
         key = (tname, pname)
