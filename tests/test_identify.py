@@ -282,6 +282,10 @@ def test_compare_on_testbeds_own_csv_export(cal, tmp_path):
         assert e.time == pytest.approx(sol.switch_times[0], abs=1.01e-3)
         assert e.time - e.command_time == pytest.approx(0.022 if e.switch == "B" else 0.023)
     assert cmp.rms["q"] < 0.01 and abs(cmp.final_speed["difference"]) < 0.05 * abs(sol.final_velocity)
+    from testbed.report.writers import write_mat
+
+    mat = compare(cal, read_run(write_mat(cal, sol, tmp_path / "launch.mat"), cal))  # the .mat export too
+    assert mat.rms["q"] == pytest.approx(cmp.rms["q"], rel=1e-6)
     # the uncompensated replay (solve --replay) with different engage and release delays:
     # the brake releases 10 ms after the optimal switch, the clutch engages 30 ms after it,
     # so for 20 ms both are released (DEC)
