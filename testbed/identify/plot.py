@@ -1,6 +1,7 @@
 """Measured against simulated in the paper's style: measured solid, simulated
 dotted; θ and q; φ; velocities; spring torque; the modes the switches are in
-as background bands."""
+as background bands; and the spring's torque over its deflection (the
+hysteresis loop) where both are measured."""
 
 from __future__ import annotations
 
@@ -43,8 +44,11 @@ def plot_comparisons(model: CasadiModel, comparisons: Sequence[Comparison], path
               ("velocity [rad/s]", lambda c: c.endswith("_dot")),
               (r"$\tau_s$ [N m]", lambda c: c.startswith("tau_s_"))]
     used = [g for g in groups if any(g[1](c) for cmp in comparisons for c in cmp.run.measured)]
+    loops = [s.name for s in model.springs
+             if any(f"phi_{s.name}" in c.run.measured and f"tau_s_{s.name}" in c.run.measured for c in comparisons)]
     rows = len(comparisons)
-    fig, axes = plt.subplots(rows, len(used), figsize=(3.6 * len(used), 2.8 * rows), squeeze=False)
+    ncols = len(used) + (1 if loops else 0)
+    fig, axes = plt.subplots(rows, ncols, figsize=(3.6 * ncols, 2.8 * rows), squeeze=False)
     colours = ["r", "b", "g", "m", "c", "k"]
     for r, cmp in enumerate(comparisons):
         t = cmp.run.t - cmp.run.t[0]
@@ -59,6 +63,19 @@ def plot_comparisons(model: CasadiModel, comparisons: Sequence[Comparison], path
                 ax.plot(t, cmp.replay.channels[c], ":", color=col, lw=1.6, label=f"{c} simulated")
             ax.set_ylabel(label)
             ax.set_xlabel("t [s]")
+            if r == 0:
+                ax.legend(fontsize=6, loc="best")
+        if loops:  # the spring characteristic (paper Fig. stiffness model): torque over deflection
+            ax = axes[r][-1]
+            for i, s in enumerate(loops):
+                phi, tau = f"phi_{s}", f"tau_s_{s}"
+                if phi in cmp.run.measured and tau in cmp.run.measured:
+                    col = colours[i % len(colours)]
+                    ax.plot(cmp.run.measured[phi], cmp.run.measured[tau], "-", color=col, lw=0.8, label=f"{s} measured")
+                    ax.plot(cmp.replay.channels[phi], cmp.replay.channels[tau], ":", color=col, lw=1.4,
+                            label=f"{s} simulated")
+            ax.set_xlabel(r"$\phi$ [rad]")
+            ax.set_ylabel(r"$\tau_s$ [N m]")
             if r == 0:
                 ax.legend(fontsize=6, loc="best")
         title = labels[r] if labels else Path(cmp.run.path).name
