@@ -53,26 +53,69 @@ def test_bad_config_cli(path, capsys):
     assert lines[2].index("^") == col + 1
 
 
-ORDERINGS = ["".join(p) for p in itertools.permutations("SBC")]
+EXTRAS = {
+    "default": "",
+    "rigid-link": "L: Link(a = rigid)",
+    "input-b": "S: Spring(input = b)",
+    "input-b-rigid-link": "S: Spring(input = b)\nL: Link(a = rigid)",
+    "torque-clutched": "M: Motor(source = torque)\nS: Spring(input = b)\nL: Link(a = rigid)",
+}
+_ON_NOTHING_FREE = (errors.AssemblyError, "acts on nothing: C.b^m is not connected")
+_ON_NOTHING_BEARING = (errors.AssemblyError, "acts on nothing: C.b^m is connected only to S.b^f, a free-running "
+                       "bearing, so engaging it would move no mass; to drive S from it use `S: Spring(input = b)`")
+_SELF_CLUTCH = (errors.AssemblyError, "clutch C joins body J_l to itself")
+_MOTOR_CLUTCH = (errors.MechanicsError, "velocity-source motor cannot express this")
+_UNDRIVEN = (errors.AssemblyError, "link L can never be driven by the motor")
+
+# The README's table "The six orderings of S, B and C", row by row, with the fixes its
+# last two rows name applied one at a time.  A model: its modes as (name, engaged switches,
+# motor held); a diagnostic: its class, column (all on line 1) and a message fragment.
+ORDERINGS = [
+    ("S-B-C", "default", [("DEC", "", False), ("SEA", "C", False), ("STG", "B", False), ("BRK", "B+C", False)]),
+    ("S-B-C", "rigid-link", (*_SELF_CLUTCH, 7)),
+    ("S-B-C", "torque-clutched", (*_SELF_CLUTCH, 7)),
+    ("B-S-C", "default", [("DEC", "", False), ("SEA", "C", False), ("B", "B", True), ("B_C", "B+C", True)]),
+    ("B-S-C", "rigid-link", (*_SELF_CLUTCH, 7)),
+    ("B-S-C", "torque-clutched", (*_SELF_CLUTCH, 7)),
+    ("S-C-B", "default", (*_ON_NOTHING_FREE, 5)),
+    ("S-C-B", "rigid-link", (*_ON_NOTHING_FREE, 5)),
+    ("S-C-B", "torque-clutched", (*_ON_NOTHING_FREE, 5)),
+    ("C-B-S", "default", (*_ON_NOTHING_FREE, 3)),
+    ("C-B-S", "rigid-link", (*_ON_NOTHING_FREE, 3)),
+    ("C-B-S", "torque-clutched", (*_ON_NOTHING_FREE, 3)),
+    ("B-C-S", "default", (*_ON_NOTHING_BEARING, 5)),
+    ("B-C-S", "rigid-link", (*_ON_NOTHING_BEARING, 5)),
+    ("B-C-S", "input-b", (*_UNDRIVEN, 9)),
+    ("B-C-S", "input-b-rigid-link", (*_MOTOR_CLUTCH, 5)),
+    ("B-C-S", "torque-clutched", [("FREE", "", False), ("SEA", "C", False), ("B", "B", False), ("STG", "B+C", False)]),
+    ("C-S-B", "default", (*_ON_NOTHING_BEARING, 3)),
+    ("C-S-B", "rigid-link", (*_ON_NOTHING_BEARING, 3)),
+    ("C-S-B", "input-b", (*_UNDRIVEN, 9)),
+    ("C-S-B", "input-b-rigid-link", (*_MOTOR_CLUTCH, 3)),
+    ("C-S-B", "torque-clutched", [("DEC", "", False), ("B", "B", False), ("SEA", "C", False), ("C_B", "C+B", False)]),
+]
 
 
-@pytest.mark.parametrize("order", ORDERINGS)
-@pytest.mark.parametrize(
-    "extra",
-    ["", "L: Link(a = rigid)", "M: Motor(source = torque)\nS: Spring(input = b)\nL: Link(a = rigid)"],
-    ids=["default", "rigid-link", "torque-clutched"],
-)
-def test_every_ordering_compiles_or_explains(order, extra, tmp_path):
-    """Each of the six orderings of S, B, C between M and L gives a model or a diagnostic."""
+@pytest.mark.parametrize("order, extra, expected", ORDERINGS, ids=[f"M-{o}-L-{e}" for o, e, _ in ORDERINGS])
+def test_the_six_orderings_give_the_readme_outcome(order, extra, expected, tmp_path):
     path = tmp_path / "c.tb"
-    path.write_text("M-" + "-".join(order) + "-L\n" + extra + "\n")
-    try:
+    path.write_text(f"M-{order}-L\n{EXTRAS[extra]}\n")
+    if isinstance(expected, list):
         model = compile_file(path)
-    except errors.TestbedError as err:
-        assert err.pos is not None and err.pos.line >= 1
-        assert len(err.message) > 20
-    else:
-        assert model.link_velocity_index > 0 and len(model.modes) >= 1
+        got = [(m.name, "+".join(m.engaged), m.motor_locked) for m in model.modes]
+        assert got == expected
+        return
+    cls, fragment, column = expected
+    with pytest.raises(errors.TestbedError) as info:
+        compile_file(path)
+    err = info.value
+    assert type(err) is cls, err.render()  # exactly one diagnostic, not several
+    assert (err.pos.path, err.pos.line, err.pos.column) == (str(path), 1, column), err.render()
+    assert fragment in err.message
+
+
+def test_the_orderings_table_covers_every_permutation():
+    assert {o for o, _, _ in ORDERINGS} == {"-".join(p) for p in itertools.permutations("SBC")}
 
 
 @pytest.mark.parametrize(

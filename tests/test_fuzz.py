@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from testbed.cli import main
 from testbed.compiler import compile_text
-from testbed.errors import TestbedError
+from testbed.errors import LibraryError, TestbedError
 from testbed.compiler.library import default_library_path, parse_library
 from testbed.compiler.parser import parse
 
@@ -119,6 +119,11 @@ _walk(BASE, [])
 LEAVES = [p for p in LEAVES if p]
 
 
+# after a mutated library loads, these configs compile against it or diagnose themselves;
+# the second gives values with units, which checks the library's unit strings
+LIBRARY_CONFIGS = ["M-S-B-C-L", "M-S-L\nL: Link(a = rigid, L = 0.5 kg*m^2)\nS: Spring(K = 5 N*m/rad, phi_max = 10 deg)"]
+
+
 @settings(max_examples=150, deadline=10_000)
 @given(
     st.lists(
@@ -131,7 +136,12 @@ LEAVES = [p for p in LEAVES if p]
         max_size=3,
     )
 )
-def test_random_library_yaml_only_raises_library_errors(mutations):
+@example([(["modules", "Spring", "parameters", "K", "unit"], "abc")])  # was pint's UndefinedUnitError
+@example([(["modules", "Spring", "parameters", "K", "unit"], 5)])  # was a ValueError
+@example([(["modules", "Link", "parameters", "L", "min"], "x")])
+def test_random_library_yaml_is_refused_only_with_library_error(mutations):
+    """A mutated library loads or raises `LibraryError` (nothing else); a library that loads
+    compiles each config or the error is a `LibraryError` or a diagnostic at a place in the config."""
     import copy
 
     data = copy.deepcopy(BASE)
@@ -143,15 +153,18 @@ def test_random_library_yaml_only_raises_library_errors(mutations):
     text = yaml.safe_dump(data)
     try:
         lib = parse_library(text, "fuzz.yaml")
-    except TestbedError:
+    except LibraryError as err:
+        assert "fuzz.yaml" in err.message, err.message  # the message names the library file
         return
-    # a library that loads must also compile (or diagnose) the BSA
     from testbed.compiler.assembly import assemble
     from testbed.compiler.lump import lump
     from testbed.compiler.mechanics import derive
     from testbed.compiler.emit import emit
 
-    try:
-        emit(derive(lump(assemble(parse("M-S-B-C-L"), lib))))
-    except TestbedError:
-        pass
+    for config in LIBRARY_CONFIGS:
+        try:
+            emit(derive(lump(assemble(parse(config), lib))))
+        except LibraryError:
+            pass
+        except TestbedError as err:
+            assert err.pos is not None, f"{type(err).__name__} without a position: {err}"

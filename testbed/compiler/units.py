@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import math
 
-from testbed.errors import SourcePosition, UnitError
+from testbed.errors import LibraryError, SourcePosition, UnitError
 
 
 @functools.lru_cache(maxsize=1)
@@ -24,6 +24,7 @@ def to_si(number: float, unit: str | None, target: str, what: str,
 
     `unit` None means the number is already in `target` (allowed only for
     dimensionless targets; a dimensional value without a unit is an error).
+    A `target` that pint cannot read is the library's defect: `LibraryError`.
 
     >>> round(to_si(30, "deg", "rad", "q0"), 6)
     0.523599
@@ -36,13 +37,16 @@ def to_si(number: float, unit: str | None, target: str, what: str,
         raise UnitError(f"{what} needs a unit, e.g. `{number:g} {target}`", pos, source)
     ureg = registry()
     try:
+        want = ureg.Quantity(1, target or "dimensionless").dimensionality
+    except Exception as exc:  # the target comes from the library: its unit string is the defect
+        raise LibraryError(f"the library gives {what} the unit {target!r}, which cannot be read: {exc}") from None
+    try:
         quantity = ureg.Quantity(number, unit)
     except Exception as exc:  # pint raises several unrelated classes for bad units
         raise UnitError(f"cannot read unit {unit!r} of {what}: {exc}", pos, source) from None
     try:
         return float(quantity.to(target or "dimensionless").magnitude)
     except Exception:
-        want = ureg.Quantity(1, target or "dimensionless").dimensionality
         raise UnitError(
             f"{what} = {number:g} {unit} has dimension {quantity.dimensionality}, "
             f"but {what} needs {want} (e.g. {target})",
