@@ -309,6 +309,14 @@ def load_model(directory: str | Path) -> CasadiModel:
             f"{folder / 'model.json'}: model format version {version!r}, this testbed reads version "
             f"{FORMAT_VERSION}; recompile the .tb file with `testbed compile FILE -o {folder}`"
         )
+    try:
+        return _from_description(d, folder)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # hand-edited or truncated files
+        raise RequestError(f"{folder / 'model.json'}: malformed model description "
+                           f"({type(exc).__name__}: {exc}); recompile the .tb file") from None
+
+
+def _from_description(d: dict, folder: Path) -> CasadiModel:
     functions = {}
     for name in d["functions"]:
         path = folder / f"{name}.casadi"

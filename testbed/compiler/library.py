@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from testbed.errors import LibraryError, suggest
+from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
 from testbed.model import MotorSource, SwitchKind
 
@@ -445,7 +445,7 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
         raise LibraryError(f"cannot read parameter set {str(path)!r}: {exc}") from None
     _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"})
     values: dict[tuple[str, str], float] = {}
-    sections = dict(data.get("modules") or {})
+    sections = dict(_mapping(str(path), "modules", data.get("modules")))
     if data.get("model"):
         sections["model"] = data["model"]
     for mname, entries in sections.items():
@@ -455,11 +455,14 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
             specs = library.modules[mname].parameters
         else:
             raise LibraryError(f"{path}: unknown module type {mname!r}{suggest(str(mname), library.modules)}")
-        for pname, text in (entries or {}).items():
+        for pname, text in _mapping(str(path), str(mname), entries).items():
             if pname not in specs:
                 raise LibraryError(f"{path}: {mname} has no parameter {pname!r}{suggest(str(pname), specs)}")
             spec = specs[pname]
-            value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            try:
+                value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            except UnitError as exc:  # a defect of the parameter-set file: say which file
+                raise LibraryError(f"{path}: {exc.message}") from None
             problem = spec.check(value, f"{path}: {mname}.{pname}")
             if problem:
                 raise LibraryError(problem)
