@@ -30,7 +30,12 @@ def _table(headers: list[str], rows: list[list[str]]) -> str:
 
 
 def describe(compiled) -> str:
-    """Readable tables of bodies, springs, switches and modes."""
+    """Readable tables of bodies, springs, switches and modes.
+
+    >>> from testbed.compiler import compile_full
+    >>> print(describe(compile_full("M-S-L\\nL: Link(a = rigid)", "sea.tb")).splitlines()[1])
+    state x = [theta, q, q_dot]
+    """
     model = compiled.model
     mech = compiled.mechanics
     dyn = [model.bodies[k].coordinate for k in mech.dynamic]

@@ -19,6 +19,12 @@ def generate_c(model: CasadiModel, directory: str | Path, compile: bool = True, 
     check each compiled Function equal to its CasADi original at random points.
 
     Returns ``{"c": path, "so": path or None, "max_abs_diff": float or None}``.
+
+    >>> import tempfile, testbed
+    >>> model = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")
+    >>> res = generate_c(model, tempfile.mkdtemp(), compile=False)
+    >>> res["c"].name, res["so"]
+    ('model.c', None)
     """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)

@@ -295,7 +295,14 @@ def data_path(name: str) -> Path:
 
 
 def load_library(path: str | Path | None = None) -> Library:
-    """Load and validate a module library (default: the shipped ``configs/modules.yaml``)."""
+    """Load and validate a module library (default: the shipped ``configs/modules.yaml``).
+
+    >>> lib = load_library()
+    >>> lib.letters, lib.by_letter("S").name
+    (['M', 'S', 'B', 'C', 'L'], 'Spring')
+    >>> lib.modules["Spring"].parameters["K"].value, lib.modules["Spring"].parameters["K"].unit
+    (15.0, 'N*m/rad')
+    """
     p = Path(path) if path is not None else default_library_path()
     return _load_library_cached(str(p))
 
@@ -326,7 +333,12 @@ def _sequence(path: str, where: str, data: Any) -> list:
 
 
 def parse_library(text: str, path: str = "<library>") -> Library:
-    """Parse and validate library YAML text; every problem is a `LibraryError`."""
+    """Parse and validate library YAML text; every problem is a `LibraryError`.
+
+    >>> parse_library("modules: {}", "lib.yaml")
+    Traceback (most recent call last):
+    testbed.errors.LibraryError: lib.yaml: model.parameters must define 'g'
+    """
     try:
         return _parse_library(text, path)
     except LibraryError:
@@ -423,7 +435,11 @@ def available_parameter_sets() -> list[str]:
 
 
 def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterSet:
-    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path."""
+    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path.
+
+    >>> load_parameter_set("calibrated", load_library()).values
+    {('Link', 'L'): 0.052}
+    """
     if name_or_path is None:
         name_or_path = "paper"
     candidate = Path(name_or_path)

@@ -20,6 +20,15 @@ def energy_audit(model: CasadiModel, solution, points_per_second: int = 4000) ->
 
     Keys: motor_work, delta_kinetic, delta_potential, friction_loss, impact_loss
     (total) and impact_losses (per boundary), residual, relative_residual.
+
+    Examples
+    --------
+    >>> import testbed                                                   # doctest: +SKIP
+    >>> from testbed.optimal.launch import make_spec, solve_launch      # doctest: +SKIP
+    >>> model = testbed.compile_file("configs/bsa.tb")                   # doctest: +SKIP
+    >>> sol = solve_launch(model, make_spec(("BRK", "SEA"), tf=1.0))     # doctest: +SKIP
+    >>> abs(energy_audit(model, sol)["relative_residual"]) < 0.01        # doctest: +SKIP
+    True
     """
     p = np.asarray(solution.params, dtype=float)
     power = model.functions["power"]

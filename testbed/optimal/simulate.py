@@ -34,7 +34,12 @@ def rollout(model: CasadiModel, p: np.ndarray, x0: np.ndarray,
 
     Examples
     --------
-    >>> traj = rollout(model, model.p0(), x0, [("SEA", 1.0, lambda t, x: 0.0)])  # doctest: +SKIP
+    >>> import numpy as np, testbed
+    >>> model = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")
+    >>> x0 = np.zeros(model.nx)
+    >>> traj = rollout(model, model.p0(), x0, [("SEA", 0.2, lambda t, x: 1.0)])  # u = 1 rad/s
+    >>> round(float(traj[0].x[-1, 0]), 6)  # theta after 0.2 s
+    0.2
     """
     x = np.asarray(x0, dtype=float).copy()
     out = []

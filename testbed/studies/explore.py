@@ -265,7 +265,13 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
 
 
 def best_table(table: Iterable[dict]) -> list[dict]:
-    """Per config, experiment value and parameter values: the best sequence."""
+    """Per config, experiment value and parameter values: the best sequence.
+
+    >>> rows = [dict(config="BSA", experiment="tf", tf="1.0", q0_deg="0", parameters="{}", sequence=s, objective=v)
+    ...         for s, v in (("SEA", "2.5"), ("BRK-SEA", "3.1"), ("STG-SEA", ""))]
+    >>> [(r["sequence"], r["objective"]) for r in best_table(rows)]
+    [('BRK-SEA', '3.1')]
+    """
     best: dict[tuple, dict] = {}
     for r in table:
         if r.get("objective") in ("", None):

@@ -72,7 +72,11 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
 
     Examples
     --------
-    >>> res = sweep(model, ("SEA",), "tf", [0.5, 1.0])   # doctest: +SKIP
+    >>> import testbed                                             # doctest: +SKIP
+    >>> model = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")  # doctest: +SKIP
+    >>> res = sweep(model, ("SEA",), "tf", [0.5, 1.0])             # doctest: +SKIP
+    >>> res.objectives[1] > res.objectives[0]                      # doctest: +SKIP
+    True
     """
     if kind not in ("tf", "q0"):
         raise RequestError(f"unknown sweep kind {kind!r}; use 'tf' or 'q0'")
