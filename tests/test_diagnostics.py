@@ -148,3 +148,17 @@ def test_several_errors_are_reported_sorted(tmp_path, capsys):
     assert code == 2
     assert "two.tb:1:5: error" in err and "two.tb:2:4: error" in err
     assert err.index("two.tb:1:5") < err.index("two.tb:2:4")
+
+
+def test_every_clutch_the_velocity_motor_cannot_express_is_reported():
+    from testbed import compile_text
+
+    text = ("M-C1-C2\nC1: Clutch()\nC2: Clutch()\nS1: Spring(input = b)\nS2: Spring(input = b)\n"
+            "L: Link(a = rigid)\nconnect C1.b -> S1.b\nconnect C2.b -> S2.b\nconnect S2.a -> L.a\n")
+    with pytest.raises(errors.MultipleErrors) as info:
+        compile_text(text, "two.tb")
+    errs = info.value.errors
+    assert [(type(e), e.pos.line, e.pos.column) for e in errs] == [(errors.MechanicsError, 2, 1), (errors.MechanicsError, 3, 1)]
+    assert "clutch C1 couples body J_r1" in errs[0].message and "clutch C2 couples body J_r2" in errs[1].message
+    assert all("Motor(source = torque)" in e.message for e in errs)
+    assert compile_text(text.replace("M-C1-C2\n", "M-C1-C2\nM: Motor(source = torque)\n")).modes

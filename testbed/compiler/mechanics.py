@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import networkx as nx
 import sympy as sp
 
-from testbed.errors import MechanicsError, UnknownModeError, suggest
+from testbed.errors import Diagnostics, MechanicsError, UnknownModeError, suggest
 from testbed.compiler.lump import Bodies
 from testbed.model import MotorSource, SwitchKind
 
@@ -272,7 +272,11 @@ def _hysteresis_rates(bodies: Bodies, sym: _Symbols) -> list[sp.Expr]:
 # --- switches as rows over all bodies ---------------------------------------------
 
 def _switch_rows(bodies: Bodies, source: MotorSource) -> dict[str, list[int]]:
-    """Each switch's constraint row over all bodies: a brake holds its body, a clutch equates two."""
+    """Each switch's constraint row over all bodies: a brake holds its body, a clutch equates two.
+
+    Every clutch that the velocity-source motor cannot express is reported (sorted by position).
+    """
+    diags = Diagnostics(bodies.source)
     rows = {}
     for sw in bodies.switches:
         row = [0] * len(bodies.bodies)
@@ -282,14 +286,15 @@ def _switch_rows(bodies: Bodies, source: MotorSource) -> dict[str, list[int]]:
             row[sw.bodies[0]], row[sw.bodies[1]] = 1, -1
         if source == MotorSource.VELOCITY and sw.kind == SwitchKind.CLUTCH and 0 in sw.bodies:
             other = bodies.bodies[sw.bodies[1] if sw.bodies[0] == 0 else sw.bodies[0]]
-            raise MechanicsError(
+            diags.add(
+                MechanicsError,
                 f"clutch {sw.name} couples body J_{other.name} ({other.inertia_expr}) to the motor body; the "
                 f"velocity-source motor cannot express this (the coupled body's acceleration would be du/dt). "
                 f"Use the torque-source motor: `{bodies.actuator.instance}: Motor(source = torque)`",
                 bodies.positions.get(sw.name) if bodies.positions else None,
-                bodies.source,
             )
         rows[sw.name] = row
+    diags.check()
     return rows
 
 
