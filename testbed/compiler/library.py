@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from testbed.errors import LibraryError, suggest
+from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
 from testbed.model import MotorSource, SwitchKind
 
@@ -298,7 +298,14 @@ def data_path(name: str) -> Path:
 
 
 def load_library(path: str | Path | None = None) -> Library:
-    """Load and validate a module library (default: the shipped ``configs/modules.yaml``)."""
+    """Load and validate a module library (default: the shipped ``configs/modules.yaml``).
+
+    >>> lib = load_library()
+    >>> lib.letters, lib.by_letter("S").name
+    (['M', 'S', 'B', 'C', 'L'], 'Spring')
+    >>> lib.modules["Spring"].parameters["K"].value, lib.modules["Spring"].parameters["K"].unit
+    (15.0, 'N*m/rad')
+    """
     p = Path(path) if path is not None else default_library_path()
     return _load_library_cached(str(p))
 
@@ -329,7 +336,12 @@ def _sequence(path: str, where: str, data: Any) -> list:
 
 
 def parse_library(text: str, path: str = "<library>") -> Library:
-    """Parse and validate library YAML text; every problem is a `LibraryError`."""
+    """Parse and validate library YAML text; every problem is a `LibraryError`.
+
+    >>> parse_library("modules: {}", "lib.yaml")
+    Traceback (most recent call last):
+    testbed.errors.LibraryError: lib.yaml: model.parameters must define 'g'
+    """
     try:
         return _parse_library(text, path)
     except LibraryError:
@@ -426,7 +438,11 @@ def available_parameter_sets() -> list[str]:
 
 
 def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterSet:
-    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path."""
+    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path.
+
+    >>> load_parameter_set("calibrated", load_library()).values
+    {('Link', 'L'): 0.052}
+    """
     if name_or_path is None:
         name_or_path = "paper"
     candidate = Path(name_or_path)
@@ -448,7 +464,7 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
         raise LibraryError(f"cannot read parameter set {str(path)!r}: {exc}") from None
     _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"})
     values: dict[tuple[str, str], float] = {}
-    sections = dict(data.get("modules") or {})
+    sections = dict(_mapping(str(path), "modules", data.get("modules")))
     if data.get("model"):
         sections["model"] = data["model"]
     for mname, entries in sections.items():
@@ -458,11 +474,14 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
             specs = library.modules[mname].parameters
         else:
             raise LibraryError(f"{path}: unknown module type {mname!r}{suggest(str(mname), library.modules)}")
-        for pname, text in (entries or {}).items():
+        for pname, text in _mapping(str(path), str(mname), entries).items():
             if pname not in specs:
                 raise LibraryError(f"{path}: {mname} has no parameter {pname!r}{suggest(str(pname), specs)}")
             spec = specs[pname]
-            value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            try:
+                value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            except UnitError as exc:  # a defect of the parameter-set file: say which file
+                raise LibraryError(f"{path}: {exc.message}") from None
             problem = spec.check(value, f"{path}: {mname}.{pname}")
             if problem:
                 raise LibraryError(problem)
