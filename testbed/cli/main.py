@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from testbed.cli import optimal as optimal_commands
+from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
 
 
@@ -30,7 +30,12 @@ def _table(headers: list[str], rows: list[list[str]]) -> str:
 
 
 def describe(compiled) -> str:
-    """Readable tables of bodies, springs, switches and modes."""
+    """Readable tables of bodies, springs, switches and modes.
+
+    >>> from testbed.compiler import compile_full
+    >>> print(describe(compile_full("M-S-L\\nL: Link(a = rigid)", "sea.tb")).splitlines()[1])
+    state x = [theta, q, q_dot]
+    """
     model = compiled.model
     mech = compiled.mechanics
     dyn = [model.bodies[k].coordinate for k in mech.dynamic]
@@ -138,14 +143,13 @@ def _cmd_search(args: argparse.Namespace) -> int:
     refs = [r for r in (("BRK", "SEA"), ("STG", "SEA"), ("SEA",)) if all(m in model.mode_names for m in r)]
     paper = ("STG", "SEA") if q0 else ("BRK", "SEA")
 
-    def progress(i, n, label):
-        if not args.json:
-            print(f"\r[{i}/{n}] {label:<20}", end="" if i < n else "\n", file=sys.stderr, flush=True)
-
     if args.method == "relaxed":
         return _relaxed(model, tf, q0, args)
-    result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases, workers=args.workers,
-                    progress=progress, references=refs)
+    from testbed.report.progress import progress_bar
+
+    with progress_bar("search", quiet=args.json) as progress:
+        result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases,
+                        workers=args.workers, progress=progress, references=refs)
     if args.json:
         print(json.dumps({
             "task": result.task,
@@ -241,6 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
+    identify_commands.register(sub)
     return parser
 
 
@@ -250,9 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except TestbedError as exc:
-        print(exc.render(), file=sys.stderr)
-        for other in getattr(exc, "others", [])[:9]:
-            print(other.render(), file=sys.stderr)
+        print(exc.render(), file=sys.stderr)  # a MultipleErrors renders every diagnostic
         return exc.exit_code
     except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
         import os

@@ -18,14 +18,15 @@ from typing import Any
 
 import yaml
 
-from testbed.errors import LibraryError, suggest
+from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
+from testbed.model import MotorSource, SwitchKind
 
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
 MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "switches", "actuator", "role", "variants"}
 SHAFT_KEYS = {"ports", "parts", "friction", "gravity"}
 SPRING_KEYS = {"between", "stiffness", "deflection_limit", "torque_limit", "hysteresis"}
-SWITCH_KEYS = {"kind", "shaft", "between", "delay"}
+SWITCH_KEYS = {"kind", "shaft", "between", "delay_engage", "delay_release", "delay"}  # delay: both at once
 ACTUATOR_KEYS = {"shaft", "source", "angle_limit", "velocity_limit", "torque_limit"}
 PARAM_KEYS = {"value", "unit", "doc", "min", "min_exclusive"}
 
@@ -71,15 +72,16 @@ class SpringDef:
 
 @dataclass(frozen=True)
 class SwitchDef:
-    kind: str  # "brake" | "clutch"
+    kind: SwitchKind
     shafts: tuple[str, ...]  # brake: (hub,), clutch: (hub, output)
-    delay: str | None
+    delay_engage: str | None  # parameter: command -> engaged
+    delay_release: str | None  # parameter: command -> released
 
 
 @dataclass(frozen=True)
 class ActuatorDef:
     shaft: str
-    source: str  # "velocity" | "torque"
+    source: MotorSource
     angle_limit: str | None
     velocity_limit: str | None
     torque_limit: str | None
@@ -253,7 +255,9 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             sh = (shaft_ref(between[0], "clutch"), shaft_ref(between[1], "clutch"))
         else:
             raise LibraryError(f"{where}: switches[{i}].kind must be 'brake' or 'clutch', got {kind!r}")
-        switches.append(SwitchDef(kind, sh, param_ref(sw.get("delay"), "switch delay", optional=True)))
+        both = sw.get("delay")  # one parameter for both directions (the library format before delay_engage)
+        switches.append(SwitchDef(SwitchKind(kind), sh, param_ref(sw.get("delay_engage", both), "delay_engage", optional=True),
+                                  param_ref(sw.get("delay_release", both), "delay_release", optional=True)))
     if len(switches) > 1:
         raise LibraryError(f"{where}: at most one switch per module (a mode names switches by instance)")
 
@@ -265,7 +269,7 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             raise LibraryError(f"{where}: actuator.source must be 'velocity' or 'torque', got {source!r}")
         actuator = ActuatorDef(
             shaft_ref(act.get("shaft"), "actuator"),
-            source,
+            MotorSource(source),
             param_ref(act.get("angle_limit"), "angle_limit", optional=True),
             param_ref(act.get("velocity_limit"), "velocity_limit", optional=True),
             param_ref(act.get("torque_limit"), "torque_limit", optional=True),
@@ -294,7 +298,14 @@ def data_path(name: str) -> Path:
 
 
 def load_library(path: str | Path | None = None) -> Library:
-    """Load and validate a module library (default: the shipped ``configs/modules.yaml``)."""
+    """Load and validate a module library (default: the shipped ``configs/modules.yaml``).
+
+    >>> lib = load_library()
+    >>> lib.letters, lib.by_letter("S").name
+    (['M', 'S', 'B', 'C', 'L'], 'Spring')
+    >>> lib.modules["Spring"].parameters["K"].value, lib.modules["Spring"].parameters["K"].unit
+    (15.0, 'N*m/rad')
+    """
     p = Path(path) if path is not None else default_library_path()
     return _load_library_cached(str(p))
 
@@ -325,7 +336,12 @@ def _sequence(path: str, where: str, data: Any) -> list:
 
 
 def parse_library(text: str, path: str = "<library>") -> Library:
-    """Parse and validate library YAML text; every problem is a `LibraryError`."""
+    """Parse and validate library YAML text; every problem is a `LibraryError`.
+
+    >>> parse_library("modules: {}", "lib.yaml")
+    Traceback (most recent call last):
+    testbed.errors.LibraryError: lib.yaml: model.parameters must define 'g'
+    """
     try:
         return _parse_library(text, path)
     except LibraryError:
@@ -422,7 +438,11 @@ def available_parameter_sets() -> list[str]:
 
 
 def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterSet:
-    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path."""
+    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path.
+
+    >>> load_parameter_set("calibrated", load_library()).values
+    {('Link', 'L'): 0.052}
+    """
     if name_or_path is None:
         name_or_path = "paper"
     candidate = Path(name_or_path)
@@ -444,7 +464,7 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
         raise LibraryError(f"cannot read parameter set {str(path)!r}: {exc}") from None
     _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"})
     values: dict[tuple[str, str], float] = {}
-    sections = dict(data.get("modules") or {})
+    sections = dict(_mapping(str(path), "modules", data.get("modules")))
     if data.get("model"):
         sections["model"] = data["model"]
     for mname, entries in sections.items():
@@ -454,11 +474,14 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
             specs = library.modules[mname].parameters
         else:
             raise LibraryError(f"{path}: unknown module type {mname!r}{suggest(str(mname), library.modules)}")
-        for pname, text in (entries or {}).items():
+        for pname, text in _mapping(str(path), str(mname), entries).items():
             if pname not in specs:
                 raise LibraryError(f"{path}: {mname} has no parameter {pname!r}{suggest(str(pname), specs)}")
             spec = specs[pname]
-            value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            try:
+                value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            except UnitError as exc:  # a defect of the parameter-set file: say which file
+                raise LibraryError(f"{path}: {exc.message}") from None
             problem = spec.check(value, f"{path}: {mname}.{pname}")
             if problem:
                 raise LibraryError(problem)

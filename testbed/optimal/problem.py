@@ -264,8 +264,8 @@ def params_vector(model: CasadiModel, params=None) -> np.ndarray:
     if isinstance(params, Mapping):
         return model.p0(**params)
     pv = np.asarray(params, dtype=float).ravel()
-    if len(pv) != model.np:
-        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.np}")
+    if len(pv) != model.n_params:
+        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.n_params}")
     return pv
 
 

@@ -36,7 +36,12 @@ def rollout(model: CasadiModel, p: np.ndarray, x0: np.ndarray,
 
     Examples
     --------
-    >>> traj = rollout(model, model.p0(), x0, [("SEA", 1.0, lambda t, x: 0.0)])  # doctest: +SKIP
+    >>> import numpy as np, testbed
+    >>> model = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")
+    >>> x0 = np.zeros(model.nx)
+    >>> traj = rollout(model, model.p0(), x0, [("SEA", 0.2, lambda t, x: 1.0)])  # u = 1 rad/s
+    >>> round(float(traj[0].x[-1, 0]), 6)  # theta after 0.2 s
+    0.2
     """
     x = np.asarray(x0, dtype=float).copy()
     out = []
@@ -70,7 +75,7 @@ def _rk4_step(model: CasadiModel, mode: str) -> ca.Function:
         f = _sx(model.f(mode))
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         h = ca.SX.sym("h")
         k1 = f(x, u, p)
         k2 = f(x + h / 2 * k1, u, p)
@@ -94,7 +99,7 @@ def _interval_integrator(model: CasadiModel, mode: str, n_out: int = 4) -> ca.Fu
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
         h = ca.SX.sym("h")
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         dae = {"x": x, "p": ca.vertcat(u, h, p), "ode": h * f(x, u, p)}
         grid = list(np.linspace(0, 1, n_out + 1)[1:])
         _INTEGRATORS[key] = ca.integrator(f"sim_{mode}", "cvodes", dae, 0.0, grid,
@@ -238,10 +243,12 @@ def _extend_state(src: CasadiModel, dst: CasadiModel, x: np.ndarray) -> np.ndarr
 
 
 def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> list[Segment]:
-    """The optimal command with each switch changing state `delay` seconds
-    after its (uncompensated) command edge at the optimal switching time."""
+    """The optimal command with each switch changing state after its
+    (uncompensated) command edge at the optimal switching time: `delay_engage`
+    seconds later where it engages, `delay_release` where it releases."""
     val = dict(zip(model.param_names, p))
-    delays = {s.name: (float(val[s.delay]) if s.delay else 0.0) for s in model.switches}
+    delays = {(s.name, on): (float(val[name]) if name else 0.0) for s in model.switches
+              for on, name in ((True, s.delay_engage), (False, s.delay_release))}
     engaged = {m.name: frozenset(m.engaged) for m in model.modes}
     by_set = {v: k for k, v in engaged.items()}
     bounds = np.concatenate([[0.0], np.cumsum(solution.durations)])
@@ -251,7 +258,7 @@ def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> l
     for i in range(1, len(solution.phases)):
         a, b = engaged[solution.phases[i - 1].mode], engaged[solution.phases[i].mode]
         for sw in a ^ b:
-            edges.append((bounds[i] + delays.get(sw, 0.0), sw, sw in b))
+            edges.append((bounds[i] + delays.get((sw, sw in b), 0.0), sw, sw in b))
     edges.sort()
     first = engaged[solution.phases[0].mode]
 

@@ -237,7 +237,7 @@ class Ocp:
     def _build(self) -> None:
         model, spec = self.model, self.spec
         nx, nu = model.nx, model.nu
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         direction = ca.SX.sym("direction")
         out_fn = _sx(model.functions["outputs"])
         ns = len(model.springs)

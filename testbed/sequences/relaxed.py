@@ -205,7 +205,7 @@ def relaxed_problem(model: CasadiModel, data: ProblemData, tf: float | None = No
 def _relaxed_step(model: CasadiModel, modes: list, tau_c: float, substeps: int) -> ca.Function:
     """One RK4 interval of the convexified dynamics (impact maps spread over `tau_c`)."""
     nm, nx = len(modes), model.nx
-    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.np)
+    xs, us, ws, ps = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("w", nm), ca.SX.sym("p", model.n_params)
     rhs = 0
     for k, m in enumerate(modes):
         uk = 0 if model.mode(m).motor_locked else us
