@@ -99,17 +99,24 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     changes: list = []
     backoff = 0.0
     runs = [0]
-    checked = False
+    checked, certified = None, False
     seeds = list(sol.alternatives)
-    for _ in range(max_rounds + 1):
-        if _converged(check, changes, tol_objective, tol_simulation, tol_path):
-            if checked or not seeds:
+    for _ in range(2 * max_rounds + 1):  # at most max_rounds refinements, each perhaps followed by a check
+        settled = _converged(check, changes, tol_objective, tol_simulation, tol_path)
+        spec = None if settled else _refined_spec(current, check, max_intervals,
+                                                  factor=4 if len(rounds) == 1 else 2)
+        last_small = _converged(check, changes[-1:] * 2, tol_objective, tol_simulation, tol_path)
+        if settled or (spec is None and last_small):
+            # certify the grid: the seeds re-solved cold on it must not find a better basin
+            # (at the grid cap one small step and this check stand for the second small step)
+            if checked == _grid(current.spec) or not seeds:  # checked on this grid already (or nothing to check)
+                certified = settled or checked == _grid(current.spec)
                 break
-            # certify the converged grid: the seeds re-solved cold on it must not find a better basin
-            checked = True
+            checked = _grid(current.spec)
             rival = _best_of(model, current.spec, seeds, sol.params, runs)
             rounds.append({"grid": _grid(current.spec), "final_check": None if rival is None else rival.objective})
             if rival is None or rival.objective <= current.objective * (1 + tol_objective):
+                certified = True
                 break
             change = (rival.objective - current.objective) / max(abs(current.objective), 1e-9)
             changes.append(change)
@@ -118,8 +125,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
             current = rival
             check = verify(model, current)
             continue
-        spec = _refined_spec(current, check, max_intervals, factor=4 if len(rounds) == 1 else 2)
-        if spec is None:
+        if spec is None or sum("change" in r for r in rounds) >= max_rounds:
             break
         if check["path_violation"] >= tol_path and changes and changes[-1] < 4 * tol_objective:
             # the grid is nearly converged and a bound is still exceeded between the points: back off
@@ -157,7 +163,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         "simulation_mismatch": check["mismatch"],
         "path_violation": check["path_violation"],
         "path_worst": check["path_worst"],
-        "converged": _converged(check, changes, tol_objective, tol_simulation, tol_path),
+        "converged": certified,
         "iterations": int(sum(r.get("iterations", 0) for r in rounds)),
         "ipopt_runs": runs[0],
         "rounds": rounds,
