@@ -3,6 +3,19 @@
 A single cold Ipopt start lands anywhere (BRK->SEA from rest: 2.48 rad/s where
 SEA-only reaches 5.8).  `optimize` combines, at one problem:
 
+0. **A single solve globalizes itself** (issue 9: the same answer from every
+   entry point).  `optimize` first solves the suffix ``sequence[1:]`` by
+   itself (recursively: every suffix down to the last mode is embedded), and
+   for a fixed t_f whose first mode holds the system at rest it climbs an
+   internal **continuation ladder**: the same problem at ``LADDER`` = 0.5,
+   0.7, 0.9 of t_f on the same grid, each rung started from the one below
+   with a rest phase prepended (and floored by it), the top rung the
+   continuation start of t_f itself.  The value at t_f is then at least the
+   rungs', so it does not decrease with t_f the way a sweep's does not.  The
+   start schedule is deterministic (a fixed ranking of the rollout laws, no
+   random seeds) and Ipopt's BLAS runs on one thread
+   (`testbed.optimal.transcription.pin_linear_solver_threads`), so neither
+   the thread count, the worker nor the order of work changes the result.
 1. **Structural starts** -- the consistency rules turned into initial guesses.
    * Continuation in t_f: the best solution at the previous, shorter t_f with
      a rest prefix (`prepend_rest`; only if the first mode holds the system at
@@ -32,6 +45,10 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    construction whenever Ipopt converges at all.
 5. **Friction-smoothing continuation** as the last resort when every start
    fails: solve with ``model.eps`` x 10, re-solve from there at the true eps.
+6. **Certificate** (`certify`): how many starts reached the best value within
+   0.1 %, the second basin's value, the embeddings used, a ``confidence``
+   word; the starts of the best and near basins go on to the mesh refinement
+   (`testbed.optimal.refine`), which re-solves them on finer grids.
 
 Ipopt runs with the adaptive barrier (10x fewer iterations than monotone on
 these problems) and MUMPS scaling off (`testbed.optimal.ocp.IPOPT_DEFAULTS`).
