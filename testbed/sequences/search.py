@@ -155,7 +155,7 @@ def search(
     tolerance : relative difference below which two results are a tie.
     workers : processes (each loads the saved model, `CasadiModel.saved_copy`).
     references : sequences to compare the best against (e.g. the paper's and SEA-only).
-    refine : mesh-refine the leading sequences (within 2 % of the best, at most 5) as
+    refine : mesh-refine the leading sequences (within 2 % of the best, at most 3) as
         `solve_launch` does, so the best row is the value a single solve reports.
     """
     if tf is not None:
@@ -265,7 +265,7 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
     return notes
 
 
-def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 5) -> None:
+def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3) -> None:
     """Mesh-refine the solved sequences within `near` (relative) of the best, in place."""
     solved = sorted(((s, r) for s, r in results.items() if r[0] is not None), key=lambda kv: -kv[1][0].objective)
     if not solved:
