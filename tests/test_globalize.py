@@ -148,7 +148,6 @@ STIFF_HEAVY = "M-S-B-C-L\nS: Spring(K = 25 N*m/rad)\nL: Link(L = 0.08 kg*m^2, L_
 
 
 @pytest.mark.slow
-@pytest.mark.ci
 def test_stiffer_spring_heavier_link_single_solves_find_the_brake_phase():
     """Issue 9: BRK,SEA at t_f = 0.6 returned 4.477 with BRK collapsed (30 starts: 4.635, BRK 0.261 s),
     and SEA alone 4.040, below the SEA-only trajectory of that first solve."""
