@@ -50,6 +50,8 @@ from testbed.optimal.transcription import Ocp, Solution, build_ocp
 TOL_OBJECTIVE = 5e-4
 TOL_SIMULATION = 1e-3
 TOL_PATH = 1e-3
+#: starts re-solved cold on the final grid (the first ones: one per near basin, the best first)
+FINAL_SEEDS = 3
 
 _OCPS: "OrderedDict[tuple, Ocp]" = OrderedDict()
 _OCPS_MAX = 32
@@ -113,7 +115,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
                 certified = settled or checked == _grid(current.spec)
                 break
             checked = _grid(current.spec)
-            rival = _best_of(model, current.spec, seeds, sol.params, runs)
+            rival = _best_of(model, current.spec, seeds[:FINAL_SEEDS], sol.params, runs)
             rounds.append({"grid": _grid(current.spec), "final_check": None if rival is None else rival.objective})
             if rival is None or rival.objective <= current.objective * (1 + tol_objective):
                 certified = True
