@@ -213,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     c = sub.add_parser("compile", help="compile a .tb file: bodies, modes, CasADi functions")
     c.add_argument("file", help="configuration file (.tb)")
-    c.add_argument("-o", "--output", metavar="DIR", help="write model.json, model.tex and <function>.casadi files to DIR")
+    c.add_argument("-o", "--output", "--out", dest="output", metavar="DIR", help="write model.json, model.tex and <function>.casadi files to DIR")
     c.add_argument("--json", action="store_true", help="print the model description as JSON")
     c.add_argument("--latex", action="store_true", help="print the equations as LaTeX")
     c.add_argument("--params", default="paper", metavar="NAME", help="parameter set: paper (default), calibrated, or a YAML file")
@@ -225,18 +225,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", help="configuration file (.tb)")
     s.add_argument("--tf", type=float, help="fixed final time [s] (default 1.0 unless --q0 is given)")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (then t_f is free up to --tf-max)")
-    s.add_argument("--tf-max", type=float, default=0.5, help="upper bound of a free final time [s]")
+    s.add_argument("--tf-max", type=float, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
     s.add_argument("--max-phases", type=int, default=3, help="longest sequence to try (default 3)")
-    s.add_argument("--params", default="paper", help="parameter set")
-    s.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    s.add_argument("--params", default="paper", metavar="NAME",
+                   help="parameter set: paper (default), calibrated, or a YAML file")
+    s.add_argument("--workers", type=int, default=optimal_commands.DEFAULT_WORKERS, help=optimal_commands.WORKERS_HELP)
     s.add_argument("--method", choices=("enumerate", "relaxed"), default="enumerate",
                    help="enumerate every sequence (default) or the relaxed method (no enumeration)")
     s.add_argument("--json", action="store_true", help="print the ranking as JSON")
     s.set_defaults(func=_cmd_search)
     e = sub.add_parser("explore", help="design-space study from a YAML file (process pool or Dask)")
     e.add_argument("study", help="study YAML (see README)")
-    e.add_argument("-o", "--output", help="result table (CSV); default next to the YAML")
-    e.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count)")
+    e.add_argument("-o", "--output", "--out", dest="output", metavar="CSV",
+                   help="result table (CSV; the plot goes beside it as .png); default: the YAML's name as .csv")
+    e.add_argument("--workers", type=int, default=optimal_commands.DEFAULT_WORKERS,
+                   help=optimal_commands.WORKERS_HELP + "; ignored with --scheduler")
     e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_explore)

@@ -18,6 +18,11 @@ from pathlib import Path
 
 from testbed.errors import RequestError
 
+#: one default and one help text for every command that runs worker processes
+DEFAULT_WORKERS = 2
+WORKERS_HELP = (f"worker processes (default {DEFAULT_WORKERS}, the cores of the machine testbed is tuned on; "
+                "1 runs everything in this process)")
+
 _UNITS = {"": 1.0, "rad": 1.0, "deg": math.pi / 180, "s": 1.0, "ms": 1e-3}
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
@@ -234,7 +239,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.csv:
         progress = _CsvRecorder(args.csv, kind, progress)
     results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values, tf_max=tf_max,
-                                  progress=progress)
+                                  progress=progress, workers=args.workers)
     if args.csv:
         progress.finish(results)
     if args.plot:
@@ -257,9 +262,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from testbed.studies.paper import DEFAULT_CONFIG, reproduce
+    from testbed.studies.paper import DEFAULT_CONFIG, Q0_VALUES_DEG, TF_VALUES, reproduce
 
-    rep = reproduce(params=args.params, out=args.out, source=args.file or DEFAULT_CONFIG, workers=args.workers)
+    tf_values = parse_values(args.tf, "--tf", "time") if args.tf else list(TF_VALUES)
+    q0_deg = ([math.degrees(v) for v in parse_values(args.q0, "--q0", "angle")] if args.q0
+              else list(Q0_VALUES_DEG))
+    if min(tf_values) <= 0:
+        raise RequestError(f"--tf: every final time must be positive, got {min(tf_values):g} s")
+    rep = reproduce(params=args.params, out=args.output, source=args.file or DEFAULT_CONFIG,
+                    tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
@@ -284,7 +295,10 @@ def register(subparsers) -> None:
     s.add_argument("--tf-max", help="free final time up to this (s); default 0.5 when --q0 is given")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (bare numbers are rad)")
     s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized speed")
-    s.add_argument("--starts", type=int, default=12, help="rollout starts of the globalization (default 12)")
+    s.add_argument("--starts", type=int, default=12,
+                   help="at most this many rollout starts per problem (default 12; the report counts the starts "
+                        "actually tried: fewer when the feedback laws give fewer distinct ones, plus the embedding "
+                        "of the suffix solution)")
     s.add_argument("--replay", action="store_true", help="replay with hysteresis and uncompensated switch delays")
     s.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     s.add_argument("--csv", metavar="F", help="write the 1 kHz trajectory as CSV")
@@ -300,11 +314,15 @@ def register(subparsers) -> None:
     w.add_argument("--tf-max", help="free final time bound for --q0 sweeps (s, default 0.5)")
     w.add_argument("--plot", metavar="F", help="write a PNG plot of v(t_f) over the sweep")
     w.add_argument("--csv", metavar="F", help="write each point to this CSV as soon as it is solved")
+    w.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
     w.set_defaults(func=_cmd_sweep)
 
     r = subparsers.add_parser("reproduce", parents=[common],
                               help="the paper's two experiments, BSA vs SEA, side by side with the paper")
-    r.add_argument("--file", help="BSA configuration (default configs/bsa.tb)")
-    r.add_argument("--out", metavar="DIR", help="write exp1_stat.png, exp2_stat.png, energy.png, reproduce.json")
-    r.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    r.add_argument("--file", help="BSA configuration (default: the bsa.tb shipped with testbed)")
+    r.add_argument("-o", "--output", "--out", dest="output", metavar="DIR",
+                   help="write exp1_stat.png, exp2_stat.png, energy.png, reproduce.json to DIR")
+    r.add_argument("--tf", help="final times of experiment 1 (s), START:STOP:STEP or a list (default 0.1:1.0:0.1)")
+    r.add_argument("--q0", help="initial angles of experiment 2, e.g. 10:50:10deg (default) or 30deg")
+    r.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
     r.set_defaults(func=_cmd_reproduce)

@@ -74,14 +74,14 @@ class Reproduction:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        def sw(r):
-            return {"values": list(map(float, r.values)), "objectives": list(map(float, r.objectives)),
+        def sw(r, scale=1.0):
+            return {"values": [float(v) * scale for v in r.values], "objectives": list(map(float, r.objectives)),
                     "durations": [list(map(float, s.durations)) for s in r.solutions],
                     "wall_time": r.wall_time}
         return {"params": self.params,
                 "table": [{"quantity": a, "paper": (b if b == b else None), "testbed": c} for a, b, c in self.table],
                 "tf": {"BSA": sw(self.tf[0]), "SEA": sw(self.tf[1])},
-                "q0_deg": {"BSA": sw(self.q0[0]), "SEA": sw(self.q0[1])},
+                "q0_deg": {"BSA": sw(self.q0[0], 180 / math.pi), "SEA": sw(self.q0[1], 180 / math.pi)},
                 "checks": self.checks, "wall_time": self.wall_time, "files": [str(f) for f in self.files]}
 
 
