@@ -247,7 +247,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: the exit code of a command whose reader closed the pipe (128 + SIGPIPE, as a shell reports it)
+EXIT_CLOSED_PIPE = 141
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; return its exit code (0, a `TestbedError`'s, 70 for a bug, 141 for a closed pipe)."""
+    try:
+        code = _run(argv)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
+    except BrokenPipeError:
+        # the reader (e.g. `| head -1`) has what it wanted: stop quietly, and keep the
+        # interpreter's final flush from complaining about the closed stdout
+        import os
+
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):  # pragma: no cover - stdout without a file descriptor
+            pass
+        return EXIT_CLOSED_PIPE
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -257,6 +279,11 @@ def main(argv: list[str] | None = None) -> int:
         for other in getattr(exc, "others", [])[:9]:
             print(other.render(), file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:
+        raise
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
         import os
 
@@ -268,11 +295,6 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 70
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # pragma: no cover
-        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

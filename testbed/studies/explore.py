@@ -228,6 +228,27 @@ def _progress(done: int, total: int, started: float, stream=sys.stderr) -> None:
     stream.flush()
 
 
+#: seconds to wait for a Dask scheduler before saying it cannot be reached
+CONNECT_TIMEOUT = 5.0
+
+
+def connect(scheduler: str, timeout: float = CONNECT_TIMEOUT):
+    """A Dask `Client` for `scheduler`; a `RequestError` (exit 2) naming it when it cannot be reached.
+
+    >>> connect("tcp://127.0.0.1:9", timeout=0.5)    # doctest: +SKIP
+    Traceback (most recent call last):
+    RequestError: cannot reach the Dask scheduler at tcp://127.0.0.1:9 ...
+    """
+    from distributed import Client
+
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:  # refused, timed out, or a malformed address
+        raise RequestError(f"cannot reach the Dask scheduler at {scheduler} within {timeout:g} s "
+                           f"({type(exc).__name__}: {exc}); is it running, and is the address right "
+                           "(e.g. tcp://127.0.0.1:8786)?") from None
+
+
 def run_study(study: Study, workers: int | None = None, scheduler: str | None = None,
               client=None, progress: bool = True, limit: int | None = None,
               on_row: Callable[[dict], None] | None = None) -> list[dict]:
@@ -265,10 +286,10 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
         if not todo:
             pass
         elif client is not None or scheduler is not None:
-            from distributed import Client, as_completed as dask_completed
+            from distributed import as_completed as dask_completed
 
             own = client is None
-            client = client if client is not None else Client(scheduler)
+            client = client if client is not None else connect(scheduler)
             try:
                 futures = client.map(solve_point, todo, pure=False)
                 for k, fut in enumerate(dask_completed(futures), start=1):
