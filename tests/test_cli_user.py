@@ -55,3 +55,60 @@ def test_unreachable_scheduler_names_its_address(tmp_path, capsys):
     assert f"cannot reach the Dask scheduler at {address}" in err
     assert "internal error" not in err
     assert elapsed < 25  # not distributed's 30 s default
+
+
+# --- item 5: --c needs a directory -------------------------------------------------------
+
+
+@pytest.mark.parametrize("flag", ["--c", "--force"])
+def test_c_without_output_dir_is_an_error(flag, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = main(["compile", str(CONFIGS / "bsa.tb"), flag])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"{flag} needs -o DIR" in err
+    assert list(tmp_path.iterdir()) == []  # nothing written anywhere
+
+
+# --- item 6: unit messages a user understands ------------------------------------------
+
+
+def _compile_text(tmp_path, text, capsys):
+    f = tmp_path / "u.tb"
+    f.write_text(text)
+    code = main(["compile", str(f)])
+    return code, capsys.readouterr().err
+
+
+def test_Nm_gets_a_did_you_mean(tmp_path, capsys):
+    code, err = _compile_text(tmp_path, "M-S-B-C-L\nS: Spring(K = 15 Nm)\n", capsys)
+    assert code == 2
+    assert "u.tb:2:" in err
+    assert "did you mean 15 N*m/rad?" in err
+    assert "[length] / [mass]" not in err
+
+
+def test_torque_for_a_stiffness_is_refused(tmp_path, capsys):
+    """pint counts rad as dimensionless; testbed requires the angle where the unit has one."""
+    code, err = _compile_text(tmp_path, "M-S-B-C-L\nS: Spring(K = 15 N*m)\n", capsys)
+    assert code == 2
+    assert "lacks the angle of N*m/rad" in err and "did you mean `15 N*m/rad`" in err
+
+
+@pytest.mark.parametrize("written, si", [("15 N*m/rad", 15.0), ("0.2618 N*m/deg", 0.2618 * 180 / 3.141592653589793),
+                                         ("1500 N*mm/rad", 1.5)])
+def test_angle_units_convert(tmp_path, capsys, written, si):
+    from testbed import compile_text
+
+    model = compile_text(f"M-S-B-C-L\nS: Spring(K = {written})\n", "<t>")
+    assert model.p0()[model.param_names.index("S.K")] == pytest.approx(si)
+
+
+def test_velocity_needs_its_angle():
+    from testbed.compiler.units import to_si
+    from testbed.errors import UnitError
+
+    assert to_si(60, "rpm", "rad/s", "u_max") == pytest.approx(2 * 3.141592653589793)
+    with pytest.raises(UnitError, match="lacks the angle of rad/s"):
+        to_si(1.5, "1/s", "rad/s", "u_max")
+    assert to_si(0.3, None, "rad", "phi_max") == 0.3  # a bare number is SI radians

@@ -73,6 +73,12 @@ def _coord(model, body_name: str) -> str:
 def _cmd_compile(args: argparse.Namespace) -> int:
     from testbed.compiler import compile_file_full
 
+    if (args.c or args.force) and not args.output:
+        from testbed.errors import RequestError
+
+        flag = "--c" if args.c else "--force"
+        raise RequestError(f"{flag} needs -o DIR: it acts on the files written there "
+                           f"(e.g. testbed compile {args.file} -o build {flag})")
     compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis)
     model = compiled.model
     if args.json:
@@ -218,8 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--latex", action="store_true", help="print the equations as LaTeX")
     c.add_argument("--params", default="paper", metavar="NAME", help="parameter set: paper (default), calibrated, or a YAML file")
     c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
-    c.add_argument("--force", action="store_true", help="with -o: overwrite files testbed did not write")
-    c.add_argument("--c", action="store_true", help="with -o: also write model.c, compile it and check it")
+    c.add_argument("--force", action="store_true", help="with -o DIR (required): overwrite files testbed did not write")
+    c.add_argument("--c", action="store_true", help="with -o DIR (required): also write DIR/model.c, compile it to model.so and check it")
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")

@@ -1,9 +1,18 @@
-"""Units: values written with units (``15 N*m/rad``) become SI magnitudes, checked by pint."""
+"""Units: values written with units (``15 N*m/rad``) become SI magnitudes, checked by pint.
+
+Angles are required where the unit has one: pint counts radians as dimensionless,
+so it would take ``15 N*m`` (a torque) for a stiffness in N*m/rad, or ``1.5 1/s``
+for a velocity in rad/s.  testbed does not: the power of the angle (rad, deg,
+rev, rpm, ...) in the value's unit must equal the target's.  A bare number is
+still taken as SI where the target is dimensionless or an angle (``0.3`` for
+0.3 rad).  ``Nm`` (pint: a number-metre) is refused with "did you mean N*m?".
+"""
 
 from __future__ import annotations
 
 import functools
 import math
+import re
 
 from testbed.errors import SourcePosition, UnitError
 
@@ -35,12 +44,18 @@ def to_si(number: float, unit: str | None, target: str, what: str,
             return float(number)
         raise UnitError(f"{what} needs a unit, e.g. `{number:g} {target}`", pos, source)
     ureg = registry()
+    if _NM.search(unit):  # pint reads "Nm" as a number-metre, never what a user means
+        fixed = _NM.sub("N*m", unit)
+        if "rad" in target and "rad" not in fixed and "deg" not in fixed:
+            fixed += "/rad"
+        raise UnitError(f"{what} = {number:g} {unit}: 'Nm' is not newton-metre; did you mean "
+                        f"{number:g} {fixed}?", pos, source)
     try:
         quantity = ureg.Quantity(number, unit)
     except Exception as exc:  # pint raises several unrelated classes for bad units
         raise UnitError(f"cannot read unit {unit!r} of {what}: {exc}", pos, source) from None
     try:
-        return float(quantity.to(target or "dimensionless").magnitude)
+        value = float(quantity.to(target or "dimensionless").magnitude)
     except Exception:
         want = ureg.Quantity(1, target or "dimensionless").dimensionality
         raise UnitError(
@@ -49,6 +64,30 @@ def to_si(number: float, unit: str | None, target: str, what: str,
             pos,
             source,
         ) from None
+    given, wanted = _angle_power(quantity.units), _angle_power(ureg.Unit(target or "dimensionless"))
+    if given != wanted:
+        # pint counts radians as dimensionless, so N*m would pass for N*m/rad: testbed does not
+        what_is = f"lacks the angle of {target}" if abs(given) < abs(wanted) else f"has an angle that {target} has not"
+        raise UnitError(
+            f"{what} = {number:g} {unit} {what_is} (radians are not implied): "
+            f"did you mean `{number:g} {target}`?",
+            pos,
+            source,
+        )
+    return value
+
+
+_NM = re.compile(r"(?<![A-Za-z_])Nm(?![A-Za-z_])")
+
+
+def _angle_power(unit) -> float:
+    """The power of the angle in a pint unit: 1 for rad/s and rpm, -1 for N*m/rad, 0 for N*m."""
+    ureg = registry()
+    power = 0.0
+    for name, exponent in unit._units.items():
+        root = ureg.get_root_units(name)[1]
+        power += exponent * dict(root._units).get("radian", 0)
+    return power
 
 
 def _dimensionless(unit: str) -> bool:
