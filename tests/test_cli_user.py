@@ -112,3 +112,46 @@ def test_velocity_needs_its_angle():
     with pytest.raises(UnitError, match="lacks the angle of rad/s"):
         to_si(1.5, "1/s", "rad/s", "u_max")
     assert to_si(0.3, None, "rad", "phi_max") == 0.3  # a bare number is SI radians
+
+
+# --- item 8: one spelling of a sequence; no "best X vs X" -------------------------------
+
+
+def test_sequence_spellings_round_trip():
+    from testbed.naming import parse_sequence, sequence_id, sequence_label
+
+    rng = __import__("random").Random(3)
+    names = ["BRK", "SEA", "STG", "DEC", "B_C", "FREE", "B2"]
+    for _ in range(50):
+        seq = tuple(rng.choice(names) for _ in range(rng.randint(1, 4)))
+        assert parse_sequence(sequence_id(seq)) == seq
+        assert parse_sequence(sequence_label(seq)) == seq
+        assert parse_sequence(",".join(seq)) == seq
+        assert "," not in sequence_id(seq) and sequence_id(seq).isascii()
+
+
+def _search_result(rows):
+    from testbed.sequences.search import Ranked, SearchResult
+
+    ranked = [Ranked(tuple(s), v, [1.0], "Solve_Succeeded", 0.0, rank=i + 1) for i, (s, v) in enumerate(rows)]
+    return SearchResult("t_f = 1 s", ranked, [], 0.0)
+
+
+def test_search_never_compares_the_best_with_itself():
+    from testbed.cli.main import _comparisons
+
+    res = _search_result([(("BRK", "SEA"), 6.0), (("STG", "SEA"), 5.9), (("SEA",), 5.0)])
+    lines = _comparisons(res, [("BRK", "SEA"), ("SEA",)], paper=("BRK", "SEA"))
+    assert lines[0] == "best BRK→SEA is the paper's sequence"
+    assert lines[1].startswith("best BRK→SEA 6.000 rad/s vs SEA 5.000")
+    assert not any("vs BRK→SEA" in line for line in lines)
+
+
+def test_search_compares_with_the_runner_up_when_the_best_is_every_reference():
+    from testbed.cli.main import _comparisons
+
+    res = _search_result([(("SEA",), 5.0), (("DEC", "SEA"), 4.0)])
+    lines = _comparisons(res, [("SEA",)], paper=("BRK", "SEA"))
+    assert lines == ["best SEA is SEA only", "best SEA 5.000 rad/s vs runner-up DEC→SEA 4.000: +1.000 rad/s (+25.0 %)"]
+    alone = _comparisons(_search_result([(("SEA",), 5.0)]), [("SEA",)], paper=("BRK", "SEA"))
+    assert alone[-1] == "best SEA: the only sequence solved, nothing to compare"

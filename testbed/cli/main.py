@@ -13,6 +13,7 @@ from pathlib import Path
 
 from testbed.cli import optimal as optimal_commands
 from testbed.errors import TestbedError
+from testbed.naming import sequence_label
 
 
 def _matrix_text(rows) -> str:
@@ -166,12 +167,36 @@ def _cmd_search(args: argparse.Namespace) -> int:
         }, indent=2))
     else:
         print(format_table(result))
-        for ref in refs:
-            if ref == paper or ref == ("SEA",):
-                print(result.comparison(ref))
+        for line in _comparisons(result, [r for r in refs if r in (paper, ("SEA",))], paper):
+            print(line)
         if result.pruned:
-            print(f"pruned {len(result.pruned)} sequences, e.g. {'→'.join(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
+            print(f"pruned {len(result.pruned)} sequences, e.g. {sequence_label(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
     return 0 if result.best.objective is not None else 3
+
+
+def _comparisons(result, refs, paper) -> list[str]:
+    """The best sequence against the paper's and SEA-only, never against itself.
+
+    Where the best is a reference itself (or the model has neither), the best is
+    compared with the runner-up: the best-ranked row with another sequence.
+    """
+    best = result.best
+    if best.objective is None:
+        return ["no sequence solved: nothing to compare"]
+    lines, compared = [], False
+    for ref in refs:
+        if tuple(ref) == tuple(best.sequence):
+            what = "the paper's sequence" if tuple(ref) == tuple(paper) else "SEA only"
+            lines.append(f"best {sequence_label(best.sequence)} is {what}")
+        else:
+            lines.append(result.comparison(ref))
+            compared = True
+    if not compared:
+        runner = next((r for r in result.rows if r.objective is not None
+                       and tuple(r.sequence) != tuple(best.sequence)), None)
+        lines.append(result.comparison(runner.sequence).replace(" vs ", " vs runner-up ", 1) if runner
+                     else f"best {sequence_label(best.sequence)}: the only sequence solved, nothing to compare")
+    return lines
 
 
 def _relaxed(model, tf, q0, args) -> int:
@@ -189,7 +214,7 @@ def _relaxed(model, tf, q0, args) -> int:
         print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status})")
         for label, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
             print(f"  rounded {label:<20} re-solved exactly: {value:.4f} rad/s")
-        print(f"best {'→'.join(res.sequence)} {res.objective:.4f} rad/s, phase durations "
+        print(f"best {sequence_label(res.sequence)} {res.objective:.4f} rad/s, phase durations "
               f"{', '.join(f'{d:.3f}' for d in res.durations)} s, {res.wall_time:.1f} s in all")
     return 0
 

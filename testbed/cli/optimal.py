@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from testbed.errors import RequestError
+from testbed.naming import parse_sequence, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
 DEFAULT_WORKERS = 2
@@ -72,9 +73,9 @@ def parse_values(text: str, what: str, kind: str) -> list[float]:
 
 
 def _sequence(text: str) -> tuple[str, ...]:
-    seq = tuple(s.strip() for s in re.split(r"[,>\-]+", text) if s.strip())
+    seq = parse_sequence(text)
     if not seq:
-        raise RequestError("--sequence: give modes, e.g. BRK,SEA")
+        raise RequestError("--sequence: give modes, e.g. BRK,SEA (or BRK->SEA)")
     return seq
 
 
@@ -107,7 +108,7 @@ def _spec(args, model):
 def _report(sol) -> str:
     sim = sol.info.get("simulation", {})
     lines = [
-        f"{sol.model_name}  {' -> '.join(sol.sequence)}   status {sol.status}",
+        f"{sol.model_name}  {sequence_label(sol.sequence)}   status {sol.status}",
         f"  final link velocity  {sol.final_velocity:+.4f} rad/s  (objective {sol.objective:.4f})",
         f"  t_f                  {sol.tf:.4f} s" + ("" if sol.spec.tf is not None else f"  (free, <= {sol.spec.tf_max:g} s)"),
         "  phase durations      " + ", ".join(f"{m} {T:.4f} s" for m, T in zip(sol.sequence, sol.durations)),
@@ -194,7 +195,7 @@ class _CsvRecorder:
 
     @staticmethod
     def row(sol) -> list:
-        return ["-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
+        return [sequence_id(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
                 f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}", json.dumps([round(float(d), 6) for d in sol.durations])]
 
     def __call__(self, done: int, total: int, sol) -> None:
@@ -253,7 +254,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                   sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
     else:
-        head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + ["->".join(r.sequence) for r in results]
+        head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + [sequence_label(r.sequence) for r in results]
         print("  ".join(f"{h:>12}" for h in head))
         for i, v in enumerate(results[0].values):
             x = v if kind == "tf" else math.degrees(v)
@@ -290,7 +291,7 @@ def register(subparsers) -> None:
 
     s = subparsers.add_parser("solve", parents=[common], help="optimal launch for one mode sequence")
     s.add_argument("file", help="configuration file (.tb)")
-    s.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA")
+    s.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA (BRK->SEA and BRK→SEA work too)")
     s.add_argument("--tf", help="fixed final time (s), default 1.0 when starting at q0 = 0")
     s.add_argument("--tf-max", help="free final time up to this (s); default 0.5 when --q0 is given")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (bare numbers are rad)")
@@ -308,7 +309,7 @@ def register(subparsers) -> None:
 
     w = subparsers.add_parser("sweep", parents=[common], help="optimal launches over a range of t_f or q0")
     w.add_argument("file", help="configuration file (.tb)")
-    w.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA")
+    w.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA (BRK->SEA and BRK→SEA work too)")
     w.add_argument("--tf", help="fixed final times START:STOP:STEP (s), e.g. 0.1:1.0:0.1")
     w.add_argument("--q0", help="initial link angles START:STOP:STEP[deg], e.g. 10:50:10deg")
     w.add_argument("--tf-max", help="free final time bound for --q0 sweeps (s, default 0.5)")

@@ -10,6 +10,7 @@ import numpy as np
 from testbed.model import CasadiModel
 from testbed.optimal.ocp import Solution
 from testbed.report.writers import trajectory_table
+from testbed.naming import sequence_label
 
 #: background colours per mode (paper Fig. exp2: yellow STG, turquoise SEA)
 MODE_COLOURS = {"STG": "#fff2a8", "SEA": "#b8ece6", "BRK": "#f6c9c9", "DEC": "#dddddd"}
@@ -69,7 +70,7 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
         h, lab = ax.get_legend_handles_labels()
         uniq = dict(zip(lab, h))
         ax.legend(uniq.values(), uniq.keys(), fontsize=7, loc="best")
-    fig.suptitle(f"{sol.model_name} {'→'.join(sol.sequence)}: v(t_f) = {sol.final_velocity:.3f} rad/s")
+    fig.suptitle(f"{sol.model_name} {sequence_label(sol.sequence)}: v(t_f) = {sol.final_velocity:.3f} rad/s")
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
     plt.close(fig)
@@ -82,7 +83,7 @@ def plot_sweep(results: Sequence, path: str | Path, xlabel: str, xscale: float =
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for r, style in zip(results, ("o-", "s--", "^-.", "d:")):
-        ax.plot(np.array(r.values) * xscale, r.objectives, style, label="→".join(r.sequence))
+        ax.plot(np.array(r.values) * xscale, r.objectives, style, label=sequence_label(r.sequence))
     for x, y, lab in paper:
         ax.plot([x], [y], "k*", ms=10)
         ax.annotate(lab, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)

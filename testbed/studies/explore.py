@@ -44,6 +44,7 @@ import yaml
 
 from testbed.errors import RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
+from testbed.naming import sequence_id
 
 COLUMNS = [
     "key", "config", "params", "parameters", "experiment", "tf", "q0_deg", "tf_max", "sequence",
@@ -192,7 +193,7 @@ def solve_point(point: Point) -> dict:
         "key": point.key, "config": point.config, "params": point.params,
         "parameters": json.dumps(dict(point.overrides)), "experiment": point.experiment,
         "tf": "" if point.tf is None else point.tf, "q0_deg": point.q0_deg,
-        "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": "-".join(point.sequence),
+        "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": sequence_id(point.sequence),
     }
     try:
         model = _model(point.model_dir, point.source, point.params)

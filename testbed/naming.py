@@ -1,0 +1,53 @@
+"""One spelling of a mode sequence for machines, one for people.
+
+* machine-readable outputs (CSV cells, JSON strings, file and key names):
+  ``BRK->SEA`` (ASCII, no comma, so a CSV cell needs no quoting and ``cut`` and
+  ``grep`` work; JSON lists stay lists, ``["BRK", "SEA"]``);
+* text for people (tables, plot legends and titles, messages): ``BRK→SEA``.
+
+Mode names are identifiers (``SEA``, ``B_C``), so neither separator can occur
+inside one.  `parse_sequence` reads either spelling, and the CLI's
+``BRK,SEA``, back into a tuple.  This module imports nothing of testbed's: every
+layer may use it.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Iterable
+
+__all__ = ["MACHINE_SEPARATOR", "HUMAN_SEPARATOR", "sequence_id", "sequence_label", "parse_sequence"]
+
+MACHINE_SEPARATOR = "->"
+HUMAN_SEPARATOR = "→"
+
+_SPLIT = re.compile(r"\s*(?:->|→|,|>|\s-\s|-(?!>))\s*|\s+")
+
+
+def sequence_id(sequence: Iterable[str]) -> str:
+    """The machine spelling: ``BRK->SEA``.
+
+    >>> sequence_id(("BRK", "SEA"))
+    'BRK->SEA'
+    """
+    return MACHINE_SEPARATOR.join(sequence)
+
+
+def sequence_label(sequence: Iterable[str]) -> str:
+    """The spelling for people: ``BRK→SEA``.
+
+    >>> sequence_label(["STG", "SEA"])
+    'STG→SEA'
+    """
+    return HUMAN_SEPARATOR.join(sequence)
+
+
+def parse_sequence(text: str) -> tuple[str, ...]:
+    """Modes from ``BRK->SEA``, ``BRK→SEA``, ``BRK,SEA`` or ``BRK-SEA`` (empty: ``()``).
+
+    >>> parse_sequence("BRK->SEA"), parse_sequence("STG→SEA"), parse_sequence(" BRK, SEA ")
+    (('BRK', 'SEA'), ('STG', 'SEA'), ('BRK', 'SEA'))
+    >>> parse_sequence(sequence_id(("DEC", "B_C", "SEA")))
+    ('DEC', 'B_C', 'SEA')
+    """
+    return tuple(part for part in _SPLIT.split(str(text).strip()) if part)
