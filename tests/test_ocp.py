@@ -194,8 +194,8 @@ def test_cli_solve_json(capsys, tmp_path):
     data = json.loads(out)
     assert data["status"] == "Solve_Succeeded"
     assert data["simulation_mismatch"] < 0.01
-    assert csv.read_text().splitlines()[0].startswith("t,mode,")
-    assert len(csv.read_text().splitlines()) == 1 + 301
+    assert [l for l in csv.read_text().splitlines() if not l.startswith("#")][0].startswith("t [s],mode,")
+    assert len([l for l in csv.read_text().splitlines() if not l.startswith("#")]) == 1 + 301
 
 
 def test_cli_value_parsing():

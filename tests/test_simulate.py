@@ -130,7 +130,7 @@ def test_exports(models, solutions, tmp_path):
     n = len(cols["t"])
     assert n == int(round(sol.tf * 1000)) + 1
     for c in ("mode", "cmd_B", "cmd_C", "theta", "psi", "q", "psi_dot", "q_dot", "phi_S", "tau_s_S",
-              "lambda_1", "lambda_2", "E_kin", "E_pot", m.control_names[0]):
+              "lambda_B", "lambda_C", "E_kin", "E_pot", m.control_names[0]):
         assert c in cols
     # the brake release is commanded B.delay = 22 ms before the optimal switch
     if sol.durations[0] > 0.03:

@@ -12,18 +12,23 @@ from typing import Sequence
 import numpy as np
 
 from testbed.model import CasadiModel
+from testbed.naming import sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
 
-__all__ = ["trajectory_table", "write_csv", "write_mat", "summary", "write_json"]
+__all__ = ["trajectory_table", "constraint_rows", "column_units", "csv_header", "write_csv", "write_mat",
+           "summary", "write_json"]
 
 def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> dict:
     """The trajectory resampled at `rate` Hz (collocation polynomials).
 
-    Columns: ``t``, ``mode`` (phase mode name), ``cmd_<switch>`` (1 engaged,
-    0 released; edges moved earlier by the switch's engagement delay so that
-    engagement happens at the optimal switching time), the states, ``phi_<s>``,
-    the controls, ``tau_s_<s>``, ``lambda_<i>`` (constraint torques of the
-    active mode, 0 for absent rows), ``E_kin``, ``E_pot``.
+    Columns (units in `column_units`): ``t``, ``mode`` (phase mode name),
+    ``cmd_<switch>`` (1 engaged, 0 released; edges moved earlier by the switch's
+    engagement delay so that engagement happens at the optimal switching time),
+    the states, ``phi_<s>``, the controls, ``tau_s_<s>``, ``lambda_<switch>``
+    (the constraint torque of that switch's row of C_p; NaN where the switch is
+    not engaged, or engaged without a row of its own: a row implied by the
+    others, or a brake holding the velocity-source motor), ``E_kin``,
+    ``E_pot`` (spring plus gravity).
     """
     n = int(math.floor(sol.tf * rate + 1e-9)) + 1
     t = np.arange(n) / rate
@@ -47,34 +52,125 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
         cols[name] = U[:, j]
     for s, spring in enumerate(model.springs):
         cols[f"tau_s_{spring.name}"] = tau[s]
-    nl = max((len(m.constraint_matrix) for m in model.modes), default=0)
-    lam = np.zeros((n, nl))
+    lam = {sw.name: np.full(n, np.nan) for sw in model.switches}
     for ph, mode in enumerate(sol.sequence):
         idx = np.where(P == ph)[0]
-        if len(idx) == 0 or nl == 0:
+        rows = constraint_rows(model, mode)
+        if len(idx) == 0 or not rows:
             continue
         f = model.lam(mode).map(len(idx))
         L = np.array(f(X[idx].T, U[idx].T, p)).reshape(-1, len(idx))
-        lam[idx, :L.shape[0]] = L.T
-    for i in range(nl):
-        cols[f"lambda_{i + 1}"] = lam[:, i]
+        for r, switch in enumerate(rows):
+            lam[switch][idx] = L[r]
+    for name, values in lam.items():
+        cols[f"lambda_{name}"] = values
     cols["E_kin"] = np.array(ekin).ravel()
     cols["E_pot"] = np.array(epot).ravel()
     return cols
 
 
+def constraint_rows(model: CasadiModel, mode: str) -> list[str]:
+    """The switch each row of mode `mode`'s C_p (and of its lambda) belongs to.
+
+    Rows are the engaged switches in the model's switch order, less those
+    without a row: a brake holding the velocity-source motor (the mode holds
+    u = 0 instead) and rows implied by earlier ones (``dropped_rows``).
+
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-B-C-L")
+    >>> constraint_rows(m, "BRK"), constraint_rows(m, "SEA"), constraint_rows(m, "DEC")
+    (['B', 'C'], ['C'], [])
+    """
+    info = model.mode(mode)
+    dropped = {d.split(":", 1)[0] for d in info.dropped_rows}
+    motor_body = model.bodies[0].name
+    rows = []
+    for sw in model.switches:
+        if sw.name not in info.engaged or sw.name in dropped:
+            continue
+        if info.motor_locked and sw.kind == "brake" and sw.bodies[0] == motor_body:
+            continue
+        rows.append(sw.name)
+    if len(rows) != len(info.constraint_matrix):  # pragma: no cover - a model this function does not know
+        raise ValueError(f"mode {mode}: {len(info.constraint_matrix)} constraint rows but switches {rows}")
+    return rows
+
+
+def column_units(model: CasadiModel, names: Sequence[str]) -> dict[str, str]:
+    """SI unit of each trajectory column ("" for ``mode`` and ``cmd_<switch>``).
+
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-B-C-L")
+    >>> u = column_units(m, ["t", "q", "q_dot", "u", "tau_s_S", "lambda_B", "E_kin", "cmd_B"])
+    >>> [f"{k} [{v}]" if v else k for k, v in u.items()]
+    ['t [s]', 'q [rad]', 'q_dot [rad/s]', 'u [rad/s]', 'tau_s_S [N*m]', 'lambda_B [N*m]', 'E_kin [J]', 'cmd_B']
+    """
+    angles = {b.coordinate for b in model.bodies} | {f"h_{s.name}" for s in model.springs}
+    control = "rad/s" if model.motor_source == "velocity" else "N*m"
+    units = {}
+    for name in names:
+        if name in ("mode",) or name.startswith("cmd_"):
+            units[name] = ""
+        elif name == "t":
+            units[name] = "s"
+        elif name in angles or name.startswith("phi_"):
+            units[name] = "rad"
+        elif name.endswith("_dot") and name[:-4] in angles:
+            units[name] = "rad/s"
+        elif name in model.control_names:
+            units[name] = control
+        elif name.startswith(("tau_s_", "lambda_")):
+            units[name] = "N*m"
+        elif name in ("E_kin", "E_pot"):
+            units[name] = "J"
+        else:
+            raise ValueError(f"no unit known for column {name!r}")
+    return units
+
+
+def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[str]:
+    """The ``#`` comment lines above the table: what was solved, and how to read it."""
+    from testbed import __version__
+
+    val = dict(zip(model.param_names, sol.params))
+    delays = ", ".join(f"{sw.name} {float(val[sw.delay]):g} s" if sw.delay else f"{sw.name} 0 s"
+                       for sw in model.switches) or "none (no switches)"
+    return [
+        f"testbed {__version__}: optimal launch trajectory at {rate:g} Hz",
+        f"model: {model.name} ({model.motor_source}-source motor, {model.options.get('control', '')})",
+        f"parameter set: {model.options.get('parameter_set', '')}",
+        f"sequence: {sequence_id(sol.sequence)}",
+        f"status: {sol.status}; final link velocity {sol.final_velocity:.6g} rad/s",
+        f"t_f: {sol.tf:.6g} s; phase durations [s]: {', '.join(f'{d:.6g}' for d in sol.durations)}",
+        f"switch times [s]: {', '.join(f'{t:.6g}' for t in sol.switch_times) or 'none'}",
+        f"switch delays: {delays}; cmd_<switch> edges are moved earlier by the delay",
+        "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
+        "read with pandas.read_csv(path, comment='#'); units in [brackets]",
+    ]
+
+
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
-    """Write `trajectory_table` as CSV (header row, one sample per line)."""
+    """Write `trajectory_table` as CSV: ``#`` comment lines, a header ``name [unit]``, one sample per line."""
     cols = trajectory_table(model, sol, rate)
     path = Path(path)
     names = list(cols)
+    units = column_units(model, names)
+
+    def cell(k, i):
+        if k == "mode":
+            return cols[k][i]
+        if k.startswith("cmd_"):
+            return int(cols[k][i])
+        v = float(cols[k][i])
+        return "" if math.isnan(v) else f"{v:.9g}"
+
     with path.open("w", newline="") as fh:
+        for line in csv_header(model, sol, rate):
+            fh.write(f"# {line}\n")
         w = csv.writer(fh)
-        w.writerow(names)
+        w.writerow([f"{k} [{units[k]}]" if units[k] else k for k in names])
         for i in range(len(cols["t"])):
-            w.writerow([cols[k][i] if k == "mode" else
-                        (int(cols[k][i]) if k.startswith("cmd_") else f"{float(cols[k][i]):.9g}")
-                        for k in names])
+            w.writerow([cell(k, i) for k in names])
     return path
 
 
@@ -87,6 +183,8 @@ def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
     data = {k: (np.array([modes.index(m) + 1 for m in v], dtype=float)[:, None] if k == "mode"
                 else np.asarray(v, dtype=float)[:, None]) for k, v in cols.items()}
     data["mode_names"] = np.array(modes, dtype=object)
+    data["units"] = {k: v for k, v in column_units(model, list(cols)).items() if v}
+    data["header"] = np.array(csv_header(model, sol, rate), dtype=object)
     data["durations"] = np.array(sol.durations, dtype=float)
     data["switch_times"] = np.array(sol.switch_times, dtype=float)
     data["final_velocity"] = float(sol.final_velocity)

@@ -1,0 +1,103 @@
+"""The 1 kHz trajectory CSV: units in the header, switch-named constraint torques, a `#` header."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, compiled
+
+
+@pytest.fixture(scope="module")
+def launch():
+    from testbed import compile_file
+    from testbed.optimal.launch import make_spec, solve_launch
+
+    model = compile_file(CONFIGS / "bsa.tb", params="calibrated")
+    sol = solve_launch(model, make_spec(("BRK", "SEA"), tf=0.3), n_starts=2)
+    return model, sol
+
+
+def _read(path):
+    text = path.read_text()
+    comments = [line[2:] for line in text.splitlines() if line.startswith("#")]
+    rows = list(csv.reader(io.StringIO("\n".join(l for l in text.splitlines() if not l.startswith("#")))))
+    return comments, rows[0], rows[1:]
+
+
+@pytest.mark.parametrize("text", ["M-S-B-C-L", "M-B-S-C-L", "M-S-B-B-C-L", "M-S-B-C-S-L\nS2: Spring(input = b)\nL: Link(a = rigid)",
+                                  "M-S-B-C-S-B-C-L\nS2: Spring(input = b)", "M-C-S-B-L\nM: Motor(source = torque)\nS: Spring(input = b)\nL: Link(a = rigid)"])
+def test_constraint_rows_agree_with_the_compiler(text):
+    """The writer's row -> switch map equals the one the compiler derived (dropped and motor rows too)."""
+    from testbed.report.writers import constraint_rows
+
+    c = compiled(text)
+    for mode in c.mechanics.modes:
+        assert constraint_rows(c.model, mode.name) == list(mode.rows), (text, mode.name)
+
+
+def test_csv_header_units_and_switch_named_torques(launch, tmp_path):
+    from testbed import __version__
+    from testbed.report.writers import write_csv
+
+    model, sol = launch
+    comments, header, rows = _read(write_csv(model, sol, tmp_path / "l.csv"))
+    assert header == ["t [s]", "mode", "cmd_B", "cmd_C", "theta [rad]", "psi [rad]", "q [rad]", "psi_dot [rad/s]",
+                      "q_dot [rad/s]", "phi_S [rad]", "u [rad/s]", "tau_s_S [N*m]", "lambda_B [N*m]",
+                      "lambda_C [N*m]", "E_kin [J]", "E_pot [J]"]
+    meta = "\n".join(comments)
+    assert f"testbed {__version__}" in meta
+    assert "parameter set: calibrated" in meta and "sequence: BRK->SEA" in meta
+    assert f"switch times [s]: {sol.switch_times[0]:.6g}" in meta
+    assert "B 0.022 s, C 0.023 s" in meta
+    col = {name.split(" [")[0]: i for i, name in enumerate(header)}
+    in_brk = [r for r in rows if r[col["mode"]] == "BRK"]
+    in_sea = [r for r in rows if r[col["mode"]] == "SEA"]
+    assert in_brk and in_sea
+    assert all(r[col["lambda_B"]] != "" and r[col["lambda_C"]] != "" for r in in_brk)  # BRK = B + C
+    assert all(r[col["lambda_B"]] == "" and r[col["lambda_C"]] != "" for r in in_sea)  # SEA = C alone
+    # the values are the mode's own constraint torques, row by switch
+    r = in_sea[len(in_sea) // 2]
+    x = [float(r[col[n]]) for n in model.state_names]
+    lam = np.array(model.lam("SEA")(x, float(r[col["u"]]), sol.params)).ravel()
+    assert float(r[col["lambda_C"]]) == pytest.approx(lam[0], rel=1e-6, abs=1e-9)
+    r = in_brk[len(in_brk) // 2]
+    x = [float(r[col[n]]) for n in model.state_names]
+    lam = np.array(model.lam("BRK")(x, float(r[col["u"]]), sol.params)).ravel()
+    assert [float(r[col["lambda_B"]]), float(r[col["lambda_C"]])] == pytest.approx(lam, rel=1e-6, abs=1e-9)
+
+
+def test_pandas_reads_past_the_comments(launch, tmp_path):
+    pd = pytest.importorskip("pandas")
+    from testbed.report.writers import write_csv
+
+    model, sol = launch
+    df = pd.read_csv(write_csv(model, sol, tmp_path / "l.csv"), comment="#")
+    assert len(df) == int(round(sol.tf * 1000)) + 1 and df["q_dot [rad/s]"].notna().all()
+    assert df.loc[df["mode"] == "SEA", "lambda_B [N*m]"].isna().all()
+
+
+def test_mat_has_units_and_header(launch, tmp_path):
+    from scipy.io import loadmat
+
+    from testbed.report.writers import write_mat
+
+    model, sol = launch
+    mat = loadmat(str(write_mat(model, sol, tmp_path / "l.mat")))
+    units = mat["units"][0, 0]
+    assert str(units["q_dot"][0]) == "rad/s" and str(units["lambda_C"][0]) == "N*m"
+    lam_b = mat["lambda_B"].ravel()
+    modes = mat["mode"].ravel()
+    assert np.isnan(lam_b[modes == 2]).all() and np.isfinite(lam_b[modes == 1]).all()
+
+
+def test_torque_source_columns_have_torque_units():
+    from testbed.report.writers import column_units
+
+    m = compiled("M-C-S-L\nM: Motor(source = torque)\nS: Spring(input = b)\nL: Link(a = rigid)").model
+    assert m.control_names == ["tau_m"]
+    units = column_units(m, ["theta_dot", "chi", "tau_m", "tau_s_S", "lambda_C"])
+    assert units == {"theta_dot": "rad/s", "chi": "rad", "tau_m": "N*m", "tau_s_S": "N*m", "lambda_C": "N*m"}
