@@ -155,3 +155,23 @@ def test_search_compares_with_the_runner_up_when_the_best_is_every_reference():
     assert lines == ["best SEA is SEA only", "best SEA 5.000 rad/s vs runner-up DEC→SEA 4.000: +1.000 rad/s (+25.0 %)"]
     alone = _comparisons(_search_result([(("SEA",), 5.0)]), [("SEA",)], paper=("BRK", "SEA"))
     assert alone[-1] == "best SEA: the only sequence solved, nothing to compare"
+
+
+# --- item 2: a user's library on the command line ---------------------------------------
+
+
+def test_solve_with_a_users_damper_library(capsys):
+    import json
+
+    from conftest import ROOT
+
+    ex = ROOT / "examples"
+    code = main(["solve", str(ex / "damped_sea.tb"), "--library", str(ex / "damper_library.yaml"), "--sequence", "SEA",
+                 "--tf", "0.5", "--params", "calibrated", "--starts", "4", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["status"] == "Solve_Succeeded"
+    assert data["simulation_mismatch"] < 0.01
+    assert data["energy"]["relative_residual"] < 0.01  # the damper's loss is in the audit
+    assert data["energy"]["friction_loss"] > 0.1

@@ -73,21 +73,139 @@ def test_typed_join_only_joins_that_letter():
 
 
 def test_new_module_type_needs_only_yaml(tmp_path):
-    from testbed.compiler.library import default_library_path
-
-    text = default_library_path().read_text()
-    text += """
-  Damper:
-    letter: D
+    """A user's YAML with one new type, laid over the shipped library: no copy, no Python."""
+    path = tmp_path / "lib.yaml"
+    path.write_text("""
+modules:
+  Flywheel:
+    letter: W
     ports: [a^f, a^m]
     parameters:
-      J_d: {value: 2.0e-4, unit: kg*m^2, min: 0}
+      J_w: {value: 2.0e-4, unit: kg*m^2, min: 0}
       c: {value: 0.5, unit: N*m*s/rad, min: 0}
     shafts:
-      hub: {ports: [a^f, a^m], parts: [J_d], friction: {coulomb: c, viscous: c}}
-"""
-    path = tmp_path / "lib.yaml"
+      hub: {ports: [a^f, a^m], parts: [J_w], friction: {viscous: c}}
+""")
+    b = build_bodies("M-S-W-L\nL: Link(a = rigid)", libraries=[str(path)])
+    assert b.bodies[1].parts == ("S.S_o", "S.T_i", "S.T_o", "W.J_w", "L.L")
+    assert (None, "W.c") in b.bodies[1].frictions  # viscous friction alone: no Coulomb part
+
+
+# --- a user's library (--library) and the damper ---------------------------------------
+
+EXAMPLES = __import__("pathlib").Path(__file__).resolve().parent.parent / "examples"
+DAMPERS = EXAMPLES / "damper_library.yaml"
+
+
+def test_layer_replaces_a_shipped_type_by_name(tmp_path):
+    from testbed.compiler.library import default_library_path, load_library
+
+    import yaml
+
+    link = yaml.safe_load(default_library_path().read_text())["modules"]["Link"]
+    link["parameters"]["L"]["value"] = 0.1
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump({"modules": {"Link": link}}))
+    lib = load_library(layers=[path])
+    assert lib.modules["Link"].parameters["L"].value == 0.1
+    assert set(lib.modules) == set(load_library().modules)  # nothing else changed
+    assert load_library().modules["Link"].parameters["L"].value == pytest.approx(0.52)  # shipped one untouched
+
+
+@pytest.mark.parametrize("text, message", [
+    ("modules:\n  Foo: {letter: S, ports: [a^f]}\n", "letter S is already used by Spring"),
+    ("modules:\n  Foo: {letter: F, ports: [a^f], shafts: {h: {ports: [a^f], parts: [J]}}}\n",
+     "module Foo: shaft h part refers to unknown parameter 'J'"),
+    ("modules:\n  Foo: {letter: F, ports: [a^f], colour: red}\n", "module Foo: unknown key 'colour'"),
+    ("modules:\n  Foo: {letter: F, ports: [a^f, a^m], parameters: {c: {value: 1, unit: N*m*s/rad}},\n"
+     "        shafts: {h: {ports: [a^f, a^m], parts: [], friction: {}}}}\n", "friction needs coulomb, viscous or both"),
+    ("modules: {}\n", "a library layer needs 'modules'"),
+    ("modules: [\n", "invalid YAML"),
+])
+def test_layer_problems_name_the_users_file(tmp_path, capsys, text, message):
+    from testbed.cli import main
+
+    path = tmp_path / "mine.yaml"
     path.write_text(text)
-    b = build_bodies("M-S-D-L\nL: Link(a = rigid)", library=str(path))
-    assert b.bodies[1].parts == ("S.S_o", "S.T_i", "S.T_o", "D.J_d", "L.L")
-    assert ("D.c", "D.c") in b.bodies[1].frictions
+    code = main(["compile", str(EXAMPLES / "damped_sea.tb"), "--library", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert str(path) in err and message in err, err
+    assert "Traceback" not in err and "internal error" not in err
+
+
+def test_missing_library_file(capsys, tmp_path):
+    from testbed.cli import main
+
+    code = main(["compile", str(EXAMPLES / "damped_sea.tb"), "--library", str(tmp_path / "none.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2 and "cannot read library file" in err and "none.yaml" in err
+
+
+def test_damper_needs_the_users_library(capsys):
+    from testbed.cli import main
+
+    code = main(["compile", str(EXAMPLES / "damped_sea.tb")])
+    assert code == 2 and "D" in capsys.readouterr().err
+
+
+def _damped(text: str):
+    from testbed import compile_text
+
+    return compile_text(text, "<t>", params="calibrated", libraries=[DAMPERS])
+
+
+def test_damper_equations_match_a_hand_derivation():
+    """M-S-D-R-L: J_s psi'' = K(theta-psi) - tau_C,S tanh(psi'/eps) - d_S psi' - c (psi' - q'),
+    J_l q'' = c (psi' - q') - c_R q' - tau_C,L tanh(q'/eps) - d_L q' - m g l sin q."""
+    import numpy as np
+
+    m = _damped((EXAMPLES / "damped_sea.tb").read_text())
+    v = dict(zip(m.param_names, m.p0()))
+    assert v["D.c"] == 2.0  # the .tb's override
+    Js = v["S.S_o"] + v["S.T_i"] + v["S.T_o"] + v["D.D_i"]
+    Jl = v["D.D_o"] + v["R.J_r"] + v["L.L"]
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        theta, psi, q, psid, qd = rng.normal(size=5)
+        u = rng.normal()
+        eps, c = v["model.eps"], v["D.c"]
+        acc_s = (v["S.K"] * (theta - psi) - v["S.tau_C"] * np.tanh(psid / eps) - v["S.d"] * psid
+                 - c * (psid - qd)) / Js
+        acc_l = (c * (psid - qd) - v["R.c"] * qd - v["L.tau_C"] * np.tanh(qd / eps) - v["L.d"] * qd
+                 - v["L.L_m"] * v["model.g"] * v["L.L_cm"] * np.sin(q)) / Jl
+        f = np.array(m.f("SEA")([theta, psi, q, psid, qd], u, m.p0())).ravel()
+        np.testing.assert_allclose(f, [u, psid, qd, acc_s, acc_l], rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("text", [
+    "M-S-D-R-L\nL: Link(a = rigid)",                                      # damper between free bodies
+    "M-D-S-L\nL: Link(a = rigid)",                                        # damper on the velocity-source motor
+    "M-D-S-L\nM: Motor(source = torque)\nL: Link(a = rigid)",             # ... on the torque-source motor
+    "M-S-D-B-C-L",                                                        # with a brake and a clutch
+])
+def test_damper_power_balance(text):
+    """Along f, d(E_kin + E_pot)/dt = P_motor - P_friction exactly (the energy audit's premise)."""
+    import numpy as np
+
+    m = _damped(text)
+    p = m.p0()
+    out, power = m.functions["outputs"], m.functions["power"]
+    ns = len(m.springs)
+
+    def energy(x, u):
+        y = np.array(out(x, u, p)).ravel()
+        return y[2 * ns] + y[2 * ns + 1]
+
+    rng = np.random.default_rng(11)
+    for mode in m.modes:
+        if mode.constraint_matrix:  # keep to free modes: the constraint forces do no work anyway
+            continue
+        for _ in range(5):
+            x, u = rng.normal(size=m.nx) * 0.5, rng.normal()
+            f = np.array(m.f(mode.name)(x, u, p)).ravel()
+            h = 1e-6
+            dE = (energy(x + h * f, u) - energy(x - h * f, u)) / (2 * h)
+            P = np.array(power(x, u, p)).ravel()
+            assert dE == pytest.approx(P[0] - P[1], rel=1e-5, abs=1e-8), (text, mode.name)
+

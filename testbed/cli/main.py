@@ -52,6 +52,15 @@ def describe(compiled) -> str:
             [[s.name, f"J_{s.input_body} -> J_{s.output_body}",
               f"{_coord(model, s.input_body)} - {_coord(model, s.output_body)}"] for s in model.springs],
         )]
+    dampers = getattr(compiled.bodies, "dampers", ())
+    if dampers:
+        names = [b.name for b in model.bodies]
+        parts += ["", "dampers", _table(
+            ["damper", "between", "torque on the output"],
+            [[d.name, f"J_{names[d.input]} -> J_{names[d.output]}",
+              f"{d.damping} * ({model.bodies[d.input].coordinate}_dot - {model.bodies[d.output].coordinate}_dot)"]
+             for d in dampers],
+        )]
     if model.switches:
         parts += ["", "switches", _table(
             ["switch", "kind", "acts on"],
@@ -80,7 +89,8 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         flag = "--c" if args.c else "--force"
         raise RequestError(f"{flag} needs -o DIR: it acts on the files written there "
                            f"(e.g. testbed compile {args.file} -o build {flag})")
-    compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis)
+    compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis,
+                                 libraries=tuple(args.library))
     model = compiled.model
     if args.json:
         sys.stdout.write(model.to_json())
@@ -137,7 +147,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
     from testbed.sequences.search import format_table, search
 
     source = read_source(args.file)
-    model = compile_text(source, args.file, params=args.params)
+    model = compile_text(source, args.file, params=args.params, libraries=tuple(args.library))
     from testbed.cli.optimal import parse_value
 
     q0 = parse_value(args.q0, "--q0") if args.q0 else 0.0
@@ -222,7 +232,7 @@ def _relaxed(model, tf, q0, args) -> int:
 def _cmd_explore(args: argparse.Namespace) -> int:
     from testbed.studies.explore import load_study, plot_study, run_study
 
-    study = load_study(args.study, output=args.output)
+    study = load_study(args.study, output=args.output, libraries=tuple(args.library))
     print(f"study {study.name}: {len(study.points)} OCPs -> {study.output}", file=sys.stderr)
     table = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
     plot = plot_study(table, study.swept, study.output.with_suffix(".png"))
@@ -251,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
     c.add_argument("--force", action="store_true", help="with -o DIR (required): overwrite files testbed did not write")
     c.add_argument("--c", action="store_true", help="with -o DIR (required): also write DIR/model.c, compile it to model.so and check it")
+    optimal_commands.add_library_flag(c)
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")
@@ -264,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("enumerate", "relaxed"), default="enumerate",
                    help="enumerate every sequence (default) or the relaxed method (no enumeration)")
     s.add_argument("--json", action="store_true", help="print the ranking as JSON")
+    optimal_commands.add_library_flag(s)
     s.set_defaults(func=_cmd_search)
     e = sub.add_parser("explore", help="design-space study from a YAML file (process pool or Dask)")
     e.add_argument("study", help="study YAML (see README)")
@@ -273,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=optimal_commands.WORKERS_HELP + "; ignored with --scheduler")
     e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    optimal_commands.add_library_flag(e)
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
     return parser

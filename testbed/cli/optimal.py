@@ -79,10 +79,19 @@ def _sequence(text: str) -> tuple[str, ...]:
     return seq
 
 
+LIBRARY_HELP = ("a module library YAML laid over the shipped one: adds module types or replaces one of the "
+                "same name (repeatable; later files win)")
+
+
+def add_library_flag(parser) -> None:
+    """``--library FILE`` (repeatable) for a command that compiles."""
+    parser.add_argument("--library", action="append", default=[], metavar="FILE", help=LIBRARY_HELP)
+
+
 def _model(args):
     from testbed.compiler import compile_file
 
-    return compile_file(args.file, params=args.params)
+    return compile_file(args.file, params=args.params, libraries=tuple(args.library))
 
 
 def _spec(args, model):
@@ -148,7 +157,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     if args.replay:
         from testbed.compiler import compile_file
 
-        hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True)
+        hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True, libraries=tuple(args.library))
     sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
@@ -239,7 +248,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     progress = _Progress(f"sweep {kind}", quiet=args.json)
     if args.csv:
         progress = _CsvRecorder(args.csv, kind, progress)
-    results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values, tf_max=tf_max,
+    results = sweep_with_baseline(model if args.library else args.file, args.params, tuple(args.sequence), kind, values, tf_max=tf_max,
                                   progress=progress, workers=args.workers)
     if args.csv:
         progress.finish(results)
@@ -270,7 +279,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
               else list(Q0_VALUES_DEG))
     if min(tf_values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(tf_values):g} s")
-    rep = reproduce(params=args.params, out=args.output, source=args.file or DEFAULT_CONFIG,
+    source = args.file or DEFAULT_CONFIG
+    if args.library:
+        from testbed.compiler import compile_file
+
+        source = compile_file(source, params=args.params, libraries=tuple(args.library))
+    rep = reproduce(params=args.params, out=args.output, source=source,
                     tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, indent=2, default=float)
@@ -288,6 +302,7 @@ def register(subparsers) -> None:
     common.add_argument("--params", default="paper", metavar="NAME",
                         help="parameter set: paper (default), calibrated, or a YAML file")
     common.add_argument("--json", action="store_true", help="print results as JSON")
+    add_library_flag(common)
 
     s = subparsers.add_parser("solve", parents=[common], help="optimal launch for one mode sequence")
     s.add_argument("file", help="configuration file (.tb)")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 from testbed.compiler.assembly import assemble
 from testbed.compiler.emit import emit
@@ -36,35 +37,41 @@ class Compiled:
     model: CasadiModel
 
 
-def build_bodies(text: str, path: str = "<string>", params: str | None = None, library: str | None = None) -> Bodies:
-    """Parse, assemble and lump (stages 1-3) a .tb source text."""
-    lib = load_library(library)
+def build_bodies(text: str, path: str = "<string>", params: str | None = None, library: str | None = None,
+                 libraries: Sequence[str | Path] = ()) -> Bodies:
+    """Parse, assemble and lump (stages 1-3) a .tb source text.
+
+    `library` replaces the shipped module library; `libraries` are a user's
+    files laid over it (``--library FILE``: new or replaced module types).
+    """
+    lib = load_library(library, layers=tuple(libraries))
     return lump(assemble(parse(text, path), lib, load_parameter_set(params, lib)))
 
 
 def compile_text(text: str, path: str = "<string>", params: str | None = None, hysteresis: bool = False,
-                 library: str | None = None) -> CasadiModel:
+                 library: str | None = None, libraries: Sequence[str | Path] = ()) -> CasadiModel:
     """Compile .tb source text to a `CasadiModel`.
 
     >>> compile_text("M-S-B-C-L").state_names
     ['theta', 'psi', 'q', 'psi_dot', 'q_dot']
     """
-    return compile_full(text, path, params, hysteresis, library).model
+    return compile_full(text, path, params, hysteresis, library, libraries).model
 
 
 def compile_full(text: str, path: str = "<string>", params: str | None = None, hysteresis: bool = False,
-                 library: str | None = None) -> Compiled:
-    bodies = build_bodies(text, path, params, library)
+                 library: str | None = None, libraries: Sequence[str | Path] = ()) -> Compiled:
+    bodies = build_bodies(text, path, params, library, libraries)
     mech = derive(bodies, hysteresis=hysteresis)
     return Compiled(bodies, mech, emit(mech))
 
 
 def compile_file(path: str | Path, params: str | None = None, hysteresis: bool = False,
-                 library: str | None = None) -> CasadiModel:
-    """Compile a .tb file (``params``: ``paper`` (default), ``calibrated`` or a YAML path)."""
-    return compile_full(read_source(path), str(path), params, hysteresis, library).model
+                 library: str | None = None, libraries: Sequence[str | Path] = ()) -> CasadiModel:
+    """Compile a .tb file (``params``: ``paper`` (default), ``calibrated`` or a YAML path;
+    ``libraries``: a user's library files over the shipped one)."""
+    return compile_full(read_source(path), str(path), params, hysteresis, library, libraries).model
 
 
 def compile_file_full(path: str | Path, params: str | None = None, hysteresis: bool = False,
-                      library: str | None = None) -> Compiled:
-    return compile_full(read_source(path), str(path), params, hysteresis, library)
+                      library: str | None = None, libraries: Sequence[str | Path] = ()) -> Compiled:
+    return compile_full(read_source(path), str(path), params, hysteresis, library, libraries)

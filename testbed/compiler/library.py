@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import yaml
 
@@ -22,9 +22,11 @@ from testbed.errors import LibraryError, suggest
 from testbed.compiler.units import parse_quantity
 
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
-MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "switches", "actuator", "role", "variants"}
+MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "dampers", "switches", "actuator", "role",
+               "variants"}
 SHAFT_KEYS = {"ports", "parts", "friction", "gravity"}
 SPRING_KEYS = {"between", "stiffness", "deflection_limit", "torque_limit", "hysteresis"}
+DAMPER_KEYS = {"between", "damping"}
 SWITCH_KEYS = {"kind", "shaft", "between", "delay"}
 ACTUATOR_KEYS = {"shaft", "source", "angle_limit", "velocity_limit", "torque_limit"}
 PARAM_KEYS = {"value", "unit", "doc", "min", "min_exclusive"}
@@ -55,7 +57,7 @@ class Shaft:
     name: str
     ports: tuple[str, ...]
     parts: tuple[str, ...]
-    friction: tuple[str, str] | None  # (coulomb param, viscous param)
+    friction: tuple[str | None, str | None] | None  # (coulomb param, viscous param); either may be absent
     gravity: tuple[str, str] | None  # (mass param, com param)
 
 
@@ -67,6 +69,15 @@ class SpringDef:
     deflection_limit: str | None
     torque_limit: str | None
     hysteresis: tuple[str, str, str] | None  # alpha, beta, gamma params
+
+
+@dataclass(frozen=True)
+class DamperDef:
+    """A viscous element between two shafts: torque ``c (v_input - v_output)`` on the output, minus on the input."""
+
+    input: str  # shaft names
+    output: str
+    damping: str  # parameter (N*m*s/rad)
 
 
 @dataclass(frozen=True)
@@ -104,6 +115,7 @@ class ModuleDef:
     switches: tuple[SwitchDef, ...]
     actuator: ActuatorDef | None
     role: str | None
+    dampers: tuple[DamperDef, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -200,7 +212,10 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
         friction = sdata.get("friction")
         if friction is not None:
             _check_keys(where, f"shaft {sname} friction", friction, {"coulomb", "viscous"})
-            friction = (param_ref(friction.get("coulomb"), "friction.coulomb"), param_ref(friction.get("viscous"), "friction.viscous"))
+            if not friction:
+                raise LibraryError(f"{where}: shaft {sname} friction needs coulomb, viscous or both")
+            friction = (param_ref(friction.get("coulomb"), "friction.coulomb", optional=True),
+                        param_ref(friction.get("viscous"), "friction.viscous", optional=True))
         gravity = sdata.get("gravity")
         if gravity is not None:
             _check_keys(where, f"shaft {sname} gravity", gravity, {"mass", "com"})
@@ -240,6 +255,17 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             )
         )
 
+    dampers = []
+    for i, dp in enumerate(_sequence(where, "dampers", spec.get("dampers"))):
+        _check_keys(where, f"dampers[{i}]", dp, DAMPER_KEYS)
+        between = dp.get("between")
+        if not isinstance(between, list) or len(between) != 2:
+            raise LibraryError(f"{where}: dampers[{i}].between must list two shafts [input, output]")
+        ends = (shaft_ref(between[0], "damper input"), shaft_ref(between[1], "damper output"))
+        if ends[0] == ends[1]:
+            raise LibraryError(f"{where}: dampers[{i}] is between shaft {ends[0]} and itself")
+        dampers.append(DamperDef(ends[0], ends[1], param_ref(dp.get("damping"), "damper damping")))
+
     switches = []
     for i, sw in enumerate(_sequence(where, "switches", spec.get("switches"))):
         _check_keys(where, f"switches[{i}]", sw, SWITCH_KEYS)
@@ -275,7 +301,7 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
         raise LibraryError(f"{where}: role must be 'link' if given, got {role!r}")
     if role == "link" and not any(s.gravity or s.parts for s in shafts):
         raise LibraryError(f"{where}: a link module needs a shaft with parts")
-    return ModuleDef(name, ports, tuple(shafts), tuple(springs), tuple(switches), actuator, role)
+    return ModuleDef(name, ports, tuple(shafts), tuple(springs), tuple(switches), actuator, role, tuple(dampers))
 
 
 def default_library_path() -> Path:
@@ -293,19 +319,70 @@ def data_path(name: str) -> Path:
     return Path(__file__).resolve().parents[2] / "configs" / name
 
 
-def load_library(path: str | Path | None = None) -> Library:
-    """Load and validate a module library (default: the shipped ``configs/modules.yaml``)."""
+def load_library(path: str | Path | None = None, layers: Sequence[str | Path] = ()) -> Library:
+    """Load and validate a module library (default: the shipped ``configs/modules.yaml``).
+
+    `layers` are a user's library files laid over it, in order: each adds
+    module types, or replaces a type of the same name whole, and may set
+    ``model.parameters``.  A layer needs only ``modules:`` (``version`` and
+    ``model`` are optional); problems name the layer's file.
+
+    >>> load_library().by_letter("S").name
+    'Spring'
+    """
     p = Path(path) if path is not None else default_library_path()
-    return _load_library_cached(str(p))
+    stamp = tuple((str(f), _mtime(f)) for f in layers)
+    return _load_library_cached(str(p), stamp)
 
 
-@functools.lru_cache(maxsize=8)
-def _load_library_cached(p: str) -> Library:
+def _mtime(path: str | Path) -> float:
     try:
-        text = Path(p).read_text(encoding="utf-8")
+        return Path(path).stat().st_mtime
+    except OSError:
+        return -1.0  # reported as unreadable when it is read
+
+
+def _read(p: str, what: str) -> str:
+    try:
+        return Path(p).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise LibraryError(f"cannot read library {p!r}: {exc}") from None
-    return parse_library(text, p)
+        raise LibraryError(f"cannot read {what} {p!r}: {exc.strerror if isinstance(exc, OSError) else exc}") from None
+
+
+@functools.lru_cache(maxsize=16)
+def _load_library_cached(p: str, layers: tuple[tuple[str, float], ...] = ()) -> Library:
+    text = _read(p, "library")
+    if not layers:
+        return parse_library(text, p)
+    data = _yaml(text, p)
+    origin: dict[str, str] = {}
+    for layer, _ in layers:
+        patch = _yaml(_read(layer, "library file"), layer)
+        _check_keys(layer, "library", patch, {"version", "model", "modules"})
+        modules = _mapping(layer, "modules", patch.get("modules"))
+        params = _mapping(layer, "model.parameters",
+                          _check_keys(layer, "model", patch.get("model") or {}, {"parameters"}).get("parameters"))
+        if not modules and not params:
+            raise _fail(layer, "a library layer needs 'modules' (new or replaced module types) or model.parameters")
+        taken = {str(m.get("letter")): str(name) for name, m in (data.get("modules") or {}).items()
+                 if isinstance(m, dict)}
+        for name, mdata in modules.items():
+            letter = str(mdata.get("letter")) if isinstance(mdata, dict) else None
+            if letter in taken and taken[letter] != str(name):
+                raise _fail(layer, f"module {name}: letter {letter} is already used by {taken[letter]} "
+                                   f"(from {origin.get(taken[letter], p)}); pick another letter, or name the "
+                                   f"type {taken[letter]} to replace it")
+            data.setdefault("modules", {})[str(name)] = mdata
+            origin[str(name)] = layer
+        if params:
+            data.setdefault("model", {}).setdefault("parameters", {}).update(params)
+    where = " + ".join([p] + [layer for layer, _ in layers])
+    try:
+        return _library_from_data(data, where, origin)
+    except LibraryError:
+        raise
+    except (TypeError, AttributeError, ValueError, KeyError, IndexError) as exc:
+        raise _fail(where, f"malformed library: {type(exc).__name__}: {exc}") from None
 
 
 def _mapping(path: str, where: str, data: Any) -> dict:
@@ -334,13 +411,22 @@ def parse_library(text: str, path: str = "<library>") -> Library:
         raise _fail(path, f"malformed library: {type(exc).__name__}: {exc}") from None
 
 
-def _parse_library(text: str, path: str) -> Library:
+def _yaml(text: str, path: str) -> Any:
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else path
         raise LibraryError(f"{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+
+
+def _parse_library(text: str, path: str) -> Library:
+    return _library_from_data(_yaml(text, path), path)
+
+
+def _library_from_data(data: Any, path: str, origin: dict[str, str] | None = None) -> Library:
+    """Validate library data; a module's problems name the file it came from (`origin`, else `path`)."""
+    origin = origin or {}
     _check_keys(path, "library", data, {"version", "model", "modules"})
     model_params = {}
     model = _check_keys(path, "model", data.get("model") or {}, {"parameters"})
@@ -354,8 +440,10 @@ def _parse_library(text: str, path: str) -> Library:
     raw_modules = data.get("modules")
     if not isinstance(raw_modules, dict) or not raw_modules:
         raise _fail(path, "library needs a non-empty 'modules' mapping")
+    base_path = path
     for mname, mdata in raw_modules.items():
         mname = str(mname)
+        path = origin.get(mname, base_path)
         where = f"module {mname}"
         _check_keys(path, where, mdata, MODULE_KEYS)
         letter = mdata.get("letter")
@@ -393,7 +481,7 @@ def _parse_library(text: str, path: str) -> Library:
         # every combination of variants must give a valid module
         _check_all_variants(path, mtype)
         modules[mname] = mtype
-    return Library(path, modules, model_params)
+    return Library(base_path, modules, model_params)
 
 
 def _check_all_variants(path: str, mtype: ModuleType) -> None:

@@ -49,6 +49,16 @@ class Spring:
 
 
 @dataclass(frozen=True)
+class Damper:
+    """A viscous element between two bodies (library ``dampers:``)."""
+
+    name: str  # instance name
+    input: int  # body index
+    output: int
+    damping: str  # parameter name
+
+
+@dataclass(frozen=True)
 class Switch:
     name: str
     kind: str  # "brake" | "clutch"
@@ -79,6 +89,7 @@ class Bodies:
     parameter_set: str
     source: str = ""
     positions: dict = None  # instance name -> SourcePosition
+    dampers: tuple[Damper, ...] = ()
 
 
 def _full(inst: Instance, param: str | None) -> str | None:
@@ -137,6 +148,9 @@ def lump(assembly: Assembly) -> Bodies:
         for sp in inst.definition.springs:
             attached[comp_of[(inst.name, sp.input)]].append(f"the input of spring {inst.name}")
             attached[comp_of[(inst.name, sp.output)]].append(f"the output of spring {inst.name}")
+        for dp in inst.definition.dampers:
+            attached[comp_of[(inst.name, dp.input)]].append(f"the input of damper {inst.name}")
+            attached[comp_of[(inst.name, dp.output)]].append(f"the output of damper {inst.name}")
 
     # --- diagnostics on components ------------------------------------------
     keep: list[int] = []
@@ -252,6 +266,17 @@ def lump(assembly: Assembly) -> Bodies:
                     _full(inst, sp.torque_limit), tuple(_full(inst, h) for h in sp.hysteresis) if sp.hysteresis else None,
                 )
             )
+    dampers = []
+    for inst in assembly.instances:
+        for dp in inst.definition.dampers:
+            bi, bo = index_of[comp_of[(inst.name, dp.input)]], index_of[comp_of[(inst.name, dp.output)]]
+            if bi == bo:
+                raise AssemblyError(
+                    f"damper {inst.name} is short-circuited: its input and output are rigidly joined "
+                    f"(both on body J_{bodies[bi].name}: {', '.join(f'{a}.{b}' for a, b in bodies[bi].shafts)})",
+                    inst.pos, src,
+                )
+            dampers.append(Damper(inst.name, bi, bo, _full(inst, dp.damping)))
     switches = []
     for inst in assembly.instances:
         for sw in inst.definition.switches:
@@ -276,6 +301,8 @@ def lump(assembly: Assembly) -> Bodies:
     reach.add_nodes_from(range(len(bodies)))
     for sp in springs:
         reach.add_edge(sp.input, sp.output)
+    for dp in dampers:  # a damper transmits torque too
+        reach.add_edge(dp.input, dp.output)
     for sw in switches:
         if sw.kind == "clutch":
             reach.add_edge(*sw.bodies)
@@ -311,6 +338,7 @@ def lump(assembly: Assembly) -> Bodies:
         parameter_set=assembly.parameter_set,
         source=assembly.source,
         positions={i.name: i.pos for i in assembly.instances},
+        dampers=tuple(dampers),
     )
 
 

@@ -156,13 +156,21 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
         for mass, com in b.gravities:
             torque[b.index] -= psym[mass] * g0 * psym[com] * sp.sin(pos[b.index])
         for coulomb, viscous in b.frictions:
-            loss = psym[coulomb] * sp.tanh(v_all[b.index] / eps) + psym[viscous] * v_all[b.index]
+            loss = (psym[coulomb] * sp.tanh(v_all[b.index] / eps) if coulomb else 0) \
+                + (psym[viscous] * v_all[b.index] if viscous else 0)
             torque[b.index] -= loss
             if source == "torque" or b.index != 0:
                 friction_power += loss * v_all[b.index]
-    if source == "velocity":  # the motor holds its velocity against the springs on its body
+    for d in bodies.dampers:  # c (v_in - v_out) on the output, the reaction on the input
+        slip = v_all[d.input] - v_all[d.output]
+        torque[d.output] += psym[d.damping] * slip
+        torque[d.input] -= psym[d.damping] * slip
+        friction_power += psym[d.damping] * slip ** 2  # dissipated
+    if source == "velocity":  # the motor holds its velocity against the springs (and dampers) on its body
         spring_on_motor = sum((tau_s[k] * (1 if s.input == 0 else 0) - tau_s[k] * (1 if s.output == 0 else 0)
                                for k, s in enumerate(bodies.springs)), sp.Integer(0))
+        spring_on_motor += sum((psym[d.damping] * (v_all[d.input] - v_all[d.output]) * ((d.input == 0) - (d.output == 0))
+                                for d in bodies.dampers), sp.Integer(0))
         motor_power = spring_on_motor * u
     else:
         motor_power = u * vel[0]
@@ -311,7 +319,7 @@ def mode_roles(bodies: Bodies) -> dict[frozenset, ModeRole]:
         held = nx.node_connected_component(rigid, "frame")
         elastic = rigid.copy()
         elastic.remove_nodes_from(["frame"] + [k for k in held if k not in ("frame", 0)])
-        for s in bodies.springs:
+        for s in tuple(bodies.springs) + tuple(bodies.dampers):
             if s.input in elastic and s.output in elastic:
                 elastic.add_edge(s.input, s.output)
         spring_held = any((s.input in held) != (s.output in held) for s in bodies.springs)

@@ -130,13 +130,11 @@ def column_units(model: CasadiModel, names: Sequence[str]) -> dict[str, str]:
 
 def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[str]:
     """The ``#`` comment lines above the table: what was solved, and how to read it."""
-    from testbed import __version__
-
     val = dict(zip(model.param_names, sol.params))
     delays = ", ".join(f"{sw.name} {float(val[sw.delay]):g} s" if sw.delay else f"{sw.name} 0 s"
                        for sw in model.switches) or "none (no switches)"
     return [
-        f"testbed {__version__}: optimal launch trajectory at {rate:g} Hz",
+        f"testbed {_version()}: optimal launch trajectory at {rate:g} Hz",
         f"model: {model.name} ({model.motor_source}-source motor, {model.options.get('control', '')})",
         f"parameter set: {model.options.get('parameter_set', '')}",
         f"sequence: {sequence_id(sol.sequence)}",
@@ -147,6 +145,16 @@ def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[
         "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
         "read with pandas.read_csv(path, comment='#'); units in [brackets]",
     ]
+
+
+def _version() -> str:
+    # the installed distribution's version (`import testbed` would pull in the compiler: lint-imports)
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("testbed")
+    except PackageNotFoundError:  # pragma: no cover - run from a checkout that was never installed
+        return "unknown"
 
 
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:

@@ -67,11 +67,14 @@ class Point:
     tf_max: float | None
     sequence: tuple[str, ...]
     model_dir: str = field(default="", compare=False)  # the compiled config, saved once (not part of the key)
+    libraries: tuple[str, ...] = ()  # a user's library files (--library), laid over the shipped one
+    library_digest: str = ""  # their contents' hash: part of the key, so editing them re-solves
 
     @property
     def key(self) -> str:
-        blob = json.dumps([self.config, self.source, self.params, self.overrides, self.experiment, self.tf,
-                           self.q0_deg, self.tf_max, self.sequence])
+        fields = [self.config, self.source, self.params, self.overrides, self.experiment, self.tf,
+                  self.q0_deg, self.tf_max, self.sequence]
+        blob = json.dumps(fields + ([self.library_digest] if self.library_digest else []))
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
@@ -98,8 +101,8 @@ def _grid(spec, name: str) -> list[float]:
     raise RequestError(f"study: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
 
 
-def load_study(path: str | Path, output: str | Path | None = None) -> Study:
-    """Read and validate a study YAML; expand it into points."""
+def load_study(path: str | Path, output: str | Path | None = None, libraries: Iterable[str | Path] = ()) -> Study:
+    """Read and validate a study YAML; expand it into points (`libraries`: ``--library`` files)."""
     from testbed.compiler import compile_text
     from testbed.sequences.search import admissible_sequences
 
@@ -136,9 +139,12 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
         raise RequestError(f"{path}: 'experiments' must be a list")
     seq_spec = data.get("sequences") or {}
     max_phases = int(data.get("max_phases", 2))
+    libraries = tuple(str(Path(f).resolve()) for f in libraries)
+    digest = hashlib.sha1(b"".join(Path(f).read_bytes() for f in libraries if Path(f).is_file())).hexdigest()[:16] \
+        if libraries else ""
     points = []
     for cname, source in sources.items():
-        model = compile_text(source, f"{path}:{cname}", params=params)  # validates the config early
+        model = compile_text(source, f"{path}:{cname}", params=params, libraries=libraries)  # validates early
         model_dir = str(model.saved_copy())  # workers load it instead of recompiling
         for pname in grid:
             if pname not in model.param_names:
@@ -165,7 +171,7 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
                     for values in itertools.product(*grid.values()) if grid else [()]:
                         overrides = tuple(zip(grid.keys(), values))
                         points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq),
-                                            model_dir))
+                                            model_dir, libraries, digest))
     out = Path(output) if output else path.with_suffix(".csv")
     if data.get("output") and not output:
         out = path.parent / str(data["output"])
@@ -173,14 +179,14 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
 
 
 @functools.lru_cache(maxsize=16)
-def _model(model_dir: str, source: str, params: str):
+def _model(model_dir: str, source: str, params: str, libraries: tuple[str, ...] = ()):
     """The point's model: loaded from its saved copy, recompiled only where a
     remote worker cannot see that folder (a Dask cluster without shared files)."""
     if model_dir and (Path(model_dir) / "model.json").is_file():
         return load_model(model_dir)
     from testbed.compiler import compile_text  # only off a shared file system
 
-    return compile_text(source, "<explore>", params=params)
+    return compile_text(source, "<explore>", params=params, libraries=libraries)
 
 
 def solve_point(point: Point) -> dict:
@@ -196,7 +202,7 @@ def solve_point(point: Point) -> dict:
         "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": sequence_id(point.sequence),
     }
     try:
-        model = _model(point.model_dir, point.source, point.params)
+        model = _model(point.model_dir, point.source, point.params, point.libraries)
         q0 = math.radians(point.q0_deg)
         spec = make_spec(point.sequence, tf=point.tf, q0=q0) if point.tf is not None else make_spec(point.sequence, tf_max=point.tf_max, q0=q0)
         sol = optimize(model, spec, params=dict(point.overrides))
