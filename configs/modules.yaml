@@ -22,26 +22,35 @@ model:
     eps: {value: 0.01, unit: rad/s, doc: "friction smoothing: tau_C*tanh(v/eps)", min_exclusive: 0}
 
 modules:
+  # Which side of the 1:108 gearbox each value is on.  theta, u and the limits are
+  # output-side: the paper computes theta from the rotor angle through g_r, and 5 Nm
+  # at the rotor would be 540 Nm at the output, far beyond the 42GPT gearbox and the
+  # 5 Nm torque sensor.  M = 3.7e-7 kg m^2 is rotor-side: it is the size of a BLDC
+  # rotor (Faulhaber 3274 BP4), and an output-side value that small would be a
+  # thousandth of every other part.  At the output it is M gear^2 = 4.3e-3 kg m^2
+  # (the gearbox's own inertia is not in Tab. II and not added).  The velocity-source
+  # model never uses the motor body's inertia (u = theta_dot); the torque-source
+  # variant reflects M through the gear (`gear: gear` on its rotor shaft).
   Motor:
     letter: M
     doc: BLDC motor with 1:108 planetary gear; velocity-controlled by default
     ports: [a^m]
     parameters:
-      M:         {value: 3.7e-7, unit: kg*m^2, doc: motor (rotor) inertia, min: 0}
-      theta_max: {value: 1.2, unit: rad, doc: joint angle range |theta|, min_exclusive: 0}
-      u_max:     {value: 1.5, unit: rad/s, doc: motor speed limit |u| (not in Tab. II), min_exclusive: 0}
-      tau_max:   {value: 5.0, unit: N*m, doc: motor torque limit |tau_m|, min_exclusive: 0}
-      gear:      {value: 108, unit: dimensionless, doc: gear ratio (documentation only), min_exclusive: 0}
+      M:         {value: 3.7e-7, unit: kg*m^2, doc: "motor rotor inertia, rotor-side (Tab. II); M*gear^2 at the output", min: 0}
+      theta_max: {value: 1.2, unit: rad, doc: "joint angle range |theta| (output-side)", min_exclusive: 0}
+      u_max:     {value: 1.5, unit: rad/s, doc: "motor speed limit |u| (output-side; not in Tab. II)", min_exclusive: 0}
+      tau_max:   {value: 5.0, unit: N*m, doc: "motor torque limit |tau_m| (output-side)", min_exclusive: 0}
+      gear:      {value: 108, unit: dimensionless, doc: "gear ratio g_r: rotor turns per output turn", min_exclusive: 0}
     shafts:
       rotor: {ports: [a^m], parts: [M]}
     actuator: {shaft: rotor, source: velocity, angle_limit: theta_max, velocity_limit: u_max, torque_limit: tau_max}
     variants:
       source:
         default: velocity
-        doc: "velocity: u = theta_dot (singular perturbation); torque: J_m theta_ddot + tau_s = tau_m"
+        doc: "velocity: u = theta_dot (singular perturbation); torque: J_m theta_ddot + tau_s = tau_m, J_m with M*gear^2"
         options:
           velocity: {actuator: {source: velocity}}
-          torque: {actuator: {source: torque}}
+          torque: {actuator: {source: torque}, shafts: {rotor: {gear: gear}}}
 
   Spring:
     letter: S

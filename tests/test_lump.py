@@ -209,3 +209,38 @@ def test_damper_power_balance(text):
             P = np.array(power(x, u, p)).ravel()
             assert dE == pytest.approx(P[0] - P[1], rel=1e-5, abs=1e-8), (text, mode.name)
 
+
+
+# --- the torque-source motor: Tab. II's rotor-side M reflected through the gear -----------
+
+
+def test_torque_source_motor_inertia_is_reflected_through_the_gear():
+    """DEC of the clutched SEA: the motor body alone, J_m theta'' = tau_m, J_m = M gear^2 + C_i."""
+    import numpy as np
+
+    from conftest import CONFIGS
+    from testbed import compile_file
+
+    m = compile_file(CONFIGS / "clutched_sea.tb")
+    v = dict(zip(m.param_names, m.p0()))
+    assert v["M.M"] == pytest.approx(3.7e-7) and v["M.gear"] == 108  # Tab. II as printed
+    J_m = v["M.M"] * v["M.gear"] ** 2 + v["C.C_i"]
+    assert m.bodies[0].inertia == pytest.approx(J_m) and v["M.M"] * 108 ** 2 == pytest.approx(4.3157e-3, rel=1e-4)
+    assert m.bodies[0].inertia_expr == "M.M*M.gear^2 + C.C_i"
+    i_acc = m.state_names.index("theta_dot")  # xdot[i] is d/dt of x[i]: theta's acceleration
+    rng = np.random.default_rng(5)
+    for gear in (108.0, 50.0):  # the ratio is a parameter: a sweep needs no recompile
+        p = m.p0(**{"M.gear": gear})
+        J = v["M.M"] * gear ** 2 + v["C.C_i"]
+        for _ in range(5):
+            x, u = rng.normal(size=m.nx), rng.normal()
+            xdot = np.array(m.f("DEC")(x, u, p)).ravel()
+            assert xdot[i_acc] == pytest.approx(u / J, rel=1e-10)
+
+
+def test_velocity_source_motor_body_is_tab_ii_as_printed():
+    from conftest import CONFIGS
+    from testbed import compile_file
+
+    m = compile_file(CONFIGS / "bsa.tb")
+    assert m.bodies[0].inertia_expr == "M.M + S.S_i"  # unused by the dynamics (u = theta_dot)

@@ -91,7 +91,7 @@ def test_torque_source_clutched_sea_by_hand():
         x, tau_m, p = random_point(model, rng)
         P = dict(zip(model.param_names, p))
         th, chi, q, dth, dchi, dq = x
-        Jm, Jr = P["M.M"] + P["C.C_i"], P["S.S_i"]
+        Jm, Jr = P["M.M"] * P["M.gear"] ** 2 + P["C.C_i"], P["S.S_i"]  # rotor-side M seen at the output
         Jl = P["S.S_o"] + P["S.T_i"] + P["S.T_o"] + P["L.L"]
         ts = P["S.K"] * (chi - q)
         e = P["model.eps"]

@@ -24,7 +24,7 @@ from testbed.compiler.units import parse_quantity
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
 MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "dampers", "switches", "actuator", "role",
                "variants"}
-SHAFT_KEYS = {"ports", "parts", "friction", "gravity"}
+SHAFT_KEYS = {"ports", "parts", "friction", "gravity", "gear"}
 SPRING_KEYS = {"between", "stiffness", "deflection_limit", "torque_limit", "hysteresis"}
 DAMPER_KEYS = {"between", "damping"}
 SWITCH_KEYS = {"kind", "shaft", "between", "delay"}
@@ -59,6 +59,7 @@ class Shaft:
     parts: tuple[str, ...]
     friction: tuple[str | None, str | None] | None  # (coulomb param, viscous param); either may be absent
     gravity: tuple[str, str] | None  # (mass param, com param)
+    gear: str | None = None  # ratio param: the parts are rotor-side and count gear^2 times at the output
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,8 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
         if gravity is not None:
             _check_keys(where, f"shaft {sname} gravity", gravity, {"mass", "com"})
             gravity = (param_ref(gravity.get("mass"), "gravity.mass"), param_ref(gravity.get("com"), "gravity.com"))
-        shafts.append(Shaft(str(sname), sports, parts, friction, gravity))
+        gear = param_ref(sdata.get("gear"), f"shaft {sname} gear", optional=True)
+        shafts.append(Shaft(str(sname), sports, parts, friction, gravity, gear))
     shaft_names = {s.name for s in shafts}
     seen_ports: dict[str, str] = {}
     for shaft in shafts:

@@ -31,10 +31,12 @@ class Body:
     is_motor: bool
     is_link: bool
     inertia_value: float
+    reflected: tuple[tuple[str, str], ...] = ()  # (part, gear ratio param): rotor-side parts, times gear^2
 
     @property
     def inertia_expr(self) -> str:
-        return " + ".join(self.parts) if self.parts else "0"
+        gear = dict(self.reflected)
+        return " + ".join(f"{p}*{gear[p]}^2" if p in gear else p for p in self.parts) if self.parts else "0"
 
 
 @dataclass(frozen=True)
@@ -130,13 +132,17 @@ def lump(assembly: Assembly) -> Bodies:
     is_link: dict[int, bool] = {ci: False for ci in range(len(components))}
     attached: dict[int, list[str]] = {ci: [] for ci in range(len(components))}
     sort_key: dict[int, tuple] = {}
+    reflected: dict[int, list] = {ci: [] for ci in range(len(components))}
     for (iname, sname), (inst, shaft, k) in shaft_def.items():
         ci = comp_of[(iname, sname)]
         key = (inst.order, k)
         sort_key[ci] = min(sort_key.get(ci, key), key)
         for part in shaft.parts:
             parts[ci].append(f"{iname}.{part}")
-            values[ci] += inst.values[part]
+            ratio = inst.values[shaft.gear] if shaft.gear else 1.0
+            values[ci] += inst.values[part] * ratio ** 2
+            if shaft.gear:
+                reflected[ci].append((f"{iname}.{part}", f"{iname}.{shaft.gear}"))
         if shaft.friction:
             frictions[ci].append((_full(inst, shaft.friction[0]), _full(inst, shaft.friction[1])))
             attached[ci].append(f"the friction of {iname}")
@@ -246,6 +252,7 @@ def lump(assembly: Assembly) -> Bodies:
                 is_motor=ci == motor_comp,
                 is_link=is_link[ci],
                 inertia_value=values[ci],
+                reflected=tuple(reflected[ci]),
             )
         )
 

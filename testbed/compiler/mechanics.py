@@ -176,7 +176,8 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
         motor_power = u * vel[0]
     if source == "torque":
         torque[0] += u
-    inertia = [sp.Add(*[psym[part] for part in b.parts]) for b in bodies.bodies]
+    inertia = [sp.Add(*[psym[part] * psym[dict(b.reflected)[part]] ** 2 if part in dict(b.reflected) else psym[part]
+                        for part in b.parts]) for b in bodies.bodies]
     B = sp.diag(*[inertia[k] for k in dynamic])
     Binv = sp.diag(*[1 / inertia[k] for k in dynamic])
     tau = sp.Matrix([torque[k] for k in dynamic])
