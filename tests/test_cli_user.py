@@ -175,3 +175,31 @@ def test_solve_with_a_users_damper_library(capsys):
     assert data["simulation_mismatch"] < 0.01
     assert data["energy"]["relative_residual"] < 0.01  # the damper's loss is in the audit
     assert data["energy"]["friction_loss"] > 0.1
+
+
+# --- item 9: the LaTeX a paper would print -----------------------------------------------
+
+
+def test_latex_reads_right(capsys):
+    import re
+
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--latex"]) == 0
+    tex = capsys.readouterr().out
+    assert r"u = \dot{\theta}" in tex and "u = u" not in tex
+    assert r"L_{\mathrm{cm}}^{L}" in tex and "L_cm" not in tex and r"S_{o}^{S}" in tex
+    # BRK holds psi (brake) and q (clutch to psi): both accelerations are identically zero
+    f_brk = re.search(r"f_\{\\mathrm\{BRK\}\} &= (.*)\\\\$", tex, re.M).group(1)
+    assert f_brk.endswith(r"\\0\\0\end{matrix}\right]")
+    assert main(["compile", str(CONFIGS / "clutched_sea.tb"), "--latex"]) == 0
+    assert r"u = \tau_m" in capsys.readouterr().out
+
+
+def test_zero_detection_is_not_fooled():
+    import sympy as sp
+
+    from testbed.compiler.mechanics import _is_zero
+
+    a, b = sp.symbols("a b", positive=True)
+    assert _is_zero((a + b - (a / b + 1) * b))
+    assert not _is_zero(a - b + 1e-6 * a)
+    assert not _is_zero(sp.tanh(a) - a)

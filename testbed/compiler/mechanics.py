@@ -70,10 +70,14 @@ class Mechanics:
         def tex(m) -> str:
             return sp.latex(m, symbol_names=names)
 
+        def shown(m) -> sp.Matrix:  # entries that are identically zero (e.g. a held body's acceleration) as 0
+            return m.applyfunc(lambda e: sp.Integer(0) if _is_zero(e) else e)
+
         out = [
             "% testbed model of " + self.bodies.path,
             r"\begin{align*}",
-            r"x &= " + tex(sp.Matrix(self.x)) + r", \quad u = " + names[self.u] + r"\\",
+            r"x &= " + tex(sp.Matrix(self.x)) + r", \quad u = " + (r"\dot{\theta}" if self.motor_source == "velocity"
+                                                                   else names[self.u]) + r"\\",
             r"B &= " + tex(self.mass_matrix) + r"\\",
             r"\tau &= " + tex(self.applied),
             r"\end{align*}",
@@ -83,18 +87,36 @@ class Mechanics:
                 f"% mode {m.name}: engaged {', '.join(m.engaged) or 'none'}",
                 r"\begin{align*}",
                 rf"C_{{\mathrm{{{m.name}}}}} &= " + (tex(m.constraint_matrix) if m.constraint_matrix.rows else r"-") + r"\\",
-                rf"\lambda_{{\mathrm{{{m.name}}}}} &= " + (tex(m.lam) if m.lam.rows else r"-") + r"\\",
-                rf"f_{{\mathrm{{{m.name}}}}} &= " + tex(m.f) + r"\\",
-                rf"g_{{\mathrm{{{m.name}}}}} &= " + tex(m.g),
+                rf"\lambda_{{\mathrm{{{m.name}}}}} &= " + (tex(shown(m.lam)) if m.lam.rows else r"-") + r"\\",
+                rf"f_{{\mathrm{{{m.name}}}}} &= " + tex(shown(m.f)) + r"\\",
+                rf"g_{{\mathrm{{{m.name}}}}} &= " + tex(shown(m.g)),
                 r"\end{align*}",
             ]
         return "\n".join(out) + "\n"
+
+
+def _is_zero(expr) -> bool:
+    """Whether `expr` is identically zero: near zero at random points, then confirmed by sympy."""
+    if expr == 0 or not expr.free_symbols:
+        return expr == 0
+    import random
+
+    rng = random.Random(0)
+    symbols = sorted(expr.free_symbols, key=str)
+    for _ in range(3):
+        value = complex(expr.xreplace({x: sp.Float(rng.uniform(0.5, 1.5)) for x in symbols}).evalf())
+        if abs(value) > 1e-9:
+            return False
+    return sp.simplify(sp.cancel(sp.together(expr))) == 0
 
 
 def _latex_name(name: str) -> str:
     inst, _, param = name.partition(".")
     base = {"tau_C": r"\tau_{C}", "phi_max": r"\phi_{max}", "tau_max": r"\tau_{max}", "theta_max": r"\theta_{max}",
             "u_max": "u_{max}", "alpha": r"\alpha", "beta": r"\beta", "gamma": r"\gamma", "eps": r"\varepsilon"}.get(param, param)
+    if "_" in base and "{" not in base and "\\" not in base:  # L_cm -> L_{\mathrm{cm}}, S_o -> S_{o}
+        head, sub = base.split("_", 1)
+        base = rf"{head}_{{{sub}}}" if len(sub) == 1 else rf"{head}_{{\mathrm{{{sub.replace('_', ' ')}}}}}"
     if inst == "model":
         return base
     return rf"{base}^{{{inst}}}" if "_" in base or "^" in base else rf"{base}_{{{inst}}}"
