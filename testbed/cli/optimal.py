@@ -310,7 +310,8 @@ def register(subparsers) -> None:
     s.add_argument("--tf", help="fixed final time (s), default 1.0 when starting at q0 = 0")
     s.add_argument("--tf-max", help="free final time up to this (s); default 0.5 when --q0 is given")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (bare numbers are rad)")
-    s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized speed")
+    s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized link speed (default: the way the link falls from "
+                        "--q0; +1 from q0 = 0)")
     s.add_argument("--starts", type=int, default=12,
                    help="at most this many rollout starts per problem (default 12; the report counts the starts "
                         "actually tried: fewer when the feedback laws give fewer distinct ones, plus the embedding "
