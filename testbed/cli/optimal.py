@@ -254,7 +254,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         progress.finish(results)
     if args.plot:
         plot_sweep(results, args.plot, r"$t_f$ [s]" if kind == "tf" else r"$q_0$ [deg]",
-                   xscale=1.0 if kind == "tf" else 180 / math.pi)
+                   xscale=1.0 if kind == "tf" else 180 / math.pi,
+                   ylabel=r"$\dot q(t_f)$ [rad/s]" if kind == "tf" else "speed in the falling direction [rad/s]")
     if args.json:
         json.dump({"kind": kind, "results": [{"sequence": list(r.sequence), "values": r.values,
                                               "objectives": r.objectives,

@@ -31,6 +31,7 @@ import numpy as np
 
 from testbed.compiler.library import data_path
 from testbed.model import CasadiModel
+from testbed.naming import sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
 from testbed.report.plots import plot_energy, plot_sweep
 from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
@@ -62,6 +63,8 @@ class Reproduction:
     wall_time: float
     files: list = field(default_factory=list)
     checks: dict = field(default_factory=dict)
+    #: more sweeps than the paper's: "q0 BRK->SEA", the sequence `search` finds best from q0
+    extra: dict = field(default_factory=dict)
 
     def format_table(self) -> str:
         w = max(len(r[0]) for r in self.table)
@@ -81,7 +84,9 @@ class Reproduction:
         return {"params": self.params,
                 "table": [{"quantity": a, "paper": (b if b == b else None), "testbed": c} for a, b, c in self.table],
                 "tf": {"BSA": sw(self.tf[0]), "SEA": sw(self.tf[1])},
-                "q0_deg": {"BSA": sw(self.q0[0], 180 / math.pi), "SEA": sw(self.q0[1], 180 / math.pi)},
+                "q0_deg": {"BSA": sw(self.q0[0], 180 / math.pi), "SEA": sw(self.q0[1], 180 / math.pi),
+                           **({"BRK->SEA": sw(self.extra["q0 BRK->SEA"], 180 / math.pi)}
+                              if "q0 BRK->SEA" in self.extra else {})},
                 "checks": self.checks, "wall_time": self.wall_time, "files": [str(f) for f in self.files]}
 
 
@@ -123,7 +128,8 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     tf_values = list(tf_values)
     # balance two workers: BSA-tf alone; SEA-tf plus the whole q0 experiment.
     # BSA-tf then gets the SEA embeddings in `repair` (only where needed).
-    tasks = [(saved, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None)], DEFAULT_TF_MAX),
+    tasks = [(saved, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None),
+                               ("brk_q0", ("BRK", "SEA"), "q0", q0, None)], DEFAULT_TF_MAX),
              (saved, params, [("sea_tf", ("SEA",), "tf", tf_values, None),
                                ("sea_q0", ("SEA",), "q0", q0, None),
                                ("bsa_q0", ("STG", "SEA"), "q0", q0, "sea_q0")], DEFAULT_TF_MAX)]
@@ -139,6 +145,9 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     tf_b = res["bsa_tf"]
     if not all(consistency(tf_b, tf_s).values()):
         tf_b = repair(model, tf_b, tf_s)
+    q_brk = res["brk_q0"]
+    if not all(consistency(q_brk, q_s).values()):
+        q_brk = repair(model, q_brk, q_s)
 
     def at(r, v):
         i = int(np.argmin(np.abs(np.array(r.values) - v)))
@@ -152,12 +161,15 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
         s30 = at(q_b, math.radians(30))
         table += [("q0=30deg BSA [rad/s]", PAPER["q0=30deg BSA [rad/s]"], s30.objective),
                   ("q0=30deg SEA [rad/s]", PAPER["q0=30deg SEA [rad/s]"], at(q_s, math.radians(30)).objective),
-                  ("q0=30deg switch [s]", PAPER["q0=30deg switch [s]"], s30.durations[0])]
+                  ("q0=30deg switch [s]", PAPER["q0=30deg switch [s]"], s30.durations[0]),
+                  ("q0=30deg BRK→SEA [rad/s]", float("nan"), at(q_brk, math.radians(30)).objective)]
     if "msl_tf" in res:
         table += [("tf=1 M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_tf"].objectives[0]),
                   ("q0=30deg M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_q0"].objectives[0])]
     checks = {**consistency(tf_b, tf_s), **consistency(q_b, q_s)}
-    rep = Reproduction(params, (tf_b, tf_s), (q_b, q_s), table, time.perf_counter() - t0, checks=checks)
+    checks["q0: BRK→SEA>=SEA"] = consistency(q_brk, q_s)["q0: BSA>=SEA"]
+    rep = Reproduction(params, (tf_b, tf_s), (q_b, q_s), table, time.perf_counter() - t0, checks=checks,
+                       extra={"q0 BRK->SEA": q_brk})
     if out is not None:
         rep.files = write_reproduction(rep, out, model=model)
     rep.wall_time = time.perf_counter() - t0
@@ -171,10 +183,18 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
     files = [
         plot_sweep(rep.tf, out / "exp1_stat.png", r"$t_f$ [s]",
                    paper=[(1.0, PAPER["tf=1 BSA [rad/s]"], "paper BSA"), (1.0, PAPER["tf=1 SEA [rad/s]"], "paper SEA")],
-                   title=f"max $\\dot q$ for fixed $t_f$ ({rep.params})"),
-        plot_sweep(rep.q0, out / "exp2_stat.png", r"$q_0$ [deg]", xscale=180 / math.pi,
+                   title=f"fixed $t_f$, from rest ({rep.params})",
+                   labels=[f"BSA {sequence_label(rep.tf[0].sequence)}", "SEA only (BSA in SEA mode)"],
+                   note="Plateaus: where waiting helps no more, the optimum of a shorter $t_f$ with a rest "
+                        "phase first is the best (continuation)."),
+        plot_sweep(list(rep.q0) + [rep.extra[k] for k in ("q0 BRK->SEA",) if k in rep.extra],
+                   out / "exp2_stat.png", r"$q_0$ [deg]", xscale=180 / math.pi,
                    paper=[(30.0, PAPER["q0=30deg BSA [rad/s]"], "paper BSA"), (30.0, PAPER["q0=30deg SEA [rad/s]"], "paper SEA")],
-                   title=f"max $\\dot q$ from $q_0$, free $t_f \\leq 0.5$ s ({rep.params})"),
+                   title=f"from $q_0$ at rest, free $t_f \\leq$ {DEFAULT_TF_MAX:g} s ({rep.params})",
+                   ylabel=r"falling speed $-\dot q(t_f)$ [rad/s]", yscale=-1.0,
+                   labels=[f"BSA {sequence_label(rep.q0[0].sequence)} (paper)", "SEA only (BSA in SEA mode)"]
+                          + ([f"BSA {sequence_label(rep.extra['q0 BRK->SEA'].sequence)} (search's best)"]
+                             if "q0 BRK->SEA" in rep.extra else [])),
     ]
     model = model if model is not None else model_from_source(DEFAULT_CONFIG, rep.params)
     pairs = []
