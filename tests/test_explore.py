@@ -75,3 +75,49 @@ def test_study_errors_are_clear(tmp_path, capsys):
     bad.write_text(STUDY.replace("[[SEA]]", "[[SAE]]"))
     assert main(["explore", str(bad)]) == 2
     assert "did you mean 'SEA'" in capsys.readouterr().err
+
+
+def test_study_knows_units_files_and_its_users_library(study_file, tmp_path):
+    """The plot's axis unit and config labels come from the study; --library changes the keys."""
+    plain = load_study(study_file)
+    assert plain.units == {"S.K": "N*m/rad"} and plain.config_files == {"SEA": "sea.tb"}
+    lib = tmp_path / "lib.yaml"
+    lib.write_text("modules:\n  Flywheel: {letter: W, ports: [a^f, a^m], parameters: {J: {value: 1.0e-3, "
+                   "unit: kg*m^2}}, shafts: {h: {ports: [a^f, a^m], parts: [J]}}}\n")
+    layered = load_study(study_file, libraries=[lib])
+    assert [p.key for p in layered.points] != [p.key for p in plain.points]  # a rerun re-solves
+    lib.write_text(lib.read_text().replace("1.0e-3", "2.0e-3"))
+    edited = load_study(study_file, libraries=[lib])
+    assert [p.key for p in edited.points] != [p.key for p in layered.points]
+    assert load_study(study_file).points[0].key == plain.points[0].key  # without a library: keys as before
+
+
+def test_study_plot_is_labelled(tmp_path):
+    import json
+
+    rows = [{"config": c, "experiment": "tf", "tf": "0.5", "q0_deg": "0.0", "parameters": json.dumps({"S.K": k}),
+             "objective": str(5 + k / 10 + (c == "BSA")), "sequence": "SEA"} for c in ("BSA", "SEA") for k in (10, 20)]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    captured = {}
+    original = plt.Figure.savefig
+
+    def grab(fig, *a, **kw):
+        ax = fig.axes[0]
+        captured.update(x=ax.get_xlabel(), title=ax.get_title(),
+                        labels=[t.get_text() for t in ax.get_legend().get_texts()],
+                        markers={line.get_marker() for line in ax.get_lines()})
+        return original(fig, *a, **kw)
+
+    plt.Figure.savefig = grab
+    try:
+        plot_study(rows, ("S.K",), tmp_path / "p.png", units={"S.K": "N*m/rad"},
+                   config_files={"BSA": "bsa.tb", "SEA": "sea.tb"}, title="study s")
+    finally:
+        plt.Figure.savefig = original
+    assert captured["x"] == "S.K [N*m/rad]" and captured["title"] == "study s"
+    assert captured["labels"] == ["BSA (bsa.tb), $t_f$ = 0.5 s", "SEA (sea.tb), $t_f$ = 0.5 s"]
+    assert len(captured["markers"]) == 2  # configurations differ by marker, not only by colour

@@ -235,7 +235,8 @@ def _cmd_explore(args: argparse.Namespace) -> int:
     study = load_study(args.study, output=args.output, libraries=tuple(args.library))
     print(f"study {study.name}: {len(study.points)} OCPs -> {study.output}", file=sys.stderr)
     table = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
-    plot = plot_study(table, study.swept, study.output.with_suffix(".png"))
+    plot = plot_study(table, study.swept, study.output.with_suffix(".png"), units=study.units,
+                      config_files=study.config_files, title=f"study {study.name}: best sequence per point")
     failed = [r for r in table if r.get("objective") in ("", None)]
     print(f"{len(table)} rows in {study.output}" + (f", plot {plot}" if plot else "") +
           (f"; {len(failed)} points did not solve (see the status column)" if failed else ""))

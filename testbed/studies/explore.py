@@ -84,6 +84,8 @@ class Study:
     points: tuple[Point, ...]
     output: Path
     swept: tuple[str, ...]  # parameter names of the grid
+    units: dict = field(default_factory=dict, compare=False)  # parameter name -> unit, for the plot
+    config_files: dict = field(default_factory=dict, compare=False)  # config name -> its .tb file name
 
 
 def _grid(spec, name: str) -> list[float]:
@@ -120,10 +122,11 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
     configs = data.get("configs")
     if not isinstance(configs, dict) or not configs:
         raise RequestError(f"{path}: 'configs' must map names to .tb files or text")
-    sources = {}
+    sources, files = {}, {}
     for name, ref in configs.items():
         candidate = (path.parent / str(ref)) if "\n" not in str(ref) else None
         if candidate is not None and candidate.suffix == ".tb":
+            files[str(name)] = candidate.name
             try:
                 sources[str(name)] = candidate.read_text(encoding="utf-8")
             except OSError as exc:
@@ -142,13 +145,14 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
     libraries = tuple(str(Path(f).resolve()) for f in libraries)
     digest = hashlib.sha1(b"".join(Path(f).read_bytes() for f in libraries if Path(f).is_file())).hexdigest()[:16] \
         if libraries else ""
-    points = []
+    points, units = [], {}
     for cname, source in sources.items():
         model = compile_text(source, f"{path}:{cname}", params=params, libraries=libraries)  # validates early
         model_dir = str(model.saved_copy())  # workers load it instead of recompiling
         for pname in grid:
             if pname not in model.param_names:
                 raise RequestError(f"{path}: config {cname} has no parameter {pname!r}{suggest(pname, model.param_names)}")
+            units.setdefault(pname, model.parameters[model.param_names.index(pname)].unit)
         seqs = seq_spec.get(cname, "all") if isinstance(seq_spec, dict) else seq_spec
         for exp in experiments:
             if not isinstance(exp, dict) or not ({"tf", "q0_deg"} & set(exp)):
@@ -175,7 +179,7 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
     out = Path(output) if output else path.with_suffix(".csv")
     if data.get("output") and not output:
         out = path.parent / str(data["output"])
-    return Study(str(data.get("name", path.stem)), tuple(points), out, tuple(grid))
+    return Study(str(data.get("name", path.stem)), tuple(points), out, tuple(grid), units, files)
 
 
 @functools.lru_cache(maxsize=16)
@@ -341,32 +345,47 @@ def best_table(table: Iterable[dict]) -> list[dict]:
     return list(best.values())
 
 
-def plot_study(table: list[dict], swept: tuple[str, ...], path: Path) -> Path | None:
-    """Best velocity vs the first swept parameter, one line per config and experiment value."""
+def plot_study(table: list[dict], swept: tuple[str, ...], path: Path, units: dict | None = None,
+               config_files: dict | None = None, title: str = "") -> Path | None:
+    """Best velocity vs the first swept parameter, one column (3.5 in) wide.
+
+    One line per config and experiment value: the config sets colour and
+    marker, the experiment value (t_f or q0) the line style; a config read
+    from a file is labelled with it (``SEA = sea.tb``: the stand-alone M-S-L,
+    not the BSA in SEA mode).
+    """
     if not swept:
         return None
-    import matplotlib
+    from testbed.report.plots import COLUMN_WIDTH, _plt
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     name = swept[0]
     lines: dict[tuple, list] = {}
     for r in best_table(table):
         x = json.loads(r["parameters"]).get(name)
         label = (r["config"], r["experiment"], r["tf"] or r["q0_deg"])
         lines.setdefault(label, []).append((x, float(r["objective"]), r["sequence"]))
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    configs = list(dict.fromkeys(k[0] for k in sorted(lines)))
+    values = list(dict.fromkeys(k[1:] for k in sorted(lines)))
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    markers, styles = "osD^v<>", ["-", "--", ":", "-."]
+    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH, 3.0))
     for (config, kind, value), pts in sorted(lines.items()):
         pts.sort()
-        unit = "s" if kind == "tf" else "deg"
-        what = "t_f" if kind == "tf" else "q0"
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=f"{config}, {what} = {value} {unit}")
-    ax.set_xlabel(name)
+        c, v = configs.index(config), values.index((kind, value))
+        what = rf"$t_f$ = {value} s" if kind == "tf" else rf"$q_0$ = {value}°"
+        file = (config_files or {}).get(config)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker=markers[c % len(markers)], ms=3.5,
+                ls=styles[v % len(styles)], color=palette[c % len(palette)],
+                label=f"{config}{f' ({file})' if file else ''}, {what}")
+    unit = (units or {}).get(name, "")
+    ax.set_xlabel(f"{name} [{unit}]" if unit and unit != "dimensionless" else name)
     ax.set_ylabel("best final link velocity [rad/s]")
+    ax.set_title(title or f"best sequence per point, over {name}")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1 if len(lines) > 4 else 2, frameon=False,
+              handlelength=2.4)
+    fig.tight_layout(pad=0.3)
+    fig.savefig(path, bbox_inches="tight", pad_inches=0.03)
     plt.close(fig)
     return path
