@@ -52,7 +52,7 @@ def test_csv_header_units_and_switch_named_torques(launch, tmp_path):
     assert f"testbed {__version__}" in meta
     assert "parameter set: calibrated" in meta and "sequence: BRK->SEA" in meta
     assert f"switch times [s]: {sol.switch_times[0]:.6g}" in meta
-    assert "B 0.022 s, C 0.023 s" in meta
+    assert "B engage 0.022 s release 0.022 s, C engage 0.023 s release 0.023 s" in meta
     col = {name.split(" [")[0]: i for i, name in enumerate(header)}
     in_brk = [r for r in rows if r[col["mode"]] == "BRK"]
     in_sea = [r for r in rows if r[col["mode"]] == "SEA"]

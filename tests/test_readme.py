@@ -54,12 +54,13 @@ def test_help_states_the_defaults_it_has():
         for action in sp._actions:
             if action.default in (None, False, [], argparse.SUPPRESS) or not action.option_strings:
                 continue
-            assert str(action.default) in (action.help or ""), (name, action.option_strings, action.default)
+            shown = {str(action.default)} | ({f"{action.default:g}"} if isinstance(action.default, float) else set())
+            assert any(x in (action.help or "") for x in shown), (name, action.option_strings, action.default)
 
 
 def _readme_commands() -> list[str]:
     blocks = re.findall(r"```(?:bash|console)\n(.*?)```", README, re.S)
-    lines = [ln for b in blocks for ln in b.splitlines()]
+    lines = [ln for b in blocks for ln in b.replace("\\\n", " ").splitlines()]  # join continued lines
     inline = re.findall(r"`(testbed [^`]+)`", README)
     cmds = []
     for ln in lines + inline:

@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from testbed.cli import optimal as optimal_commands
+from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
 from testbed.naming import sequence_label
 
@@ -31,7 +31,12 @@ def _table(headers: list[str], rows: list[list[str]]) -> str:
 
 
 def describe(compiled) -> str:
-    """Readable tables of bodies, springs, switches and modes."""
+    """Readable tables of bodies, springs, switches and modes.
+
+    >>> from testbed.compiler import compile_full
+    >>> print(describe(compile_full("M-S-L\\nL: Link(a = rigid)", "sea.tb")).splitlines()[1])
+    state x = [theta, q, q_dot]
+    """
     model = compiled.model
     mech = compiled.mechanics
     dyn = [model.bodies[k].coordinate for k in mech.dynamic]
@@ -288,6 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     optimal_commands.add_library_flag(e)
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
+    identify_commands.register(sub)
     return parser
 
 

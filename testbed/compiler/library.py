@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import yaml
 
-from testbed.errors import LibraryError, suggest
+from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
 from testbed.model import MotorSource, SwitchKind
 
@@ -28,7 +28,7 @@ MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "dam
 SHAFT_KEYS = {"ports", "parts", "friction", "gravity", "gear"}
 SPRING_KEYS = {"between", "stiffness", "deflection_limit", "torque_limit", "hysteresis"}
 DAMPER_KEYS = {"between", "damping"}
-SWITCH_KEYS = {"kind", "shaft", "between", "delay"}
+SWITCH_KEYS = {"kind", "shaft", "between", "delay_engage", "delay_release", "delay"}  # delay: both at once
 ACTUATOR_KEYS = {"shaft", "source", "angle_limit", "velocity_limit", "torque_limit"}
 PARAM_KEYS = {"value", "unit", "doc", "min", "min_exclusive"}
 
@@ -86,7 +86,8 @@ class DamperDef:
 class SwitchDef:
     kind: SwitchKind
     shafts: tuple[str, ...]  # brake: (hub,), clutch: (hub, output)
-    delay: str | None
+    delay_engage: str | None  # parameter: command -> engaged
+    delay_release: str | None  # parameter: command -> released
 
 
 @dataclass(frozen=True)
@@ -282,7 +283,9 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
             sh = (shaft_ref(between[0], "clutch"), shaft_ref(between[1], "clutch"))
         else:
             raise LibraryError(f"{where}: switches[{i}].kind must be 'brake' or 'clutch', got {kind!r}")
-        switches.append(SwitchDef(SwitchKind(kind), sh, param_ref(sw.get("delay"), "switch delay", optional=True)))
+        both = sw.get("delay")  # one parameter for both directions (the library format before delay_engage)
+        switches.append(SwitchDef(SwitchKind(kind), sh, param_ref(sw.get("delay_engage", both), "delay_engage", optional=True),
+                                  param_ref(sw.get("delay_release", both), "delay_release", optional=True)))
     if len(switches) > 1:
         raise LibraryError(f"{where}: at most one switch per module (a mode names switches by instance)")
 
@@ -330,8 +333,11 @@ def load_library(path: str | Path | None = None, layers: Sequence[str | Path] = 
     ``model.parameters``.  A layer needs only ``modules:`` (``version`` and
     ``model`` are optional); problems name the layer's file.
 
-    >>> load_library().by_letter("S").name
-    'Spring'
+    >>> lib = load_library()
+    >>> lib.letters, lib.by_letter("S").name
+    (['M', 'S', 'B', 'C', 'L'], 'Spring')
+    >>> lib.modules["Spring"].parameters["K"].value, lib.modules["Spring"].parameters["K"].unit
+    (15.0, 'N*m/rad')
     """
     p = Path(path) if path is not None else default_library_path()
     stamp = tuple((str(f), _mtime(f)) for f in layers)
@@ -405,7 +411,12 @@ def _sequence(path: str, where: str, data: Any) -> list:
 
 
 def parse_library(text: str, path: str = "<library>") -> Library:
-    """Parse and validate library YAML text; every problem is a `LibraryError`."""
+    """Parse and validate library YAML text; every problem is a `LibraryError`.
+
+    >>> parse_library("modules: {}", "lib.yaml")
+    Traceback (most recent call last):
+    testbed.errors.LibraryError: lib.yaml: model.parameters must define 'g'
+    """
     try:
         return _parse_library(text, path)
     except LibraryError:
@@ -513,7 +524,11 @@ def available_parameter_sets() -> list[str]:
 
 
 def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterSet:
-    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path."""
+    """Load a parameter set by name (``paper``, ``calibrated``) or from a YAML path.
+
+    >>> load_parameter_set("calibrated", load_library()).values
+    {('Link', 'L'): 0.052}
+    """
     if name_or_path is None:
         name_or_path = "paper"
     candidate = Path(name_or_path)
@@ -535,7 +550,7 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
         raise LibraryError(f"cannot read parameter set {str(path)!r}: {exc}") from None
     _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"})
     values: dict[tuple[str, str], float] = {}
-    sections = dict(data.get("modules") or {})
+    sections = dict(_mapping(str(path), "modules", data.get("modules")))
     if data.get("model"):
         sections["model"] = data["model"]
     for mname, entries in sections.items():
@@ -545,11 +560,14 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
             specs = library.modules[mname].parameters
         else:
             raise LibraryError(f"{path}: unknown module type {mname!r}{suggest(str(mname), library.modules)}")
-        for pname, text in (entries or {}).items():
+        for pname, text in _mapping(str(path), str(mname), entries).items():
             if pname not in specs:
                 raise LibraryError(f"{path}: {mname} has no parameter {pname!r}{suggest(str(pname), specs)}")
             spec = specs[pname]
-            value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            try:
+                value = parse_quantity(str(text), spec.unit, f"{mname}.{pname}")
+            except UnitError as exc:  # a defect of the parameter-set file: say which file
+                raise LibraryError(f"{path}: {exc.message}") from None
             problem = spec.check(value, f"{path}: {mname}.{pname}")
             if problem:
                 raise LibraryError(problem)

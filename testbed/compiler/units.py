@@ -14,7 +14,7 @@ import functools
 import math
 import re
 
-from testbed.errors import SourcePosition, UnitError
+from testbed.errors import LibraryError, SourcePosition, UnitError
 
 
 @functools.lru_cache(maxsize=1)
@@ -33,6 +33,7 @@ def to_si(number: float, unit: str | None, target: str, what: str,
 
     `unit` None means the number is already in `target` (allowed only for
     dimensionless targets; a dimensional value without a unit is an error).
+    A `target` that pint cannot read is the library's defect: `LibraryError`.
 
     >>> round(to_si(30, "deg", "rad", "q0"), 6)
     0.523599
@@ -51,13 +52,16 @@ def to_si(number: float, unit: str | None, target: str, what: str,
         raise UnitError(f"{what} = {number:g} {unit}: 'Nm' is not newton-metre; did you mean "
                         f"{number:g} {fixed}?", pos, source)
     try:
+        want = ureg.Quantity(1, target or "dimensionless").dimensionality
+    except Exception as exc:  # the target comes from the library: its unit string is the defect
+        raise LibraryError(f"the library gives {what} the unit {target!r}, which cannot be read: {exc}") from None
+    try:
         quantity = ureg.Quantity(number, unit)
     except Exception as exc:  # pint raises several unrelated classes for bad units
         raise UnitError(f"cannot read unit {unit!r} of {what}: {exc}", pos, source) from None
     try:
         value = float(quantity.to(target or "dimensionless").magnitude)
     except Exception:
-        want = ureg.Quantity(1, target or "dimensionless").dimensionality
         raise UnitError(
             f"{what} = {number:g} {unit} has dimension {quantity.dimensionality}, "
             f"but {what} needs {want} (e.g. {target})",

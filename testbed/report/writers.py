@@ -22,13 +22,14 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     """The trajectory resampled at `rate` Hz (collocation polynomials).
 
     Columns (units in `column_units`): ``t``, ``mode`` (phase mode name),
-    ``cmd_<switch>`` (1 engaged, 0 released; edges moved earlier by the switch's
-    engagement delay so that engagement happens at the optimal switching time),
-    the states, ``phi_<s>``, the controls, ``tau_s_<s>``, ``lambda_<switch>``
-    (the constraint torque of that switch's row of C_p; NaN where the switch is
-    not engaged, or engaged without a row of its own: a row implied by the
-    others, or a brake holding the velocity-source motor), ``E_kin``,
-    ``E_pot`` (spring plus gravity).
+    ``cmd_<switch>`` (1 engaged, 0 released; engage edges moved earlier by the
+    switch's ``delay_engage``, release edges by its ``delay_release``, so that
+    the switch changes state at the optimal switching time), the states,
+    ``phi_<s>``, the controls, ``tau_s_<s>``, ``lambda_<switch>`` (the
+    constraint torque of that switch's row of C_p; NaN where the switch is not
+    engaged, or engaged without a row of its own: a row implied by the others,
+    or a brake holding the velocity-source motor), ``E_kin``, ``E_pot``
+    (spring plus gravity).
     """
     n = int(math.floor(sol.tf * rate + 1e-9)) + 1
     t = np.arange(n) / rate
@@ -38,9 +39,9 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     val = dict(zip(model.param_names, p))
     engaged = [set(model.mode(m).engaged) for m in sol.sequence]
     for sw in model.switches:
-        delay = float(val[sw.delay]) if sw.delay else 0.0
-        Pd = sol.phase_index(np.minimum(t + delay, sol.tf))
-        cols[f"cmd_{sw.name}"] = np.array([1 if sw.name in engaged[i] else 0 for i in Pd])
+        cols[f"cmd_{sw.name}"] = _command(sol, t, [sw.name in e for e in engaged],
+                                          float(val[sw.delay_engage]) if sw.delay_engage else 0.0,
+                                          float(val[sw.delay_release]) if sw.delay_release else 0.0)
     for i, name in enumerate(model.state_names):
         cols[name] = X[:, i]
     out = model.functions["outputs"].map(n)
@@ -131,7 +132,11 @@ def column_units(model: CasadiModel, names: Sequence[str]) -> dict[str, str]:
 def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[str]:
     """The ``#`` comment lines above the table: what was solved, and how to read it."""
     val = dict(zip(model.param_names, sol.params))
-    delays = ", ".join(f"{sw.name} {float(val[sw.delay]):g} s" if sw.delay else f"{sw.name} 0 s"
+
+    def delay(name):
+        return f"{float(val[name]):g} s" if name else "0 s"
+
+    delays = ", ".join(f"{sw.name} engage {delay(sw.delay_engage)} release {delay(sw.delay_release)}"
                        for sw in model.switches) or "none (no switches)"
     return [
         f"testbed {_version()}: optimal launch trajectory at {rate:g} Hz",
@@ -141,7 +146,7 @@ def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[
         f"status: {sol.status}; final link velocity {sol.final_velocity:.6g} rad/s",
         f"t_f: {sol.tf:.6g} s; phase durations [s]: {', '.join(f'{d:.6g}' for d in sol.durations)}",
         f"switch times [s]: {', '.join(f'{t:.6g}' for t in sol.switch_times) or 'none'}",
-        f"switch delays: {delays}; cmd_<switch> edges are moved earlier by the delay",
+        f"switch delays: {delays}; cmd_<switch> edges are moved earlier by the delay of their direction",
         "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
         "read with pandas.read_csv(path, comment='#'); units in [brackets]",
     ]
@@ -155,6 +160,22 @@ def _version() -> str:
         return version("testbed")
     except PackageNotFoundError:  # pragma: no cover - run from a checkout that was never installed
         return "unknown"
+
+
+def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, delay_release: float) -> np.ndarray:
+    """One switch's 0/1 command at times t: every change of its state between phases
+    (zero-length phases skipped) is commanded the direction's delay earlier."""
+    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
+    kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
+    state = on[kept[0]]
+    edges = []
+    for a, b in zip(kept[:-1], kept[1:]):
+        if on[b] != on[a]:
+            edges.append((starts[b] - (delay_engage if on[b] else delay_release), on[b]))
+    cmd = np.full(len(t), 1 if state else 0)
+    for te, new in sorted(edges):
+        cmd[t >= te - 1e-12] = 1 if new else 0
+    return cmd
 
 
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
