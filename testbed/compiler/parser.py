@@ -47,6 +47,8 @@ _TOKEN_NAMES = {
     "CONNECT": "'connect'",
     "MODE": "'mode'",
     "OPTION": "'option'",
+    "JOINT": "'joint'",
+    "ON": "'on'",
     "$END": "end of file",
 }
 
@@ -83,8 +85,20 @@ class _ToAst(lark.Transformer):
         return self._name(items[0])
 
     @lark.v_args(meta=True)
+    def joint(self, meta, items):
+        mount = items[2] if len(items) > 2 else None
+        return ast.JointDecl(self._name(items[0]), items[1], mount, self._pos(meta))
+
+    def mount(self, items):
+        return self._name(items[0])
+
+    def qualified(self, items):
+        """``S`` or, in an arm, ``elbow.S`` (one Name, positioned at its first letter)."""
+        return ast.Name(".".join(str(t) for t in items), self._pos(items[0]))
+
+    @lark.v_args(meta=True)
     def instance(self, meta, items):
-        name, type_ = self._name(items[0]), self._name(items[1])
+        name, type_ = items[0], self._name(items[1])
         args = items[2] if len(items) > 2 else ()
         return ast.InstanceDecl(name, type_, tuple(args), self._pos(meta))
 
@@ -113,7 +127,7 @@ class _ToAst(lark.Transformer):
 
     @lark.v_args(meta=True)
     def mode(self, meta, items):
-        name, switches = self._name(items[0]), items[1]
+        name, switches = items[0], items[1]
         if len(switches) == 1 and switches[0].text == "none":
             switches = ()
         return ast.ModeDecl(name, tuple(switches), self._pos(meta))
@@ -125,7 +139,8 @@ class _ToAst(lark.Transformer):
         return ("option", items[0])
 
     def start(self, items):
-        buckets: dict[type, list] = {ast.Chain: [], ast.InstanceDecl: [], ast.Wire: [], ast.ModeDecl: []}
+        buckets: dict[type, list] = {ast.Chain: [], ast.InstanceDecl: [], ast.Wire: [], ast.ModeDecl: [],
+                                     ast.JointDecl: []}
         options = []
         for item in items:
             if isinstance(item, tuple) and item[0] == "option":
@@ -140,6 +155,7 @@ class _ToAst(lark.Transformer):
             wires=tuple(buckets[ast.Wire]),
             modes=tuple(buckets[ast.ModeDecl]),
             options=tuple(options),
+            joints=tuple(buckets[ast.JointDecl]),
         )
 
 
@@ -164,6 +180,7 @@ def parse(text: str, path: str = "<string>") -> ast.Config:
         wires=config.wires,
         modes=config.modes,
         options=config.options,
+        joints=config.joints,
     )
 
 

@@ -88,6 +88,17 @@ class ModeDecl:
 
 
 @dataclass(frozen=True)
+class JointDecl:
+    """``joint elbow: M-S-B-C-L on shoulder``: one joint of an arm, a module chain whose
+    housing sits on the link output of `mount` (None: on the frame)."""
+
+    name: Name
+    chain: Chain
+    mount: Name | None
+    pos: SourcePosition
+
+
+@dataclass(frozen=True)
 class Config:
     path: str
     source: str
@@ -96,3 +107,4 @@ class Config:
     wires: tuple[Wire, ...] = ()
     modes: tuple[ModeDecl, ...] = ()
     options: tuple[Assign, ...] = field(default=())
+    joints: tuple[JointDecl, ...] = ()
