@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from testbed.compiler.arm import ArmCompiled, check_plain, compile_arm
 from testbed.compiler.assembly import assemble
 from testbed.compiler.emit import emit
 from testbed.compiler.library import load_library, load_parameter_set
@@ -53,8 +54,13 @@ def compile_text(text: str, path: str = "<string>", params: str | None = None, h
 
 
 def compile_full(text: str, path: str = "<string>", params: str | None = None, hysteresis: bool = False,
-                 library: str | None = None) -> Compiled:
-    bodies = build_bodies(text, path, params, library)
+                 library: str | None = None) -> "Compiled | ArmCompiled":
+    config = parse(text, path)
+    if config.joints:  # an arm (SPEC §5): its own derivation, the single-joint stages per joint
+        return compile_arm(config, params, library, hysteresis)
+    check_plain(config)
+    lib = load_library(library)
+    bodies = lump(assemble(config, lib, load_parameter_set(params, lib)))
     mech = derive(bodies, hysteresis=hysteresis)
     return Compiled(bodies, mech, emit(mech))
 
