@@ -34,7 +34,7 @@ def axis_points(q: Sequence, lengths: Sequence, sin: Callable = math.sin, cos: C
     """Joint axes P_0 = (0, 0), P_1, ..., and the tip P_n.
 
     >>> [tuple(round(c, 12) for c in p) for p in axis_points([0.0, math.pi / 2], [1.0, 0.5])]
-    [(0.0, 0.0), (0.0, -1.0), (0.5, -1.0)]
+    [(0, 0), (0.0, -1.0), (0.5, -1.0)]
     """
     points = [(0, 0)]
     for Q, length in zip(absolute_angles(q), lengths):
