@@ -118,6 +118,10 @@ class OcpSpec:
     body: str | None = None
     collocation: Collocation | tuple[Collocation, ...] = Collocation()
     ipopt: Mapping = field(default_factory=dict)
+    # --- arm hook (issue 11): maximize a model Function (x, p) -> scalar at t_f instead of a
+    # body's velocity, and start at rest in a given state instead of `initial_state(q0)`
+    objective: str | None = None
+    x0: tuple[float, ...] | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "sequence", tuple(self.sequence))
@@ -153,7 +157,7 @@ class OcpSpec:
     @property
     def structure(self) -> tuple:
         """What the transcription depends on (everything else is a bound)."""
-        return (self.sequence, self.collocation, self.body, tuple(sorted(self.ipopt.items())))
+        return (self.sequence, self.collocation, self.body, tuple(sorted(self.ipopt.items())), self.objective)
 
 
 @dataclass
@@ -460,8 +464,9 @@ class Ocp:
             self.idx_end.append(iend)
         current[0] = None
         add_g(sum(T_all), ("tf",))
-        add_g(direction * x_prev_end[self.vidx], ("floor",))
-        J = -direction * x_prev_end[self.vidx]
+        v_end = _terminal(model, spec, x_prev_end, p, self.vidx)
+        add_g(direction * v_end, ("floor",))
+        J = -direction * v_end
         self.nw = nw[0]
         self.ng = len(self._g_kind)
         self._nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(p, direction), "f": J, "g": ca.vertcat(*g)}
@@ -622,7 +627,7 @@ class Ocp:
         if spec.structure != self.spec.structure:
             raise RequestError("spec differs from the built OCP in sequence, collocation or body; build a new Ocp")
         pv = self.params(params)
-        x0 = initial_state(self.model, spec.q0)
+        x0 = initial_state(self.model, spec.q0) if spec.x0 is None else np.asarray(spec.x0, dtype=float)
         lbx, ubx, lbg, ubg = self._bounds(pv, spec, x0)
         if floor is not None:
             lbg[self._g_kind.index(("floor",))] = floor
@@ -714,11 +719,19 @@ class Ocp:
             phases.append(PhaseTrajectory(mode.name, T, ts[order], xs[order], np.arange(N) * h, U))
             intervals.append((tau, X, U, h))
             durations.append(T)
-        v = float(w[self.idx_end[-1][self.vidx]])
+        v = float(_terminal(self.model, spec, w[self.idx_end[-1]], pv, self.vidx))
         return Solution(spec=spec, model_name=self.model.name, status=status,
                         objective=spec.objective_direction * v, final_velocity=v,
                         phases=phases, durations=durations, iterations=iters, wall_time=wall,
                         params=pv, w=w, intervals=intervals)
+
+
+def _terminal(model: CasadiModel, spec: OcpSpec, x_end, p, vidx: int):
+    """The maximized quantity at t_f: a body's velocity, or the model Function `spec.objective`."""
+    if spec.objective is None:
+        return x_end[vidx]
+    fn = model.functions[spec.objective]
+    return fn(x_end, p) if isinstance(x_end, ca.SX) else float(fn(x_end, p))
 
 
 def _spring_gain(model: CasadiModel, out: ca.Function, pv: np.ndarray, s: int) -> float | None:
