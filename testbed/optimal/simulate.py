@@ -95,7 +95,7 @@ def _interval_integrator(model: CasadiModel, mode: str, n_out: int = 4) -> ca.Fu
         p = ca.SX.sym("p", model.np)
         dae = {"x": x, "p": ca.vertcat(u, h, p), "ode": h * f(x, u, p)}
         grid = list(np.linspace(0, 1, n_out + 1)[1:])
-        _INTEGRATORS[key] = ca.integrator(f"sim_{mode}", "cvodes", dae, 0.0, grid,
+        _INTEGRATORS[key] = ca.integrator("sim_" + mode.replace("|", "_"), "cvodes", dae, 0.0, grid,
                                           {"abstol": 1e-10, "reltol": 1e-10, "max_num_steps": 200000})
     return _INTEGRATORS[key]
 

@@ -1,0 +1,493 @@
+"""The optimal throw of an arm (issue 11): per-joint mode sequences, every order of
+their switching events, and a certified best.
+
+Each joint has its own sequence (``shoulder = BRK,SEA``); when the joints switch
+relative to each other is not the user's to guess, so every interleaving of the
+joints' events is one multi-phase problem over product modes (``BRK|BRK ->
+SEA|BRK -> SEA|SEA`` and ``BRK|BRK -> BRK|SEA -> SEA|SEA`` for two BRK,SEA joints).
+Phase durations may be zero, so simultaneous switching is inside every order.
+The objective is the tip speed at t_f, a joint's speed, or the tip's speed in a
+direction; the arm starts at rest in a pose.  Each interleaving is solved from
+several starts (`testbed.optimal.globalize.solve_point`), with the SEA-only
+solution embedded (zero-length braked phases: the BSA arm is never slower) and the
+previous, shorter t_f continued by braked rest (never decreasing in t_f).  The best
+is certified by a forward simulation and an energy audit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
+from testbed.model import CasadiModel
+from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
+from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
+from testbed.optimal.simulate import segments_of, simulate
+
+OBJECTIVE_FUNCTION = "throw_objective"
+OBJECTIVES = ("tip_speed", "joint_speed", "tip_direction")
+
+
+# --------------------------------------------------------------------------- the arm in a model
+def arm_info(model: CasadiModel) -> dict:
+    """The arm section of a compiled arm model (`RequestError` for a single joint)."""
+    arm = model.options.get("arm")
+    if not arm:
+        raise RequestError(f"{model.name} is a single joint, not an arm; a throw needs `joint` lines")
+    return arm
+
+
+def joint_modes(model: CasadiModel) -> dict[str, list[str]]:
+    """Each joint's own modes, base to tip.
+
+    >>> joint_modes(model)                        # doctest: +SKIP
+    {'shoulder': ['DEC', 'SEA', 'STG', 'BRK'], 'elbow': ['DEC', 'SEA', 'STG', 'BRK']}
+    """
+    return {j["name"]: list(j["modes"]) for j in arm_info(model)["joints"]}
+
+
+@dataclass(frozen=True)
+class Interleaving:
+    """One order of the joints' switching events and the product-mode phases it gives."""
+
+    order: tuple[str, ...]  # the joint of each switching event, in time order
+    sequence: tuple[str, ...]  # product modes, one phase each
+
+    def label(self) -> str:
+        return " < ".join(self.order) if self.order else "no switch"
+
+
+def interleavings(sequences: Mapping[str, Sequence[str]], separator: str = "|") -> list[Interleaving]:
+    """Every order of the joints' switching events (a joint's own events keep their order).
+
+    >>> [i.sequence for i in interleavings({"a": ["BRK", "SEA"], "b": ["BRK", "SEA"]})]
+    [('BRK|BRK', 'SEA|BRK', 'SEA|SEA'), ('BRK|BRK', 'BRK|SEA', 'SEA|SEA')]
+    """
+    joints = list(sequences)
+    events = [j for j in joints for _ in range(len(sequences[j]) - 1)]
+    orders = sorted(set(itertools.permutations(events)), key=lambda o: [joints.index(j) for j in o])
+    out = []
+    for order in orders:
+        at = {j: 0 for j in joints}
+        modes = [separator.join(sequences[j][0] for j in joints)]
+        for j in order:
+            at[j] += 1
+            modes.append(separator.join(sequences[j][at[j]] for j in joints))
+        out.append(Interleaving(tuple(order), tuple(modes)))
+    return out
+
+
+def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequence[str]]) -> dict[str, tuple]:
+    """``["shoulder=BRK,SEA", "elbow=BRK,SEA"]`` (or a mapping) -> checked per-joint sequences.
+
+    A joint left out keeps its only mode if it has one (an SEA joint), else it is an error.
+    """
+    modes = joint_modes(model)
+    given: dict[str, tuple] = {}
+    if isinstance(items, Mapping):
+        given = {k: tuple(v) for k, v in items.items()}
+    else:
+        for item in items:
+            joint, eq, seq = item.partition("=")
+            if not eq or not seq:
+                raise RequestError(f"--sequence {item!r}: write JOINT=MODE,MODE (e.g. {next(iter(modes))}=BRK,SEA)")
+            given[joint.strip()] = tuple(m.strip() for m in seq.split(",") if m.strip())
+    out = {}
+    for joint, seq in given.items():
+        if joint not in modes:
+            raise RequestError(f"no joint named {joint!r}{suggest(joint, modes)}; joints: {', '.join(modes)}")
+        if not seq:
+            raise RequestError(f"joint {joint}: the mode sequence is empty")
+        for m in seq:
+            if m not in modes[joint]:
+                raise UnknownModeError(f"joint {joint} has no mode {m!r}{suggest(m, modes[joint])}; its modes: "
+                                       f"{', '.join(modes[joint])}")
+    for joint, own in modes.items():
+        if joint in given:
+            out[joint] = given[joint]
+        elif len(own) == 1:
+            out[joint] = (own[0],)
+        else:
+            raise RequestError(f"joint {joint} needs a mode sequence (its modes: {', '.join(own)}), e.g. "
+                               f"{joint}=BRK,SEA")
+    return out
+
+
+# --------------------------------------------------------------------------- the problem
+@dataclass(frozen=True)
+class Objective:
+    """What the throw maximizes at t_f.
+
+    ``tip_speed``: |v_tip|; ``joint_speed``: the link velocity of `joint` (relative
+    to its carrier); ``tip_direction``: v_tip . d for the unit vector along `direction`.
+    """
+
+    kind: str = "tip_speed"
+    joint: str | None = None
+    direction: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        if self.kind not in OBJECTIVES:
+            raise RequestError(f"unknown objective {self.kind!r}{suggest(self.kind, OBJECTIVES)}; "
+                               f"choose one of {', '.join(OBJECTIVES)}")
+        if self.kind == "joint_speed" and not self.joint:
+            raise RequestError("the joint_speed objective needs a joint")
+        if self.kind == "tip_direction":
+            d = self.direction
+            if d is None or len(d) != 2 or not all(math.isfinite(c) for c in d) or math.hypot(*d) == 0:
+                raise RequestError(f"the tip_direction objective needs a nonzero direction (dx, dy), got {d!r}")
+
+    def describe(self) -> str:
+        if self.kind == "joint_speed":
+            return f"speed of joint {self.joint}"
+        if self.kind == "tip_direction":
+            return f"tip speed along ({self.direction[0]:g}, {self.direction[1]:g})"
+        return "tip speed"
+
+    def function(self, model: CasadiModel) -> ca.Function:
+        """(x, p) -> the maximized scalar (the tip speed is smoothed at zero by 1e-12 m^2/s^2)."""
+        x = ca.SX.sym("x", model.nx)
+        p = ca.SX.sym("p", model.np)
+        if self.kind == "joint_speed":
+            joints = {j["name"]: j for j in arm_info(model)["joints"]}
+            if self.joint not in joints:
+                raise RequestError(f"no joint named {self.joint!r}{suggest(self.joint, joints)}")
+            value = x[model.state_names.index(joints[self.joint]["link"] + "_dot")]
+        else:
+            v = model.functions["tip_velocity"](x, p)
+            if self.kind == "tip_speed":
+                value = ca.sqrt(ca.sumsqr(v) + 1e-12)
+            else:
+                d = np.array(self.direction, dtype=float) / math.hypot(*self.direction)
+                value = d[0] * v[0] + d[1] * v[1]
+        return ca.Function(OBJECTIVE_FUNCTION, [x, p], [value], ["x", "p"], ["objective"])
+
+
+@dataclass(frozen=True)
+class ThrowSpec:
+    """One throw: per-joint sequences, objective, final time, start pose.
+
+    Parameters
+    ----------
+    sequences : tuple of (joint, modes)
+    objective : Objective
+    tf, tf_max, tf_min : fixed final time, or the bounds of a free one [s]
+    pose : tuple of (joint, angle)
+        Link angles [rad] of the rest pose (relative; 0 hangs down); joints not named are 0.
+    intervals : int
+        Collocation intervals per phase.
+
+    Examples
+    --------
+    >>> ThrowSpec((("a", ("BRK", "SEA")),), tf=0.5).horizon
+    0.5
+    """
+
+    sequences: tuple[tuple[str, tuple[str, ...]], ...]
+    objective: Objective = Objective()
+    tf: float | None = None
+    tf_max: float | None = None
+    tf_min: float = 0.0
+    pose: tuple[tuple[str, float], ...] = ()
+    intervals: int = 10
+
+    def __post_init__(self):
+        if (self.tf is None) == (self.tf_max is None):
+            raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
+        if not (self.horizon > 0 and math.isfinite(self.horizon)):
+            raise RequestError(f"the final time must be positive and finite, got {self.horizon!r} s")
+
+    @property
+    def horizon(self) -> float:
+        return self.tf if self.tf is not None else self.tf_max
+
+    def ocp_spec(self, sequence: Sequence[str], x0: np.ndarray) -> OcpSpec:
+        return OcpSpec(tuple(sequence), tf=self.tf, tf_max=self.tf_max, tf_min=self.tf_min,
+                       collocation=Collocation(intervals=self.intervals), objective=OBJECTIVE_FUNCTION,
+                       x0=tuple(float(v) for v in x0))
+
+
+def rest_state(model: CasadiModel, pose: Mapping[str, float] | Sequence = ()) -> np.ndarray:
+    """Rest in a pose: every body of a joint at its link's relative angle (springs unloaded).
+
+    >>> rest_state(model, {"shoulder": 0.3})[:4]      # doctest: +SKIP
+    array([0.3, 0. , 0.3, 0.3])
+    """
+    pose = dict(pose)
+    joints = arm_info(model)["joints"]
+    names = {j["name"] for j in joints}
+    for j in pose:
+        if j not in names:
+            raise RequestError(f"pose: no joint named {j!r}{suggest(j, names)}")
+    x0 = np.zeros(model.nx)
+    for j in joints:
+        angle = float(pose.get(j["name"], 0.0))
+        for c in j["coordinates"]:
+            if c in model.state_names:
+                x0[model.state_names.index(c)] = angle
+    return x0
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class ThrowResult:
+    """The best throw over every interleaving, certified."""
+
+    spec: ThrowSpec
+    model_name: str
+    best: Solution
+    interleaving: Interleaving
+    solutions: dict  # order -> Solution (every interleaving that converged)
+    candidates: list  # per interleaving: order, sequence, status, objective
+    verification: dict = field(default_factory=dict)
+    audit: dict = field(default_factory=dict)
+
+    @property
+    def objective(self) -> float:
+        return float(self.best.objective)
+
+    def events(self) -> list[dict]:
+        """Every switching event: time, joint, and the joint's modes before and after."""
+        seqs = dict(self.spec.sequences)
+        at = {j: 0 for j in seqs}
+        times = np.cumsum(self.best.durations)
+        out = []
+        for k, joint in enumerate(self.interleaving.order):
+            before = seqs[joint][at[joint]]
+            at[joint] += 1
+            out.append({"time": float(times[k]), "joint": joint, "from": before, "to": seqs[joint][at[joint]]})
+        return out
+
+    def release_order(self, tol: float = 1e-4) -> str:
+        """Which joint switched first and when (simultaneous within `tol` s)."""
+        ev = self.events()
+        if not ev:
+            return "no joint switches"
+        first = [e for e in ev if e["time"] - ev[0]["time"] <= tol]
+        if len({e["joint"] for e in first}) > 1:
+            text = f"{' and '.join(e['joint'] for e in first)} switched together at {ev[0]['time']:.3f} s"
+        else:
+            text = f"{ev[0]['joint']} switched first ({ev[0]['from']} -> {ev[0]['to']}) at {ev[0]['time']:.3f} s"
+        rest = [e for e in ev if e not in first]
+        if rest:
+            text += "; then " + ", ".join(f"{e['joint']} ({e['from']} -> {e['to']}) at {e['time']:.3f} s" for e in rest)
+        return text
+
+
+# --------------------------------------------------------------------------- solving
+def _rk4(model: CasadiModel, mode: str) -> ca.Function:
+    f = model.f(mode)
+    x = ca.SX.sym("x", model.nx)
+    u = ca.SX.sym("u", model.nu)
+    p = ca.SX.sym("p", model.np)
+    h = ca.SX.sym("h")
+    k1 = f(x, u, p)
+    k2 = f(x + h / 2 * k1, u, p)
+    k3 = f(x + h / 2 * k2, u, p)
+    k4 = f(x + h * k3, u, p)
+    return ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def rollout_starts(model: CasadiModel, p: np.ndarray, spec: ThrowSpec, il: Interleaving, x0: np.ndarray,
+                   n: int = 4, dt: float = 5e-3) -> list[Start]:
+    """Dynamically consistent guesses: each joint winds its spring (-s u_max) until its last
+    switch and then drives (+s u_max), for sign patterns s per joint; spring limits respected."""
+    joints = [j for j, _ in spec.sequences]
+    val = dict(zip(model.param_names, p))
+    u_max = float(val[model.limits["u"]]) if "u" in model.limits else 1.0
+    out_fn = model.functions["outputs"]
+    spring_joint = [s.name.split(".")[0] for s in model.springs]
+    phi_lim = []
+    for s in model.springs:
+        lim = float(val[s.phi_max]) if s.phi_max else math.inf
+        k = val.get(s.name + ".K")
+        if s.tau_max and k:
+            lim = min(lim, float(val[s.tau_max]) / abs(k))
+        phi_lim.append(0.9 * lim)
+    last_switch = {j: max([k + 1 for k, e in enumerate(il.order) if e == j], default=0) for j in joints}
+    patterns = [(1,) * len(joints), (-1,) * len(joints)]
+    patterns += [tuple(1 if (i + b) % 2 == 0 else -1 for i in range(len(joints))) for b in (0, 1)]
+    patterns = list(dict.fromkeys(patterns))[:n]
+    T = spec.horizon / len(il.sequence)
+    steps = {m: _rk4(model, m) for m in set(il.sequence)}
+    starts = []
+    for signs in patterns:
+        x = x0.copy()
+        phases = []
+        for ph, mode in enumerate(il.sequence):
+            if ph > 0:
+                x = np.array(model.g(mode)(x, p)).ravel()
+            locked = model.mode(mode).motor_locked
+            N = max(int(round(T / dt)), 1)
+            h = T / N
+            ts, xs, us = [0.0], [x.copy()], []
+            for _ in range(N):
+                phi = np.array(out_fn(x, 0.0, p)[0]).ravel()
+                u = np.zeros(model.nu)
+                for ji, j in enumerate(joints):
+                    s = signs[ji] * (-1 if ph < last_switch[j] else 1)
+                    ui = s * u_max
+                    for k, sj in enumerate(spring_joint):
+                        if sj == j and abs(phi[k]) > phi_lim[k] and np.sign(phi[k]) == np.sign(ui):
+                            ui = 0.0
+                    u[ji] = 0.0 if locked else ui
+                x = np.array(steps[mode](x, u, p, h)).ravel()
+                ts.append(ts[-1] + h)
+                xs.append(x.copy())
+                us.append(u)
+            phases.append(PhaseTrajectory(mode, T, np.array(ts), np.array(xs), np.arange(N) * h, np.array(us)))
+        starts.append(Start("rollout " + "".join("+" if s > 0 else "-" for s in signs), phases))
+    return starts
+
+
+def with_objective(model: CasadiModel, objective: Objective) -> CasadiModel:
+    """A shallow copy of `model` that also holds the objective Function."""
+    return dataclasses.replace(model, functions={**model.functions, OBJECTIVE_FUNCTION: objective.function(model)})
+
+
+def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int = 4,
+                baseline: ThrowResult | None = None, previous: ThrowResult | None = None,
+                cache: dict | None = None) -> ThrowResult:
+    """The best throw over every interleaving of the joints' switching events, certified.
+
+    Parameters
+    ----------
+    model : a compiled arm.
+    spec : ThrowSpec
+    params : array or mapping, optional
+    n_starts : int
+        Rollout starts per interleaving (plus the embedding and continuation starts).
+    baseline : ThrowResult, optional
+        A throw whose sequences are suffixes of `spec`'s (e.g. SEA only) at the same
+        final time: embedded as a start and used as a floor.
+    previous : ThrowResult, optional
+        The same throw at a shorter fixed t_f: continued by braked rest, and a floor.
+    cache : dict, optional
+        Built OCPs by structure, reused across calls (a sweep).
+
+    Raises
+    ------
+    SolverError
+        No interleaving converged from any start.
+
+    Examples
+    --------
+    >>> spec = ThrowSpec((("shoulder", ("BRK", "SEA")), ("elbow", ("BRK", "SEA"))), tf=0.6)  # doctest: +SKIP
+    >>> solve_throw(model, spec).release_order()                                           # doctest: +SKIP
+    'shoulder switched first (BRK -> SEA) at 0.312 s; then elbow (BRK -> SEA) at 0.401 s'
+    """
+    cache = {} if cache is None else cache
+    key = ("model", spec.objective)
+    if key not in cache:
+        cache[key] = with_objective(model, spec.objective)
+    omodel = cache[key]
+    p = _params(model, params)
+    x0 = rest_state(model, dict(spec.pose))
+    seqs = dict(spec.sequences)
+    candidates, solutions = [], {}
+    best: tuple[Solution, Interleaving] | None = None
+    failures = []
+    for il in interleavings(seqs, arm_info(model).get("mode_separator", "|")):
+        ospec = spec.ocp_spec(il.sequence, x0)
+        ckey = ("ocp", ospec.structure)
+        if ckey not in cache:
+            cache[ckey] = build_ocp(omodel, ospec)
+        ocp: Ocp = cache[ckey]
+        starts: list[Start] = []
+        floor, floor_start = None, None
+        if previous is not None and spec.tf is not None and previous.spec.tf is not None \
+                and previous.spec.tf <= spec.tf and il.order in previous.solutions \
+                and rest_holding(omodel, il.sequence[0], p, x0):
+            prev = previous.solutions[il.order]
+            starts.append(Start("continuation-tf", prepend_rest(prev.phases, spec.tf - previous.spec.tf)))
+            floor, floor_start = prev.objective, starts[-1]
+        if baseline is not None:
+            ph = embed(baseline.best.phases, il.sequence)
+            if ph is not None:
+                starts.append(Start("embedding", ph))
+                if floor is None or baseline.objective > floor:
+                    floor, floor_start = baseline.objective, starts[-1]
+        starts += rollout_starts(omodel, p, spec, il, x0, n=n_starts)
+        try:
+            sol = solve_point(ocp, p, ospec, starts, floor=floor, floor_start=floor_start)
+        except SolverError as exc:
+            failures.append(exc)
+            candidates.append({"order": il.label(), "sequence": "->".join(il.sequence), "status": exc.message[:80],
+                               "objective": math.nan})
+            continue
+        solutions[il.order] = sol
+        candidates.append({"order": il.label(), "sequence": "->".join(il.sequence), "status": sol.status,
+                           "objective": sol.objective})
+        if best is None or sol.objective > best[0].objective:
+            best = (sol, il)
+    if best is None:
+        raise failures[0]
+    result = ThrowResult(spec, model.name, best[0], best[1], solutions, candidates)
+    result.verification = verify_throw(omodel, result, x0)
+    result.audit = energy_audit(omodel, best[0])
+    return result
+
+
+def _params(model: CasadiModel, params) -> np.ndarray:
+    if params is None:
+        return model.p0()
+    if isinstance(params, Mapping):
+        return model.p0(**params)
+    pv = np.asarray(params, dtype=float).ravel()
+    if len(pv) != model.np:
+        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.np}")
+    return pv
+
+
+# --------------------------------------------------------------------------- certification
+def verify_throw(model: CasadiModel, result: ThrowResult, x0: np.ndarray) -> dict:
+    """Replay the optimal command (CVODES, impact maps at the switches); compare the objective."""
+    sol = result.best
+    sim = simulate(model, sol.params, x0, segments_of(sol))
+    fn = model.functions[OBJECTIVE_FUNCTION]
+    v_sim = float(fn(sim.x_final, sol.params))
+    X, _, _ = sol.sample(sim.t)
+    return {"objective_collocation": float(sol.objective), "objective_simulation": v_sim,
+            "mismatch": abs(v_sim - sol.objective) / max(abs(sol.objective), 1e-9),
+            "max_state_error": float(np.max(np.abs(X - sim.x))) if len(sim.t) else 0.0}
+
+
+def energy_audit(model: CasadiModel, solution: Solution, points_per_second: int = 4000) -> dict:
+    """motor work = delta(kinetic + potential) + friction + impact losses, for vector controls."""
+    p = np.asarray(solution.params, dtype=float)
+    power, outputs = model.functions["power"], model.functions["outputs"]
+    starts = np.concatenate([[0.0], np.cumsum(solution.durations)])
+    w_motor = w_fric = 0.0
+    for k, dur in enumerate(solution.durations):
+        if dur <= 0:
+            continue
+        n = max(200, int(points_per_second * dur))
+        eps = 1e-9 * max(dur, 1.0)
+        t = np.linspace(starts[k] + eps, starts[k + 1] - eps, n)
+        X, U, _ = solution.sample(t)
+        pm, pf = np.empty(n), np.empty(n)
+        for i in range(n):
+            a, b = power(X[i], U[i], p)
+            pm[i], pf[i] = float(a), float(b)
+        w_motor += float(np.trapezoid(pm, t))
+        w_fric += float(np.trapezoid(pf, t))
+    ph = solution.phases
+
+    def energies(x):
+        out = outputs(x, 0.0, p)
+        return float(out[2]), float(out[3])
+
+    impact = sum(energies(ph[k - 1].x[-1])[0] - energies(ph[k].x[0])[0] for k in range(1, len(ph)))
+    (e0k, e0p), (efk, efp) = energies(ph[0].x[0]), energies(ph[-1].x[-1])
+    residual = w_motor - (efk - e0k) - (efp - e0p) - w_fric - impact
+    scale = max(abs(w_motor), abs(efk - e0k) + abs(efp - e0p) + w_fric + abs(impact), 1e-9)
+    return {"motor_work": w_motor, "delta_kinetic": efk - e0k, "delta_potential": efp - e0p,
+            "friction_loss": w_fric, "impact_loss": impact, "residual": residual,
+            "relative_residual": abs(residual) / scale}
