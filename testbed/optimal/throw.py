@@ -396,7 +396,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     failures = []
     for il in interleavings(seqs, arm_info(model).get("mode_separator", "|")):
         ospec = spec.ocp_spec(il.sequence, x0)
-        ckey = ("ocp", ospec.structure)
+        ckey = ("ocp", spec.objective, ospec.structure)
         if ckey not in cache:
             cache[ckey] = build_ocp(omodel, ospec)
         ocp: Ocp = cache[ckey]

@@ -1,0 +1,124 @@
+"""The optimal throw of an arm: interleavings, requests, and the consistency rules of
+SPEC §5 (BSA arm >= the same arm in SEA only; never decreasing in t_f)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from testbed.compiler import compile_text
+from testbed.errors import RequestError, UnknownModeError
+from testbed.optimal.throw import (
+    Objective,
+    ThrowSpec,
+    interleavings,
+    parse_sequences,
+    rest_state,
+    solve_throw,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+_cache: dict = {}
+
+
+def arm(name: str = "arm2_bsa.tb"):
+    if name not in _cache:
+        _cache[name] = compile_text((ROOT / "configs" / name).read_text(), f"configs/{name}", params="calibrated")
+    return _cache[name]
+
+
+@pytest.mark.parametrize("lengths", [(2, 2), (3, 2), (3, 3), (2, 2, 2), (1, 3)])
+def test_interleavings_are_every_order_of_the_events(lengths):
+    seqs = {f"j{i}": [f"M{k}" for k in range(n)] for i, n in enumerate(lengths)}
+    ils = interleavings(seqs)
+    events = [n - 1 for n in lengths]
+    assert len(ils) == math.factorial(sum(events)) // math.prod(math.factorial(e) for e in events)
+    assert len({il.order for il in ils}) == len(ils)
+    for il in ils:
+        assert len(il.sequence) == sum(events) + 1
+        # every phase changes exactly the joint of its event, by one step of that joint's sequence
+        for k, joint in enumerate(il.order):
+            before, after = il.sequence[k].split("|"), il.sequence[k + 1].split("|")
+            changed = [i for i in range(len(lengths)) if before[i] != after[i]]
+            assert changed == [int(joint[1:])]
+        assert il.sequence[-1].split("|") == [s[-1] for s in seqs.values()]
+
+
+def test_sequences_are_checked_against_each_joints_modes():
+    model = arm()
+    assert parse_sequences(model, ["shoulder=BRK,SEA", "elbow=SEA"]) == {"shoulder": ("BRK", "SEA"),
+                                                                         "elbow": ("SEA",)}
+    with pytest.raises(UnknownModeError, match="BKR"):
+        parse_sequences(model, ["shoulder=BKR,SEA", "elbow=SEA"])
+    with pytest.raises(RequestError, match="elbow needs a mode sequence"):
+        parse_sequences(model, ["shoulder=BRK,SEA"])
+    with pytest.raises(RequestError, match="no joint named 'sholder'.*shoulder"):
+        parse_sequences(model, ["sholder=BRK,SEA", "elbow=SEA"])
+    assert parse_sequences(arm("arm2_sea.tb"), []) == {"shoulder": ("SEA",), "elbow": ("SEA",)}
+    with pytest.raises(RequestError, match="direction"):
+        Objective("tip_direction", direction=(0.0, 0.0))
+    with pytest.raises(RequestError, match="unknown objective"):
+        Objective("tip_sped")
+
+
+def test_rest_pose_leaves_every_spring_unloaded():
+    model = arm()
+    x0 = rest_state(model, {"shoulder": 0.4, "elbow": -0.3})
+    out = model.functions["outputs"](x0, 0.0, model.p0())
+    assert np.abs(np.array(out[0])).max() == 0.0
+    assert x0[model.state_names.index("shoulder.q")] == 0.4
+    assert x0[model.state_names.index("elbow.theta")] == -0.3
+    assert np.abs(np.array(model.f("BRK|BRK")(x0, 0.0, model.p0()))).max() < 1e-12  # held at rest
+
+
+BSA = (("shoulder", ("BRK", "SEA")), ("elbow", ("BRK", "SEA")))
+SEA = (("shoulder", ("SEA",)), ("elbow", ("SEA",)))
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_throw_consistency_on_a_few_final_times():
+    """BSA arm >= the same arm in SEA only at every t_f, non-decreasing in t_f; each certified."""
+    model = arm()
+    cache: dict = {}
+    previous = None
+    values = []
+    for tf in (0.4, 0.6):
+        sea = solve_throw(model, ThrowSpec(SEA, tf=tf, intervals=8), n_starts=2, cache=cache)
+        bsa = solve_throw(model, ThrowSpec(BSA, tf=tf, intervals=8), n_starts=2, baseline=sea, previous=previous,
+                          cache=cache)
+        assert bsa.objective >= sea.objective - 1e-6
+        for res in (sea, bsa):
+            assert res.best.success
+            assert res.verification["mismatch"] < 2e-2, res.verification
+            assert res.audit["relative_residual"] < 1e-2, res.audit
+            assert abs(sum(res.best.durations) - tf) < 1e-8
+        # the reported tip speed is the tip speed of the final state
+        v = np.array(model.functions["tip_velocity"](bsa.best.phases[-1].x[-1], bsa.best.params)).ravel()
+        assert bsa.objective == pytest.approx(float(np.linalg.norm(v)), rel=1e-6)
+        values.append(bsa.objective)
+        previous = bsa
+        assert len(bsa.candidates) == 2 and {c["order"] for c in bsa.candidates} == {"shoulder < elbow",
+                                                                                       "elbow < shoulder"}
+        assert "switched" in bsa.release_order()
+    assert values[1] >= values[0] - 1e-6
+
+
+@pytest.mark.slow
+def test_direction_objective_is_bounded_by_the_tip_speed():
+    """max over u of v_tip . d <= max over u of |v_tip| (same problem, same starts)."""
+    model = arm()
+    cache: dict = {}
+    speed = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8), n_starts=2, cache=cache)
+    along = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8, objective=Objective("tip_direction",
+                                                                                       direction=(1.0, 1.0))),
+                        n_starts=2, cache=cache)
+    assert along.objective <= speed.objective + 1e-6
+    joint = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8, objective=Objective("joint_speed",
+                                                                                       joint="elbow")),
+                        n_starts=2, cache=cache)
+    x_end = joint.best.phases[-1].x[-1]
+    assert joint.objective == pytest.approx(x_end[model.state_names.index("elbow.q_dot")], rel=1e-9)
