@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from testbed.cli import arm as arm_commands
 from testbed.cli import optimal as optimal_commands
 from testbed.errors import TestbedError
 
@@ -241,6 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
+    arm_commands.register(sub)
     return parser
 
 

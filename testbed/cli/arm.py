@@ -1,0 +1,145 @@
+"""`testbed throw`: the optimal throw of an arm (one problem, or the t_f experiment)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from testbed.cli.optimal import parse_value, parse_values
+from testbed.errors import RequestError
+
+
+def parse_objective(text: str):
+    """``tip_speed``, ``joint_speed:elbow`` or ``direction:1,0`` -> `Objective`.
+
+    >>> parse_objective("direction:1,0").direction
+    (1.0, 0.0)
+    """
+    from testbed.optimal.throw import Objective
+
+    kind, _, arg = str(text).partition(":")
+    if kind == "tip_speed" and not arg:
+        return Objective("tip_speed")
+    if kind == "joint_speed" and arg:
+        return Objective("joint_speed", joint=arg)
+    if kind == "direction":
+        try:
+            dx, dy = (float(v) for v in arg.split(","))
+        except ValueError:
+            raise RequestError(f"--objective {text!r}: write direction:DX,DY, e.g. direction:1,0") from None
+        return Objective("tip_direction", direction=(dx, dy))
+    raise RequestError(f"--objective {text!r}: use tip_speed, joint_speed:JOINT or direction:DX,DY")
+
+
+def _pose(items) -> dict[str, float]:
+    pose = {}
+    for item in items or ():
+        joint, eq, angle = item.partition("=")
+        if not eq:
+            raise RequestError(f"--pose {item!r}: write JOINT=ANGLE, e.g. shoulder=20deg")
+        pose[joint.strip()] = parse_value(angle, f"--pose {joint}", "angle")
+    return pose
+
+
+def _summary(res) -> str:
+    sol = res.best
+    lines = [
+        f"{res.model_name}: {res.spec.objective.describe()} {res.objective:.4f} at t_f = {sol.tf:.3f} s",
+        f"best event order: {res.interleaving.label()}  ({' -> '.join(res.interleaving.sequence)})",
+        f"phase durations [s]: {', '.join(f'{d:.4f}' for d in sol.durations)}",
+        f"release: {res.release_order()}",
+        "interleavings:",
+    ]
+    for c in res.candidates:
+        lines.append(f"  {c['order']:<24} {c['objective']:9.4f}  {c['status']}")
+    v = res.verification
+    lines.append(f"simulation check: {v['objective_simulation']:.4f} (mismatch {100 * v['mismatch']:.3f} %)")
+    a = res.audit
+    lines.append(f"energy audit: motor {a['motor_work']:.4f} J = kinetic {a['delta_kinetic']:.4f} + potential "
+                 f"{a['delta_potential']:.4f} + friction {a['friction_loss']:.4f} + impacts {a['impact_loss']:.4f} "
+                 f"(residual {100 * a['relative_residual']:.3f} %)")
+    return "\n".join(lines)
+
+
+def _cmd_throw(args: argparse.Namespace) -> int:
+    if args.experiment:
+        from testbed.studies.throw import run_experiment, table
+
+        tfs = parse_values(args.tf, "--tf", "time") if args.tf else None
+        out = Path(args.out) if args.out else None
+        kwargs = {"tfs": tfs} if tfs else {}
+        study = run_experiment(out, params=args.params, n_starts=args.starts, intervals=args.intervals,
+                               gif=args.gif is not None, progress=lambda s: print(s, file=sys.stderr), **kwargs)
+        if args.json:
+            json.dump({"rows": study.rows, "checks": study.checks}, sys.stdout, indent=2, default=_plain)
+            sys.stdout.write("\n")
+        else:
+            sys.stdout.write(table(study))
+            if study.figures:
+                print("wrote " + ", ".join(str(f) for f in study.figures), file=sys.stderr)
+        return 0 if study.consistent else 1
+    if not args.file:
+        raise RequestError("testbed throw: give an arm file (.tb) or --experiment")
+    from testbed.compiler import compile_file
+    from testbed.optimal.throw import ThrowSpec, parse_sequences, solve_throw
+
+    model = compile_file(args.file, params=args.params)
+    seqs = parse_sequences(model, args.sequence or [])
+    if args.tf and args.tf_max:
+        raise RequestError("give --tf (fixed final time) or --tf-max (free), not both")
+    tf = parse_value(args.tf, "--tf", "time") if args.tf else (None if args.tf_max else 1.0)
+    tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else None
+    spec = ThrowSpec(tuple(seqs.items()), objective=parse_objective(args.objective), tf=tf, tf_max=tf_max,
+                     pose=tuple(_pose(args.pose).items()), intervals=args.intervals)
+    res = solve_throw(model, spec, n_starts=args.starts)
+    if args.plot or args.gif is not None:
+        from testbed.report.arm_plots import plot_strobe, write_gif
+
+        if args.plot:
+            plot_strobe(model, res, args.plot)
+        if args.gif is not None:
+            write_gif(model, res, args.gif or "throw.gif")
+    if args.json:
+        json.dump({"objective": res.objective, "order": list(res.interleaving.order),
+                   "sequence": list(res.interleaving.sequence), "durations": res.best.durations,
+                   "events": res.events(), "candidates": res.candidates, "verification": res.verification,
+                   "audit": res.audit}, sys.stdout, indent=2, default=_plain)
+        sys.stdout.write("\n")
+    else:
+        print(_summary(res))
+    return 0
+
+
+def _plain(v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return None if math.isnan(f) else f
+
+
+def register(subparsers) -> None:
+    """Add ``throw`` to the `testbed` parser."""
+    t = subparsers.add_parser("throw", help="optimal throw of an arm (per-joint sequences, event orders enumerated)")
+    t.add_argument("file", nargs="?", help="arm configuration (.tb with joint lines)")
+    t.add_argument("--sequence", nargs="+", metavar="JOINT=MODES",
+                   help="each joint's modes, e.g. --sequence shoulder=BRK,SEA elbow=BRK,SEA")
+    t.add_argument("--tf", help="fixed final time [s] (default 1.0); with --experiment: START:STOP:STEP")
+    t.add_argument("--tf-max", help="free final time up to this [s]")
+    t.add_argument("--objective", default="tip_speed",
+                   help="tip_speed (default), joint_speed:JOINT, or direction:DX,DY (tip speed along a direction)")
+    t.add_argument("--pose", nargs="+", metavar="JOINT=ANGLE", help="rest pose, e.g. shoulder=20deg (default 0)")
+    t.add_argument("--params", default="calibrated", metavar="NAME", help="parameter set (default calibrated)")
+    t.add_argument("--starts", type=int, default=3, help="rollout starts per event order (default 3)")
+    t.add_argument("--intervals", type=int, default=10, help="collocation intervals per phase (default 10)")
+    t.add_argument("--plot", metavar="F", help="write the stroboscopic figure (PNG)")
+    t.add_argument("--gif", metavar="F", nargs="?", const="", default=None,
+                   help="write an animated GIF (with --experiment: next to the figures)")
+    t.add_argument("--experiment", action="store_true",
+                   help="sweep t_f = 0.3 ... 1.0 s for configs/arm2_bsa.tb and arm2_sea.tb, check, tabulate")
+    t.add_argument("--out", metavar="DIR", help="with --experiment: write the table, JSON and figures here")
+    t.add_argument("--json", action="store_true", help="print the result as JSON")
+    t.set_defaults(func=_cmd_throw)

@@ -1,0 +1,178 @@
+"""The arm experiment (issue 11): the optimal throw over t_f = 0.3 ... 1.0 s for the
+two-joint BSA arm (every joint BRK -> SEA, event orders enumerated), the same arm in
+SEA only, and the arm built of SEA joints; the consistency checks, the table and
+the figures."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from testbed.compiler import compile_file
+from testbed.compiler.library import data_path
+from testbed.model import CasadiModel
+from testbed.optimal.throw import Objective, ThrowResult, ThrowSpec, solve_throw
+
+THROW_TF = tuple(round(0.3 + 0.1 * k, 1) for k in range(8))  # 0.3 ... 1.0 s
+TOLERANCE = 1e-6
+
+
+@dataclass
+class ThrowStudy:
+    """Every point of the experiment and its checks."""
+
+    rows: list[dict]
+    results: dict  # (series, tf) -> ThrowResult
+    checks: list[dict]
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def consistent(self) -> bool:
+        return all(c["ok"] for c in self.checks)
+
+
+def _joint_names(model: CasadiModel) -> list[str]:
+    return [j["name"] for j in model.options["arm"]["joints"]]
+
+
+def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[float] = THROW_TF,
+                objective: Objective = Objective(), n_starts: int = 3, intervals: int = 10,
+                progress: Callable[[str], None] | None = None) -> ThrowStudy:
+    """Solve the throw at every t_f for the three series and check the consistency rules.
+
+    Series: ``bsa`` (the BSA arm, each joint BRK -> SEA), ``bsa_sea_only`` (the same arm,
+    every joint SEA only: the BSA problem with zero-length braked phases) and ``sea``
+    (the arm of SEA joints, `sea`).  Checks: bsa >= bsa_sea_only at every t_f, and each
+    series non-decreasing in t_f (continuation by braked rest makes both hold for a
+    correct optimizer).
+
+    Examples
+    --------
+    >>> study = throw_sweep(compile_file("configs/arm2_bsa.tb"), tfs=(0.4, 0.6))   # doctest: +SKIP
+    >>> study.consistent                                                         # doctest: +SKIP
+    True
+    """
+    joints = _joint_names(bsa)
+    bsa_seq = tuple((j, ("BRK", "SEA")) for j in joints)
+    sea_seq = tuple((j, ("SEA",)) for j in joints)
+    cache_bsa: dict = {}
+    cache_sea: dict = {}
+    results: dict = {}
+    rows = []
+    prev: dict[str, ThrowResult | None] = {"bsa": None, "bsa_sea_only": None, "sea": None}
+    for tf in sorted(tfs):
+        row: dict = {"tf": float(tf)}
+
+        def run(series: str, model: CasadiModel, seq, cache, baseline=None) -> ThrowResult | None:
+            spec = ThrowSpec(seq, objective=objective, tf=float(tf), intervals=intervals)
+            try:
+                res = solve_throw(model, spec, n_starts=n_starts, baseline=baseline, previous=prev[series],
+                                  cache=cache)
+            except Exception as exc:  # a SolverError: report the point, keep the sweep
+                from testbed.errors import TestbedError
+
+                if not isinstance(exc, TestbedError):
+                    raise
+                row[series] = math.nan
+                row[f"{series}_status"] = exc.message[:60]
+                return None
+            results[(series, float(tf))] = res
+            prev[series] = res
+            row[series] = res.objective
+            row[f"{series}_mismatch"] = res.verification.get("mismatch", math.nan)
+            row[f"{series}_audit"] = res.audit.get("relative_residual", math.nan)
+            return res
+
+        base = run("bsa_sea_only", bsa, sea_seq, cache_bsa)
+        best = run("bsa", bsa, bsa_seq, cache_bsa, baseline=base)
+        if best is not None:
+            row["order"] = best.interleaving.label()
+            row["release"] = best.release_order()
+            row["switch_times"] = [e["time"] for e in best.events()]
+        if sea is not None:
+            run("sea", sea, tuple((j, ("SEA",)) for j in _joint_names(sea)), cache_sea)
+        if row.get("bsa") and row.get("bsa_sea_only"):
+            row["gain_percent"] = 100.0 * (row["bsa"] / row["bsa_sea_only"] - 1.0)
+        rows.append(row)
+        if progress:
+            progress(f"t_f = {tf:.2f} s: BSA arm {row.get('bsa', math.nan):.3f}, SEA only "
+                     f"{row.get('bsa_sea_only', math.nan):.3f}" + (f", SEA arm {row.get('sea', math.nan):.3f}"
+                                                                   if sea is not None else ""))
+    return ThrowStudy(rows, results, consistency(rows, ["bsa", "bsa_sea_only"] + (["sea"] if sea else [])))
+
+
+def consistency(rows: Sequence[dict], series: Sequence[str], tol: float = TOLERANCE) -> list[dict]:
+    """The rules of SPEC §5 over a sweep's rows.
+
+    >>> [c["ok"] for c in consistency([{"tf": .3, "bsa": 1.0, "bsa_sea_only": 0.9},
+    ...                                {"tf": .4, "bsa": 1.1, "bsa_sea_only": 1.0}], ["bsa", "bsa_sea_only"])]
+    [True, True, True, True]
+    """
+    checks = []
+    for r in rows:
+        a, b = r.get("bsa", math.nan), r.get("bsa_sea_only", math.nan)
+        checks.append({"rule": f"BSA arm >= SEA only at t_f = {r['tf']:.2f} s", "ok": bool(a >= b - tol),
+                       "values": (a, b)})
+    for s in series:
+        values = [r.get(s, math.nan) for r in rows]
+        ok = all(v2 >= v1 - tol for v1, v2 in zip(values, values[1:]))
+        checks.append({"rule": f"{s} non-decreasing in t_f", "ok": bool(ok), "values": tuple(values)})
+    return checks
+
+
+def table(study: ThrowStudy) -> str:
+    """The experiment's table as text."""
+    has_sea = any("sea" in r for r in study.rows)
+    head = f"{'t_f [s]':>7}  {'BSA arm':>8}  {'SEA only':>8}  {'gain':>6}" + (f"  {'SEA arm':>8}" if has_sea else "") \
+        + "  event order / release"
+    lines = [head, "-" * len(head)]
+    for r in study.rows:
+        line = (f"{r['tf']:7.2f}  {r.get('bsa', math.nan):8.3f}  {r.get('bsa_sea_only', math.nan):8.3f}  "
+                f"{r.get('gain_percent', math.nan):5.1f}%")
+        if has_sea:
+            line += f"  {r.get('sea', math.nan):8.3f}"
+        line += "  " + r.get("release", r.get("bsa_status", ""))
+        lines.append(line)
+    lines.append("")
+    lines += [("ok    " if c["ok"] else "FAIL  ") + c["rule"] for c in study.checks]
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(out: Path | None = None, params: str = "calibrated", tfs: Sequence[float] = THROW_TF,
+                   n_starts: int = 3, intervals: int = 10, gif: bool = False,
+                   progress: Callable[[str], None] | None = None) -> ThrowStudy:
+    """`testbed throw --experiment`: compile both configs, sweep, check, write table and figures."""
+    bsa = compile_file(data_path("arm2_bsa.tb"), params=params)
+    sea = compile_file(data_path("arm2_sea.tb"), params=params)
+    study = throw_sweep(bsa, sea, tfs, n_starts=n_starts, intervals=intervals, progress=progress)
+    if out is not None:
+        from testbed.report.arm_plots import plot_strobe, plot_throw_sweep, write_gif
+
+        out.mkdir(parents=True, exist_ok=True)
+        study.figures.append(plot_throw_sweep(study.rows, [("bsa", "BSA arm, BRK→SEA per joint"),
+                                                           ("bsa_sea_only", "BSA arm, SEA only"),
+                                                           ("sea", "SEA arm")], out / "throw_sweep.png"))
+        last = max(tfs)
+        for series, model in (("bsa", bsa), ("sea", sea)):
+            res = study.results.get((series, float(last)))
+            if res is not None:
+                study.figures.append(plot_strobe(model, res, out / f"throw_strobe_{series}.png"))
+                if gif:
+                    study.figures.append(write_gif(model, res, out / f"throw_{series}.gif"))
+        (out / "throw.txt").write_text(table(study))
+        (out / "throw.json").write_text(json.dumps({"rows": study.rows, "checks": study.checks}, indent=2,
+                                                   default=_json_default))
+    return study
+
+
+def _json_default(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, float) and math.isnan(v):
+        return None
+    return str(v)
