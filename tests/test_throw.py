@@ -122,3 +122,29 @@ def test_direction_objective_is_bounded_by_the_tip_speed():
                         n_starts=2, cache=cache)
     x_end = joint.best.phases[-1].x[-1]
     assert joint.objective == pytest.approx(x_end[model.state_names.index("elbow.q_dot")], rel=1e-9)
+
+
+def test_throw_cli_reports_bad_requests_with_exit_code_2(capsys):
+    from testbed.cli.main import main
+
+    arm_file = str(ROOT / "configs" / "arm2_bsa.tb")
+    assert main(["throw", arm_file, "--sequence", "shoulder=BRK,SEA", "elbw=SEA"]) == 2
+    assert "no joint named 'elbw'" in capsys.readouterr().err
+    assert main(["throw", arm_file, "--sequence", "shoulder=BRK,SEA", "elbow=SEA", "--objective", "speed"]) == 2
+    assert "--objective" in capsys.readouterr().err
+    assert main(["throw", str(ROOT / "configs" / "bsa.tb"), "--sequence", "a=SEA"]) == 2
+    assert "single joint" in capsys.readouterr().err
+    assert main(["throw"]) == 2
+
+
+@pytest.mark.slow
+def test_throw_experiment_writes_table_and_figures(tmp_path, capsys):
+    from testbed.cli.main import main
+
+    code = main(["throw", "--experiment", "--tf", "0.4,0.5", "--out", str(tmp_path), "--starts", "2",
+                 "--intervals", "8"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "BSA arm" in out and "FAIL" not in out
+    for name in ("throw_sweep.png", "throw_strobe_bsa.png", "throw_strobe_sea.png", "throw.txt", "throw.json"):
+        assert (tmp_path / name).stat().st_size > 0
