@@ -82,6 +82,10 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         sys.stdout.write(describe(compiled))
     if args.latex:
         sys.stdout.write(compiled.mechanics.latex())
+    if args.urdf:
+        from testbed.report.urdf import write_urdf
+
+        print(f"wrote {write_urdf(model, args.urdf)} (the arm's link side)", file=sys.stderr)
     if args.output:
         out = Path(args.output)
         written = _safe_save(model, compiled, out, force=args.force)
@@ -221,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
     c.add_argument("--force", action="store_true", help="with -o: overwrite files testbed did not write")
     c.add_argument("--c", action="store_true", help="with -o: also write model.c, compile it and check it")
+    c.add_argument("--urdf", metavar="F", help="an arm: write its link geometry and inertias as URDF")
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")

@@ -764,6 +764,10 @@ def _model(mech: ArmMechanics, functions: dict, modes: list) -> CasadiModel:
             "modes": [m.name for m in j.mechanics.modes], "length": j.length,
             "control": f"{j.name}.u" if velocity else f"{j.name}.tau_m",
             "u_limit": act.velocity_limit if velocity else act.torque_limit,
+            "link_masses": [list(mc) for mc in j.link_masses],
+            "module_masses": [list(mo) for mo in j.module_masses],
+            "drive_bodies": [x.name for x in b.bodies if not x.is_link],
+            "link_body": b.bodies[b.link].name,
         })
     return CasadiModel(
         name=arm.path, source=arm.path, motor_source=arm.motor_source, state_names=state_names,
