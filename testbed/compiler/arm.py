@@ -43,6 +43,7 @@ import yaml
 from testbed.compiler import planar
 from testbed.compiler import syntax as ast
 from testbed.compiler.assembly import assemble
+from testbed.compiler.emit import _Translator  # the single-joint emitter's sympy -> SX walk
 from testbed.compiler.library import Library, ParameterSet, data_path, load_library, load_parameter_set
 from testbed.compiler.lump import Bodies, lump
 from testbed.compiler.mechanics import Mechanics, derive
@@ -523,12 +524,14 @@ def derive_arm(arm: Arm) -> ArmMechanics:
             V_grav += m * g0 * (r[1] - r[1].subs(rest))
     M = M.applyfunc(sp.expand)
     # --- Coriolis/centrifugal: c = M_dot v - 1/2 d(v^T M v)/dxi -----------------
-    links_dyn = [q for q in q_links if q in set(q_dyn)]
+    # M depends on the link angles only; differentiate entry by entry (no matrix diff)
+    dM = {i: M.applyfunc(lambda e, q=q_dyn[i]: e.diff(q)) for i in range(n) if q_dyn[i] in set(q_links)}
     Mdot = sp.zeros(n, n)
-    for q in links_dyn:
-        Mdot += M.diff(q) * vel[pos.index(q)]
+    for i, D in dM.items():
+        Mdot += D * v_dyn[i]
+    half = [((v_dyn.T * dM[i] * v_dyn)[0, 0] / 2 if i in dM else sp.Integer(0)) for i in range(n)]
+    coriolis = Mdot * v_dyn - sp.Matrix(half)
     quad = (v_dyn.T * M * v_dyn)[0, 0]
-    coriolis = (Mdot * v_dyn - sp.Rational(1, 2) * sp.Matrix([quad.diff(qk) for qk in q_dyn])).applyfunc(sp.expand)
     gravity = sp.Matrix([V_grav.diff(qk) for qk in q_dyn])
 
     # --- springs, friction, motors (all relative to the joint's housing) -------
@@ -613,17 +616,10 @@ def _product_modes(arm: Arm, dynamic: tuple[int, ...], col: dict[int, int]) -> l
 
 
 # --------------------------------------------------------------------------- emit
-_CASADI = {"sin": ca.sin, "cos": ca.cos, "tanh": ca.tanh, "Abs": ca.fabs, "sign": ca.sign, "sqrt": ca.sqrt,
-           "exp": ca.exp, "log": ca.log}
-
-
 def _to_casadi(args: list[sp.Symbol], values: list[ca.SX], exprs: list[sp.Expr]) -> list[ca.SX]:
-    """sympy expressions -> CasADi SX (lambdify with common subexpressions)."""
-    if not exprs:
-        return []
-    fn = sp.lambdify(args, exprs, modules=[_CASADI], cse=True)
-    out = fn(*values)
-    return [o if isinstance(o, ca.SX) else ca.SX(float(o)) for o in out]
+    """sympy expressions -> CasADi SX, node by node with a memo (shared subexpressions stay shared)."""
+    tr = _Translator(dict(zip(args, values)))
+    return [tr(sp.sympify(e)) for e in exprs]
 
 
 def _column(items: list) -> ca.SX:
