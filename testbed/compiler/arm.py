@@ -502,26 +502,30 @@ def derive_arm(arm: Arm) -> ArmMechanics:
         else:
             a = a_h + unit(k)
             M += J * a.T * a
-    points_mass: list[tuple[sp.Expr, tuple]] = []  # (mass, position)
-    trig = dict(sin=sp.sin, cos=sp.cos)
+    points_mass: list[tuple[sp.Expr, int, sp.Expr]] = []  # (mass, link, distance from that link's axis)
     for ji, j in enumerate(arm.joints):
         for m, c in j.link_masses:
-            points_mass.append((psym[m], planar.point_on_link(q_links, lengths, ji, psym[c], **trig)))
+            points_mass.append((psym[m], ji, psym[c]))
         if ji > 0:
             for m, off in j.module_masses:
-                points_mass.append((psym[m], planar.point_on_link(q_links, lengths, ji - 1,
-                                                                  lengths[ji - 1] - psym[off], **trig)))
+                points_mass.append((psym[m], ji - 1, lengths[ji - 1] - psym[off]))
+    points_mass.append((psym["arm.payload"], len(arm.joints) - 1, lengths[-1]))
+    trig = dict(sin=sp.sin, cos=sp.cos)
     axes = planar.axis_points(q_links, lengths, **trig)
-    points_mass.append((psym["arm.payload"], axes[-1]))
     q_dyn = sp.Matrix([pos[k] for k in dynamic])
+    link_cols = [col[k] for k in link_coord]
     V_grav = sp.Integer(0)
     g0 = psym["model.g"]
     rest = {q: 0 for q in q_links}
-    for m, r in points_mass:
-        Jr = sp.Matrix([r[0], r[1]]).jacobian(q_dyn)
-        M += m * Jr.T * Jr
+    for m, link, dist in points_mass:
+        block = planar.translational_mass(m, planar.point_terms(lengths, link, dist), len(q_links), q_links,
+                                          cos=sp.cos)
+        for a, ca_ in enumerate(link_cols):
+            for b, cb in enumerate(link_cols):
+                M[ca_, cb] += block[a][b]
         if arm.gravity == "plane":
-            V_grav += m * g0 * (r[1] - r[1].subs(rest))
+            y = planar.point_on_link(q_links, lengths, link, dist, **trig)[1]
+            V_grav += m * g0 * (y - y.subs(rest))
     M = M.applyfunc(sp.expand)
     # --- Coriolis/centrifugal: c = M_dot v - 1/2 d(v^T M v)/dxi -----------------
     # M depends on the link angles only; differentiate entry by entry (no matrix diff)
@@ -656,25 +660,35 @@ def emit_arm(mech: ArmMechanics) -> CasadiModel:
     phi, tau_s = _column(take(ns)), _column(take(ns))
     E_kin, E_pot, P_motor, P_fric = take(4)
     pts = take(2 * len(mech.points))
-    Minv = ca.solve(M, ca.SX.eye(n))
-    acc_free = Minv @ tau
     dyn_pos_index = {c: i for i, c in enumerate(str(s) for s in mech.x)}
     pos_idx = [dyn_pos_index[mech.coordinates[d]] for d in mech.dynamic]
     vel_idx = [dyn_pos_index[mech.coordinates[d] + "_dot"] for d in mech.dynamic]
     v_dyn = x[vel_idx]
+    free = None  # M^-1 tau and the impact-free velocity, shared by the modes without rows
 
     functions: dict[str, ca.Function] = {}
     modes = []
     for mode in mech.modes:
-        C = ca.DM(mode.constraint_matrix.astype(float)) if mode.constraint_matrix.shape[0] else None
-        if C is not None:
-            W = Minv @ C.T
-            A = C @ W
-            lam = ca.solve(A, -(C @ acc_free))
-            acc = acc_free + W @ lam
-            v_plus = v_dyn + W @ ca.solve(A, -(C @ v_dyn))
+        # the constrained motion lives in the null space of C (constant rows): xi_dd = N a with
+        # (N^T M N) a = N^T tau, and the plastic impact is the M-orthogonal projection onto it;
+        # both equal the lambda / Lambda formulas of SPEC §5, with a k x k solve instead of M^-1
+        rows = mode.constraint_matrix
+        if rows.shape[0]:
+            N = np.array(sp.Matrix(rows.tolist()).nullspace(), dtype=float).reshape(-1, n).T
+            C = ca.DM(rows.astype(float))
+            if N.shape[1]:
+                Nd = ca.DM(N)
+                Mr = Nd.T @ M @ Nd
+                acc = Nd @ ca.solve(Mr, Nd.T @ tau)
+                v_plus = Nd @ ca.solve(Mr, Nd.T @ (M @ v_dyn))
+            else:
+                acc, v_plus = ca.SX.zeros(n, 1), ca.SX.zeros(n, 1)
+            CCt_inv = ca.DM(np.linalg.inv(rows @ rows.T))
+            lam = CCt_inv @ (C @ (M @ acc - tau))  # C^T lambda = M xi_dd - tau
         else:
-            lam, acc, v_plus = ca.SX(0, 1), acc_free, v_dyn
+            if free is None:
+                free = ca.solve(M, tau)
+            lam, acc, v_plus = ca.SX(0, 1), free, v_dyn
         if velocity:
             rates = [0 if locked else u[ji] for ji, locked in enumerate(mode.locked)]
             f = ca.vertcat(*rates, x[vel_idx], acc)
