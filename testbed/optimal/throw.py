@@ -312,8 +312,10 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: ThrowSpec, il: Inter
             lim = min(lim, float(val[s.tau_max]) / abs(k))
         phi_lim.append(0.9 * lim)
     last_switch = {j: max([k + 1 for k, e in enumerate(il.order) if e == j], default=0) for j in joints}
-    patterns = [(1,) * len(joints), (-1,) * len(joints)]
-    patterns += [tuple(1 if (i + b) % 2 == 0 else -1 for i in range(len(joints))) for b in (0, 1)]
+    alternating = [tuple(1 if (i + b) % 2 == 0 else -1 for i in range(len(joints))) for b in (0, 1)]
+    patterns = [(1,) * len(joints), alternating[0], (-1,) * len(joints), alternating[1]]
+    if mirror_symmetric(model, spec, x0):  # a start and its mirror image give mirrored solutions
+        patterns = [pt for pt in patterns if pt[0] > 0]
     patterns = list(dict.fromkeys(patterns))[:n]
     T = spec.horizon / len(il.sequence)
     steps = {m: _rk4(model, m) for m in set(il.sequence)}
@@ -347,14 +349,20 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: ThrowSpec, il: Inter
     return starts
 
 
+def mirror_symmetric(model: CasadiModel, spec: ThrowSpec, x0: np.ndarray) -> bool:
+    """The problem is its own mirror image (x -> -x): the arm hangs straight at rest and the
+    objective does not pick a side, so u and -u give equally good throws."""
+    return spec.objective.kind != "tip_direction" and not np.any(x0)
+
+
 def with_objective(model: CasadiModel, objective: Objective) -> CasadiModel:
     """A shallow copy of `model` that also holds the objective Function."""
     return dataclasses.replace(model, functions={**model.functions, OBJECTIVE_FUNCTION: objective.function(model)})
 
 
-def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int = 4,
+def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int = 3,
                 baseline: ThrowResult | None = None, previous: ThrowResult | None = None,
-                cache: dict | None = None) -> ThrowResult:
+                cache: dict | None = None, refine: int = 2) -> ThrowResult:
     """The best throw over every interleaving of the joints' switching events, certified.
 
     Parameters
@@ -363,7 +371,11 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     spec : ThrowSpec
     params : array or mapping, optional
     n_starts : int
-        Rollout starts per interleaving (plus the embedding and continuation starts).
+        Rollout starts per interleaving (plus the embedding and continuation starts);
+        mirror-image starts are skipped when the problem is mirror symmetric.
+    refine : int
+        Every interleaving is solved from its embedding/continuation starts and one
+        rollout; the `refine` best are then solved from the other rollouts too.
     baseline : ThrowResult, optional
         A throw whose sequences are suffixes of `spec`'s (e.g. SEA only) at the same
         final time: embedded as a start and used as a floor.
@@ -391,7 +403,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     p = _params(model, params)
     x0 = rest_state(model, dict(spec.pose))
     seqs = dict(spec.sequences)
-    candidates, solutions = [], {}
+    candidates, solutions, screened = [], {}, []
     best: tuple[Solution, Interleaving] | None = None
     failures = []
     for il in interleavings(seqs, arm_info(model).get("mode_separator", "|")):
@@ -414,12 +426,33 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
                 starts.append(Start("embedding", ph))
                 if floor is None or baseline.objective > floor:
                     floor, floor_start = baseline.objective, starts[-1]
-        starts += rollout_starts(omodel, p, spec, il, x0, n=n_starts)
+        rollouts = rollout_starts(omodel, p, spec, il, x0, n=n_starts)
+        screen = starts + rollouts[:1]  # every order from its first start; the best ones from all
         try:
-            sol = solve_point(ocp, p, ospec, starts, floor=floor, floor_start=floor_start)
+            sol = solve_point(ocp, p, ospec, screen, floor=floor, floor_start=floor_start)
         except SolverError as exc:
             failures.append(exc)
-            candidates.append({"order": il.label(), "sequence": "->".join(il.sequence), "status": exc.message[:80],
+            sol = None
+        if sol is None and rollouts[1:]:  # the first start failed: the others before giving up
+            try:
+                sol = solve_point(ocp, p, ospec, rollouts[1:])
+            except SolverError as exc:
+                failures.append(exc)
+        screened.append((il, ocp, ospec, rollouts[1:], sol))
+    ranked = sorted((s for s in screened if s[4] is not None), key=lambda s: -s[4].objective)
+    for il, ocp, ospec, more, sol in ranked[:refine]:
+        if not more:
+            continue
+        try:
+            again = solve_point(ocp, p, ospec, more)
+        except SolverError:
+            continue
+        if again.objective > sol.objective:
+            again.info["starts"] = sol.info.get("starts", []) + again.info.get("starts", [])
+            screened[[s[0] for s in screened].index(il)] = (il, ocp, ospec, more, again)
+    for il, ocp, ospec, more, sol in screened:
+        if sol is None:
+            candidates.append({"order": il.label(), "sequence": "->".join(il.sequence), "status": "no start converged",
                                "objective": math.nan})
             continue
         solutions[il.order] = sol
