@@ -148,3 +148,30 @@ def test_throw_experiment_writes_table_and_figures(tmp_path, capsys):
     assert "BSA arm" in out and "FAIL" not in out
     for name in ("throw_sweep.png", "throw_strobe_bsa.png", "throw_strobe_sea.png", "throw.txt", "throw.json"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_arm_search_prunes_with_reasons():
+    from testbed.sequences.arm_search import arm_candidates, joint_sequences
+
+    model = arm()
+    cands = arm_candidates(model, 2, ["BRK", "SEA"])
+    assert len(cands) == len(joint_sequences(["BRK", "SEA"], 2)) ** 2 == 16
+    pruned = {c.label: c.pruned for c in cands if c.pruned}
+    assert set(pruned) == {"shoulder=BRK  elbow=BRK", "shoulder=BRK  elbow=SEA,BRK", "shoulder=SEA,BRK  elbow=BRK",
+                           "shoulder=SEA,BRK  elbow=SEA,BRK"}
+    assert all("held in its last mode" in r for r in pruned.values())
+    # DEC and STG never couple a motor to its link: from rest hanging down nothing moves
+    idle = arm_candidates(model, 1, ["DEC", "STG"])
+    assert all(c.pruned and "motor ever reaches its link" in c.pruned for c in idle)
+
+
+@pytest.mark.slow
+def test_arm_search_ranks_and_never_falls_below_a_suffix():
+    from testbed.sequences.arm_search import search_arm
+
+    model = arm()
+    res = search_arm(model, tf=0.4, max_phases=2, modes=["BRK", "SEA"], n_starts=1, intervals=6)
+    by_label = {"  ".join(r.sequence): r.objective for r in res.rows}
+    assert by_label["shoulder=BRK,SEA  elbow=BRK,SEA"] >= by_label["shoulder=SEA  elbow=SEA"] - 1e-6
+    assert by_label["shoulder=BRK,SEA  elbow=SEA"] >= by_label["shoulder=SEA  elbow=SEA"] - 1e-6
+    assert res.rows[0].objective == max(v for v in by_label.values() if v is not None)

@@ -87,6 +87,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     from testbed.optimal.throw import ThrowSpec, parse_sequences, solve_throw
 
     model = compile_file(args.file, params=args.params)
+    if args.search:
+        return _search(args, model)
     seqs = parse_sequences(model, args.sequence or [])
     if args.tf and args.tf_max:
         raise RequestError("give --tf (fixed final time) or --tf-max (free), not both")
@@ -110,6 +112,33 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(_summary(res))
+    return 0
+
+
+def _search(args: argparse.Namespace, model) -> int:
+    from testbed.sequences.arm_search import format_arm_table, search_arm
+
+    if args.tf_max or args.pose:
+        raise RequestError("throw --search: give a fixed --tf (free t_f and poses are for single throws)")
+    tf = parse_value(args.tf, "--tf", "time") if args.tf else 1.0
+    modes = [m.strip() for m in args.modes.split(",")] if args.modes else None
+
+    def progress(done, total, label):
+        print(f"[{done}/{total}] {label}", file=sys.stderr)
+
+    res = search_arm(model, tf, max_phases=args.max_phases, modes=modes, objective=parse_objective(args.objective),
+                     n_starts=args.starts, intervals=args.intervals, progress=progress)
+    if args.json:
+        json.dump({"task": res.task, "rows": [{"sequences": list(r.sequence), "objective": r.objective,
+                                               "rank": r.rank, "order": r.note, "status": r.status}
+                                              for r in res.rows],
+                   "pruned": [{"sequences": c.label, "reason": c.pruned} for c in res.pruned]},
+                  sys.stdout, indent=2, default=_plain)
+        sys.stdout.write("\n")
+    else:
+        print(format_arm_table(res))
+        for c in res.pruned:
+            print(f"pruned  {c.label}: {c.pruned}")
     return 0
 
 
@@ -138,6 +167,10 @@ def register(subparsers) -> None:
     t.add_argument("--plot", metavar="F", help="write the stroboscopic figure (PNG)")
     t.add_argument("--gif", metavar="F", nargs="?", const="", default=None,
                    help="write an animated GIF (with --experiment: next to the figures)")
+    t.add_argument("--search", action="store_true",
+                   help="enumerate every joint's mode sequences (pruned) and rank them (fixed --tf)")
+    t.add_argument("--max-phases", type=int, default=2, help="with --search: longest sequence per joint (default 2)")
+    t.add_argument("--modes", help="with --search: only these modes, e.g. BRK,SEA")
     t.add_argument("--experiment", action="store_true",
                    help="sweep t_f = 0.3 ... 1.0 s for configs/arm2_bsa.tb and arm2_sea.tb, check, tabulate")
     t.add_argument("--out", metavar="DIR", help="with --experiment: write the table, JSON and figures here")

@@ -772,6 +772,8 @@ def _model(mech: ArmMechanics, functions: dict, modes: list) -> CasadiModel:
             "name": j.name, "mount": j.mount, "link": b.bodies[b.link].coordinate,
             "motor": b.bodies[0].coordinate, "coordinates": [x.coordinate for x in b.bodies],
             "modes": [m.name for m in j.mechanics.modes], "length": j.length,
+            "roles": {m.name: {"link_held": m.role.link_held, "link_driven": m.role.link_driven}
+                      for m in j.mechanics.modes},
             "control": f"{j.name}.u" if velocity else f"{j.name}.tau_m",
             "u_limit": act.velocity_limit if velocity else act.torque_limit,
             "link_masses": [list(mc) for mc in j.link_masses],
