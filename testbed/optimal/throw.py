@@ -154,7 +154,7 @@ class Objective:
     def function(self, model: CasadiModel) -> ca.Function:
         """(x, p) -> the maximized scalar (the tip speed is smoothed at zero by 1e-12 m^2/s^2)."""
         x = ca.SX.sym("x", model.nx)
-        p = ca.SX.sym("p", model.np)
+        p = ca.SX.sym("p", model.n_params)
         if self.kind == "joint_speed":
             joints = {j["name"]: j for j in arm_info(model)["joints"]}
             if self.joint not in joints:
@@ -286,7 +286,7 @@ def _rk4(model: CasadiModel, mode: str) -> ca.Function:
     f = model.f(mode)
     x = ca.SX.sym("x", model.nx)
     u = ca.SX.sym("u", model.nu)
-    p = ca.SX.sym("p", model.np)
+    p = ca.SX.sym("p", model.n_params)
     h = ca.SX.sym("h")
     k1 = f(x, u, p)
     k2 = f(x + h / 2 * k1, u, p)
@@ -362,7 +362,7 @@ def with_objective(model: CasadiModel, objective: Objective) -> CasadiModel:
 
 def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int = 3,
                 baseline: ThrowResult | None = None, previous: ThrowResult | None = None,
-                cache: dict | None = None, refine: int = 2) -> ThrowResult:
+                cache: dict | None = None, refine: int = 2, auto_baseline: bool = True) -> ThrowResult:
     """The best throw over every interleaving of the joints' switching events, certified.
 
     Parameters
@@ -378,7 +378,8 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
         rollout; the `refine` best are then solved from the other rollouts too.
     baseline : ThrowResult, optional
         A throw whose sequences are suffixes of `spec`'s (e.g. SEA only) at the same
-        final time: embedded as a start and used as a floor.
+        final time: embedded as a start and used as a floor.  Without one (and with
+        `auto_baseline`), the throw with every joint in its last mode is solved first.
     previous : ThrowResult, optional
         The same throw at a shorter fixed t_f: continued by braked rest, and a floor.
     cache : dict, optional
@@ -396,6 +397,14 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     'shoulder switched first (BRK -> SEA) at 0.312 s; then elbow (BRK -> SEA) at 0.401 s'
     """
     cache = {} if cache is None else cache
+    if baseline is None and auto_baseline and any(len(seq) > 1 for _, seq in spec.sequences):
+        # each joint in its last mode only (SEA only for BRK,SEA): embedded, the throw is never below it
+        last = tuple((j, seq[-1:]) for j, seq in spec.sequences)
+        try:
+            baseline = solve_throw(model, dataclasses.replace(spec, sequences=last), params, n_starts,
+                                   previous=None, cache=cache, refine=refine, auto_baseline=False)
+        except SolverError:
+            baseline = None
     key = ("model", spec.objective)
     if key not in cache:
         cache[key] = with_objective(model, spec.objective)
@@ -474,8 +483,8 @@ def _params(model: CasadiModel, params) -> np.ndarray:
     if isinstance(params, Mapping):
         return model.p0(**params)
     pv = np.asarray(params, dtype=float).ravel()
-    if len(pv) != model.np:
-        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.np}")
+    if len(pv) != model.n_params:
+        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.n_params}")
     return pv
 
 
