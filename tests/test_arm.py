@@ -4,7 +4,6 @@ and the single-joint path left untouched."""
 
 from __future__ import annotations
 
-import itertools
 import shutil
 import subprocess
 import sys
@@ -118,8 +117,7 @@ def test_arm_terms_equal_the_hand_derivation(spong):
         x = rng.normal(size=model.nx) * np.r_[[0.5] * 6, [3.0] * 4]
         theta, xi, v = unpack(x)
         M, c, g, gen = hand_two_link(P, xi, v, theta, spong)
-        scale = 1.0
-        np.testing.assert_allclose(np.array(model.functions["mass_matrix"](x, pv)), M, rtol=0, atol=1e-10 * scale)
+        np.testing.assert_allclose(np.array(model.functions["mass_matrix"](x, pv)), M, rtol=0, atol=1e-10)
         np.testing.assert_allclose(np.array(model.functions["coriolis"](x, pv)).ravel(), c, rtol=0, atol=1e-10)
         np.testing.assert_allclose(np.array(model.functions["gravity"](x, pv)).ravel(), g, rtol=0, atol=1e-10)
         tau = gen - g - c
@@ -226,7 +224,6 @@ def test_energy_changes_only_by_motor_work(text):
 def test_impacts_never_add_energy_and_rows_hold_after_resets():
     model = arm_model()
     rng = np.random.default_rng(13)
-    nq = 2
     for _ in range(20):
         pv = random_parameters(model, rng)
         x = rng.normal(size=model.nx) * 2.0
@@ -240,7 +237,6 @@ def test_impacts_never_add_energy_and_rows_hold_after_resets():
             assert np.abs(C @ xp[6:]).max(initial=0.0) < 1e-10
             xpp = np.array(model.g(mode.name)(xp, pv)).ravel()  # a reset is a projection
             np.testing.assert_allclose(xpp, xp, atol=1e-10)
-    assert nq == 2
 
 
 def test_three_joints_give_64_modes_named_jointwise():

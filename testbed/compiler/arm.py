@@ -129,10 +129,6 @@ def _prefix(joint: str, name: str | None) -> str | None:
     return f"{joint}.{name}"
 
 
-def _error(cls, msg: str, pos, source: str) -> TestbedError:
-    return cls(msg, pos, source)
-
-
 def split(config: ast.Config, library: Library) -> tuple[list[tuple[ast.JointDecl, ast.Config]], dict, list]:
     """The sub-config of every joint (base to tip), the arm arguments and the arm options.
 
@@ -322,9 +318,8 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
         if link_inst is None:
             raise AssemblyError(f"joint {name}: its link body ({link_body.inertia_expr}) has no mass and centre of "
                                 "mass (a Link module's L_m, L_cm), so the arm cannot place it", decl.pos, src)
-        by_inst = {i: raw_pos for i, raw_pos in (raw.positions or {}).items()}
         module_masses = []
-        for inst in by_inst:
+        for inst in raw.positions or {}:
             mtype = _instance_type(raw, inst, sub, library)
             for arg, unit, default, doc in (
                     ("mass", "kg", arm_lib.mass_of(mtype), f"mass of module {inst} (estimate), on the carrying link"),

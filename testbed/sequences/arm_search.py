@@ -6,7 +6,6 @@ solved combination of its own suffixes."""
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
