@@ -106,7 +106,7 @@ def plot_strobe(model: CasadiModel, result: ThrowResult, path: str | Path, every
     ax_v.legend(fontsize=7)
     handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.6) for c in seen.values()]
     ax_modes[0].legend(handles, list(seen), fontsize=7, ncol=len(seen), loc="upper left", bbox_to_anchor=(0, 1.9))
-    fig.suptitle(f"{result.model_name}: {result.spec.objective.describe()} {result.objective:.3f} at t_f; "
+    fig.suptitle(f"{Path(result.model_name).name}: {result.spec.objective.describe()} {result.objective:.3f} at t_f; "
                  f"{result.release_order()}", fontsize=9)
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
