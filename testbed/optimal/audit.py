@@ -42,7 +42,7 @@ def energy_audit(model: CasadiModel, solution, points_per_second: int = 4000) ->
         pm = np.empty(n)
         pf = np.empty(n)
         for i in range(n):
-            u = 0.0 if locked else float(U[i, 0])
+            u = 0.0 if locked else U[i]  # a vector for several motors (an arm)
             a, b = power(X[i], u, p)
             pm[i], pf[i] = float(a), float(b)
         w_motor += float(np.trapezoid(pm, t))
