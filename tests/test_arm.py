@@ -14,7 +14,7 @@ import pytest
 
 from testbed.compiler import compile_text
 from testbed.compiler.arm import MODE_SEPARATOR
-from testbed.errors import AssemblyError, TestbedError, UnknownModuleError, UnknownParameterError
+from testbed.errors import AssemblyError, MechanicsError, TestbedError, UnknownModuleError, UnknownParameterError
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM2 = """
@@ -193,7 +193,9 @@ def _frictionless(model, rng, gravity: bool):
 
 @pytest.mark.parametrize("text", [ARM2, ARM2 + "option kinetic = spong\n",
                                   "joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\njoint c: M-S-L on b\n"
-                                  "c.L: Link(a = rigid)\n"])
+                                  "c.L: Link(a = rigid)\n",
+                                  "joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\n"
+                                  "a.M: Motor(source = torque)\nb.M: Motor(source = torque)\n"])
 def test_energy_changes_only_by_motor_work(text):
     """Without friction (and with gravity, which is conservative) dE/dt = P_motor in every mode."""
     import casadi as ca
@@ -269,6 +271,8 @@ def test_gravity_none_and_sea_joints():
     ("joint a: M-S-B-C-L\na.S: Spring(K = -1 N*m/rad)\n", TestbedError, 2, 17, "joint a"),
     ("a.S: Spring(K = 2 N*m/rad)\nM-S-L\n", AssemblyError, 1, 1, "no joints"),
     ("joint a: M-S-B-C-L\njoint a: M-S-L on a\n", AssemblyError, 2, 7, "declared twice"),
+    ("joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\nb.M: Motor(source = torque)\n", MechanicsError, 1, 1, "mix"),
+    ("joint a: M-S-B-C-L\njoint b: M-S-L on a\njoint c: M-S-L on a\n", AssemblyError, 3, 19, "both mounted on a"),
 ])
 def test_arm_diagnostics(text, cls, line, col, words):
     with pytest.raises(cls) as info:
