@@ -310,3 +310,30 @@ def test_single_joint_model_json_is_byte_identical_to_main(tmp_path):
     assert old.returncode == 0, old.stderr
     new = "".join(compile_text((ROOT / "configs" / n).read_text(), "configs/" + n).to_json() for n in SINGLE)
     assert new == old.stdout
+
+
+@pytest.mark.parametrize("spong", [False, True])
+def test_torque_source_rotors_couple_with_their_carrier(spong):
+    """With torque-source motors the motor bodies are dynamic: the elbow's rotor turns at
+    q1_dot + theta2_dot (full model), or keeps only its own rate's term (Spong)."""
+    text = ARM2 + "shoulder.M: Motor(source = torque)\nelbow.M: Motor(source = torque)\n" + (
+        "option kinetic = spong\n" if spong else "")
+    model = arm_model(text)
+    assert model.options["dynamic_coordinates"] == ["shoulder.theta", "shoulder.psi", "shoulder.q", "elbow.theta",
+                                                    "elbow.psi", "elbow.q"]
+    rng = np.random.default_rng(17)
+    pv = random_parameters(model, rng)
+    P = dict(zip(model.param_names, pv))
+    x = rng.normal(size=model.nx)
+    # x = [theta1, psi1, q1, theta2, psi2, q2, velocities]
+    theta, xi, v = np.array([x[0], x[3]]), x[[1, 2, 4, 5]], x[[7, 8, 10, 11]]
+    M4, _, _, _ = hand_two_link(P, xi, v, theta, spong)
+    Jm1 = P["shoulder.M.M"] + P["shoulder.S.S_i"]
+    Jm2 = P["elbow.M.M"] + P["elbow.S.S_i"]
+    M = np.zeros((6, 6))
+    idx = [1, 2, 4, 5]
+    M[np.ix_(idx, idx)] = M4
+    M[0, 0] = Jm1
+    M[3, 3] = Jm2
+    M[2, 3] = M[3, 2] = 0.0 if spong else Jm2  # the elbow rotor on the shoulder link
+    np.testing.assert_allclose(np.array(model.functions["mass_matrix"](x, pv)), M, rtol=0, atol=1e-10)
