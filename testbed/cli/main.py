@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from testbed.cli import arm as arm_commands
-from testbed.cli import optimal as optimal_commands
+from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
 
 
@@ -31,7 +31,12 @@ def _table(headers: list[str], rows: list[list[str]]) -> str:
 
 
 def describe(compiled) -> str:
-    """Readable tables of bodies, springs, switches and modes."""
+    """Readable tables of bodies, springs, switches and modes.
+
+    >>> from testbed.compiler import compile_full
+    >>> print(describe(compile_full("M-S-L\\nL: Link(a = rigid)", "sea.tb")).splitlines()[1])
+    state x = [theta, q, q_dot]
+    """
     model = compiled.model
     mech = compiled.mechanics
     dyn = [model.bodies[k].coordinate for k in mech.dynamic]
@@ -246,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
+    identify_commands.register(sub)
     arm_commands.register(sub)
     return parser
 

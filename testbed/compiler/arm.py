@@ -52,6 +52,7 @@ from testbed.errors import (
     AssemblyError,
     LibraryError,
     MechanicsError,
+    MultipleErrors,
     SourcePosition,
     TestbedError,
     UnknownModuleError,
@@ -237,10 +238,8 @@ def split(config: ast.Config, library: Library) -> tuple[list[tuple[ast.JointDec
 
 
 def _raise_all(errors: list[TestbedError]) -> None:
-    errors.sort(key=lambda e: (e.pos is None, e.pos or SourcePosition("", 0, 0)))
-    first = errors[0]
-    first.others = errors[1:]  # type: ignore[attr-defined]
-    raise first
+    """The error itself, or all of them sorted by position (`MultipleErrors`)."""
+    raise errors[0] if len(errors) == 1 else MultipleErrors(errors)
 
 
 # --------------------------------------------------------------------------- build
@@ -257,7 +256,8 @@ def _prefixed(bodies: Bodies, joint: str) -> Bodies:
         dataclasses.replace(s, name=P(s.name), stiffness=P(s.stiffness), phi_max=P(s.phi_max), tau_max=P(s.tau_max),
                             hysteresis=tuple(P(h) for h in s.hysteresis) if s.hysteresis else None)
         for s in bodies.springs)
-    switches = tuple(dataclasses.replace(s, name=P(s.name), delay=P(s.delay)) for s in bodies.switches)
+    switches = tuple(dataclasses.replace(s, name=P(s.name), delay_engage=P(s.delay_engage),
+                                         delay_release=P(s.delay_release)) for s in bodies.switches)
     act = bodies.actuator
     actuator = dataclasses.replace(act, instance=P(act.instance), angle_limit=P(act.angle_limit),
                                    velocity_limit=P(act.velocity_limit), torque_limit=P(act.torque_limit))
@@ -268,9 +268,10 @@ def _prefixed(bodies: Bodies, joint: str) -> Bodies:
 
 
 def _in_joint(joint: str, exc: TestbedError) -> TestbedError:
-    new = type(exc)(f"joint {joint}: {exc.message}", exc.pos, exc.source)
-    new.others = [_in_joint(joint, o) for o in getattr(exc, "others", [])]  # type: ignore[attr-defined]
-    return new
+    """`exc` (or each of a `MultipleErrors`) with the joint's name in front of its message."""
+    if isinstance(exc, MultipleErrors):
+        return MultipleErrors([_in_joint(joint, e) for e in exc.errors])
+    return type(exc)(f"joint {joint}: {exc.message}", exc.pos, exc.source)
 
 
 def _arm_value(assign: ast.Assign, unit: str, what: str, source: str, minimum: float = 0.0) -> float:
@@ -745,8 +746,8 @@ def _model(mech: ArmMechanics, functions: dict, modes: list) -> CasadiModel:
         bodies += [BodyInfo(x.name, x.coordinate, x.parts, x.inertia_value, x.inertia_expr) for x in b.bodies]
         springs += [SpringInfo(s.name, b.bodies[s.input].name, b.bodies[s.output].name, s.phi_max, s.tau_max)
                     for s in b.springs]
-        switches += [SwitchInfo(s.name, s.kind, tuple(b.bodies[i].name for i in s.bodies), s.delay)
-                     for s in b.switches]
+        switches += [SwitchInfo(s.name, s.kind, tuple(b.bodies[i].name for i in s.bodies), s.delay_engage,
+                                s.delay_release) for s in b.switches]
         act = b.actuator
         if act.angle_limit:
             limits[b.bodies[0].coordinate] = act.angle_limit

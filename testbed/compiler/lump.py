@@ -53,7 +53,8 @@ class Switch:
     name: str
     kind: SwitchKind
     bodies: tuple[int, ...]  # brake: (body,), clutch: (hub body, output body)
-    delay: str | None
+    delay_engage: str | None  # parameter names of the command-to-switch delays
+    delay_release: str | None
 
 
 @dataclass(frozen=True)
@@ -346,7 +347,7 @@ def _switches(assembly: Assembly, comps: _Components, bodies: list[Body], index_
                     inst.pos,
                 )
                 continue
-            switches.append(Switch(inst.name, sw.kind, bs, _full(inst, sw.delay)))
+            switches.append(Switch(inst.name, sw.kind, bs, _full(inst, sw.delay_engage), _full(inst, sw.delay_release)))
     return switches
 
 
