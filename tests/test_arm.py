@@ -337,3 +337,13 @@ def test_torque_source_rotors_couple_with_their_carrier(spong):
     M[3, 3] = Jm2
     M[2, 3] = M[3, 2] = 0.0 if spong else Jm2  # the elbow rotor on the shoulder link
     np.testing.assert_allclose(np.array(model.functions["mass_matrix"](x, pv)), M, rtol=0, atol=1e-10)
+
+
+def test_every_arm_diagnostic_of_a_pass_is_reported_sorted():
+    from testbed.errors import MultipleErrors
+
+    with pytest.raises(MultipleErrors) as info:
+        compile_text("joint a: M-S-L\nS: Spring(K = 2 N*m/rad)\njoint b: M-S-L on x\n", "bad.tb")
+    errors = info.value.errors
+    assert [(e.pos.line, e.pos.column) for e in errors] == [(2, 1), (3, 19)]
+    assert isinstance(errors[1], UnknownModuleError) and "unknown joint 'x'" in errors[1].message

@@ -175,3 +175,10 @@ def test_arm_search_ranks_and_never_falls_below_a_suffix():
     assert by_label["shoulder=BRK,SEA  elbow=BRK,SEA"] >= by_label["shoulder=SEA  elbow=SEA"] - 1e-6
     assert by_label["shoulder=BRK,SEA  elbow=SEA"] >= by_label["shoulder=SEA  elbow=SEA"] - 1e-6
     assert res.rows[0].objective == max(v for v in by_label.values() if v is not None)
+
+
+def test_different_motor_limits_are_refused_not_ignored():
+    model = compile_text("joint a: M-S-L\njoint b: M-S-L on a\na.L: Link(a = rigid)\nb.L: Link(a = rigid)\n"
+                         "b.M: Motor(u_max = 3 rad/s)\n")
+    with pytest.raises(RequestError, match="motor limits differ"):
+        solve_throw(model, ThrowSpec((("a", ("SEA",)), ("b", ("SEA",))), tf=0.3))

@@ -410,6 +410,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
         cache[key] = with_objective(model, spec.objective)
     omodel = cache[key]
     p = _params(model, params)
+    _check_one_motor_limit(model, p)
     x0 = rest_state(model, dict(spec.pose))
     seqs = dict(spec.sequences)
     candidates, solutions, screened = [], {}, []
@@ -475,6 +476,17 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     result.verification = verify_throw(omodel, result, x0)
     result.audit = energy_audit(omodel, best[0])
     return result
+
+
+def _check_one_motor_limit(model: CasadiModel, p: np.ndarray) -> None:
+    """The transcription bounds every control by the one limit ``model.limits["u"]``; refuse
+    joints whose motors have other limits rather than silently using the first's."""
+    val = dict(zip(model.param_names, p))
+    limits = {j["name"]: val[j["u_limit"]] for j in arm_info(model)["joints"] if j.get("u_limit")}
+    if len(set(limits.values())) > 1:
+        shown = ", ".join(f"{j} {v:g}" for j, v in limits.items())
+        raise RequestError(f"the joints' motor limits differ ({shown}); the optimizer bounds every motor by one "
+                           "limit, so give them the same u_max / tau_max")
 
 
 def _params(model: CasadiModel, params) -> np.ndarray:
