@@ -22,9 +22,11 @@ dependent mass matrix M:
     lambda_p = -(C M^-1 C^T)^-1 C M^-1 tau,    tau = tau_s - g - tau_f - c(xi, xi_dot)
     xi_dot+ = xi_dot- + M^-1 C^T Lambda,       Lambda = -(C M^-1 C^T)^-1 C xi_dot-
 
-M, c and g are derived in sympy from the kinetic and potential energies (Jacobians,
-no simplify); the linear solves with M(xi) are written in CasADi, once, and shared
-by every mode.
+M, c and g are derived in sympy from the kinetic and potential energies (the point
+masses' part in closed form, sum m d_k d_l cos(Q_k - Q_l); no simplify).  CasADi then
+writes each mode in the null space N of its constant rows C: xi_dd = N a with
+(N^T M N) a = N^T tau, the impact as the M-orthogonal projection onto N, and
+C^T lambda = M xi_dd - tau -- the formulas above, with a k x k solve instead of M^-1.
 """
 
 from __future__ import annotations
