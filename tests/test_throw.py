@@ -142,11 +142,12 @@ def test_throw_experiment_writes_table_and_figures(tmp_path, capsys):
     from testbed.cli.main import main
 
     code = main(["throw", "--experiment", "--tf", "0.4,0.5", "--out", str(tmp_path), "--starts", "2",
-                 "--intervals", "8"])
+                 "--intervals", "8", "--gif"])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "BSA arm" in out and "FAIL" not in out
-    for name in ("throw_sweep.png", "throw_strobe_bsa.png", "throw_strobe_sea.png", "throw.txt", "throw.json"):
+    for name in ("throw_sweep.png", "throw_strobe_bsa.png", "throw_strobe_sea.png", "throw.txt", "throw.json",
+                 "throw_bsa.gif", "throw_sea.gif"):
         assert (tmp_path / name).stat().st_size > 0
 
 
