@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
 from testbed.naming import sequence_label
@@ -103,6 +104,10 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         sys.stdout.write(describe(compiled))
     if args.latex:
         sys.stdout.write(compiled.mechanics.latex())
+    if args.urdf:
+        from testbed.report.urdf import write_urdf
+
+        print(f"wrote {write_urdf(model, args.urdf)} (the arm's link side)", file=sys.stderr)
     if args.output:
         out = Path(args.output)
         written = _safe_save(model, compiled, out, force=args.force)
@@ -267,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true", help="with -o DIR (required): overwrite files testbed did not write")
     c.add_argument("--c", action="store_true", help="with -o DIR (required): also write DIR/model.c, compile it to model.so and check it")
     optimal_commands.add_library_flag(c)
+    c.add_argument("--urdf", metavar="F", help="an arm: write its link geometry and inertias as URDF")
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")
@@ -294,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
     identify_commands.register(sub)
+    arm_commands.register(sub)
     return parser
 
 

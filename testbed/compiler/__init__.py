@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from testbed.compiler.arm import ArmCompiled, check_plain, compile_arm
 from testbed.compiler.assembly import assemble
 from testbed.compiler.emit import emit
 from testbed.compiler.library import load_library, load_parameter_set
@@ -59,8 +60,13 @@ def compile_text(text: str, path: str = "<string>", params: str | None = None, h
 
 
 def compile_full(text: str, path: str = "<string>", params: str | None = None, hysteresis: bool = False,
-                 library: str | None = None, libraries: Sequence[str | Path] = ()) -> Compiled:
-    bodies = build_bodies(text, path, params, library, libraries)
+                 library: str | None = None, libraries: Sequence[str | Path] = ()) -> "Compiled | ArmCompiled":
+    config = parse(text, path)
+    if config.joints:  # an arm (SPEC §5): its own derivation, the single-joint stages per joint
+        return compile_arm(config, params, library, hysteresis, libraries=tuple(libraries))
+    check_plain(config)
+    lib = load_library(library, layers=tuple(libraries))
+    bodies = lump(assemble(config, lib, load_parameter_set(params, lib)))
     mech = derive(bodies, hysteresis=hysteresis)
     return Compiled(bodies, mech, emit(mech))
 
