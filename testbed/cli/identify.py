@@ -165,7 +165,7 @@ def register(subparsers) -> None:
     e = subparsers.add_parser("experiment", help="1 kHz command plans for the paper's identification tests")
     e.add_argument("kind", choices=EXPERIMENTS, help="delay (clutch drop/catch, brake ramp), hysteresis, friction")
     e.add_argument("file", help="configuration file (.tb)")
-    e.add_argument("--params", default="paper", metavar="NAME", help="parameter set the plan is computed with")
+    e.add_argument("--params", default="paper", metavar="NAME", help="parameter set the plan is computed with: paper (default), calibrated, or a YAML file")
     e.add_argument("-o", "--output", required=True, metavar="F", help="write the plan as CSV")
     e.add_argument("--speed", type=float, default=1.0, help="hysteresis: motor speed [rad/s] (default 1.0)")
     e.add_argument("--cycles", type=int, default=10, help="hysteresis: loading cycles (default 10)")

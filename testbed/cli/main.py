@@ -11,8 +11,10 @@ import json
 import sys
 from pathlib import Path
 
+from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
+from testbed.naming import sequence_label
 
 
 def _matrix_text(rows) -> str:
@@ -56,6 +58,15 @@ def describe(compiled) -> str:
             [[s.name, f"J_{s.input_body} -> J_{s.output_body}",
               f"{_coord(model, s.input_body)} - {_coord(model, s.output_body)}"] for s in model.springs],
         )]
+    dampers = getattr(compiled.bodies, "dampers", ())
+    if dampers:
+        names = [b.name for b in model.bodies]
+        parts += ["", "dampers", _table(
+            ["damper", "between", "torque on the output"],
+            [[d.name, f"J_{names[d.input]} -> J_{names[d.output]}",
+              f"{d.damping} * ({model.bodies[d.input].coordinate}_dot - {model.bodies[d.output].coordinate}_dot)"]
+             for d in dampers],
+        )]
     if model.switches:
         parts += ["", "switches", _table(
             ["switch", "kind", "acts on"],
@@ -78,7 +89,14 @@ def _coord(model, body_name: str) -> str:
 def _cmd_compile(args: argparse.Namespace) -> int:
     from testbed.compiler import compile_file_full
 
-    compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis)
+    if (args.c or args.force) and not args.output:
+        from testbed.errors import RequestError
+
+        flag = "--c" if args.c else "--force"
+        raise RequestError(f"{flag} needs -o DIR: it acts on the files written there "
+                           f"(e.g. testbed compile {args.file} -o build {flag})")
+    compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis,
+                                 libraries=tuple(args.library))
     model = compiled.model
     if args.json:
         sys.stdout.write(model.to_json())
@@ -86,6 +104,10 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         sys.stdout.write(describe(compiled))
     if args.latex:
         sys.stdout.write(compiled.mechanics.latex())
+    if args.urdf:
+        from testbed.report.urdf import write_urdf
+
+        print(f"wrote {write_urdf(model, args.urdf)} (the arm's link side)", file=sys.stderr)
     if args.output:
         out = Path(args.output)
         written = _safe_save(model, compiled, out, force=args.force)
@@ -135,7 +157,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
     from testbed.sequences.search import format_table, search
 
     source = read_source(args.file)
-    model = compile_text(source, args.file, params=args.params)
+    model = compile_text(source, args.file, params=args.params, libraries=tuple(args.library))
     from testbed.cli.optimal import parse_value
 
     q0 = parse_value(args.q0, "--q0") if args.q0 else 0.0
@@ -164,12 +186,36 @@ def _cmd_search(args: argparse.Namespace) -> int:
         }, indent=2))
     else:
         print(format_table(result))
-        for ref in refs:
-            if ref == paper or ref == ("SEA",):
-                print(result.comparison(ref))
+        for line in _comparisons(result, [r for r in refs if r in (paper, ("SEA",))], paper):
+            print(line)
         if result.pruned:
-            print(f"pruned {len(result.pruned)} sequences, e.g. {'→'.join(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
+            print(f"pruned {len(result.pruned)} sequences, e.g. {sequence_label(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
     return 0 if result.best.objective is not None else 3
+
+
+def _comparisons(result, refs, paper) -> list[str]:
+    """The best sequence against the paper's and SEA-only, never against itself.
+
+    Where the best is a reference itself (or the model has neither), the best is
+    compared with the runner-up: the best-ranked row with another sequence.
+    """
+    best = result.best
+    if best.objective is None:
+        return ["no sequence solved: nothing to compare"]
+    lines, compared = [], False
+    for ref in refs:
+        if tuple(ref) == tuple(best.sequence):
+            what = "the paper's sequence" if tuple(ref) == tuple(paper) else "SEA only"
+            lines.append(f"best {sequence_label(best.sequence)} is {what}")
+        else:
+            lines.append(result.comparison(ref))
+            compared = True
+    if not compared:
+        runner = next((r for r in result.rows if r.objective is not None
+                       and tuple(r.sequence) != tuple(best.sequence)), None)
+        lines.append(result.comparison(runner.sequence).replace(" vs ", " vs runner-up ", 1) if runner
+                     else f"best {sequence_label(best.sequence)}: the only sequence solved, nothing to compare")
+    return lines
 
 
 def _relaxed(model, tf, q0, args) -> int:
@@ -187,7 +233,7 @@ def _relaxed(model, tf, q0, args) -> int:
         print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status})")
         for label, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
             print(f"  rounded {label:<20} re-solved exactly: {value:.4f} rad/s")
-        print(f"best {'→'.join(res.sequence)} {res.objective:.4f} rad/s, phase durations "
+        print(f"best {sequence_label(res.sequence)} {res.objective:.4f} rad/s, phase durations "
               f"{', '.join(f'{d:.3f}' for d in res.durations)} s, {res.wall_time:.1f} s in all")
     return 0
 
@@ -195,10 +241,11 @@ def _relaxed(model, tf, q0, args) -> int:
 def _cmd_explore(args: argparse.Namespace) -> int:
     from testbed.studies.explore import load_study, plot_study, run_study
 
-    study = load_study(args.study, output=args.output)
+    study = load_study(args.study, output=args.output, libraries=tuple(args.library))
     print(f"study {study.name}: {len(study.points)} OCPs -> {study.output}", file=sys.stderr)
     table = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
-    plot = plot_study(table, study.swept, study.output.with_suffix(".png"))
+    plot = plot_study(table, study.swept, study.output.with_suffix(".png"), units=study.units,
+                      config_files=study.config_files, title=f"study {study.name}: best sequence per point")
     failed = [r for r in table if r.get("objective") in ("", None)]
     print(f"{len(table)} rows in {study.output}" + (f", plot {plot}" if plot else "") +
           (f"; {len(failed)} points did not solve (see the status column)" if failed else ""))
@@ -217,39 +264,69 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     c = sub.add_parser("compile", help="compile a .tb file: bodies, modes, CasADi functions")
     c.add_argument("file", help="configuration file (.tb)")
-    c.add_argument("-o", "--output", metavar="DIR", help="write model.json, model.tex and <function>.casadi files to DIR")
+    c.add_argument("-o", "--output", "--out", dest="output", metavar="DIR", help="write model.json, model.tex and <function>.casadi files to DIR")
     c.add_argument("--json", action="store_true", help="print the model description as JSON")
     c.add_argument("--latex", action="store_true", help="print the equations as LaTeX")
     c.add_argument("--params", default="paper", metavar="NAME", help="parameter set: paper (default), calibrated, or a YAML file")
     c.add_argument("--hysteresis", action="store_true", help="add a Bouc-Wen hysteresis state per spring")
-    c.add_argument("--force", action="store_true", help="with -o: overwrite files testbed did not write")
-    c.add_argument("--c", action="store_true", help="with -o: also write model.c, compile it and check it")
+    c.add_argument("--force", action="store_true", help="with -o DIR (required): overwrite files testbed did not write")
+    c.add_argument("--c", action="store_true", help="with -o DIR (required): also write DIR/model.c, compile it to model.so and check it")
+    optimal_commands.add_library_flag(c)
+    c.add_argument("--urdf", metavar="F", help="an arm: write its link geometry and inertias as URDF")
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")
     s.add_argument("--tf", type=float, help="fixed final time [s] (default 1.0 unless --q0 is given)")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (then t_f is free up to --tf-max)")
-    s.add_argument("--tf-max", type=float, default=0.5, help="upper bound of a free final time [s]")
+    s.add_argument("--tf-max", type=float, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
     s.add_argument("--max-phases", type=int, default=3, help="longest sequence to try (default 3)")
-    s.add_argument("--params", default="paper", help="parameter set")
-    s.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    s.add_argument("--params", default="paper", metavar="NAME",
+                   help="parameter set: paper (default), calibrated, or a YAML file")
+    s.add_argument("--workers", type=int, default=optimal_commands.DEFAULT_WORKERS, help=optimal_commands.WORKERS_HELP)
     s.add_argument("--method", choices=("enumerate", "relaxed"), default="enumerate",
                    help="enumerate every sequence (default) or the relaxed method (no enumeration)")
     s.add_argument("--json", action="store_true", help="print the ranking as JSON")
+    optimal_commands.add_library_flag(s)
     s.set_defaults(func=_cmd_search)
     e = sub.add_parser("explore", help="design-space study from a YAML file (process pool or Dask)")
     e.add_argument("study", help="study YAML (see README)")
-    e.add_argument("-o", "--output", help="result table (CSV); default next to the YAML")
-    e.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count)")
+    e.add_argument("-o", "--output", "--out", dest="output", metavar="CSV",
+                   help="result table (CSV; the plot goes beside it as .png); default: the YAML's name as .csv")
+    e.add_argument("--workers", type=int, default=optimal_commands.DEFAULT_WORKERS,
+                   help=optimal_commands.WORKERS_HELP + "; ignored with --scheduler")
     e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    optimal_commands.add_library_flag(e)
     e.set_defaults(func=_cmd_explore)
     optimal_commands.register(sub)
     identify_commands.register(sub)
+    arm_commands.register(sub)
     return parser
 
 
+#: the exit code of a command whose reader closed the pipe (128 + SIGPIPE, as a shell reports it)
+EXIT_CLOSED_PIPE = 141
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; return its exit code (0, a `TestbedError`'s, 70 for a bug, 141 for a closed pipe)."""
+    try:
+        code = _run(argv)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
+    except BrokenPipeError:
+        # the reader (e.g. `| head -1`) has what it wanted: stop quietly, and keep the
+        # interpreter's final flush from complaining about the closed stdout
+        import os
+
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):  # pragma: no cover - stdout without a file descriptor
+            pass
+        return EXIT_CLOSED_PIPE
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -257,6 +334,11 @@ def main(argv: list[str] | None = None) -> int:
     except TestbedError as exc:
         print(exc.render(), file=sys.stderr)  # a MultipleErrors renders every diagnostic
         return exc.exit_code
+    except BrokenPipeError:
+        raise
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
         import os
 
@@ -268,11 +350,6 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 70
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # pragma: no cover
-        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import sys
 from pathlib import Path
 
@@ -20,18 +19,34 @@ from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar
+from testbed.naming import parse_sequence, sequence_id, sequence_label
+
+#: one default and one help text for every command that runs worker processes
+DEFAULT_WORKERS = 2
+WORKERS_HELP = (f"worker processes (default {DEFAULT_WORKERS}, the cores of the machine testbed is tuned on; "
+                "1 runs everything in this process)")
+
 
 def _sequence(text: str) -> tuple[str, ...]:
-    seq = tuple(s.strip() for s in re.split(r"[,>\-]+", text) if s.strip())
+    seq = parse_sequence(text)
     if not seq:
-        raise RequestError("--sequence: give modes, e.g. BRK,SEA")
+        raise RequestError("--sequence: give modes, e.g. BRK,SEA (or BRK->SEA)")
     return seq
+
+
+LIBRARY_HELP = ("a module library YAML laid over the shipped one: adds module types or replaces one of the "
+                "same name (repeatable; later files win)")
+
+
+def add_library_flag(parser) -> None:
+    """``--library FILE`` (repeatable) for a command that compiles."""
+    parser.add_argument("--library", action="append", default=[], metavar="FILE", help=LIBRARY_HELP)
 
 
 def _model(args):
     from testbed.compiler import compile_file
 
-    return compile_file(args.file, params=args.params)
+    return compile_file(args.file, params=args.params, libraries=tuple(args.library))
 
 
 def _spec(args, model):
@@ -57,8 +72,8 @@ def _spec(args, model):
 def _report(sol) -> str:
     sim = sol.info.get("simulation", {})
     lines = [
-        f"{sol.model_name}  {' -> '.join(sol.sequence)}   status {sol.status}"
-        + (f"   ({', '.join(sol.collapsed)} collapsed: same as {' -> '.join(sol.effective_sequence)})"
+        f"{sol.model_name}  {sequence_label(sol.sequence)}   status {sol.status}"
+        + (f"   ({', '.join(sol.collapsed)} collapsed: same as {sequence_label(sol.effective_sequence)})"
            if sol.collapsed else ""),
         f"  final link velocity  {sol.final_velocity:+.4f} rad/s  (objective {sol.objective:.4f})",
         f"  t_f                  {sol.tf:.4f} s" + ("" if sol.spec.tf is not None else f"  (free, <= {sol.spec.tf_max:g} s)"),
@@ -114,7 +129,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     if args.replay:
         from testbed.compiler import compile_file
 
-        hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True)
+        hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True, libraries=tuple(args.library))
     sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
@@ -139,7 +154,7 @@ class _CsvRecorder:
     @classmethod
     def row(cls, sol) -> dict:
         return dict(zip(cls.HEADER, [
-            "-".join(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
+            sequence_id(sol.sequence), f"{sol.tf:.6g}", f"{math.degrees(sol.spec.q0):.6g}", sol.status,
             f"{sol.objective:.10g}", f"{sol.final_velocity:.10g}", json.dumps([round(float(d), 6) for d in sol.durations]),
         ]))
 
@@ -174,8 +189,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
         recorder = _CsvRecorder(args.csv, progress) if args.csv else None
         try:
-            results = sweep_with_baseline(args.file, args.params, tuple(args.sequence), kind, values,
-                                          tf_max=tf_max, progress=recorder or progress)
+            results = sweep_with_baseline(model if args.library else args.file, args.params, tuple(args.sequence),
+                                          kind, values, tf_max=tf_max, progress=recorder or progress,
+                                          workers=args.workers)
         finally:
             if recorder:
                 recorder.table.close()  # the points solved so far stay in the file
@@ -183,7 +199,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         recorder.finish(results)
     if args.plot:
         plot_sweep(results, args.plot, r"$t_f$ [s]" if kind == "tf" else r"$q_0$ [deg]",
-                   xscale=1.0 if kind == "tf" else 180 / math.pi)
+                   xscale=1.0 if kind == "tf" else 180 / math.pi,
+                   ylabel=r"$\dot q(t_f)$ [rad/s]" if kind == "tf" else "speed in the falling direction [rad/s]")
     if args.json:
         json.dump({"kind": kind, "results": [{"sequence": list(r.sequence), "values": r.values,
                                               "objectives": r.objectives,
@@ -192,7 +209,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                   sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
     else:
-        head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + ["->".join(r.sequence) for r in results]
+        head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + [sequence_label(r.sequence) for r in results]
         print("  ".join(f"{h:>12}" for h in head))
         for i, v in enumerate(results[0].values):
             x = v if kind == "tf" else math.degrees(v)
@@ -201,9 +218,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from testbed.studies.paper import DEFAULT_CONFIG, reproduce
+    from testbed.studies.paper import DEFAULT_CONFIG, Q0_VALUES_DEG, TF_VALUES, reproduce
 
-    rep = reproduce(params=args.params, out=args.out, source=args.file or DEFAULT_CONFIG, workers=args.workers)
+    tf_values = parse_values(args.tf, "--tf", "time") if args.tf else list(TF_VALUES)
+    q0_deg = ([math.degrees(v) for v in parse_values(args.q0, "--q0", "angle")] if args.q0
+              else list(Q0_VALUES_DEG))
+    if min(tf_values) <= 0:
+        raise RequestError(f"--tf: every final time must be positive, got {min(tf_values):g} s")
+    source = args.file or DEFAULT_CONFIG
+    if args.library:
+        from testbed.compiler import compile_file
+
+        source = compile_file(source, params=args.params, libraries=tuple(args.library))
+    rep = reproduce(params=args.params, out=args.output, source=source,
+                    tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
@@ -220,15 +248,20 @@ def register(subparsers) -> None:
     common.add_argument("--params", default="paper", metavar="NAME",
                         help="parameter set: paper (default), calibrated, or a YAML file")
     common.add_argument("--json", action="store_true", help="print results as JSON")
+    add_library_flag(common)
 
     s = subparsers.add_parser("solve", parents=[common], help="optimal launch for one mode sequence")
     s.add_argument("file", help="configuration file (.tb)")
-    s.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA")
+    s.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA (BRK->SEA and BRK→SEA work too)")
     s.add_argument("--tf", help="fixed final time (s), default 1.0 when starting at q0 = 0")
     s.add_argument("--tf-max", help="free final time up to this (s); default 0.5 when --q0 is given")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (bare numbers are rad)")
-    s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized speed")
-    s.add_argument("--starts", type=int, default=12, help="rollout starts of the globalization (default 12)")
+    s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized link speed (default: the way the link falls from "
+                        "--q0; +1 from q0 = 0)")
+    s.add_argument("--starts", type=int, default=12,
+                   help="at most this many rollout starts per problem (default 12; the report counts the starts "
+                        "actually tried: fewer when the feedback laws give fewer distinct ones, plus the embedding "
+                        "of the suffix solution)")
     s.add_argument("--replay", action="store_true", help="replay with hysteresis and uncompensated switch delays")
     s.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     s.add_argument("--csv", metavar="F", help="write the 1 kHz trajectory as CSV")
@@ -238,17 +271,21 @@ def register(subparsers) -> None:
 
     w = subparsers.add_parser("sweep", parents=[common], help="optimal launches over a range of t_f or q0")
     w.add_argument("file", help="configuration file (.tb)")
-    w.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA")
+    w.add_argument("--sequence", required=True, type=_sequence, help="modes in order, e.g. BRK,SEA (BRK->SEA and BRK→SEA work too)")
     w.add_argument("--tf", help="fixed final times START:STOP:STEP (s), e.g. 0.1:1.0:0.1")
     w.add_argument("--q0", help="initial link angles START:STOP:STEP[deg], e.g. 10:50:10deg")
     w.add_argument("--tf-max", help="free final time bound for --q0 sweeps (s, default 0.5)")
     w.add_argument("--plot", metavar="F", help="write a PNG plot of v(t_f) over the sweep")
     w.add_argument("--csv", metavar="F", help="write each point to this CSV as soon as it is solved")
+    w.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
     w.set_defaults(func=_cmd_sweep)
 
     r = subparsers.add_parser("reproduce", parents=[common],
                               help="the paper's two experiments, BSA vs SEA, side by side with the paper")
-    r.add_argument("--file", help="BSA configuration (default configs/bsa.tb)")
-    r.add_argument("--out", metavar="DIR", help="write exp1_stat.png, exp2_stat.png, energy.png, reproduce.json")
-    r.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    r.add_argument("--file", help="BSA configuration (default: the bsa.tb shipped with testbed)")
+    r.add_argument("-o", "--output", "--out", dest="output", metavar="DIR",
+                   help="write exp1_stat.png, exp2_stat.png, energy.png, reproduce.json to DIR")
+    r.add_argument("--tf", help="final times of experiment 1 (s), START:STOP:STEP or a list (default 0.1:1.0:0.1)")
+    r.add_argument("--q0", help="initial angles of experiment 2, e.g. 10:50:10deg (default) or 30deg")
+    r.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
     r.set_defaults(func=_cmd_reproduce)

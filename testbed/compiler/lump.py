@@ -31,10 +31,12 @@ class Body:
     is_motor: bool
     is_link: bool
     inertia_value: float
+    reflected: tuple[tuple[str, str], ...] = ()  # (part, gear ratio param): rotor-side parts, times gear^2
 
     @property
     def inertia_expr(self) -> str:
-        return " + ".join(self.parts) if self.parts else "0"
+        gear = dict(self.reflected)
+        return " + ".join(f"{p}*{gear[p]}^2" if p in gear else p for p in self.parts) if self.parts else "0"
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,16 @@ class Spring:
     phi_max: str | None
     tau_max: str | None
     hysteresis: tuple[str, str, str] | None
+
+
+@dataclass(frozen=True)
+class Damper:
+    """A viscous element between two bodies (library ``dampers:``)."""
+
+    name: str  # instance name
+    input: int  # body index
+    output: int
+    damping: str  # parameter name
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,7 @@ class Bodies:
     parameter_set: str
     source: str = ""
     positions: dict = None  # instance name -> SourcePosition
+    dampers: tuple[Damper, ...] = ()
 
 
 def _full(inst: Instance, param: str | None) -> str | None:
@@ -102,6 +115,7 @@ class _Components:
     is_link: dict[int, bool]
     attached: dict[int, list[str]]  # what makes a massless component a problem, for messages
     sort_key: dict[int, tuple]  # (instance order, shaft index) of its first shaft
+    reflected: dict[int, list] = None  # (part, gear param) of rotor-side parts (a shaft with `gear`)
 
 
 def lump(assembly: Assembly) -> Bodies:
@@ -127,9 +141,10 @@ def lump(assembly: Assembly) -> Bodies:
     diags.check()
     bodies, index_of = _name_bodies(assembly, comps, keep, motor_comp)
     springs = _springs(assembly, comps, bodies, index_of, diags)
+    dampers = _dampers(assembly, comps, bodies, index_of, diags)
     switches = _switches(assembly, comps, bodies, index_of, diags)
     diags.check()
-    links = _check_links(assembly, bodies, springs, switches, motor, diags)
+    links = _check_links(assembly, bodies, springs, switches, motor, diags, dampers)
     diags.check()
 
     mode_names = {m.switches: m.name for m in assembly.mode_names}
@@ -145,6 +160,7 @@ def lump(assembly: Assembly) -> Bodies:
         parameter_set=assembly.parameter_set,
         source=assembly.source,
         positions={i.name: i.pos for i in assembly.instances},
+        dampers=tuple(dampers),
     )
 
 
@@ -166,6 +182,7 @@ def _components(assembly: Assembly) -> _Components:
         nodes=components, of=comp_of, parts={ci: [] for ci in count}, values={ci: 0.0 for ci in count},
         frictions={ci: [] for ci in count}, gravities={ci: [] for ci in count},
         is_link={ci: False for ci in count}, attached={ci: [] for ci in count}, sort_key={},
+        reflected={ci: [] for ci in count},
     )
     for (iname, sname), (inst, shaft, k) in shaft_def.items():
         ci = comp_of[(iname, sname)]
@@ -173,7 +190,10 @@ def _components(assembly: Assembly) -> _Components:
         c.sort_key[ci] = min(c.sort_key.get(ci, key), key)
         for part in shaft.parts:
             c.parts[ci].append(f"{iname}.{part}")
-            c.values[ci] += inst.values[part]
+            ratio = inst.values[shaft.gear] if shaft.gear else 1.0
+            c.values[ci] += inst.values[part] * ratio ** 2
+            if shaft.gear:
+                c.reflected[ci].append((f"{iname}.{part}", f"{iname}.{shaft.gear}"))
         if shaft.friction:
             c.frictions[ci].append((_full(inst, shaft.friction[0]), _full(inst, shaft.friction[1])))
             c.attached[ci].append(f"the friction of {iname}")
@@ -185,6 +205,9 @@ def _components(assembly: Assembly) -> _Components:
         for sp in inst.definition.springs:
             c.attached[comp_of[(inst.name, sp.input)]].append(f"the input of spring {inst.name}")
             c.attached[comp_of[(inst.name, sp.output)]].append(f"the output of spring {inst.name}")
+        for dp in inst.definition.dampers:
+            c.attached[comp_of[(inst.name, dp.input)]].append(f"the input of damper {inst.name}")
+            c.attached[comp_of[(inst.name, dp.output)]].append(f"the output of damper {inst.name}")
     return c
 
 
@@ -300,6 +323,7 @@ def _name_bodies(assembly: Assembly, comps: _Components, keep: list[int],
                 is_motor=ci == motor_comp,
                 is_link=comps.is_link[ci],
                 inertia_value=comps.values[ci],
+                reflected=tuple(comps.reflected[ci]),
             )
         )
     return bodies, index_of
@@ -331,6 +355,25 @@ def _springs(assembly: Assembly, comps: _Components, bodies: list[Body], index_o
     return springs
 
 
+def _dampers(assembly: Assembly, comps: _Components, bodies: list[Body], index_of: dict[int, int],
+             diags: Diagnostics) -> list[Damper]:
+    """Every damper between two different bodies (one whose ends are rigidly joined is an error)."""
+    dampers = []
+    for inst in assembly.instances:
+        for dp in inst.definition.dampers:
+            bi, bo = index_of[comps.of[(inst.name, dp.input)]], index_of[comps.of[(inst.name, dp.output)]]
+            if bi == bo:
+                diags.add(
+                    AssemblyError,
+                    f"damper {inst.name} is short-circuited: its input and output are rigidly joined "
+                    f"(both on body J_{bodies[bi].name}: {', '.join(f'{a}.{b}' for a, b in bodies[bi].shafts)})",
+                    inst.pos,
+                )
+                continue
+            dampers.append(Damper(inst.name, bi, bo, _full(inst, dp.damping)))
+    return dampers
+
+
 def _switches(assembly: Assembly, comps: _Components, bodies: list[Body], index_of: dict[int, int],
               diags: Diagnostics) -> list[Switch]:
     """Every brake (body to frame) and clutch (body to body; one joining a body to itself is an error)."""
@@ -354,8 +397,8 @@ def _switches(assembly: Assembly, comps: _Components, bodies: list[Body], index_
 # --- the link must be reachable from the motor ------------------------------------
 
 def _check_links(assembly: Assembly, bodies: list[Body], springs: list[Spring], switches: list[Switch],
-                 motor: Instance, diags: Diagnostics) -> list[int]:
-    """The link bodies; each must be driven by the motor through springs or clutches."""
+                 motor: Instance, diags: Diagnostics, dampers: list[Damper] = ()) -> list[int]:
+    """The link bodies; each must be driven by the motor through springs, dampers or clutches."""
     by_name = {i.name: i for i in assembly.instances}
     act = motor.definition.actuator
     links = [b.index for b in bodies if b.is_link]
@@ -370,6 +413,8 @@ def _check_links(assembly: Assembly, bodies: list[Body], springs: list[Spring], 
     reach.add_nodes_from(range(len(bodies)))
     for sp in springs:
         reach.add_edge(sp.input, sp.output)
+    for dp in dampers:  # a damper transmits torque too
+        reach.add_edge(dp.input, dp.output)
     for sw in switches:
         if sw.kind == SwitchKind.CLUTCH:
             reach.add_edge(*sw.bodies)

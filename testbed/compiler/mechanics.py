@@ -84,10 +84,14 @@ class Mechanics:
         def tex(m) -> str:
             return sp.latex(m, symbol_names=names)
 
+        def shown(m) -> sp.Matrix:  # entries that are identically zero (e.g. a held body's acceleration) as 0
+            return m.applyfunc(lambda e: sp.Integer(0) if _is_zero(e) else e)
+
         out = [
             "% testbed model of " + self.bodies.path,
             r"\begin{align*}",
-            r"x &= " + tex(sp.Matrix(self.x)) + r", \quad u = " + names[self.u] + r"\\",
+            r"x &= " + tex(sp.Matrix(self.x)) + r", \quad u = " + (r"\dot{\theta}" if self.motor_source == MotorSource.VELOCITY
+                                                                   else names[self.u]) + r"\\",
             r"B &= " + tex(self.mass_matrix) + r"\\",
             r"\tau &= " + tex(self.applied),
             r"\end{align*}",
@@ -97,18 +101,36 @@ class Mechanics:
                 f"% mode {m.name}: engaged {', '.join(m.engaged) or 'none'}",
                 r"\begin{align*}",
                 rf"C_{{\mathrm{{{m.name}}}}} &= " + (tex(m.constraint_matrix) if m.constraint_matrix.rows else r"-") + r"\\",
-                rf"\lambda_{{\mathrm{{{m.name}}}}} &= " + (tex(m.lam) if m.lam.rows else r"-") + r"\\",
-                rf"f_{{\mathrm{{{m.name}}}}} &= " + tex(m.f) + r"\\",
-                rf"g_{{\mathrm{{{m.name}}}}} &= " + tex(m.g),
+                rf"\lambda_{{\mathrm{{{m.name}}}}} &= " + (tex(shown(m.lam)) if m.lam.rows else r"-") + r"\\",
+                rf"f_{{\mathrm{{{m.name}}}}} &= " + tex(shown(m.f)) + r"\\",
+                rf"g_{{\mathrm{{{m.name}}}}} &= " + tex(shown(m.g)),
                 r"\end{align*}",
             ]
         return "\n".join(out) + "\n"
+
+
+def _is_zero(expr) -> bool:
+    """Whether `expr` is identically zero: near zero at random points, then confirmed by sympy."""
+    if expr == 0 or not expr.free_symbols:
+        return expr == 0
+    import random
+
+    rng = random.Random(0)
+    symbols = sorted(expr.free_symbols, key=str)
+    for _ in range(3):
+        value = complex(expr.xreplace({x: sp.Float(rng.uniform(0.5, 1.5)) for x in symbols}).evalf())
+        if abs(value) > 1e-9:
+            return False
+    return sp.simplify(sp.cancel(sp.together(expr))) == 0
 
 
 def _latex_name(name: str) -> str:
     inst, _, param = name.partition(".")
     base = {"tau_C": r"\tau_{C}", "phi_max": r"\phi_{max}", "tau_max": r"\tau_{max}", "theta_max": r"\theta_{max}",
             "u_max": "u_{max}", "alpha": r"\alpha", "beta": r"\beta", "gamma": r"\gamma", "eps": r"\varepsilon"}.get(param, param)
+    if "_" in base and "{" not in base and "\\" not in base:  # L_cm -> L_{\mathrm{cm}}, S_o -> S_{o}
+        head, sub = base.split("_", 1)
+        base = rf"{head}_{{{sub}}}" if len(sub) == 1 else rf"{head}_{{\mathrm{{{sub.replace('_', ' ')}}}}}"
     if inst == "model":
         return base
     return rf"{base}^{{{inst}}}" if "_" in base or "^" in base else rf"{base}_{{{inst}}}"
@@ -163,7 +185,8 @@ def derive(bodies: Bodies, hysteresis: bool = False) -> Mechanics:
     sym = _symbols(bodies, hysteresis)
     forces = _forces(bodies, sym)
     dynamic = sym.dynamic
-    inertia = [sp.Add(*[sym.psym[part] for part in b.parts]) for b in bodies.bodies]
+    inertia = [sp.Add(*[sym.psym[part] * sym.psym[dict(b.reflected)[part]] ** 2 if part in dict(b.reflected)
+                        else sym.psym[part] for part in b.parts]) for b in bodies.bodies]
     B = sp.diag(*[inertia[k] for k in dynamic])
     tau = sp.Matrix([forces.torque[k] for k in dynamic])
     hdot = _hysteresis_rates(bodies, sym) if hysteresis else []
@@ -242,13 +265,21 @@ def _forces(bodies: Bodies, sym: _Symbols) -> _Forces:
         for mass, com in b.gravities:
             torque[b.index] -= psym[mass] * g0 * psym[com] * sp.sin(pos[b.index])
         for coulomb, viscous in b.frictions:
-            loss = psym[coulomb] * sp.tanh(v_all[b.index] / eps) + psym[viscous] * v_all[b.index]
+            loss = (psym[coulomb] * sp.tanh(v_all[b.index] / eps) if coulomb else 0) \
+                + (psym[viscous] * v_all[b.index] if viscous else 0)
             torque[b.index] -= loss
             if source == MotorSource.TORQUE or b.index != 0:
                 friction_power += loss * v_all[b.index]
-    if source == MotorSource.VELOCITY:  # the motor holds its velocity against the springs on its body
+    for d in bodies.dampers:  # c (v_in - v_out) on the output, the reaction on the input
+        slip = v_all[d.input] - v_all[d.output]
+        torque[d.output] += psym[d.damping] * slip
+        torque[d.input] -= psym[d.damping] * slip
+        friction_power += psym[d.damping] * slip ** 2  # dissipated
+    if source == MotorSource.VELOCITY:  # the motor holds its velocity against the springs (and dampers) on its body
         spring_on_motor = sum((tau_s[k] * (1 if s.input == 0 else 0) - tau_s[k] * (1 if s.output == 0 else 0)
                                for k, s in enumerate(bodies.springs)), sp.Integer(0))
+        spring_on_motor += sum((psym[d.damping] * (v_all[d.input] - v_all[d.output]) * ((d.input == 0) - (d.output == 0))
+                                for d in bodies.dampers), sp.Integer(0))
         motor_power = spring_on_motor * u
     else:
         motor_power = u * vel[0]
@@ -403,7 +434,7 @@ def mode_roles(bodies: Bodies) -> dict[frozenset, ModeRole]:
         held = nx.node_connected_component(rigid, "frame")
         elastic = rigid.copy()
         elastic.remove_nodes_from(["frame"] + [k for k in held if k not in ("frame", 0)])
-        for s in bodies.springs:
+        for s in tuple(bodies.springs) + tuple(bodies.dampers):
             if s.input in elastic and s.output in elastic:
                 elastic.add_edge(s.input, s.output)
         spring_held = any((s.input in held) != (s.output in held) for s in bodies.springs)

@@ -6,6 +6,6 @@ method in `testbed.optimal.transcription`.
 
 from testbed.optimal.problem import (OBJECTIVES, Collocation, OcpSpec, PhaseTrajectory, ProblemData,  # noqa: F401
                                      initial_state, launch_refusal, params_vector, problem_data, spec_data,
-                                     split_outputs, velocity_index, velocity_of)
+                                     split_outputs, terminal_value, velocity_index, velocity_of)
 from testbed.optimal.transcription import (IPOPT_DEFAULTS, SUCCESS_STATUSES, Ocp, Solution, _sx,  # noqa: F401
                                            build_ocp)

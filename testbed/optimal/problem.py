@@ -46,6 +46,20 @@ def final_velocity(model: CasadiModel, vidx: int, x_end, p):
 OBJECTIVES: dict[str, Callable] = {"velocity": final_velocity}
 
 
+def terminal_value(model: CasadiModel, objective: str | None, vidx: int, x_end, p):
+    """The maximized quantity at t_f (before the direction), symbolic or numeric.
+
+    None or a name in `OBJECTIVES`; otherwise a model Function ``(x, p) -> scalar``.
+    """
+    if objective is None or objective in OBJECTIVES:
+        return OBJECTIVES[objective or "velocity"](model, vidx, x_end, p)
+    if objective not in model.functions:
+        raise RequestError(f"unknown objective {objective!r}: neither one of {', '.join(OBJECTIVES)} "
+                           "nor a Function of the model")
+    value = model.functions[objective](x_end, p)
+    return value if isinstance(x_end, (ca.SX, ca.MX)) else float(value)
+
+
 @dataclass(frozen=True)
 class Collocation:
     """Collocation settings of one phase.
@@ -91,9 +105,12 @@ class OcpSpec:
         else the direction the link falls (``-sign(q0)``).
     body : str or None
         Body whose velocity is maximized (body name or coordinate); default the link.
-    objective : str
-        Name of the maximized quantity in `OBJECTIVES` (default ``"velocity"``:
-        ``direction * v(t_f)`` of `body`).
+    objective : str or None
+        The maximized quantity at t_f: None (``direction * v(t_f)`` of `body`),
+        a name in `OBJECTIVES`, or the name of a model Function ``(x, p) ->
+        scalar`` (an arm's tip speed, `testbed.optimal.throw`).
+    x0 : tuple of float or None
+        Start at rest in this state instead of `initial_state` at `q0`.
     collocation : Collocation or tuple of Collocation
         One setting for all phases or one per phase.
     ipopt : mapping
@@ -113,7 +130,8 @@ class OcpSpec:
     q0: float = 0.0
     direction: int | None = None
     body: str | None = None
-    objective: str = "velocity"
+    objective: str | None = None
+    x0: tuple[float, ...] | None = None
     collocation: Collocation | tuple[Collocation, ...] = Collocation()
     ipopt: Mapping = field(default_factory=dict)
 
@@ -126,8 +144,6 @@ class OcpSpec:
         check_horizon(self.tf if self.tf is not None else self.tf_max)
         if self.tf_max is not None and not (0 <= self.tf_min <= self.tf_max):
             raise RequestError(f"need 0 <= tf_min <= tf_max, got {self.tf_min} and {self.tf_max}")
-        if self.objective not in OBJECTIVES:
-            raise RequestError(f"unknown objective {self.objective!r}; known: {', '.join(OBJECTIVES)}")
         if self.direction not in (None, 1, -1):
             raise RequestError(f"direction must be +1 or -1, got {self.direction!r}")
         if isinstance(self.collocation, Collocation):
@@ -327,7 +343,7 @@ class ProblemData:
     state_bounds: dict
     u_max: float
     springs: tuple
-    objective: str = "velocity"
+    objective: str | None = None
 
     @property
     def theta_max(self) -> float:
@@ -340,7 +356,7 @@ class ProblemData:
 
     def objective_expr(self, x_end):
         """The maximized quantity (before the direction) at the final state."""
-        return OBJECTIVES[self.objective](self.model, self.vidx, x_end, self.p)
+        return terminal_value(self.model, self.objective, self.vidx, x_end, self.p)
 
     def check_start(self) -> None:
         """`RequestError` if the initial state violates a bound it is held to."""
@@ -360,7 +376,8 @@ class ProblemData:
 
 
 def problem_data(model: CasadiModel, params=None, q0: float = 0.0, body: str | None = None,
-                 direction: int | None = None, objective: str = "velocity") -> ProblemData:
+                 direction: int | None = None, objective: str | None = None,
+                 x0: Sequence[float] | None = None) -> ProblemData:
     """The `ProblemData` of `model` with `params` (None, overrides by name, or a vector).
 
     Examples
@@ -394,7 +411,8 @@ def problem_data(model: CasadiModel, params=None, q0: float = 0.0, body: str | N
                 phi = min(phi, tau_raw / abs(gain))
             tau = math.inf
         springs.append(SpringBound(spring.name, phi, tau, phi_raw, tau_raw, gain))
-    return ProblemData(model=model, p=pv, values=val, q0=float(q0), x0=initial_state(model, q0),
+    x_start = initial_state(model, q0) if x0 is None else np.asarray(x0, dtype=float)
+    return ProblemData(model=model, p=pv, values=val, q0=float(q0), x0=x_start,
                        direction=direction if direction is not None else default_direction(q0),
                        vidx=velocity_index(model, body), theta_index=model.state_names.index("theta")
                        if "theta" in model.state_names else 0,
@@ -405,4 +423,4 @@ def problem_data(model: CasadiModel, params=None, q0: float = 0.0, body: str | N
 def spec_data(model: CasadiModel, spec: "OcpSpec", params=None) -> ProblemData:
     """`problem_data` for an `OcpSpec`."""
     return problem_data(model, params, q0=spec.q0, body=spec.body, direction=spec.objective_direction,
-                        objective=spec.objective)
+                        objective=spec.objective, x0=spec.x0)

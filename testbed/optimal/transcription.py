@@ -39,8 +39,8 @@ import numpy as np
 
 from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
-from testbed.optimal.problem import (OBJECTIVES, OcpSpec, PhaseTrajectory, ProblemData, params_vector,
-                                     spec_data, split_outputs, velocity_index)
+from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, params_vector,
+                                     spec_data, split_outputs, terminal_value, velocity_index)
 
 #: Ipopt options that made single solves 10-100x faster (issue 3): the dense
 #: phase-duration columns upset MUMPS' scaling.
@@ -313,7 +313,7 @@ class Ocp:
             self.idx_U.append(iU)
             self.idx_end.append(iend)
         nlp.phase = None
-        value = OBJECTIVES[spec.objective](model, self.vidx, x_prev_end, p)
+        value = terminal_value(model, spec.objective, self.vidx, x_prev_end, p)
         add_g(sum(T_all), ("tf",))
         add_g(direction * value, ("floor",))
         self._g_kind, self._g_phase = nlp.kinds, nlp.phases
@@ -534,8 +534,9 @@ class Ocp:
             intervals.append((tau, X, U, h))
             durations.append(T)
         x_end = w[self.idx_end[-1]]
-        v = float(x_end[self.vidx])
-        value = float(OBJECTIVES[spec.objective](self.model, self.vidx, x_end, pv))
+        value = float(terminal_value(self.model, spec.objective, self.vidx, x_end, pv))
+        # the "final velocity" is the objective body's, or the objective Function's value (an arm's tip speed)
+        v = float(x_end[self.vidx]) if spec.objective in (None, "velocity") else value
         return Solution(spec=spec, model_name=self.model.name, status=status,
                         objective=spec.objective_direction * value, final_velocity=v,
                         phases=phases, durations=durations, iterations=iters, wall_time=wall,

@@ -45,6 +45,7 @@ from testbed.model import load_model
 from testbed.optimal.values import parse_values
 from testbed.report.incremental import IncrementalCsv, read_rows
 from testbed.report.progress import progress_bar
+from testbed.naming import sequence_id
 
 COLUMNS = [
     "key", "config", "params", "parameters", "experiment", "tf", "q0_deg", "tf_max", "sequence",
@@ -67,11 +68,14 @@ class Point:
     tf_max: float | None
     sequence: tuple[str, ...]
     model_dir: str = field(default="", compare=False)  # the compiled config, saved once (not part of the key)
+    libraries: tuple[str, ...] = ()  # a user's library files (--library), laid over the shipped one
+    library_digest: str = ""  # their contents' hash: part of the key, so editing them re-solves
 
     @property
     def key(self) -> str:
-        blob = json.dumps([self.config, self.source, self.params, self.overrides, self.experiment, self.tf,
-                           self.q0_deg, self.tf_max, self.sequence])
+        fields = [self.config, self.source, self.params, self.overrides, self.experiment, self.tf,
+                  self.q0_deg, self.tf_max, self.sequence]
+        blob = json.dumps(fields + ([self.library_digest] if self.library_digest else []))
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
@@ -81,6 +85,8 @@ class Study:
     points: tuple[Point, ...]
     output: Path
     swept: tuple[str, ...]  # parameter names of the grid
+    units: dict = field(default_factory=dict, compare=False)  # parameter name -> unit, for the plot
+    config_files: dict = field(default_factory=dict, compare=False)  # config name -> its .tb file name
 
 
 def _grid(spec, name: str) -> list[float]:
@@ -94,8 +100,8 @@ def _grid(spec, name: str) -> list[float]:
     raise RequestError(f"study: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
 
 
-def load_study(path: str | Path, output: str | Path | None = None) -> Study:
-    """Read and validate a study YAML; expand it into points."""
+def load_study(path: str | Path, output: str | Path | None = None, libraries: Iterable[str | Path] = ()) -> Study:
+    """Read and validate a study YAML; expand it into points (`libraries`: ``--library`` files)."""
     from testbed.compiler import compile_text
     from testbed.sequences.search import admissible_sequences
 
@@ -113,10 +119,11 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
     configs = data.get("configs")
     if not isinstance(configs, dict) or not configs:
         raise RequestError(f"{path}: 'configs' must map names to .tb files or text")
-    sources = {}
+    sources, files = {}, {}
     for name, ref in configs.items():
         candidate = (path.parent / str(ref)) if "\n" not in str(ref) else None
         if candidate is not None and candidate.suffix == ".tb":
+            files[str(name)] = candidate.name
             try:
                 sources[str(name)] = candidate.read_text(encoding="utf-8")
             except OSError as exc:
@@ -132,13 +139,17 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
         raise RequestError(f"{path}: 'experiments' must be a list")
     seq_spec = data.get("sequences") or {}
     max_phases = int(data.get("max_phases", 2))
-    points = []
+    libraries = tuple(str(Path(f).resolve()) for f in libraries)
+    digest = hashlib.sha1(b"".join(Path(f).read_bytes() for f in libraries if Path(f).is_file())).hexdigest()[:16] \
+        if libraries else ""
+    points, units = [], {}
     for cname, source in sources.items():
-        model = compile_text(source, f"{path}:{cname}", params=params)  # validates the config early
+        model = compile_text(source, f"{path}:{cname}", params=params, libraries=libraries)  # validates early
         model_dir = str(model.saved_copy())  # workers load it instead of recompiling
         for pname in grid:
             if pname not in model.param_names:
                 raise RequestError(f"{path}: config {cname} has no parameter {pname!r}{suggest(pname, model.param_names)}")
+            units.setdefault(pname, model.parameters[model.param_names.index(pname)].unit)
         seqs = seq_spec.get(cname, "all") if isinstance(seq_spec, dict) else seq_spec
         for exp in experiments:
             if not isinstance(exp, dict) or not ({"tf", "q0_deg"} & set(exp)):
@@ -161,22 +172,22 @@ def load_study(path: str | Path, output: str | Path | None = None) -> Study:
                     for values in itertools.product(*grid.values()) if grid else [()]:
                         overrides = tuple(zip(grid.keys(), values))
                         points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq),
-                                            model_dir))
+                                            model_dir, libraries, digest))
     out = Path(output) if output else path.with_suffix(".csv")
     if data.get("output") and not output:
         out = path.parent / str(data["output"])
-    return Study(str(data.get("name", path.stem)), tuple(points), out, tuple(grid))
+    return Study(str(data.get("name", path.stem)), tuple(points), out, tuple(grid), units, files)
 
 
 @functools.lru_cache(maxsize=16)
-def _model(model_dir: str, source: str, params: str):
+def _model(model_dir: str, source: str, params: str, libraries: tuple[str, ...] = ()):
     """The point's model: loaded from its saved copy, recompiled only where a
     remote worker cannot see that folder (a Dask cluster without shared files)."""
     if model_dir and (Path(model_dir) / "model.json").is_file():
         return load_model(model_dir)
     from testbed.compiler import compile_text  # only off a shared file system
 
-    return compile_text(source, "<explore>", params=params)
+    return compile_text(source, "<explore>", params=params, libraries=libraries)
 
 
 def solve_point(point: Point) -> dict:
@@ -189,10 +200,10 @@ def solve_point(point: Point) -> dict:
         "key": point.key, "config": point.config, "params": point.params,
         "parameters": json.dumps(dict(point.overrides)), "experiment": point.experiment,
         "tf": "" if point.tf is None else point.tf, "q0_deg": point.q0_deg,
-        "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": "-".join(point.sequence),
+        "tf_max": "" if point.tf_max is None else point.tf_max, "sequence": sequence_id(point.sequence),
     }
     try:
-        model = _model(point.model_dir, point.source, point.params)
+        model = _model(point.model_dir, point.source, point.params, point.libraries)
         q0 = math.radians(point.q0_deg)
         spec = make_spec(point.sequence, tf=point.tf, q0=q0) if point.tf is not None else make_spec(point.sequence, tf_max=point.tf_max, q0=q0)
         sol = optimize(model, spec, params=dict(point.overrides), refine=True)  # the value `solve` reports
@@ -209,6 +220,27 @@ def solve_point(point: Point) -> dict:
 def read_table(path: Path) -> list[dict]:
     """The rows of a study table (those with a key)."""
     return [r for r in read_rows(path) if r.get("key")]
+
+
+#: seconds to wait for a Dask scheduler before saying it cannot be reached
+CONNECT_TIMEOUT = 5.0
+
+
+def connect(scheduler: str, timeout: float = CONNECT_TIMEOUT):
+    """A Dask `Client` for `scheduler`; a `RequestError` (exit 2) naming it when it cannot be reached.
+
+    >>> connect("tcp://127.0.0.1:9", timeout=0.5)    # doctest: +SKIP
+    Traceback (most recent call last):
+    RequestError: cannot reach the Dask scheduler at tcp://127.0.0.1:9 ...
+    """
+    from distributed import Client
+
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:  # refused, timed out, or a malformed address
+        raise RequestError(f"cannot reach the Dask scheduler at {scheduler} within {timeout:g} s "
+                           f"({type(exc).__name__}: {exc}); is it running, and is the address right "
+                           "(e.g. tcp://127.0.0.1:8786)?") from None
 
 
 def run_study(study: Study, workers: int | None = None, scheduler: str | None = None,
@@ -239,10 +271,10 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
         if not todo:
             pass
         elif client is not None or scheduler is not None:
-            from distributed import Client, as_completed as dask_completed
+            from distributed import as_completed as dask_completed
 
             own = client is None
-            client = client if client is not None else Client(scheduler)
+            client = client if client is not None else connect(scheduler)
             try:
                 futures = client.map(solve_point, todo, pure=False)
                 for k, fut in enumerate(dask_completed(futures), start=1):
@@ -282,32 +314,47 @@ def best_table(table: Iterable[dict]) -> list[dict]:
     return list(best.values())
 
 
-def plot_study(table: list[dict], swept: tuple[str, ...], path: Path) -> Path | None:
-    """Best velocity vs the first swept parameter, one line per config and experiment value."""
+def plot_study(table: list[dict], swept: tuple[str, ...], path: Path, units: dict | None = None,
+               config_files: dict | None = None, title: str = "") -> Path | None:
+    """Best velocity vs the first swept parameter, one column (3.5 in) wide.
+
+    One line per config and experiment value: the config sets colour and
+    marker, the experiment value (t_f or q0) the line style; a config read
+    from a file is labelled with it (``SEA = sea.tb``: the stand-alone M-S-L,
+    not the BSA in SEA mode).
+    """
     if not swept:
         return None
-    import matplotlib
+    from testbed.report.plots import COLUMN_WIDTH, _plt
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     name = swept[0]
     lines: dict[tuple, list] = {}
     for r in best_table(table):
         x = json.loads(r["parameters"]).get(name)
         label = (r["config"], r["experiment"], r["tf"] or r["q0_deg"])
         lines.setdefault(label, []).append((x, float(r["objective"]), r["sequence"]))
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    configs = list(dict.fromkeys(k[0] for k in sorted(lines)))
+    values = list(dict.fromkeys(k[1:] for k in sorted(lines)))
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    markers, styles = "osD^v<>", ["-", "--", ":", "-."]
+    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH, 3.0))
     for (config, kind, value), pts in sorted(lines.items()):
         pts.sort()
-        unit = "s" if kind == "tf" else "deg"
-        what = "t_f" if kind == "tf" else "q0"
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=f"{config}, {what} = {value} {unit}")
-    ax.set_xlabel(name)
+        c, v = configs.index(config), values.index((kind, value))
+        what = rf"$t_f$ = {value} s" if kind == "tf" else rf"$q_0$ = {value}°"
+        file = (config_files or {}).get(config)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker=markers[c % len(markers)], ms=3.5,
+                ls=styles[v % len(styles)], color=palette[c % len(palette)],
+                label=f"{config}{f' ({file})' if file else ''}, {what}")
+    unit = (units or {}).get(name, "")
+    ax.set_xlabel(f"{name} [{unit}]" if unit and unit != "dimensionless" else name)
     ax.set_ylabel("best final link velocity [rad/s]")
+    ax.set_title(title or f"best sequence per point, over {name}")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1 if len(lines) > 4 else 2, frameon=False,
+              handlelength=2.4)
+    fig.tight_layout(pad=0.3)
+    fig.savefig(path, bbox_inches="tight", pad_inches=0.03)
     plt.close(fig)
     return path

@@ -1,0 +1,205 @@
+"""The CLI as a new user meets it: closed pipes, unreachable schedulers, flags and help."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from testbed.cli import main
+
+from conftest import CONFIGS
+
+
+def _env():
+    """The environment as given (in CI: the installed package), without the debug switch."""
+    return {k: v for k, v in os.environ.items() if k != "TESTBED_DEBUG"}
+
+
+# --- item 4: a closed pipe is not a bug ------------------------------------------------
+
+
+@pytest.mark.parametrize("flag", ["--latex", "--json"])
+def test_closed_pipe_is_not_an_internal_error(flag):
+    """`testbed compile ... | head -0`: the reader is gone before testbed writes."""
+    proc = subprocess.Popen([sys.executable, "-m", "testbed", "compile", str(CONFIGS / "bsa.tb"), flag],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+    proc.stdout.close()  # the reader closes first: every write testbed makes hits a closed pipe
+    err = proc.stderr.read().decode()
+    code = proc.wait(timeout=120)
+    assert code in (0, 141), err
+    assert "internal error" not in err and "Traceback" not in err and "Exception ignored" not in err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_names_its_address(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    study = tmp_path / "s.yaml"
+    study.write_text(f"name: s\nparams: calibrated\nconfigs: {{SEA: {CONFIGS / 'sea.tb'}}}\n"
+                     "experiments: [{tf: [0.3]}]\nsequences: {SEA: [[SEA]]}\n")
+    address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    t0 = time.perf_counter()
+    code = main(["explore", str(study), "--scheduler", address, "--quiet"])
+    elapsed = time.perf_counter() - t0
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert f"cannot reach the Dask scheduler at {address}" in err
+    assert "internal error" not in err
+    assert elapsed < 25  # not distributed's 30 s default
+
+
+# --- item 5: --c needs a directory -------------------------------------------------------
+
+
+@pytest.mark.parametrize("flag", ["--c", "--force"])
+def test_c_without_output_dir_is_an_error(flag, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = main(["compile", str(CONFIGS / "bsa.tb"), flag])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"{flag} needs -o DIR" in err
+    assert list(tmp_path.iterdir()) == []  # nothing written anywhere
+
+
+# --- item 6: unit messages a user understands ------------------------------------------
+
+
+def _compile_text(tmp_path, text, capsys):
+    f = tmp_path / "u.tb"
+    f.write_text(text)
+    code = main(["compile", str(f)])
+    return code, capsys.readouterr().err
+
+
+def test_Nm_gets_a_did_you_mean(tmp_path, capsys):
+    code, err = _compile_text(tmp_path, "M-S-B-C-L\nS: Spring(K = 15 Nm)\n", capsys)
+    assert code == 2
+    assert "u.tb:2:" in err
+    assert "did you mean 15 N*m/rad?" in err
+    assert "[length] / [mass]" not in err
+
+
+def test_torque_for_a_stiffness_is_refused(tmp_path, capsys):
+    """pint counts rad as dimensionless; testbed requires the angle where the unit has one."""
+    code, err = _compile_text(tmp_path, "M-S-B-C-L\nS: Spring(K = 15 N*m)\n", capsys)
+    assert code == 2
+    assert "lacks the angle of N*m/rad" in err and "did you mean `15 N*m/rad`" in err
+
+
+@pytest.mark.parametrize("written, si", [("15 N*m/rad", 15.0), ("0.2618 N*m/deg", 0.2618 * 180 / 3.141592653589793),
+                                         ("1500 N*mm/rad", 1.5)])
+def test_angle_units_convert(tmp_path, capsys, written, si):
+    from testbed import compile_text
+
+    model = compile_text(f"M-S-B-C-L\nS: Spring(K = {written})\n", "<t>")
+    assert model.p0()[model.param_names.index("S.K")] == pytest.approx(si)
+
+
+def test_velocity_needs_its_angle():
+    from testbed.compiler.units import to_si
+    from testbed.errors import UnitError
+
+    assert to_si(60, "rpm", "rad/s", "u_max") == pytest.approx(2 * 3.141592653589793)
+    with pytest.raises(UnitError, match="lacks the angle of rad/s"):
+        to_si(1.5, "1/s", "rad/s", "u_max")
+    assert to_si(0.3, None, "rad", "phi_max") == 0.3  # a bare number is SI radians
+
+
+# --- item 8: one spelling of a sequence; no "best X vs X" -------------------------------
+
+
+def test_sequence_spellings_round_trip():
+    from testbed.naming import parse_sequence, sequence_id, sequence_label
+
+    rng = __import__("random").Random(3)
+    names = ["BRK", "SEA", "STG", "DEC", "B_C", "FREE", "B2"]
+    for _ in range(50):
+        seq = tuple(rng.choice(names) for _ in range(rng.randint(1, 4)))
+        assert parse_sequence(sequence_id(seq)) == seq
+        assert parse_sequence(sequence_label(seq)) == seq
+        assert parse_sequence(",".join(seq)) == seq
+        assert "," not in sequence_id(seq) and sequence_id(seq).isascii()
+
+
+def _search_result(rows):
+    from testbed.sequences.search import Ranked, SearchResult
+
+    ranked = [Ranked(tuple(s), v, [1.0], "Solve_Succeeded", 0.0, rank=i + 1) for i, (s, v) in enumerate(rows)]
+    return SearchResult("t_f = 1 s", ranked, [], 0.0)
+
+
+def test_search_never_compares_the_best_with_itself():
+    from testbed.cli.main import _comparisons
+
+    res = _search_result([(("BRK", "SEA"), 6.0), (("STG", "SEA"), 5.9), (("SEA",), 5.0)])
+    lines = _comparisons(res, [("BRK", "SEA"), ("SEA",)], paper=("BRK", "SEA"))
+    assert lines[0] == "best BRK→SEA is the paper's sequence"
+    assert lines[1].startswith("best BRK→SEA 6.000 rad/s vs SEA 5.000")
+    assert not any("vs BRK→SEA" in line for line in lines)
+
+
+def test_search_compares_with_the_runner_up_when_the_best_is_every_reference():
+    from testbed.cli.main import _comparisons
+
+    res = _search_result([(("SEA",), 5.0), (("DEC", "SEA"), 4.0)])
+    lines = _comparisons(res, [("SEA",)], paper=("BRK", "SEA"))
+    assert lines == ["best SEA is SEA only", "best SEA 5.000 rad/s vs runner-up DEC→SEA 4.000: +1.000 rad/s (+25.0 %)"]
+    alone = _comparisons(_search_result([(("SEA",), 5.0)]), [("SEA",)], paper=("BRK", "SEA"))
+    assert alone[-1] == "best SEA: the only sequence solved, nothing to compare"
+
+
+# --- item 2: a user's library on the command line ---------------------------------------
+
+
+def test_solve_with_a_users_damper_library(capsys):
+    import json
+
+    from conftest import ROOT
+
+    ex = ROOT / "examples"
+    code = main(["solve", str(ex / "damped_sea.tb"), "--library", str(ex / "damper_library.yaml"), "--sequence", "SEA",
+                 "--tf", "0.5", "--params", "calibrated", "--starts", "4", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["status"] == "Solve_Succeeded"
+    assert data["simulation_mismatch"] < 0.01
+    assert data["energy"]["relative_residual"] < 0.01  # the damper's loss is in the audit
+    assert data["energy"]["friction_loss"] > 0.1
+
+
+# --- item 9: the LaTeX a paper would print -----------------------------------------------
+
+
+def test_latex_reads_right(capsys):
+    import re
+
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--latex"]) == 0
+    tex = capsys.readouterr().out
+    assert r"u = \dot{\theta}" in tex and "u = u" not in tex
+    assert r"L_{\mathrm{cm}}^{L}" in tex and "L_cm" not in tex and r"S_{o}^{S}" in tex
+    # BRK holds psi (brake) and q (clutch to psi): both accelerations are identically zero
+    f_brk = re.search(r"f_\{\\mathrm\{BRK\}\} &= (.*)\\\\$", tex, re.M).group(1)
+    assert f_brk.endswith(r"\\0\\0\end{matrix}\right]")
+    assert main(["compile", str(CONFIGS / "clutched_sea.tb"), "--latex"]) == 0
+    assert r"u = \tau_m" in capsys.readouterr().out
+
+
+def test_zero_detection_is_not_fooled():
+    import sympy as sp
+
+    from testbed.compiler.mechanics import _is_zero
+
+    a, b = sp.symbols("a b", positive=True)
+    assert _is_zero((a + b - (a / b + 1) * b))
+    assert not _is_zero(a - b + 1e-6 * a)
+    assert not _is_zero(sp.tanh(a) - a)
