@@ -13,6 +13,7 @@ Two integrators:
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -69,9 +70,15 @@ def rollout(model: CasadiModel, p: np.ndarray, x0: np.ndarray,
 _STEP_CACHE: dict = {}
 
 
+def _cached(cache: dict, model: CasadiModel, key: tuple):
+    """The cached Function for `key` of this very model (an id can be reused once a model is gone)."""
+    hit = cache.get(key)
+    return hit[1] if hit is not None and hit[0]() is model else None
+
+
 def _rk4_step(model: CasadiModel, mode: str) -> ca.Function:
     key = (id(model), mode)
-    if key not in _STEP_CACHE:
+    if _cached(_STEP_CACHE, model, key) is None:
         f = _sx(model.f(mode))
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
@@ -81,8 +88,8 @@ def _rk4_step(model: CasadiModel, mode: str) -> ca.Function:
         k2 = f(x + h / 2 * k1, u, p)
         k3 = f(x + h / 2 * k2, u, p)
         k4 = f(x + h * k3, u, p)
-        _STEP_CACHE[key] = ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    return _STEP_CACHE[key]
+        _STEP_CACHE[key] = (weakref.ref(model), ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]))
+    return _STEP_CACHE[key][1]
 
 
 # --- verification: adaptive integration of the optimal command ---------------------
@@ -94,7 +101,7 @@ def _interval_integrator(model: CasadiModel, mode: str, n_out: int = 4) -> ca.Fu
     """CVODES over one control interval in scaled time s in [0, 1]:
     dx/ds = h f(x, u, p); parameters [u; h; p]; states at s = k/n_out."""
     key = (id(model), mode, n_out)
-    if key not in _INTEGRATORS:
+    if _cached(_INTEGRATORS, model, key) is None:
         f = _sx(model.f(mode))
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
@@ -102,9 +109,9 @@ def _interval_integrator(model: CasadiModel, mode: str, n_out: int = 4) -> ca.Fu
         p = ca.SX.sym("p", model.n_params)
         dae = {"x": x, "p": ca.vertcat(u, h, p), "ode": h * f(x, u, p)}
         grid = list(np.linspace(0, 1, n_out + 1)[1:])
-        _INTEGRATORS[key] = ca.integrator("sim_" + mode.replace("|", "_"), "cvodes", dae, 0.0, grid,
-                                          {"abstol": 1e-10, "reltol": 1e-10, "max_num_steps": 200000})
-    return _INTEGRATORS[key]
+        _INTEGRATORS[key] = (weakref.ref(model), ca.integrator("sim_" + mode.replace("|", "_"), "cvodes", dae, 0.0, grid,
+                                          {"abstol": 1e-10, "reltol": 1e-10, "max_num_steps": 200000}))
+    return _INTEGRATORS[key][1]
 
 
 @dataclass
