@@ -292,6 +292,204 @@ def test_arm_configs_compile():
 SINGLE = ["bsa.tb", "sea.tb", "clutched_sea.tb", "two_springs.tb"]
 
 
+@pytest.mark.parametrize("name", SINGLE)
+def test_single_joint_model_json_is_byte_identical_to_before_arms(name):
+    """Every single-joint config compiles to the same model.json as before arms existed.
+
+    tests/golden/ holds what the single-joint compiler wrote (regenerate a file only for a
+    deliberate change of the single-joint model, and say why in the commit)."""
+    golden = (Path(__file__).parent / "golden" / name.replace(".tb", ".model.json")).read_text()
+    assert compile_text((ROOT / "configs" / name).read_text(), "configs/" + name).to_json() == golden
+
+
+@pytest.mark.parametrize("spong", [False, True])
+def test_arm_terms_equal_the_hand_derivation(spong):
+    text = ARM2 + ("option kinetic = spong\n" if spong else "")
+    model = arm_model(text)
+    assert model.state_names == ["shoulder.theta", "elbow.theta", "shoulder.psi", "shoulder.q", "elbow.psi",
+                                 "elbow.q", "shoulder.psi_dot", "shoulder.q_dot", "elbow.psi_dot", "elbow.q_dot"]
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        pv = random_parameters(model, rng)
+        P = dict(zip(model.param_names, pv))
+        x = rng.normal(size=model.nx) * np.r_[[0.5] * 6, [3.0] * 4]
+        theta, xi, v = unpack(x)
+        M, c, g, gen = hand_two_link(P, xi, v, theta, spong)
+        np.testing.assert_allclose(np.array(model.functions["mass_matrix"](x, pv)), M, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(np.array(model.functions["coriolis"](x, pv)).ravel(), c, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(np.array(model.functions["gravity"](x, pv)).ravel(), g, rtol=0, atol=1e-10)
+        tau = gen - g - c
+        u = rng.normal(size=2)
+        Minv = np.linalg.inv(M)
+        for mode in model.modes:
+            C = hand_rows(mode.name)
+            assert np.array(mode.constraint_matrix, dtype=float).reshape(C.shape).tolist() == C.tolist()
+            if C.shape[0]:
+                A = C @ Minv @ C.T
+                lam = -np.linalg.solve(A, C @ Minv @ tau)
+                acc = Minv @ (tau + C.T @ lam)
+                v_plus = v + Minv @ C.T @ (-np.linalg.solve(A, C @ v))
+            else:
+                lam, acc, v_plus = np.zeros(0), Minv @ tau, v
+            # 1e-10 relative to the size of the terms: a held body's acceleration is the
+            # difference of two O(|M^-1 tau|) numbers
+            tol = 1e-10 * max(1.0, np.abs(Minv @ tau).max())
+            f = np.array(model.f(mode.name)(x, u, pv)).ravel()
+            np.testing.assert_allclose(f, np.r_[u, v, acc], rtol=1e-10, atol=tol)
+            np.testing.assert_allclose(np.array(model.lam(mode.name)(x, u, pv)).ravel(), lam, rtol=1e-10,
+                                       atol=1e-10 * max(1.0, np.abs(tau).max()))
+            np.testing.assert_allclose(np.array(model.g(mode.name)(x, pv)).ravel(), np.r_[theta, xi, v_plus],
+                                       rtol=1e-10, atol=1e-10)
+
+
+def test_tip_kinematics_equal_the_hand_derivation():
+    model = arm_model()
+    rng = np.random.default_rng(3)
+    pv = random_parameters(model, rng)
+    P = dict(zip(model.param_names, pv))
+    x = rng.normal(size=model.nx)
+    _, (_, q1, _, q2), (_, dq1, _, dq2) = unpack(x)
+    l1, l2 = P["shoulder.L.length"], P["elbow.L.length"]
+    tip = np.array([l1 * np.sin(q1) + l2 * np.sin(q1 + q2), -l1 * np.cos(q1) - l2 * np.cos(q1 + q2)])
+    vel = np.array([l1 * np.cos(q1) * dq1 + l2 * np.cos(q1 + q2) * (dq1 + dq2),
+                    l1 * np.sin(q1) * dq1 + l2 * np.sin(q1 + q2) * (dq1 + dq2)])
+    np.testing.assert_allclose(np.array(model.functions["tip_position"](x, pv)).ravel(), tip, atol=1e-12)
+    np.testing.assert_allclose(np.array(model.functions["tip_velocity"](x, pv)).ravel(), vel, atol=1e-12)
+    assert float(model.functions["tip_speed"](x, pv)) == pytest.approx(np.linalg.norm(vel), abs=1e-12)
+
+
+def test_one_joint_arm_is_the_single_joint_model():
+    """A one-joint arm (no carrier) has the single joint's dynamics in every mode."""
+    arm = compile_text("joint a: M-S-B-C-L\noption payload = 0 kg\n")
+    single = compile_text("M-S-B-C-L")
+    rng = np.random.default_rng(5)
+    pa = arm.p0()
+    ps = single.p0()
+    for _ in range(5):
+        x = rng.normal(size=single.nx)
+        for a, s in zip(arm.modes, single.modes):
+            assert a.name == s.name
+            np.testing.assert_allclose(np.array(arm.f(a.name)(x, 0.3, pa)), np.array(single.f(s.name)(x, 0.3, ps)),
+                                       rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(np.array(arm.g(a.name)(x, pa)), np.array(single.g(s.name)(x, ps)),
+                                       rtol=1e-10, atol=1e-10)
+
+
+# --------------------------------------------------------------------------- invariants
+def _energy(model, x, u, pv):
+    out = model.functions["outputs"](x, u, pv)
+    return float(out[2]) + float(out[3])
+
+
+def _frictionless(model, rng, gravity: bool):
+    pv = random_parameters(model, rng)
+    for i, n in enumerate(model.param_names):
+        if n.endswith(".tau_C") or n.endswith(".d") or (n == "model.g" and not gravity):
+            pv[i] = 0.0
+    return pv
+
+
+@pytest.mark.parametrize("text", [ARM2, ARM2 + "option kinetic = spong\n",
+                                  "joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\njoint c: M-S-L on b\n"
+                                  "c.L: Link(a = rigid)\n",
+                                  "joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\n"
+                                  "a.M: Motor(source = torque)\nb.M: Motor(source = torque)\n"])
+def test_energy_changes_only_by_motor_work(text):
+    """Without friction (and with gravity, which is conservative) dE/dt = P_motor in every mode."""
+    import casadi as ca
+
+    model = arm_model(text)
+    rng = np.random.default_rng(7)
+    pv = _frictionless(model, rng, gravity=True)
+    x_s = ca.SX.sym("x", model.nx)
+    u_s = ca.SX.sym("u", model.nu)
+    for mode in model.modes[:: max(1, len(model.modes) // 12)]:
+        f = model.f(mode.name)(x_s, u_s, pv)
+        P = model.functions["power"](x_s, u_s, pv)[0]
+        aug = ca.Function("aug", [x_s, u_s], [ca.vertcat(f, P)])
+        x = np.array(model.g(mode.name)(rng.normal(size=model.nx) * 0.3, pv)).ravel()
+        u = rng.normal(size=model.nu)
+        z = np.r_[x, 0.0]
+        dt = 2e-4
+        for _ in range(500):
+            k1 = np.array(aug(z[:-1], u)).ravel()
+            k2 = np.array(aug(z[:-1] + dt / 2 * k1[:-1], u)).ravel()
+            k3 = np.array(aug(z[:-1] + dt / 2 * k2[:-1], u)).ravel()
+            k4 = np.array(aug(z[:-1] + dt * k3[:-1], u)).ravel()
+            z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        E0, E1 = _energy(model, x, u, pv), _energy(model, z[:-1], u, pv)
+        assert E1 - E0 == pytest.approx(z[-1], abs=1e-7 * max(1.0, abs(E0))), mode.name
+
+
+def test_impacts_never_add_energy_and_rows_hold_after_resets():
+    model = arm_model()
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        pv = random_parameters(model, rng)
+        x = rng.normal(size=model.nx) * 2.0
+        for mode in model.modes:
+            xp = np.array(model.g(mode.name)(x, pv)).ravel()
+            np.testing.assert_array_equal(xp[:6], x[:6])  # positions unchanged
+            e_before = float(model.functions["outputs"](x, 0, pv)[2])
+            e_after = float(model.functions["outputs"](xp, 0, pv)[2])
+            assert e_after <= e_before + 1e-12
+            C = np.array(mode.constraint_matrix, dtype=float).reshape(-1, 4)
+            assert np.abs(C @ xp[6:]).max(initial=0.0) < 1e-10
+            xpp = np.array(model.g(mode.name)(xp, pv)).ravel()  # a reset is a projection
+            np.testing.assert_allclose(xpp, xp, atol=1e-10)
+
+
+def test_three_joints_give_64_modes_named_jointwise():
+    model = arm_model("joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\njoint c: M-S-B-C-L on b\n")
+    assert len(model.modes) == 64
+    assert "BRK|SEA|DEC" in model.mode_names
+    assert model.options["arm"]["joints"][2]["mount"] == "b"
+
+
+def test_gravity_none_and_sea_joints():
+    model = arm_model("joint a: M-S-L\njoint b: M-S-L on a\na.L: Link(a = rigid)\nb.L: Link(a = rigid)\n"
+                      "option gravity = none\n")
+    assert model.mode_names == ["SEA|SEA"]
+    x = np.random.default_rng(1).normal(size=model.nx)
+    assert np.abs(np.array(model.functions["gravity"](x, model.p0()))).max() == 0.0
+
+
+# --------------------------------------------------------------------------- diagnostics
+@pytest.mark.parametrize("text, cls, line, col, words", [
+    ("joint a: M-S-L\njoint b: M-S-L on c\n", UnknownModuleError, 2, 19, "unknown joint 'c'"),
+    ("joint a: M-S-L on b\njoint b: M-S-L on a\n", AssemblyError, 2, 19, "cycle"),
+    ("joint a: M-S-B-C-L\njoint b: M-S-B on a\n", AssemblyError, 2, 14, "joint b: no link"),
+    ("joint a: M-S-B-C-L\njoint b: M-S-B-C-L\n", AssemblyError, 2, 1, "both sit on the frame"),
+    ("joint a: M-S-B-C-L\nM-S-L\n", AssemblyError, 2, 1, "inside a joint"),
+    ("joint a: M-S-B-C-L\nS: Spring(K = 2 N*m/rad)\n", AssemblyError, 2, 1, "a.S"),
+    ("joint a: M-S-B-C-L\nx.S: Spring(K = 2 N*m/rad)\n", UnknownModuleError, 2, 1, "no joint named 'x'"),
+    ("joint a: M-S-B-C-L\na.S: Spring(length = 2 m)\n", UnknownParameterError, 2, 13, "not the link"),
+    ("joint a: M-S-B-C-L\na.L: Link(length = 2 kg)\n", TestbedError, 2, 20, "dimension"),
+    ("joint a: M-S-B-C-L\noption gravity = sideways\n", UnknownParameterError, 2, 18, "plane, none"),
+    ("joint a: M-S-B-C-L\na.S: Spring(K = -1 N*m/rad)\n", TestbedError, 2, 17, "joint a"),
+    ("a.S: Spring(K = 2 N*m/rad)\nM-S-L\n", AssemblyError, 1, 1, "no joints"),
+    ("joint a: M-S-B-C-L\njoint a: M-S-L on a\n", AssemblyError, 2, 7, "declared twice"),
+    ("joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\nb.M: Motor(source = torque)\n", MechanicsError, 1, 1, "mix"),
+    ("joint a: M-S-B-C-L\njoint b: M-S-L on a\njoint c: M-S-L on a\n", AssemblyError, 3, 19, "both mounted on a"),
+])
+def test_arm_diagnostics(text, cls, line, col, words):
+    with pytest.raises(cls) as info:
+        compile_text(text, "bad.tb")
+    err = info.value
+    assert (err.pos.line, err.pos.column) == (line, col), err.render()
+    assert words in err.message, err.message
+
+
+def test_arm_configs_compile():
+    for name, n_modes in (("arm2_bsa.tb", 16), ("arm2_sea.tb", 1)):
+        model = compile_text((ROOT / "configs" / name).read_text(), f"configs/{name}")
+        assert len(model.modes) == n_modes
+
+
+# --------------------------------------------------------------------------- single joints unchanged
+SINGLE = ["bsa.tb", "sea.tb", "clutched_sea.tb", "two_springs.tb"]
+
+
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git to export the main branch")
 def test_single_joint_model_json_is_byte_identical_to_main(tmp_path):
     """Every single-joint config compiles to the same model.json as the main branch's compiler."""
