@@ -4,9 +4,6 @@ and the single-joint path left untouched."""
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -292,24 +289,14 @@ def test_arm_configs_compile():
 SINGLE = ["bsa.tb", "sea.tb", "clutched_sea.tb", "two_springs.tb"]
 
 
-@pytest.mark.skipif(shutil.which("git") is None, reason="needs git to export the main branch")
-def test_single_joint_model_json_is_byte_identical_to_main(tmp_path):
-    """Every single-joint config compiles to the same model.json as the main branch's compiler."""
-    try:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", "main"], capture_output=True, check=True).stdout
-    except (subprocess.CalledProcessError, OSError):
-        pytest.skip("no main branch to compare with")
-    import io
-    import tarfile
+@pytest.mark.parametrize("name", SINGLE)
+def test_single_joint_model_json_is_byte_identical_to_before_arms(name):
+    """Every single-joint config compiles to the same model.json as before arms existed.
 
-    tarfile.open(fileobj=io.BytesIO(archive)).extractall(tmp_path)
-    script = ("import sys, testbed\nfrom testbed.compiler import compile_text\nfor n in sys.argv[1:]:\n"
-              "    sys.stdout.write(compile_text(open('configs/' + n).read(), 'configs/' + n).to_json())\n")
-    old = subprocess.run([sys.executable, "-c", script, *SINGLE], cwd=tmp_path, capture_output=True, text=True,
-                         env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"})
-    assert old.returncode == 0, old.stderr
-    new = "".join(compile_text((ROOT / "configs" / n).read_text(), "configs/" + n).to_json() for n in SINGLE)
-    assert new == old.stdout
+    tests/golden/ holds what the single-joint compiler wrote (regenerate a file only for a
+    deliberate change of the single-joint model, and say why in the commit)."""
+    golden = (Path(__file__).parent / "golden" / name.replace(".tb", ".model.json")).read_text()
+    assert compile_text((ROOT / "configs" / name).read_text(), "configs/" + name).to_json() == golden
 
 
 @pytest.mark.parametrize("spong", [False, True])
