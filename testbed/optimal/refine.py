@@ -32,6 +32,13 @@ ICLOCS do, h-refines where the error is largest:
 The record is ``solution.info["discretization"]``: the final grid (intervals
 per phase), the estimated discretization error (the relative objective change
 of the last refinement), the simulation figures and every round.
+
+Nothing here is single-joint: the simulation check compares the spec's
+objective (`testbed.optimal.problem.terminal_value`: a body's velocity, or a
+model Function such as an arm's tip speed), the path bounds are every state
+bound and spring of `ProblemData`, and the back-off tightens every motor's
+angle bound.  The arm's throw (`testbed.optimal.throw.solve_throw`) refines
+its best event order's solution with the same `refine`.
 """
 
 from __future__ import annotations
@@ -226,9 +233,10 @@ def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params, r
 
 
 def _tightened(model: CasadiModel, params, backoff: float):
-    """The parameter vector with the angle and spring bounds scaled by (1 - backoff)."""
+    """The parameter vector with the angle and spring bounds scaled by (1 - backoff): every
+    motor's angle bound (``theta``, or ``<joint>.theta`` of an arm) and every spring's."""
     pv = np.array(params, dtype=float)
-    names = set(model.limits.get(k) for k in ("theta",) if k in model.limits)
+    names = {name for key, name in model.limits.items() if key in model.state_names and not key.endswith("_dot")}
     for s in model.springs:
         names |= {n for n in (s.phi_max, s.tau_max) if n}
     for n in names:

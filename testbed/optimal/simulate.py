@@ -21,7 +21,8 @@ import casadi as ca
 import numpy as np
 
 from testbed.model import CasadiModel
-from testbed.optimal.problem import PhaseTrajectory, ProblemData, initial_state, spec_data, split_outputs, velocity_index
+from testbed.optimal.problem import (PhaseTrajectory, ProblemData, initial_state, spec_data, split_outputs,
+                                    terminal_value, velocity_index)
 from testbed.optimal.transcription import Solution, _sx
 
 #: u = law(t_local, x) for one phase of a rollout
@@ -187,7 +188,7 @@ def verify(model: CasadiModel, solution: Solution, rate: float = 1000.0) -> dict
     -------
     dict
         ``v_collocation``, ``v_simulation``, ``mismatch`` (relative, of the
-        final objective-body velocity), the worst state deviation from the
+        final objective-body velocity, or of the spec's objective Function), the worst state deviation from the
         collocation polynomials (``max_state_error``), per phase
         (``phase_state_error``), and the path bounds in the simulation:
         ``path_violation`` (worst relative excess of |theta|, |phi|, |tau_s|
@@ -195,7 +196,7 @@ def verify(model: CasadiModel, solution: Solution, rate: float = 1000.0) -> dict
     """
     data = spec_data(model, solution.spec, solution.params)
     sim = simulate(model, data.p, data.x0, segments_of(solution), rate=rate)
-    v_sim = float(sim.x_final[data.vidx])
+    v_sim = float(terminal_value(model, data.objective, data.vidx, sim.x_final, data.p))  # as final_velocity
     v_col = float(solution.final_velocity)
     X, _, P = solution.sample(sim.t)
     dev = np.max(np.abs(X - sim.x), axis=1) if len(sim.t) else np.zeros(0)

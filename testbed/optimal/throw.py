@@ -11,7 +11,11 @@ direction; the arm starts at rest in a pose.  Each interleaving is solved from
 several starts (`testbed.optimal.globalize.solve_point`), with the SEA-only
 solution embedded (zero-length braked phases: the BSA arm is never slower) and the
 previous, shorter t_f continued by braked rest (never decreasing in t_f).  The best
-is certified by a forward simulation and an energy audit.
+order's solution is then mesh-refined as a single joint's (`testbed.optimal.refine`:
+h-refinement until the objective changes < 0.05 %, the 1 kHz simulation agrees within
+0.1 % and the path bounds hold in it; warm re-solves of that one order) and certified
+by a forward simulation and an energy audit.  The other orders stay on the screening
+grid: they are ranked there, and continuation and embedding read those solutions.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
 from testbed.model import CasadiModel
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
+from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.simulate import segments_of, simulate
 
 OBJECTIVE_FUNCTION = "throw_objective"
@@ -253,6 +258,16 @@ class ThrowResult:
     def objective(self) -> float:
         return float(self.best.objective)
 
+    @property
+    def screened(self) -> Solution:
+        """The best order's solution on the screening grid (`best` itself when not refined)."""
+        return self.solutions.get(self.interleaving.order, self.best)
+
+    @property
+    def discretization(self) -> dict | None:
+        """The mesh refinement's record (grid, error estimate, converged), None if not refined."""
+        return self.best.info.get("discretization")
+
     def events(self) -> list[dict]:
         """Every switching event: time, joint, and the joint's modes before and after."""
         seqs = dict(self.spec.sequences)
@@ -362,7 +377,8 @@ def with_objective(model: CasadiModel, objective: Objective) -> CasadiModel:
 
 def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int = 3,
                 baseline: ThrowResult | None = None, previous: ThrowResult | None = None,
-                cache: dict | None = None, refine: int = 2, auto_baseline: bool = True) -> ThrowResult:
+                cache: dict | None = None, rescreen: int = 2, auto_baseline: bool = True,
+                refine: bool = True) -> ThrowResult:
     """The best throw over every interleaving of the joints' switching events, certified.
 
     Parameters
@@ -373,12 +389,16 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     n_starts : int
         Rollout starts per interleaving (plus the embedding and continuation starts);
         mirror-image starts are skipped when the problem is mirror symmetric.
-    refine : int
+    rescreen : int
         Every interleaving is solved from its embedding/continuation starts and one
-        rollout; the `refine` best are then solved from the other rollouts too.
+        rollout; the `rescreen` best are then solved from the other rollouts too.
+    refine : bool
+        Mesh-refine the best order's solution (`testbed.optimal.refine.refine`; its
+        record in ``best.info["discretization"]``).  False: the screening grid only,
+        for quick looks and sweeps.
     baseline : ThrowResult, optional
         A throw whose sequences are suffixes of `spec`'s (e.g. SEA only) at the same
-        final time: embedded as a start and used as a floor.  Without one (and with
+        final time: its screening-grid best is embedded as a start and used as a floor.  Without one (and with
         `auto_baseline`), the throw with every joint in its last mode is solved first.
     previous : ThrowResult, optional
         The same throw at a shorter fixed t_f: continued by braked rest, and a floor.
@@ -402,7 +422,8 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
         last = tuple((j, seq[-1:]) for j, seq in spec.sequences)
         try:
             baseline = solve_throw(model, dataclasses.replace(spec, sequences=last), params, n_starts,
-                                   previous=None, cache=cache, refine=refine, auto_baseline=False)
+                                   previous=None, cache=cache, rescreen=rescreen, auto_baseline=False,
+                                   refine=False)
         except SolverError:
             baseline = None
     key = ("model", spec.objective)
@@ -430,12 +451,13 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
             prev = previous.solutions[il.order]
             starts.append(Start("continuation-tf", prepend_rest(prev.phases, spec.tf - previous.spec.tf)))
             floor, floor_start = prev.objective, starts[-1]
-        if baseline is not None:
-            ph = embed(baseline.best.phases, il.sequence)
+        if baseline is not None:  # on the screening grid, as this order is (a refined value may be out of reach)
+            base = baseline.screened
+            ph = embed(base.phases, il.sequence)
             if ph is not None:
                 starts.append(Start("embedding", ph))
-                if floor is None or baseline.objective > floor:
-                    floor, floor_start = baseline.objective, starts[-1]
+                if floor is None or base.objective > floor:
+                    floor, floor_start = base.objective, starts[-1]
         rollouts = rollout_starts(omodel, p, spec, il, x0, n=n_starts)
         screen = starts + rollouts[:1]  # every order from its first start; the best ones from all
         try:
@@ -450,7 +472,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
                 failures.append(exc)
         screened.append((il, ocp, ospec, rollouts[1:], sol))
     ranked = sorted((s for s in screened if s[4] is not None), key=lambda s: -s[4].objective)
-    for il, ocp, ospec, more, sol in ranked[:refine]:
+    for il, ocp, ospec, more, sol in ranked[:rescreen]:
         if not more:
             continue
         try:
@@ -472,9 +494,10 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
             best = (sol, il)
     if best is None:
         raise failures[0]
-    result = ThrowResult(spec, model.name, best[0], best[1], solutions, candidates)
+    final = refine_mesh(omodel, best[0]) if refine else best[0]  # warm re-solves of the best order only
+    result = ThrowResult(spec, model.name, final, best[1], solutions, candidates)
     result.verification = verify_throw(omodel, result, x0)
-    result.audit = energy_audit(omodel, best[0])
+    result.audit = energy_audit(omodel, final)
     return result
 
 
