@@ -87,9 +87,11 @@ def test_throw_consistency_on_a_few_final_times():
     previous = None
     values = []
     for tf in (0.4, 0.6):
-        sea = solve_throw(model, ThrowSpec(SEA, tf=tf, intervals=8), n_starts=2, cache=cache)
+        # the screening grid (the rules compare points on one grid; the refinement has its own test)
+        sea = solve_throw(model, ThrowSpec(SEA, tf=tf, intervals=8), n_starts=2, cache=cache, refine=False)
         bsa = solve_throw(model, ThrowSpec(BSA, tf=tf, intervals=8), n_starts=2, baseline=sea, previous=previous,
-                          cache=cache)
+                          cache=cache, refine=False)
+        assert bsa.discretization is None and bsa.best is bsa.screened
         assert bsa.objective >= sea.objective - 1e-6
         for res in (sea, bsa):
             assert res.best.success
@@ -112,16 +114,63 @@ def test_direction_objective_is_bounded_by_the_tip_speed():
     """max over u of v_tip . d <= max over u of |v_tip| (same problem, same starts)."""
     model = arm()
     cache: dict = {}
-    speed = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8), n_starts=2, cache=cache)
+    speed = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8), n_starts=2, cache=cache, refine=False)
     along = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8, objective=Objective("tip_direction",
                                                                                        direction=(1.0, 1.0))),
-                        n_starts=2, cache=cache)
+                        n_starts=2, cache=cache, refine=False)
     assert along.objective <= speed.objective + 1e-6
     joint = solve_throw(model, ThrowSpec(SEA, tf=0.5, intervals=8, objective=Objective("joint_speed",
                                                                                        joint="elbow")),
-                        n_starts=2, cache=cache)
+                        n_starts=2, cache=cache, refine=False)
     x_end = joint.best.phases[-1].x[-1]
     assert joint.objective == pytest.approx(x_end[model.state_names.index("elbow.q_dot")], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_refined_throw_matches_a_fine_grid_resolve_of_its_event_order():
+    """The refined best order is within 0.05 % of the same order solved on a grid twice as fine
+    in every phase (warm from the refined solution: the same basin), and its record says so."""
+    import dataclasses
+
+    from testbed.optimal.ocp import build_ocp
+    from testbed.optimal.simulate import verify
+    from testbed.optimal.throw import with_objective
+
+    model = arm()
+    spec = ThrowSpec(BSA, tf=0.5, intervals=8)
+    res = solve_throw(model, spec, n_starts=2)
+    disc = res.discretization
+    assert disc is not None and disc["converged"], disc
+    assert disc["error_estimate"] < 5e-4 and disc["simulation_mismatch"] < 1e-3 and disc["path_violation"] < 1e-3
+    assert disc["grid"] == [c.intervals for c in res.best.spec.collocation] and max(disc["grid"]) > spec.intervals
+    assert res.screened is res.solutions[res.interleaving.order] and res.screened.spec.collocation[0].intervals == 8
+    assert res.verification["mismatch"] < 1e-3 and res.audit["relative_residual"] < 1e-2
+    # independent of refine's own bookkeeping: the simulation of the refined command, objective recomputed
+    omodel = with_objective(model, spec.objective)
+    assert verify(omodel, res.best)["v_simulation"] == pytest.approx(res.objective, rel=1e-3)
+    fine_spec = dataclasses.replace(res.best.spec, collocation=tuple(
+        dataclasses.replace(c, intervals=2 * c.intervals) for c in res.best.spec.collocation))
+    fine = build_ocp(omodel, fine_spec).solve(res.best.params, guess=res.best, spec=fine_spec)
+    assert fine.success
+    assert abs(fine.objective - res.objective) <= 5e-4 * abs(fine.objective), (fine.objective, res.objective)
+
+
+@pytest.mark.slow
+def test_throw_cli_records_the_refinement_and_skips_it_on_request(capsys):
+    import json
+
+    from testbed.cli.main import main
+
+    sea_file = str(ROOT / "configs" / "arm2_sea.tb")
+    args = ["throw", sea_file, "--tf", "0.3", "--intervals", "6", "--starts", "1"]
+    assert main(args + ["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    disc = out["discretization"]
+    assert disc["converged"] and max(disc["grid"]) > 6 and disc["error_estimate"] < 5e-4
+    assert out["objective"] == pytest.approx(out["verification"]["objective_simulation"], rel=1e-3)
+    assert main(args + ["--no-refine"]) == 0
+    text = capsys.readouterr().out
+    assert "screening grid only" in text and "tip speed" in text
 
 
 def test_throw_cli_reports_bad_requests_with_exit_code_2(capsys):

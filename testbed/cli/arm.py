@@ -8,7 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-from testbed.cli.optimal import parse_value, parse_values
+from testbed.cli.optimal import discretization_text, parse_value, parse_values
 from testbed.errors import RequestError
 
 
@@ -55,6 +55,12 @@ def _summary(res) -> str:
     ]
     for c in res.candidates:
         lines.append(f"  {c['order']:<24} {c['objective']:9.4f}  {c['status']}")
+    disc = res.discretization
+    if disc:
+        lines.append(f"discretization (best order; screening grid {res.spec.intervals} per phase gave "
+                     f"{res.screened.objective:.4f}): {discretization_text(disc)}")
+    else:
+        lines.append(f"discretization: screening grid only ({res.spec.intervals} intervals per phase, not refined)")
     v = res.verification
     lines.append(f"simulation check: {v['objective_simulation']:.4f} (mismatch {100 * v['mismatch']:.3f} %)")
     a = res.audit
@@ -96,7 +102,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else None
     spec = ThrowSpec(tuple(seqs.items()), objective=parse_objective(args.objective), tf=tf, tf_max=tf_max,
                      pose=tuple(_pose(args.pose).items()), intervals=args.intervals)
-    res = solve_throw(model, spec, n_starts=args.starts)
+    res = solve_throw(model, spec, n_starts=args.starts, refine=not args.no_refine)
     if args.plot or args.gif is not None:
         from testbed.report.arm_plots import plot_strobe, write_gif
 
@@ -108,7 +114,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         json.dump({"objective": res.objective, "order": list(res.interleaving.order),
                    "sequence": list(res.interleaving.sequence), "durations": res.best.durations,
                    "events": res.events(), "candidates": res.candidates, "verification": res.verification,
-                   "audit": res.audit}, sys.stdout, indent=2, default=_plain)
+                   "audit": res.audit, "discretization": res.discretization,
+                   "screening_objective": res.screened.objective}, sys.stdout, indent=2, default=_plain)
         sys.stdout.write("\n")
     else:
         print(_summary(res))
@@ -163,7 +170,11 @@ def register(subparsers) -> None:
     t.add_argument("--pose", nargs="+", metavar="JOINT=ANGLE", help="rest pose, e.g. shoulder=20deg (default 0)")
     t.add_argument("--params", default="calibrated", metavar="NAME", help="parameter set (default calibrated)")
     t.add_argument("--starts", type=int, default=3, help="rollout starts per event order (default 3)")
-    t.add_argument("--intervals", type=int, default=10, help="collocation intervals per phase (default 10)")
+    t.add_argument("--intervals", type=int, default=10,
+                   help="collocation intervals per phase of the screening grid (default 10; the best order is "
+                        "then mesh-refined)")
+    t.add_argument("--no-refine", action="store_true",
+                   help="skip the mesh refinement of the best order (a quick look on the screening grid)")
     t.add_argument("--plot", metavar="F", help="write the stroboscopic figure (PNG)")
     t.add_argument("--gif", metavar="F", nargs="?", const="", default=None,
                    help="write an animated GIF (with --experiment: next to the figures)")

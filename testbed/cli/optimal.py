@@ -69,6 +69,20 @@ def _spec(args, model):
     return make_spec(args.sequence, tf=tf, tf_max=tf_max, q0=q0, direction=args.direction)
 
 
+def discretization_text(disc: dict) -> str:
+    """One line for a mesh refinement's record (``info["discretization"]``, `testbed.optimal.refine`).
+
+    >>> discretization_text({"error_estimate": 2e-4, "grid": [10, 40], "scheme": "radau degree 3",
+    ...                      "path_violation": 0.0, "path_worst": "none", "converged": True})
+    'error 0.020 % (last refinement), grid 10+40 intervals (radau degree 3), path bounds in the 1 kHz simulation held'
+    """
+    err = f"{100 * disc['error_estimate']:.3f} %" if disc["error_estimate"] is not None else "not estimated"
+    held = disc["path_violation"] < 1e-3
+    bounds = "held" if held else f"exceeded by {100 * disc['path_violation']:.2f} % ({disc['path_worst']})"
+    return (f"error {err} (last refinement), grid {'+'.join(map(str, disc['grid']))} intervals ({disc['scheme']}), "
+            f"path bounds in the 1 kHz simulation {bounds}" + ("" if disc["converged"] else "; NOT converged"))
+
+
 def _report(sol) -> str:
     sim = sol.info.get("simulation", {})
     lines = [
@@ -100,11 +114,7 @@ def _report(sol) -> str:
                  + (f" (whole solve: {eff['ipopt_runs']} Ipopt runs, {eff['iterations']} iterations)" if eff else ""))
     disc = sol.info.get("discretization")
     if disc:
-        err = f"{100 * disc['error_estimate']:.3f} %" if disc["error_estimate"] is not None else "not estimated"
-        lines.append(f"  discretization       error {err} (last refinement), grid {'+'.join(map(str, disc['grid']))} "
-                     f"intervals ({disc['scheme']}), path bounds in the 1 kHz simulation "
-                     f"{'held' if disc['path_violation'] < 1e-3 else 'exceeded by ' + format(100 * disc['path_violation'], '.2f') + ' % (' + disc['path_worst'] + ')'}"
-                     + ("" if disc["converged"] else "; NOT converged"))
+        lines.append("  discretization       " + discretization_text(disc))
     cert = sol.info.get("certificate")
     if cert:
         second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"

@@ -114,7 +114,8 @@ def search_arm(model: CasadiModel, tf: float, max_phases: int = 2, modes: Sequen
         spec = ThrowSpec(cand.sequences, objective=objective, tf=tf, intervals=intervals)
         t = time.perf_counter()
         try:
-            res = solve_throw(model, spec, params=params, n_starts=n_starts, baseline=base, cache=cache)
+            res = solve_throw(model, spec, params=params, n_starts=n_starts, baseline=base, cache=cache,
+                              refine=False)  # ranked on one grid
             status = res.best.status
         except SolverError as exc:
             res, status = None, exc.status

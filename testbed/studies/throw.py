@@ -71,8 +71,10 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
         def run(series: str, model: CasadiModel, seq, cache, baseline=None) -> ThrowResult | None:
             spec = ThrowSpec(seq, objective=objective, tf=float(tf), intervals=intervals)
             try:
+                # the screening grid throughout: the consistency rules compare points on one grid
+                # (a refined point against a coarse neighbour would test the grids, not the optimizer)
                 res = solve_throw(model, spec, n_starts=n_starts, baseline=baseline, previous=prev[series],
-                                  cache=cache)
+                                  cache=cache, refine=False)
             except Exception as exc:  # a SolverError: report the point, keep the sweep
                 from testbed.errors import TestbedError
 
