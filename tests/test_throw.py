@@ -162,11 +162,11 @@ def test_throw_cli_records_the_refinement_and_skips_it_on_request(capsys):
     from testbed.cli.main import main
 
     sea_file = str(ROOT / "configs" / "arm2_sea.tb")
-    args = ["throw", sea_file, "--tf", "0.3", "--intervals", "6", "--starts", "1"]
+    args = ["throw", sea_file, "--tf", "0.3", "--intervals", "8", "--starts", "2"]
     assert main(args + ["--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     disc = out["discretization"]
-    assert disc["converged"] and max(disc["grid"]) > 6 and disc["error_estimate"] < 5e-4
+    assert disc["converged"] and max(disc["grid"]) > 8 and disc["error_estimate"] < 5e-4
     assert out["objective"] == pytest.approx(out["verification"]["objective_simulation"], rel=1e-3)
     assert main(args + ["--no-refine"]) == 0
     text = capsys.readouterr().out
