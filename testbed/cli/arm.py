@@ -10,6 +10,7 @@ from pathlib import Path
 
 from testbed.cli.optimal import parse_value, parse_values
 from testbed.errors import RequestError
+from testbed.naming import sequence_label
 
 
 def parse_objective(text: str):
@@ -48,7 +49,7 @@ def _summary(res) -> str:
     sol = res.best
     lines = [
         f"{res.model_name}: {res.spec.objective.describe()} {res.objective:.4f} at t_f = {sol.tf:.3f} s",
-        f"best event order: {res.interleaving.label()}  ({' -> '.join(res.interleaving.sequence)})",
+        f"best event order: {res.interleaving.label()}  ({sequence_label(res.interleaving.sequence)})",
         f"phase durations [s]: {', '.join(f'{d:.4f}' for d in sol.durations)}",
         f"release: {res.release_order()}",
         "interleavings:",

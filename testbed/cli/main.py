@@ -14,7 +14,7 @@ from pathlib import Path
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
-from testbed.naming import sequence_label
+from testbed.naming import parse_sequence, sequence_label
 
 
 def _matrix_text(rows) -> str:
@@ -231,8 +231,8 @@ def _relaxed(model, tf, q0, args) -> int:
         }, indent=2))
     else:
         print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status})")
-        for label, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
-            print(f"  rounded {label:<20} re-solved exactly: {value:.4f} rad/s")
+        for key, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
+            print(f"  rounded {sequence_label(parse_sequence(key)):<20} re-solved exactly: {value:.4f} rad/s")
         print(f"best {sequence_label(res.sequence)} {res.objective:.4f} rad/s, phase durations "
               f"{', '.join(f'{d:.3f}' for d in res.durations)} s, {res.wall_time:.1f} s in all")
     return 0

@@ -66,6 +66,7 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel
+from testbed.naming import sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
                                      split_outputs, velocity_of)
 from testbed.optimal.refine import cached_ocp
@@ -321,7 +322,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
         statuses = ", ".join(f"{r['start']}: {r['status']}" for r in record)
         kinds = [r["status"] for r in record]
         status = max(set(kinds), key=kinds.count) if kinds else "no start"  # the most frequent status
-        raise solver_error(status, f"no start converged for {ocp.model.name} {'->'.join(spec.sequence)} "
+        raise solver_error(status, f"no start converged for {ocp.model.name} {sequence_label(spec.sequence)} "
                                    f"({_fmt(spec)}); {statuses}")
     best.alternatives = _other_basins(best, found)
     best.info["starts"] = record
@@ -467,7 +468,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     """
     reason = launch_refusal(model, spec.sequence, spec.q0)
     if reason:
-        raise RequestError(f"{'->'.join(spec.sequence)} cannot launch: {reason}")
+        raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     p = ocp.params(params)
     x0 = spec_data(model, spec, p).x0

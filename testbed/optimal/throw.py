@@ -27,6 +27,7 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
 from testbed.model import CasadiModel
+from testbed.naming import sequence_id
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
 from testbed.optimal.simulate import segments_of, simulate
@@ -462,11 +463,11 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
             screened[[s[0] for s in screened].index(il)] = (il, ocp, ospec, more, again)
     for il, ocp, ospec, more, sol in screened:
         if sol is None:
-            candidates.append({"order": il.label(), "sequence": "->".join(il.sequence), "status": "no start converged",
+            candidates.append({"order": il.label(), "sequence": sequence_id(il.sequence), "status": "no start converged",
                                "objective": math.nan})
             continue
         solutions[il.order] = sol
-        candidates.append({"order": il.label(), "sequence": "->".join(il.sequence), "status": sol.status,
+        candidates.append({"order": il.label(), "sequence": sequence_id(il.sequence), "status": sol.status,
                            "objective": sol.objective})
         if best is None or sol.objective > best[0].objective:
             best = (sol, il)

@@ -39,6 +39,7 @@ import numpy as np
 
 from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
+from testbed.naming import sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, params_vector,
                                      spec_data, split_outputs, terminal_value, velocity_index)
 
@@ -172,9 +173,9 @@ class Solution:
     @property
     def label(self) -> str:
         """``BRK→SEA``, or ``BRK→SEA (BRK collapsed: same as SEA)`` when a phase shrank below 1 ms."""
-        text = "→".join(self.sequence)
+        text = sequence_label(self.sequence)
         if self.collapsed:
-            text += f" ({', '.join(self.collapsed)} collapsed: same as {'→'.join(self.effective_sequence)})"
+            text += f" ({', '.join(self.collapsed)} collapsed: same as {sequence_label(self.effective_sequence)})"
         return text
 
     def phase_index(self, t: np.ndarray) -> np.ndarray:
@@ -480,7 +481,7 @@ class Ocp:
         if raise_on_failure and not sol.success:
             raise solver_error(
                 status,
-                f"Ipopt did not converge for {self.model.name} {'->'.join(spec.sequence)} "
+                f"Ipopt did not converge for {self.model.name} {sequence_label(spec.sequence)} "
                 f"({_describe(spec)}): {status}; {sol.info['worst_constraint']}")
         return sol
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from testbed.errors import SolverError, solver_error
 from testbed.model import CasadiModel
+from testbed.naming import sequence_id
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import ProblemData, check_horizon, launch_refusal, problem_data, split_outputs
@@ -293,7 +294,7 @@ def _resolve_roundings(model, data, result: RelaxedResult, segs, tf, q0, tf_max)
     best = max(tried.values(), key=lambda sol: sol.objective)
     result.sequence, result.exact = best.spec.sequence, best
     result.durations = list(best.durations)
-    result.info["resolved"] = {"→".join(k): v.objective for k, v in tried.items()}
+    result.info["resolved"] = {sequence_id(k): v.objective for k, v in tried.items()}
 
 
 def _fastest_spring(model: CasadiModel, p: np.ndarray) -> float:

@@ -22,6 +22,7 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
+from testbed.naming import sequence_label
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
@@ -50,7 +51,7 @@ class Ranked:
 
     @property
     def label(self) -> str:
-        return "→".join(self.sequence)
+        return sequence_label(self.sequence)
 
 
 @dataclass
@@ -73,7 +74,7 @@ class SearchResult:
         """How much the best beats `sequence`, as text."""
         ref = self.row(sequence)
         if ref is None or ref.objective is None or self.best.objective is None:
-            return f"{'→'.join(sequence)}: not solved"
+            return f"{sequence_label(sequence)}: not solved"
         gain = self.best.objective - ref.objective
         pct = 100 * gain / abs(ref.objective) if ref.objective else math.inf
         return f"best {self.best.label} {self.best.objective:.3f} rad/s vs {ref.label} {ref.objective:.3f}: {gain:+.3f} rad/s ({pct:+.1f} %)"
@@ -190,7 +191,7 @@ def search(
                 results[seq] = out
                 done += 1
                 if progress:
-                    progress(done, len(todo), "→".join(seq))
+                    progress(done, len(todo), sequence_label(seq))
     finally:
         if pool is not None:
             pool.shutdown()
@@ -261,7 +262,7 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
             improved.info.update({k: v for k, v in sol.info.items() if k not in improved.info})
             results[seq] = (improved, improved.status, wall + time.perf_counter() - t)
             solved[seq] = results[seq]
-            notes[seq] = f"polished from {'→'.join(origin.sequence)}"
+            notes[seq] = f"polished from {sequence_label(origin.sequence)}"
     return notes
 
 
