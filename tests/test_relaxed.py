@@ -58,3 +58,24 @@ def test_relaxed_rounding_is_a_launching_sequence_with_weights_on_the_simplex():
     assert not model.mode(res.sequence[-1]).link_held
     assert sum(res.durations) == pytest.approx(0.5)
     assert res.relaxed_objective > 0
+
+
+def test_fastest_spring_reflects_a_torque_motor_rotor_through_its_gear():
+    """sqrt(K / J_m) with J_m = M gear^2 + S_i at the given parameters (not the bare M + S_i)."""
+    from testbed import compile_text
+    from testbed.sequences.relaxed import _fastest_spring
+
+    model = compile_text("M-S-L\nM: Motor(source = torque)\nL: Link(a = rigid)\n")
+    assert [(s.input_body, s.output_body) for s in model.springs] == [("m", "l")]
+    rng = np.random.default_rng(7)
+    for gear in (108.0, *rng.uniform(20.0, 150.0, 2)):
+        p = model.p0(**{"M.gear": gear})
+        v = dict(zip(model.param_names, p))
+        J_m = v["M.M"] * gear ** 2 + v["S.S_i"]
+        J_l = v["S.S_o"] + v["S.T_i"] + v["S.T_o"] + v["L.L"]
+        assert _fastest_spring(model, p) == pytest.approx(np.sqrt(v["S.K"] / min(J_m, J_l)), rel=1e-12)
+    # the velocity-source motor imposes theta: only the link end counts
+    vel = compile_text("M-S-L\nL: Link(a = rigid)\n")
+    v = dict(zip(vel.param_names, vel.p0()))
+    J_l = v["S.S_o"] + v["S.T_i"] + v["S.T_o"] + v["L.L"]
+    assert _fastest_spring(vel, vel.p0()) == pytest.approx(np.sqrt(v["S.K"] / J_l), rel=1e-12)

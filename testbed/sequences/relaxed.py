@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from testbed.errors import SolverError, solver_error
-from testbed.model import CasadiModel
+from testbed.model import BodyInfo, CasadiModel, MotorSource
 from testbed.naming import sequence_id
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
@@ -297,13 +297,42 @@ def _resolve_roundings(model, data, result: RelaxedResult, segs, tf, q0, tf_max)
     result.info["resolved"] = {sequence_id(k): v.objective for k, v in tried.items()}
 
 
+def _body_inertia(body: BodyInfo, val: dict[str, float]) -> float:
+    """The body's inertia at the parameter values `val`, from its ``inertia_expr``.
+
+    A rotor-side part seen through a gear reads ``M.M*M.gear^2`` (the torque-source
+    motor body), so its reflected inertia, not the bare ``M.M``, counts; a term that
+    is not ``part`` or ``part*gear^2`` falls back to the model's own value.
+
+    >>> b = BodyInfo("m", "theta", ("M.M", "S.S_i"), 0.0, "M.M*M.gear^2 + S.S_i")
+    >>> _body_inertia(b, {"M.M": 1e-6, "M.gear": 100.0, "S.S_i": 1e-3})
+    0.011
+    """
+    total = 0.0
+    for term in body.inertia_expr.split(" + "):
+        if term == "0":  # a body without parts
+            continue
+        part, star, gear = term.partition("*")
+        if not star and part in val:
+            total += val[part]
+        elif star and gear.endswith("^2") and part in val and gear[:-2] in val:
+            total += val[part] * val[gear[:-2]] ** 2
+        else:
+            return body.inertia
+    return total
+
+
 def _fastest_spring(model: CasadiModel, p: np.ndarray) -> float:
-    """Largest sqrt(K / J) over the springs and the moving bodies at their ends [rad/s]."""
-    val = dict(zip(model.param_names, p))
-    inertia = {b.name: sum(val[part] for part in b.parts) for b in model.bodies}
+    """Largest sqrt(K / J) over the springs and the moving bodies at their ends [rad/s].
+
+    J is each body's inertia at `p`, the torque-source motor's rotor reflected through its gear.
+    """
+    val = dict(zip(model.param_names, (float(v) for v in np.asarray(p).ravel())))
+    inertia = {b.name: _body_inertia(b, val) for b in model.bodies}
     fastest = 0.0
     for spring in model.springs:
-        ends = [b for b in (spring.input_body, spring.output_body) if b != "m" or model.motor_source == "torque"]
+        ends = [b for b in (spring.input_body, spring.output_body)
+                if b != "m" or model.motor_source == MotorSource.TORQUE]
         stiffness = val.get(f"{spring.name}.K")
         if stiffness and ends:
             fastest = max(fastest, math.sqrt(stiffness / max(min(inertia[b] for b in ends), 1e-12)))
