@@ -61,7 +61,7 @@ from testbed.errors import (
     UnknownParameterError,
     suggest,
 )
-from testbed.model import BodyInfo, CasadiModel, ModeInfo, Parameter, SpringInfo, SwitchInfo
+from testbed.model import BodyInfo, CasadiModel, ModeInfo, MotorSource, Parameter, SpringInfo, SwitchInfo
 
 #: arguments of a joint's module instances that belong to the arm, not to the module
 ARM_ARGUMENTS = ("mass", "offset", "length")
@@ -121,7 +121,7 @@ class Arm:
     parameters: tuple[Parameter, ...]
     gravity: str  # "plane" | "none"
     kinetic: str  # "full" | "spong"
-    motor_source: str
+    motor_source: MotorSource
     parameter_set: str
 
 
@@ -446,7 +446,7 @@ def derive_arm(arm: Arm) -> ArmMechanics:
     ((4, 4), 16, 'DEC|SEA')
     """
     psym = {p.name: sp.Symbol(p.name, real=True) for p in arm.parameters}
-    velocity = arm.motor_source == "velocity"
+    velocity = arm.motor_source == MotorSource.VELOCITY
     coords, owner, body_of = [], [], []
     for ji, j in enumerate(arm.joints):
         for b in j.bodies.bodies:
@@ -631,7 +631,7 @@ def _column(items: list) -> ca.SX:
 def emit_arm(mech: ArmMechanics) -> CasadiModel:
     """Every product mode's f, lambda and g, plus the arm's mass matrix and tip kinematics, as CasADi."""
     arm = mech.arm
-    velocity = arm.motor_source == "velocity"
+    velocity = arm.motor_source == MotorSource.VELOCITY
     nx_, nu, npar = len(mech.x), len(mech.u), len(mech.p)
     x = ca.SX.sym("x", nx_)
     u = ca.SX.sym("u", nu)
@@ -741,7 +741,7 @@ def _state_rates(mech: ArmMechanics, x: ca.SX) -> ca.SX:
 
 def _model(mech: ArmMechanics, functions: dict, modes: list) -> CasadiModel:
     arm = mech.arm
-    velocity = arm.motor_source == "velocity"
+    velocity = arm.motor_source == MotorSource.VELOCITY
     bodies, springs, switches, limits = [], [], [], {}
     for j in arm.joints:
         b = j.bodies

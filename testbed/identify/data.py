@@ -24,7 +24,7 @@ import numpy as np
 
 from testbed.compiler.units import registry
 from testbed.errors import DataError, suggest
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, MotorSource
 
 __all__ = ["Run", "parse_columns", "channels_of", "read_run", "write_run", "CONTROLLER_RATE"]
 
@@ -81,7 +81,7 @@ def channels_of(model: CasadiModel) -> dict[str, str]:
 
 
 def control_unit(model: CasadiModel) -> str:
-    return "rad/s" if model.motor_source == "velocity" else "N*m"
+    return "rad/s" if model.motor_source == MotorSource.VELOCITY else "N*m"
 
 
 def parse_columns(text: str | None) -> dict[str, str]:

@@ -26,7 +26,7 @@ import numpy as np
 from testbed.errors import RequestError
 from testbed.identify.data import Run
 from testbed.identify.replay import Replayer
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, MotorSource, SwitchKind
 
 __all__ = ["Plan", "plan", "EXPERIMENTS"]
 
@@ -44,8 +44,8 @@ class Plan:
 
 
 def _switches(model: CasadiModel) -> tuple[str | None, str | None]:
-    brake = next((s.name for s in model.switches if s.kind == "brake"), None)
-    clutch = next((s.name for s in model.switches if s.kind == "clutch"), None)
+    brake = next((s.name for s in model.switches if s.kind == SwitchKind.BRAKE), None)
+    clutch = next((s.name for s in model.switches if s.kind == SwitchKind.CLUTCH), None)
     return brake, clutch
 
 
@@ -61,7 +61,7 @@ def _commands(model: CasadiModel, n: int, **on: np.ndarray) -> dict[str, np.ndar
 
 
 def _velocity_motor(model: CasadiModel, kind: str) -> None:
-    if model.motor_source != "velocity":
+    if model.motor_source != MotorSource.VELOCITY:
         raise RequestError(f"experiment {kind}: the plans command motor velocities; {model.name} has a "
                            f"torque-source motor (u = tau_m)")
 

@@ -65,7 +65,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from testbed.errors import RequestError, SolverError, solver_error
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, MotorSource
 from testbed.naming import sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
                                      split_outputs, velocity_of)
@@ -99,7 +99,7 @@ class Laws:
             self.phi_max = min(self.phi_max, self._phi_for_tau(sb.tau_raw))
         coord = {b.name: b.coordinate for b in model.bodies}
         self.v_out = velocity_of(model, coord.get(model.springs[0].output_body)) if sb else None
-        self.torque = model.motor_source == "torque"
+        self.torque = model.motor_source == MotorSource.TORQUE
         if self.torque:
             # torque-source motor: a velocity law becomes tau_m = tau_s + J_m (u_des - theta_dot) / t_v
             self.tau_max = data.u_max
@@ -269,7 +269,7 @@ def embed(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[Ph
 
 def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
     """True if `mode` keeps the system at rest at x0 with u = 0."""
-    if model.motor_source == "torque":
+    if model.motor_source == MotorSource.TORQUE:
         return False
     xdot = np.array(model.f(mode)(x0, 0.0, p)).ravel()
     return bool(np.all(np.abs(xdot) < 1e-9))

@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, MotorSource
 from testbed.optimal.ocp import Solution
 from testbed.report.writers import trajectory_table
 from testbed.naming import sequence_label
@@ -99,7 +99,7 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
     for s in model.springs:
         axes[1].plot(t, cols[f"phi_{s.name}"], "k", label=rf"$\phi_{{{s.name}}}$")
     axes[1].set_ylabel(r"deflection $\phi$ [rad]")
-    u = cols[model.control_names[0]] if model.motor_source == "velocity" else cols.get(f"{th}_dot", t * 0)
+    u = cols[model.control_names[0]] if model.motor_source == MotorSource.VELOCITY else cols.get(f"{th}_dot", t * 0)
     axes[2].step(t, u, "r", where="post", label=r"$\dot\theta$")
     axes[2].plot(t, cols[qd], "b", label=r"$\dot q$")
     axes[2].set_ylabel("velocity [rad/s]")

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, MotorSource, SwitchKind
 from testbed.naming import sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
 
@@ -89,7 +89,7 @@ def constraint_rows(model: CasadiModel, mode: str) -> list[str]:
     for sw in model.switches:
         if sw.name not in info.engaged or sw.name in dropped:
             continue
-        if info.motor_locked and sw.kind == "brake" and sw.bodies[0] == motor_body:
+        if info.motor_locked and sw.kind == SwitchKind.BRAKE and sw.bodies[0] == motor_body:
             continue
         rows.append(sw.name)
     if len(rows) != len(info.constraint_matrix):  # pragma: no cover - a model this function does not know
@@ -107,7 +107,7 @@ def column_units(model: CasadiModel, names: Sequence[str]) -> dict[str, str]:
     ['t [s]', 'q [rad]', 'q_dot [rad/s]', 'u [rad/s]', 'tau_s_S [N*m]', 'lambda_B [N*m]', 'E_kin [J]', 'cmd_B']
     """
     angles = {b.coordinate for b in model.bodies} | {f"h_{s.name}" for s in model.springs}
-    control = "rad/s" if model.motor_source == "velocity" else "N*m"
+    control = "rad/s" if model.motor_source == MotorSource.VELOCITY else "N*m"
     units = {}
     for name in names:
         if name in ("mode",) or name.startswith("cmd_"):
