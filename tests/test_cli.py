@@ -20,6 +20,20 @@ def test_compile_prints_bodies_and_modes(capsys):
     for line in ("DEC   none", "SEA   C", "STG   B", "BRK   B+C"):
         assert line in out
     assert "[+1 +0; +1 -1]" in out
+    assert "B       brake   J_s to frame" in out  # a single joint's brake holds its body to the frame
+
+
+def test_compile_prints_an_arm_whose_brakes_hold_to_the_joint_housing(capsys):
+    """An arm's coordinates are relative to each joint's housing (the elbow's sits on the upper link)."""
+    assert main(["compile", str(CONFIGS / "arm2_bsa.tb")]) == 0
+    out = capsys.readouterr().out
+    switches = out.split("\nswitches\n", 1)[1].split("\n\n", 1)[0].splitlines()[2:]
+    rows = {line.split()[0]: [c.strip() for c in line.split(None, 2)[1:]] for line in switches}
+    assert set(rows) == {"shoulder.B", "shoulder.C", "elbow.B", "elbow.C"}
+    for joint in ("shoulder", "elbow"):
+        assert rows[f"{joint}.B"] == ["brake", f"J_{joint}.s to housing"]
+        assert rows[f"{joint}.C"] == ["clutch", f"J_{joint}.s to J_{joint}.l"]
+    assert "frame" not in "\n".join(switches)
 
 
 def test_compile_json_is_the_model_description(capsys):

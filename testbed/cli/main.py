@@ -14,6 +14,7 @@ from pathlib import Path
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.errors import TestbedError
+from testbed.model import SwitchKind
 from testbed.naming import parse_sequence, sequence_label
 
 
@@ -58,7 +59,7 @@ def describe(compiled) -> str:
             [[s.name, f"J_{s.input_body} -> J_{s.output_body}",
               f"{_coord(model, s.input_body)} - {_coord(model, s.output_body)}"] for s in model.springs],
         )]
-    dampers = getattr(compiled.bodies, "dampers", ())
+    dampers = getattr(getattr(compiled, "bodies", None), "dampers", ())  # an arm keeps its bodies per joint
     if dampers:
         names = [b.name for b in model.bodies]
         parts += ["", "dampers", _table(
@@ -68,9 +69,12 @@ def describe(compiled) -> str:
              for d in dampers],
         )]
     if model.switches:
+        # an arm's joint coordinates are relative: its brake holds a drive body to the joint's housing
+        held_to = "housing" if "arm" in model.options else "frame"
         parts += ["", "switches", _table(
             ["switch", "kind", "acts on"],
-            [[s.name, s.kind, f"J_{s.bodies[0]} to " + ("frame" if s.kind == "brake" else f"J_{s.bodies[1]}")] for s in model.switches],
+            [[s.name, s.kind, f"J_{s.bodies[0]} to " + (held_to if s.kind == SwitchKind.BRAKE else f"J_{s.bodies[1]}")]
+             for s in model.switches],
         )]
     rows = []
     for m in model.modes:
