@@ -24,8 +24,6 @@ import argparse
 import statistics
 import time
 
-import numpy as np
-
 from testbed import compile_text
 from testbed.identify.data import Run
 from testbed.identify.fit import fit, library_bounds

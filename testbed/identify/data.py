@@ -321,7 +321,7 @@ def write_run(run: Run, model: CasadiModel, path: str | Path, comments: list[str
     path = Path(path)
     units = channels_of(model)
     control = model.control_names[0]
-    names = [f"t [s]", f"{control} [{control_unit(model)}]"] + [f"cmd_{s}" for s in run.commands]
+    names = ["t [s]", f"{control} [{control_unit(model)}]"] + [f"cmd_{s}" for s in run.commands]
     names += [f"{k} [{units[k]}]" for k in run.measured]
     cols = [run.t, run.u] + list(run.commands.values()) + list(run.measured.values())
     ints = {2 + i for i in range(len(run.commands))}
