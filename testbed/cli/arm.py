@@ -1,4 +1,7 @@
-"""`testbed throw`: the optimal throw of an arm (one problem, or the t_f experiment)."""
+"""`testbed throw`: the optimal throw of an arm (one problem, or the t_f experiment).
+
+Handlers import their stages on first use (start-up time of the CLI).
+"""
 
 from __future__ import annotations
 

@@ -3,6 +3,8 @@
 `register(subparsers)` adds them to the main parser; each handler takes the
 argparse namespace and returns an exit code.  Bad data files are
 `DataError`s, which the main CLI prints without a traceback (exit 2).
+
+Handlers import their stages on first use (start-up time of the CLI).
 """
 
 from __future__ import annotations

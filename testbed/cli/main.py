@@ -1,7 +1,13 @@
-"""The `testbed` command line: compile (and, with the OCP, solve, sweep, reproduce).
+"""The `testbed` command line: compile, search, explore here; solve, sweep and
+reproduce in `testbed.cli.optimal`; throw in `testbed.cli.arm`; compare,
+identify and experiment in `testbed.cli.identify`.
 
 Every `TestbedError` becomes ``file:line:col: error: ...`` with the source line
 and a caret on stderr and a non-zero exit code; never a traceback.
+
+Each subcommand imports the stages it needs inside its handler: that keeps
+``testbed --help`` and ``testbed compile`` from paying for the optimizer, the
+plots or Dask at start-up (the only reason for function-level imports here).
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from pathlib import Path
 
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
-from testbed.errors import TestbedError
+from testbed.errors import RequestError, TestbedError
 from testbed.naming import sequence_label
 
 
@@ -90,8 +96,6 @@ def _cmd_compile(args: argparse.Namespace) -> int:
     from testbed.compiler import compile_file_full
 
     if (args.c or args.force) and not args.output:
-        from testbed.errors import RequestError
-
         flag = "--c" if args.c else "--force"
         raise RequestError(f"{flag} needs -o DIR: it acts on the files written there "
                            f"(e.g. testbed compile {args.file} -o build {flag})")
@@ -130,8 +134,6 @@ _MANIFEST = ".testbed-manifest"
 
 def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
     """Write into `out`, refusing to overwrite files testbed did not write (unless force)."""
-    from testbed.errors import RequestError
-
     manifest = out / _MANIFEST
     ours = set(manifest.read_text().split()) if manifest.exists() else set()
     names = ["model.json", "model.tex", "model.c", "model.h", "model.so"] + [f"{n}.casadi" for n in model.functions]

@@ -5,6 +5,8 @@ handler takes the argparse namespace and returns an exit code.  Failures are
 `TestbedError`s (`RequestError` for requests that cannot be posed,
 `SolverError` with Ipopt's status), which the main CLI prints without a
 traceback and turns into a non-zero exit.
+
+Handlers import their stages on first use (start-up time of the CLI).
 """
 
 from __future__ import annotations

@@ -38,7 +38,11 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import yaml
 
+from testbed.compiler.assembly import assemble
+from testbed.compiler.library import load_library, load_parameter_set
+from testbed.compiler.parser import parse
 from testbed.errors import RequestError, UnknownParameterError, suggest
 from testbed.identify.data import Run
 from testbed.identify.replay import Replayer, initial_state_of
@@ -132,10 +136,6 @@ def library_bounds(model: CasadiModel, source_text: str, path: str = "<string>",
     >>> b["L.L"][0] > 0, b["B.delay_engage"], b["S.alpha"]
     (True, (0.0, inf), (-inf, inf))
     """
-    from testbed.compiler.assembly import assemble
-    from testbed.compiler.library import load_library, load_parameter_set
-    from testbed.compiler.parser import parse
-
     lib = load_library(library)
     asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
     specs = {f"model.{k}": v for k, v in lib.model_parameters.items()}
@@ -162,10 +162,6 @@ def library_bounds(model: CasadiModel, source_text: str, path: str = "<string>",
 def _file_values(source_text: str, path: str, library: str | None) -> tuple[dict[str, str], dict[str, float]]:
     """Module type per instance, and every parameter's value from the library and
     the .tb file alone (no parameter set): ``"S2.K" -> 30.0``, ``"model.eps" -> ...``."""
-    from testbed.compiler.assembly import assemble
-    from testbed.compiler.library import load_library, load_parameter_set
-    from testbed.compiler.parser import parse
-
     lib = load_library(library)
     asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
     values = {f"model.{k}": float(v) for k, v in asm.model_values.items()}
@@ -432,10 +428,6 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     >>> float(testbed.compile_text("M-S-B-C-L", params=str(f)).p0()[m.param_index("L.d")])
     0.07
     """
-    import yaml
-
-    from testbed.compiler.library import load_library
-
     lib = load_library(library)
     types, in_file = _file_values(source_text, source_path, library)
     sections: dict[str, dict[str, str]] = {}

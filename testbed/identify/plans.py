@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from testbed.errors import RequestError
+from testbed.errors import RequestError, suggest
 from testbed.identify.data import Run
 from testbed.identify.replay import Replayer
 from testbed.model import CasadiModel
@@ -80,7 +80,6 @@ def plan(model: CasadiModel, kind: str, p: np.ndarray | None = None, rate: float
     (1000.0, 2.32, 1, 1.0)
     """
     if kind not in EXPERIMENTS:
-        from testbed.errors import suggest
 
         raise RequestError(f"unknown experiment {kind!r}{suggest(kind, EXPERIMENTS)}; choose {', '.join(EXPERIMENTS)}")
     _velocity_motor(model, kind)

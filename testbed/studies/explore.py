@@ -42,9 +42,13 @@ import yaml
 
 from testbed.errors import RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
+from testbed.optimal.globalize import optimize
+from testbed.optimal.launch import make_spec
 from testbed.optimal.values import parse_values
 from testbed.report.incremental import IncrementalCsv, read_rows
+from testbed.report.plots import COLUMN_WIDTH, _plt
 from testbed.report.progress import progress_bar
+from testbed.sequences.search import admissible_sequences
 from testbed.naming import sequence_id
 
 COLUMNS = [
@@ -102,8 +106,7 @@ def _grid(spec, name: str) -> list[float]:
 
 def load_study(path: str | Path, output: str | Path | None = None, libraries: Iterable[str | Path] = ()) -> Study:
     """Read and validate a study YAML; expand it into points (`libraries`: ``--library`` files)."""
-    from testbed.compiler import compile_text
-    from testbed.sequences.search import admissible_sequences
+    from testbed.compiler import compile_text  # lazily: workers, which only load models, never import it
 
     path = Path(path)
     try:
@@ -192,9 +195,6 @@ def _model(model_dir: str, source: str, params: str, libraries: tuple[str, ...] 
 
 def solve_point(point: Point) -> dict:
     """Solve one point (in whatever process runs it) and return its table row."""
-    from testbed.optimal.launch import make_spec
-    from testbed.optimal.globalize import optimize
-
     t = time.perf_counter()
     row = {
         "key": point.key, "config": point.config, "params": point.params,
@@ -325,8 +325,6 @@ def plot_study(table: list[dict], swept: tuple[str, ...], path: Path, units: dic
     """
     if not swept:
         return None
-    from testbed.report.plots import COLUMN_WIDTH, _plt
-
     plt = _plt()
     name = swept[0]
     lines: dict[tuple, list] = {}

@@ -15,6 +15,7 @@ import numpy as np
 
 from testbed.compiler import compile_file
 from testbed.compiler.library import data_path
+from testbed.errors import TestbedError
 from testbed.model import CasadiModel
 from testbed.optimal.throw import Objective, ThrowResult, ThrowSpec, solve_throw
 
@@ -73,11 +74,7 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
             try:
                 res = solve_throw(model, spec, n_starts=n_starts, baseline=baseline, previous=prev[series],
                                   cache=cache)
-            except Exception as exc:  # a SolverError: report the point, keep the sweep
-                from testbed.errors import TestbedError
-
-                if not isinstance(exc, TestbedError):
-                    raise
+            except TestbedError as exc:  # a SolverError: report the point, keep the sweep
                 row[series] = math.nan
                 row[f"{series}_status"] = exc.message[:60]
                 return None
