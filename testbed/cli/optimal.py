@@ -132,7 +132,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         from testbed.compiler import compile_file
 
         hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True, libraries=tuple(args.library))
-    sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model)
+    sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model,
+                       refine=not args.no_refine)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
             writer(model, sol, flag)
@@ -265,6 +266,8 @@ def register(subparsers) -> None:
                         "actually tried: fewer when the feedback laws give fewer distinct ones, plus the embedding "
                         "of the suffix solution)")
     s.add_argument("--replay", action="store_true", help="replay with hysteresis and uncompensated switch delays")
+    s.add_argument("--no-refine", action="store_true",
+                   help="a quick look: skip the mesh refinement (the default grid's optimum, up to ~1 %% low)")
     s.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     s.add_argument("--csv", metavar="F", help="write the 1 kHz trajectory as CSV")
     s.add_argument("--mat", metavar="F", help="write the 1 kHz trajectory as MATLAB .mat")
