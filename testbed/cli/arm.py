@@ -1,4 +1,7 @@
-"""`testbed throw`: the optimal throw of an arm (one problem, or the t_f experiment)."""
+"""`testbed throw`: the optimal throw of an arm (one problem, or the t_f experiment).
+
+Handlers import their stages on first use (start-up time of the CLI).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +13,7 @@ from pathlib import Path
 
 from testbed.cli.optimal import discretization_text, parse_value, parse_values
 from testbed.errors import RequestError
+from testbed.naming import sequence_label
 
 
 def parse_objective(text: str):
@@ -48,7 +52,7 @@ def _summary(res) -> str:
     sol = res.best
     lines = [
         f"{res.model_name}: {res.spec.objective.describe()} {res.objective:.4f} at t_f = {sol.tf:.3f} s",
-        f"best event order: {res.interleaving.label()}  ({' -> '.join(res.interleaving.sequence)})",
+        f"best event order: {res.interleaving.label()}  ({sequence_label(res.interleaving.sequence)})",
         f"phase durations [s]: {', '.join(f'{d:.4f}' for d in sol.durations)}",
         f"release: {res.release_order()}",
         "interleavings:",

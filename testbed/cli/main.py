@@ -1,7 +1,13 @@
-"""The `testbed` command line: compile (and, with the OCP, solve, sweep, reproduce).
+"""The `testbed` command line: compile, search, explore here; solve, sweep and
+reproduce in `testbed.cli.optimal`; throw in `testbed.cli.arm`; compare,
+identify and experiment in `testbed.cli.identify`.
 
 Every `TestbedError` becomes ``file:line:col: error: ...`` with the source line
 and a caret on stderr and a non-zero exit code; never a traceback.
+
+Each subcommand imports the stages it needs inside its handler: that keeps
+``testbed --help`` and ``testbed compile`` from paying for the optimizer, the
+plots or Dask at start-up (the only reason for function-level imports here).
 """
 
 from __future__ import annotations
@@ -13,8 +19,9 @@ from pathlib import Path
 
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
-from testbed.errors import TestbedError
-from testbed.naming import sequence_label
+from testbed.errors import RequestError, TestbedError
+from testbed.model import SwitchKind
+from testbed.naming import parse_sequence, sequence_label
 
 
 def _matrix_text(rows) -> str:
@@ -58,7 +65,7 @@ def describe(compiled) -> str:
             [[s.name, f"J_{s.input_body} -> J_{s.output_body}",
               f"{_coord(model, s.input_body)} - {_coord(model, s.output_body)}"] for s in model.springs],
         )]
-    dampers = getattr(compiled.bodies, "dampers", ())
+    dampers = getattr(getattr(compiled, "bodies", None), "dampers", ())  # an arm keeps its bodies per joint
     if dampers:
         names = [b.name for b in model.bodies]
         parts += ["", "dampers", _table(
@@ -68,9 +75,12 @@ def describe(compiled) -> str:
              for d in dampers],
         )]
     if model.switches:
+        # an arm's joint coordinates are relative: its brake holds a drive body to the joint's housing
+        held_to = "housing" if "arm" in model.options else "frame"
         parts += ["", "switches", _table(
             ["switch", "kind", "acts on"],
-            [[s.name, s.kind, f"J_{s.bodies[0]} to " + ("frame" if s.kind == "brake" else f"J_{s.bodies[1]}")] for s in model.switches],
+            [[s.name, s.kind, f"J_{s.bodies[0]} to " + (held_to if s.kind == SwitchKind.BRAKE else f"J_{s.bodies[1]}")]
+             for s in model.switches],
         )]
     rows = []
     for m in model.modes:
@@ -90,8 +100,6 @@ def _cmd_compile(args: argparse.Namespace) -> int:
     from testbed.compiler import compile_file_full
 
     if (args.c or args.force) and not args.output:
-        from testbed.errors import RequestError
-
         flag = "--c" if args.c else "--force"
         raise RequestError(f"{flag} needs -o DIR: it acts on the files written there "
                            f"(e.g. testbed compile {args.file} -o build {flag})")
@@ -130,8 +138,6 @@ _MANIFEST = ".testbed-manifest"
 
 def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
     """Write into `out`, refusing to overwrite files testbed did not write (unless force)."""
-    from testbed.errors import RequestError
-
     manifest = out / _MANIFEST
     ours = set(manifest.read_text().split()) if manifest.exists() else set()
     names = ["model.json", "model.tex", "model.c", "model.h", "model.so"] + [f"{n}.casadi" for n in model.functions]
@@ -231,8 +237,8 @@ def _relaxed(model, tf, q0, args) -> int:
         }, indent=2))
     else:
         print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status})")
-        for label, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
-            print(f"  rounded {label:<20} re-solved exactly: {value:.4f} rad/s")
+        for key, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
+            print(f"  rounded {sequence_label(parse_sequence(key)):<20} re-solved exactly: {value:.4f} rad/s")
         print(f"best {sequence_label(res.sequence)} {res.objective:.4f} rad/s, phase durations "
               f"{', '.join(f'{d:.3f}' for d in res.durations)} s, {res.wall_time:.1f} s in all")
     return 0

@@ -65,7 +65,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from testbed.errors import RequestError, SolverError, solver_error
-from testbed.model import CasadiModel
+from testbed.model import CasadiModel, MotorSource
+from testbed.naming import sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
                                      split_outputs, velocity_of)
 from testbed.optimal.refine import cached_ocp
@@ -98,7 +99,7 @@ class Laws:
             self.phi_max = min(self.phi_max, self._phi_for_tau(sb.tau_raw))
         coord = {b.name: b.coordinate for b in model.bodies}
         self.v_out = velocity_of(model, coord.get(model.springs[0].output_body)) if sb else None
-        self.torque = model.motor_source == "torque"
+        self.torque = model.motor_source == MotorSource.TORQUE
         if self.torque:
             # torque-source motor: a velocity law becomes tau_m = tau_s + J_m (u_des - theta_dot) / t_v
             self.tau_max = data.u_max
@@ -268,7 +269,7 @@ def embed(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[Ph
 
 def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
     """True if `mode` keeps the system at rest at x0 with u = 0."""
-    if model.motor_source == "torque":
+    if model.motor_source == MotorSource.TORQUE:
         return False
     xdot = np.array(model.f(mode)(x0, 0.0, p)).ravel()
     return bool(np.all(np.abs(xdot) < 1e-9))
@@ -321,7 +322,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
         statuses = ", ".join(f"{r['start']}: {r['status']}" for r in record)
         kinds = [r["status"] for r in record]
         status = max(set(kinds), key=kinds.count) if kinds else "no start"  # the most frequent status
-        raise solver_error(status, f"no start converged for {ocp.model.name} {'->'.join(spec.sequence)} "
+        raise solver_error(status, f"no start converged for {ocp.model.name} {sequence_label(spec.sequence)} "
                                    f"({_fmt(spec)}); {statuses}")
     best.alternatives = _other_basins(best, found)
     best.info["starts"] = record
@@ -467,7 +468,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     """
     reason = launch_refusal(model, spec.sequence, spec.q0)
     if reason:
-        raise RequestError(f"{'->'.join(spec.sequence)} cannot launch: {reason}")
+        raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     p = ocp.params(params)
     x0 = spec_data(model, spec, p).x0
