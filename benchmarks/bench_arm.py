@@ -69,7 +69,8 @@ def bench_throw(repeats: int) -> None:
     model = compile_file(ROOT / "configs/arm2_bsa.tb", params="calibrated")
     print("\ncertified throw of configs/arm2_bsa.tb (calibrated, t_f = 0.6 s, 10 intervals per phase, "
           "3 rollout starts per event order; build included, fresh OCP cache per run):")
-    print(f"{'joints x switches':>18} {'orders':>6} {'phases':>6} {'median [s]':>11} {'tip speed':>10}")
+    print(f"{'joints x switches':>18} {'orders':>6} {'phases':>6} {'median [s]':>11} {'tip speed':>10} "
+          f"{'refined [s]':>11} {'refined':>8}")
     from testbed.compiler import compile_text
 
     one = compile_text("joint shoulder: M-S-B-C-L\nshoulder.L: Link(L = 0.052 kg*m^2, length = 0.4 m)\n",
@@ -80,15 +81,18 @@ def bench_throw(repeats: int) -> None:
         ("2 x 2", model, (("shoulder", ("STG", "BRK", "SEA")), ("elbow", ("STG", "BRK", "SEA")))),
     ]
     for label, m, seqs in cases:
-        times, value = [], None
-        for _ in range(repeats):
-            t = time.perf_counter()
-            res = solve_throw(m, ThrowSpec(seqs, tf=0.6, intervals=10), n_starts=3)
-            times.append(time.perf_counter() - t)
-            value = res.objective
+        runs = {}
+        for refine in (False, True):  # the screening grid only, then with the best order mesh-refined
+            times, value = [], None
+            for _ in range(repeats):
+                t = time.perf_counter()
+                res = solve_throw(m, ThrowSpec(seqs, tf=0.6, intervals=10), n_starts=3, refine=refine)
+                times.append(time.perf_counter() - t)
+                value = res.objective
+            runs[refine] = (statistics.median(times), value)
         n_orders = len(interleavings(dict(seqs)))
         print(f"{label:>18} {n_orders:>6} {len(interleavings(dict(seqs))[0].sequence):>6} "
-              f"{statistics.median(times):>11.2f} {value:>10.4f}")
+              f"{runs[False][0]:>11.2f} {runs[False][1]:>10.4f} {runs[True][0]:>11.2f} {runs[True][1]:>8.4f}")
     # plain baseline: one event order, one start from the default guess
     seqs = dict(cases[1][2])
     il = interleavings(seqs)[0]
