@@ -48,7 +48,7 @@ def rollout(model: CasadiModel, p: np.ndarray, x0: np.ndarray,
     x = np.asarray(x0, dtype=float).copy()
     out = []
     for i, (mode, T, law) in enumerate(phases):
-        step = _rk4_step(model, mode)
+        step = rk4_step(model, mode)
         locked = model.mode(mode).motor_locked  # the OCP holds u = 0 there
         if i > 0:
             x = np.array(model.g(mode)(x, p)).ravel()
@@ -77,7 +77,8 @@ def _cached(cache: dict, model: CasadiModel, key: tuple):
     return hit[1] if hit is not None and hit[0]() is model else None
 
 
-def _rk4_step(model: CasadiModel, mode: str) -> ca.Function:
+def rk4_step(model: CasadiModel, mode: str) -> ca.Function:
+    """One classical RK4 step of `mode`'s dynamics, ``(x, u, p, h) -> x_next`` (cached per model)."""
     key = (id(model), mode)
     if _cached(_STEP_CACHE, model, key) is None:
         f = _sx(model.f(mode))

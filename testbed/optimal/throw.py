@@ -35,7 +35,9 @@ from testbed.naming import sequence_id
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
 from testbed.optimal.refine import refine as refine_mesh
-from testbed.optimal.simulate import segments_of, simulate
+from testbed.optimal.audit import energy_audit
+from testbed.optimal.problem import params_vector
+from testbed.optimal.simulate import rk4_step, segments_of, simulate
 
 OBJECTIVE_FUNCTION = "throw_objective"
 OBJECTIVES = ("tip_speed", "joint_speed", "tip_direction")
@@ -298,19 +300,6 @@ class ThrowResult:
 
 
 # --------------------------------------------------------------------------- solving
-def _rk4(model: CasadiModel, mode: str) -> ca.Function:
-    f = model.f(mode)
-    x = ca.SX.sym("x", model.nx)
-    u = ca.SX.sym("u", model.nu)
-    p = ca.SX.sym("p", model.n_params)
-    h = ca.SX.sym("h")
-    k1 = f(x, u, p)
-    k2 = f(x + h / 2 * k1, u, p)
-    k3 = f(x + h / 2 * k2, u, p)
-    k4 = f(x + h * k3, u, p)
-    return ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-
-
 def rollout_starts(model: CasadiModel, p: np.ndarray, spec: ThrowSpec, il: Interleaving, x0: np.ndarray,
                    n: int = 4, dt: float = 5e-3) -> list[Start]:
     """Dynamically consistent guesses: each joint winds its spring (-s u_max) until its last
@@ -334,7 +323,7 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: ThrowSpec, il: Inter
         patterns = [pt for pt in patterns if pt[0] > 0]
     patterns = list(dict.fromkeys(patterns))[:n]
     T = spec.horizon / len(il.sequence)
-    steps = {m: _rk4(model, m) for m in set(il.sequence)}
+    steps = {m: rk4_step(model, m) for m in set(il.sequence)}
     starts = []
     for signs in patterns:
         x = x0.copy()
@@ -431,7 +420,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     if key not in cache:
         cache[key] = with_objective(model, spec.objective)
     omodel = cache[key]
-    p = _params(model, params)
+    p = params_vector(model, params)
     _check_one_motor_limit(model, p)
     x0 = rest_state(model, dict(spec.pose))
     seqs = dict(spec.sequences)
@@ -513,17 +502,6 @@ def _check_one_motor_limit(model: CasadiModel, p: np.ndarray) -> None:
                            "limit, so give them the same u_max / tau_max")
 
 
-def _params(model: CasadiModel, params) -> np.ndarray:
-    if params is None:
-        return model.p0()
-    if isinstance(params, Mapping):
-        return model.p0(**params)
-    pv = np.asarray(params, dtype=float).ravel()
-    if len(pv) != model.n_params:
-        raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.n_params}")
-    return pv
-
-
 # --------------------------------------------------------------------------- certification
 def verify_throw(model: CasadiModel, result: ThrowResult, x0: np.ndarray) -> dict:
     """Replay the optimal command (CVODES, impact maps at the switches); compare the objective."""
@@ -535,37 +513,3 @@ def verify_throw(model: CasadiModel, result: ThrowResult, x0: np.ndarray) -> dic
     return {"objective_collocation": float(sol.objective), "objective_simulation": v_sim,
             "mismatch": abs(v_sim - sol.objective) / max(abs(sol.objective), 1e-9),
             "max_state_error": float(np.max(np.abs(X - sim.x))) if len(sim.t) else 0.0}
-
-
-def energy_audit(model: CasadiModel, solution: Solution, points_per_second: int = 4000) -> dict:
-    """motor work = delta(kinetic + potential) + friction + impact losses, for vector controls."""
-    p = np.asarray(solution.params, dtype=float)
-    power, outputs = model.functions["power"], model.functions["outputs"]
-    starts = np.concatenate([[0.0], np.cumsum(solution.durations)])
-    w_motor = w_fric = 0.0
-    for k, dur in enumerate(solution.durations):
-        if dur <= 0:
-            continue
-        n = max(200, int(points_per_second * dur))
-        eps = 1e-9 * max(dur, 1.0)
-        t = np.linspace(starts[k] + eps, starts[k + 1] - eps, n)
-        X, U, _ = solution.sample(t)
-        pm, pf = np.empty(n), np.empty(n)
-        for i in range(n):
-            a, b = power(X[i], U[i], p)
-            pm[i], pf[i] = float(a), float(b)
-        w_motor += float(np.trapezoid(pm, t))
-        w_fric += float(np.trapezoid(pf, t))
-    ph = solution.phases
-
-    def energies(x):
-        out = outputs(x, 0.0, p)
-        return float(out[2]), float(out[3])
-
-    impact = sum(energies(ph[k - 1].x[-1])[0] - energies(ph[k].x[0])[0] for k in range(1, len(ph)))
-    (e0k, e0p), (efk, efp) = energies(ph[0].x[0]), energies(ph[-1].x[-1])
-    residual = w_motor - (efk - e0k) - (efp - e0p) - w_fric - impact
-    scale = max(abs(w_motor), abs(efk - e0k) + abs(efp - e0p) + w_fric + abs(impact), 1e-9)
-    return {"motor_work": w_motor, "delta_kinetic": efk - e0k, "delta_potential": efp - e0p,
-            "friction_loss": w_fric, "impact_loss": impact, "residual": residual,
-            "relative_residual": abs(residual) / scale}
