@@ -242,7 +242,7 @@ def _guess(rp: RelaxedProblem, kind: int) -> np.ndarray:
     x_guess = np.zeros((nx, N + 1))
     x_guess[:, 0] = data.x0
     for k in range(N):  # dynamically consistent guess: simulate the mixture
-        x_guess[:, k + 1] = np.ravel(rp.step(x_guess[:, k], u_guess[k], w_guess[:, k], data.p, H / N))
+        x_guess[:, k + 1] = rp.step(x_guess[:, k], u_guess[k], w_guess[:, k], data.p, H / N).full().ravel()
         if not np.all(np.isfinite(x_guess[:, k + 1])):
             x_guess[:, k + 1:] = x_guess[:, [k]]
             break
