@@ -160,15 +160,7 @@ def _rk4(f: ca.Function, nx: int, n_sub: int) -> ca.Function:
     u = ca.SX.sym("u", f.size1_in(1))
     p = ca.SX.sym("p", f.size1_in(2))
     h = ca.SX.sym("h")
-    dt = h / n_sub
-    xk = x
-    for _ in range(n_sub):
-        k1 = f(xk, u, p)
-        k2 = f(xk + dt / 2 * k1, u, p)
-        k3 = f(xk + dt / 2 * k2, u, p)
-        k4 = f(xk + dt * k3, u, p)
-        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4", [x, u, p, h], [xk])
+    return ca.Function("rk4", [x, u, p, h], [_rk4_sx(f, x, u, p, h, n_sub)])
 
 
 @dataclass
