@@ -331,27 +331,37 @@ def _name_bodies(assembly: Assembly, comps: _Components, keep: list[int],
 
 # --- springs and switches between bodies ------------------------------------------
 
+def _ends(kind: str, inst, element, comps: _Components, bodies: list[Body], index_of: dict[int, int],
+          diags: Diagnostics) -> tuple[int, int] | None:
+    """The (input, output) bodies of a two-ended element (a spring or a damper), or None
+    with a diagnostic when its ends are rigidly joined."""
+    bi, bo = index_of[comps.of[(inst.name, element.input)]], index_of[comps.of[(inst.name, element.output)]]
+    if bi == bo:
+        diags.add(
+            AssemblyError,
+            f"{kind} {inst.name} is short-circuited: its input and output are rigidly joined "
+            f"(both on body J_{bodies[bi].name}: {', '.join(f'{a}.{b}' for a, b in bodies[bi].shafts)})",
+            inst.pos,
+        )
+        return None
+    return bi, bo
+
+
 def _springs(assembly: Assembly, comps: _Components, bodies: list[Body], index_of: dict[int, int],
              diags: Diagnostics) -> list[Spring]:
     """Every spring between two different bodies (one whose ends are rigidly joined is an error)."""
     springs = []
     for inst in assembly.instances:
         for sp in inst.definition.springs:
-            bi, bo = index_of[comps.of[(inst.name, sp.input)]], index_of[comps.of[(inst.name, sp.output)]]
-            if bi == bo:
-                diags.add(
-                    AssemblyError,
-                    f"spring {inst.name} is short-circuited: its input and output are rigidly joined "
-                    f"(both on body J_{bodies[bi].name}: {', '.join(f'{a}.{b}' for a, b in bodies[bi].shafts)})",
-                    inst.pos,
+            ends = _ends("spring", inst, sp, comps, bodies, index_of, diags)
+            if ends is not None:
+                springs.append(
+                    Spring(
+                        inst.name, *ends, _full(inst, sp.stiffness), _full(inst, sp.deflection_limit),
+                        _full(inst, sp.torque_limit),
+                        tuple(_full(inst, h) for h in sp.hysteresis) if sp.hysteresis else None,
+                    )
                 )
-                continue
-            springs.append(
-                Spring(
-                    inst.name, bi, bo, _full(inst, sp.stiffness), _full(inst, sp.deflection_limit),
-                    _full(inst, sp.torque_limit), tuple(_full(inst, h) for h in sp.hysteresis) if sp.hysteresis else None,
-                )
-            )
     return springs
 
 
@@ -361,16 +371,9 @@ def _dampers(assembly: Assembly, comps: _Components, bodies: list[Body], index_o
     dampers = []
     for inst in assembly.instances:
         for dp in inst.definition.dampers:
-            bi, bo = index_of[comps.of[(inst.name, dp.input)]], index_of[comps.of[(inst.name, dp.output)]]
-            if bi == bo:
-                diags.add(
-                    AssemblyError,
-                    f"damper {inst.name} is short-circuited: its input and output are rigidly joined "
-                    f"(both on body J_{bodies[bi].name}: {', '.join(f'{a}.{b}' for a, b in bodies[bi].shafts)})",
-                    inst.pos,
-                )
-                continue
-            dampers.append(Damper(inst.name, bi, bo, _full(inst, dp.damping)))
+            ends = _ends("damper", inst, dp, comps, bodies, index_of, diags)
+            if ends is not None:
+                dampers.append(Damper(inst.name, *ends, _full(inst, dp.damping)))
     return dampers
 
 
