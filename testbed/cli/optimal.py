@@ -68,7 +68,7 @@ def _spec(args, model):
         raise RequestError(f"--tf must be positive, got {tf:g} s (a launch needs time)")
     if tf_max is not None and tf_max <= 0:
         raise RequestError(f"--tf-max must be positive, got {tf_max:g} s")
-    return make_spec(args.sequence, tf=tf, tf_max=tf_max, q0=q0, direction=args.direction)
+    return make_spec(args.sequence, tf=tf, tf_max=tf_max, q0=q0, direction=args.direction, model=model)
 
 
 def discretization_text(disc: dict) -> str:

@@ -17,7 +17,7 @@ from testbed.errors import SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
-from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, params_vector
+from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, mode_frequency, params_vector
 from testbed.optimal.transcription import Ocp, Solution
 from testbed.optimal.simulate import replay as _replay
 from testbed.optimal.simulate import verify
@@ -26,29 +26,98 @@ from testbed.optimal.simulate import verify
 DEFAULT_TF_MAX = 0.5
 
 
-def default_collocation(sequence: Sequence[str], horizon: float) -> tuple[Collocation, ...]:
-    """Radau degree 3; 10 intervals per leading phase, 40 per second (>= 20) in the last.
+#: a phase resolves its fastest excitable oscillation with at least this many Radau points
+#: per period (degree x intervals per period) on the default grid, else its degree is raised
+POINTS_PER_PERIOD = 12
+#: the span [s] over which a leading phase's 10 intervals are checked: its length is set by
+#: the spring and motor (charging, positioning), not by t_f, as its fixed interval count is
+LEADING_SPAN = 0.25
+#: the collocation degree of a stiff phase (Radau IIA of order 2 * 5 - 1 = 9)
+STIFF_DEGREE = 5
+#: at most this many intervals in a stiff phase of the default grid (the refinement may double it)
+STIFF_MAX_INTERVALS = 160
+#: Ipopt options of a problem with a stiff phase: MUMPS' scaling on (`IPOPT_DEFAULTS` turn it
+#: off for the BSA's sake).  Measured on configs/two_springs.tb: without it the stiff
+#: collocation rows (h K / J ~ 1e3) make MUMPS delay pivots and reallocate (1-2 s per
+#: iteration, starts at Ipopt's 20 s wall limit); with it no start exceeds 2 s.
+STIFF_IPOPT = {"mumps_scaling": 77}
+
+
+def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiModel | None = None,
+                        params=None) -> tuple[Collocation, ...]:
+    """Radau degree 3; 10 intervals per leading phase, 40 per second (>= 20) in the last;
+    a stiff phase (with `model`) gets degree `STIFF_DEGREE`.
 
     The last phase carries the launch (bang-bang commands, friction at
     velocity reversals); 30 intervals over 1 s left collocation vs simulation
     at up to 1.1 % on some local optima, 40 keep it near 0.1 %.
+
+    With the model, each phase is checked against its fastest oscillation
+    (`mode_frequency`, linearized at rest; in the first phase only what the
+    motor excites from rest): over the phase's span (the horizon for the
+    last phase, `LEADING_SPAN` for a leading one: the 10 : 40 ratio of the
+    grid at t_f = 1 s), the grid must give `POINTS_PER_PERIOD` collocation
+    points per period.  A phase that does not gets degree `STIFF_DEGREE` (more points
+    per interval, the same 40 commands per second: the stiff spring's
+    oscillation must be resolved, not commanded) and, if that is still too
+    few, more intervals, at most `STIFF_MAX_INTERVALS`.  On
+    configs/two_springs.tb (K2 = 30 N*m/rad on a 5.3e-4 kg*m^2 shaft, 74 rad/s in SEA) the
+    degree-3 grid gives 10 points per period and its globalization lands in
+    a basin 6.5 % below the one degree 5 finds (4.49 against 4.79 rad/s,
+    both verified by simulation).  The BSA's, the SEA's and the clutched
+    SEA's grids are unchanged (>= 14 points per period in every mode).
+
+    Examples
+    --------
+    >>> [c.intervals for c in default_collocation(("BRK", "SEA"), 1.0)]
+    [10, 40]
     """
     last = Collocation("radau", 3, max(20, int(math.ceil(40 * horizon))))
-    return tuple([Collocation("radau", 3, 10)] * (len(sequence) - 1) + [last])
+    cols = [Collocation("radau", 3, 10)] * (len(sequence) - 1) + [last]
+    if model is None:
+        return tuple(cols)
+    for ph, mode in enumerate(sequence):
+        share = horizon if ph == len(sequence) - 1 else min(horizon, LEADING_SPAN)
+        periods = mode_frequency(model, mode, params, from_rest=ph == 0) * share / (2 * math.pi)
+        col = cols[ph]
+        if periods <= 0 or col.degree * col.intervals >= POINTS_PER_PERIOD * periods:
+            continue
+        intervals = max(col.intervals, int(math.ceil(POINTS_PER_PERIOD * periods / STIFF_DEGREE)))
+        cols[ph] = Collocation(col.scheme, STIFF_DEGREE, min(intervals, max(col.intervals, STIFF_MAX_INTERVALS)))
+    return tuple(cols)
+
+
+def is_stiff(collocation: Sequence[Collocation]) -> bool:
+    """True if `default_collocation` raised the degree of a phase (a stiff problem)."""
+    return any(c.degree == STIFF_DEGREE for c in collocation)
 
 
 def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | None = None,
               q0: float = 0.0, direction: int | None = None,
-              collocation: Collocation | tuple | None = None, horizon: float | None = None) -> OcpSpec:
+              collocation: Collocation | tuple | None = None, horizon: float | None = None,
+              model: CasadiModel | None = None, params=None) -> OcpSpec:
     """An `OcpSpec` with the default collocation for its horizon.
 
     `horizon` fixes the grid for a whole sweep (so one solver serves it).
+    With `model` (and `params`: None for the model's set) the grid is sized
+    by the stiffest mode of each phase (`default_collocation`) and a stiff
+    problem gets `STIFF_IPOPT`; every entry point passes its model, so they
+    solve the same problem.
+
+    Examples
+    --------
+    >>> import testbed
+    >>> bsa = testbed.compile_text("M-S-B-C-L")
+    >>> make_spec(("BRK", "SEA"), tf=1.0, model=bsa).collocation == make_spec(("BRK", "SEA"), tf=1.0).collocation
+    True
     """
     if tf is not None:
         check_horizon(tf, "t_f")
     H = check_horizon(horizon if horizon is not None else (tf if tf is not None else tf_max), "t_f (or t_f max)")
-    col = collocation if collocation is not None else default_collocation(sequence, H)
-    return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col)
+    col = collocation if collocation is not None else default_collocation(sequence, H, model, params)
+    ipopt = dict(STIFF_IPOPT) if collocation is None and is_stiff(col) else {}
+    return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col,
+                   ipopt=ipopt)
 
 
 def _optimize_task(args):

@@ -424,3 +424,63 @@ def spec_data(model: CasadiModel, spec: "OcpSpec", params=None) -> ProblemData:
     """`problem_data` for an `OcpSpec`."""
     return problem_data(model, params, q0=spec.q0, body=spec.body, direction=spec.objective_direction,
                         objective=spec.objective, x0=spec.x0)
+
+
+_FREQ_CACHE: dict = {}
+
+
+def mode_frequency(model: CasadiModel, mode: str, params=None, from_rest: bool = False) -> float:
+    """The highest natural frequency [rad/s] of `mode`'s dynamics, linearized at rest.
+
+    The Jacobian of ``f_<mode>`` at x = 0, u = 0 (CasADi, exact) has
+    eigenvalues ``-zeta w +- i w sqrt(1 - zeta^2)`` for each elastic mode;
+    the largest ``|lambda|`` of a complex pair is returned (0.0 if the mode
+    has no oscillation).  Coulomb friction is linearized as sliding: its
+    smoothing ``tanh(v / model.eps)`` has the slope ``tau_C / eps`` at rest,
+    an artificial damping that turns every oscillation into real decays
+    (two_springs' SEA mode at rest) while a moving launch sees a constant
+    torque.  Real eigenvalues (pure decays) need no resolution: Radau
+    collocation is L-stable.
+
+    With `from_rest`, only the oscillations the motor can excite in this
+    mode are counted (controllable from u: the left eigenvector is not
+    orthogonal to ``df/du``), as in a first phase that starts at rest; a
+    later phase starts from whatever the earlier ones left, so every
+    oscillation counts.
+
+    Examples
+    --------
+    >>> import testbed
+    >>> m = testbed.compile_text("M-S-L\\nL: Link(a = rigid, L_m = 0 kg)\\nS: Spring(K = 10 N*m/rad, d = 0 N*m*s/rad)")
+    >>> J = float(m.bodies[-1].inertia)   # the link side: link, spring output, bearing
+    >>> abs(mode_frequency(m, "SEA") - (10 / J) ** 0.5) < 1e-6 * (10 / J) ** 0.5   # w = sqrt(K / J)
+    True
+    """
+    pv = np.array(params_vector(model, params), dtype=float)
+    key = (id(model), mode, bool(from_rest), pv.tobytes())
+    hit = _FREQ_CACHE.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    if "model.eps" in model.param_names:
+        pv[model.param_index("model.eps")] = 1e9  # friction as sliding: no slope at v = 0
+    f = model.f(mode)
+    x = ca.SX.sym("x", model.nx)
+    u = ca.SX.sym("u", model.nu)
+    fx = f(x, u, pv)
+    jac = ca.Function("linearized", [x, u], [ca.jacobian(fx, x), ca.jacobian(fx, u)])
+    A, B = (np.array(m, dtype=float) for m in jac(np.zeros(model.nx), np.zeros(model.nu)))
+    lam, V = np.linalg.eig(A)
+    scale = max(np.abs(lam).max(initial=0.0), 1e-12)
+    osc = np.abs(lam.imag) > 1e-9 * scale
+    if from_rest:
+        # PBH test: lambda is uncontrollable from u iff [A - lambda I, B] loses rank
+        size = np.linalg.norm(A) + np.linalg.norm(B) + 1e-300
+        for i in np.flatnonzero(osc):
+            M = np.hstack([A - lam[i] * np.eye(model.nx), B.astype(complex)])
+            if np.linalg.svd(M, compute_uv=False)[-1] < 1e-9 * size:
+                osc[i] = False
+    w = float(np.abs(lam[osc]).max(initial=0.0))
+    if len(_FREQ_CACHE) > 256:
+        _FREQ_CACHE.clear()
+    _FREQ_CACHE[key] = (model, w)
+    return w

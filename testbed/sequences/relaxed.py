@@ -284,7 +284,8 @@ def _resolve_roundings(model, data, result: RelaxedResult, segs, tf, q0, tf_max)
     for cand, _, _ in segs:
         if cand in tried or launch_refusal(model, cand, q0):
             continue
-        spec = make_spec(cand, tf=tf, q0=q0) if tf is not None else make_spec(cand, tf_max=tf_max, q0=q0)
+        spec = (make_spec(cand, tf=tf, q0=q0, model=model, params=data.p) if tf is not None
+                else make_spec(cand, tf_max=tf_max, q0=q0, model=model, params=data.p))
         try:
             tried[cand] = optimize(model, spec, params=data.p)
         except SolverError as exc:

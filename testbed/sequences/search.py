@@ -106,16 +106,16 @@ def prune_reason(model: CasadiModel, sequence: Sequence[str], q0: float = 0.0) -
     return launch_refusal(model, sequence, q0)
 
 
-def _spec(sequence, tf, q0, tf_max):
+def _spec(sequence, tf, q0, tf_max, model=None, params=None):
     if tf is not None:
-        return make_spec(sequence, tf=tf, q0=q0)
-    return make_spec(sequence, tf_max=tf_max, q0=q0)
+        return make_spec(sequence, tf=tf, q0=q0, model=model, params=params)
+    return make_spec(sequence, tf_max=tf_max, q0=q0, model=model, params=params)
 
 
 def _solve_one(model, sequence, tf, q0, tf_max, params, baseline):
     t = time.perf_counter()
     try:
-        sol = optimize(model, _spec(sequence, tf, q0, tf_max), params=params, baseline=baseline)
+        sol = optimize(model, _spec(sequence, tf, q0, tf_max, model, params), params=params, baseline=baseline)
         return sol, sol.status, time.perf_counter() - t
     except SolverError as exc:
         return None, exc.status, time.perf_counter() - t

@@ -205,8 +205,10 @@ def solve_point(point: Point) -> dict:
     try:
         model = _model(point.model_dir, point.source, point.params, point.libraries)
         q0 = math.radians(point.q0_deg)
-        spec = make_spec(point.sequence, tf=point.tf, q0=q0) if point.tf is not None else make_spec(point.sequence, tf_max=point.tf_max, q0=q0)
-        sol = optimize(model, spec, params=dict(point.overrides), refine=True)  # the value `solve` reports
+        over = dict(point.overrides)
+        spec = (make_spec(point.sequence, tf=point.tf, q0=q0, model=model, params=over) if point.tf is not None
+                else make_spec(point.sequence, tf_max=point.tf_max, q0=q0, model=model, params=over))
+        sol = optimize(model, spec, params=over, refine=True)  # the value `solve` reports
         row.update(status=sol.status, objective=round(sol.objective, 10), final_velocity=round(sol.final_velocity, 10),
                    durations=json.dumps([round(d, 6) for d in sol.durations]), iterations=sol.iterations, error="")
     except SolverError as exc:

@@ -85,7 +85,8 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
         n_starts = 8 if kind == "tf" else 16
     order = np.argsort(values, kind="stable") if kind == "tf" else np.argsort(np.abs(values), kind="stable")
     H = max(values) if kind == "tf" else tf_max
-    base = make_spec(sequence, tf=H, horizon=H) if kind == "tf" else make_spec(sequence, tf_max=tf_max)
+    base = (make_spec(sequence, tf=H, horizon=H, model=model, params=params) if kind == "tf"
+            else make_spec(sequence, tf_max=tf_max, model=model, params=params))
     ocp = ocp if ocp is not None else build_ocp(model, base)
     t0 = time.perf_counter()
     sols: list = [None] * len(values)
