@@ -1,0 +1,100 @@
+"""Stiff chains (issue 9, item 5): the default grid sized by each phase's fastest mode.
+
+`mode_frequency` against hand-derived natural frequencies at seeded random
+parameters; the grid rule's invariants (the BSA's grid unchanged, every
+phase of a stiff problem resolved); and the certified solve of
+configs/two_springs.tb verified by simulation.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS
+from testbed import compile_file, compile_text
+from testbed.optimal.launch import (LEADING_SPAN, POINTS_PER_PERIOD, STIFF_IPOPT, make_spec,
+                                    solve_launch)
+from testbed.optimal.problem import mode_frequency
+
+
+def _inertia(model, name):
+    return next(float(b.inertia) for b in model.bodies if b.name == name)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sea_frequency_is_sqrt_k_over_j(seed):
+    rng = np.random.default_rng(seed)
+    K, J = rng.uniform(2, 80), rng.uniform(0.005, 0.2)
+    # velocity-source motor: the spring ties the link to a commanded angle; no gravity, no damping
+    model = compile_text(f"M-S-L\nS: Spring(K = {K} N*m/rad, d = 0 N*m*s/rad)\n"
+                         f"L: Link(a = rigid, L = {J} kg*m^2, L_m = 0 kg, d = 0 N*m*s/rad)")
+    w = math.sqrt(K / _inertia(model, "l"))
+    assert mode_frequency(model, "SEA") == pytest.approx(w, rel=1e-9)
+    assert mode_frequency(model, "SEA", from_rest=True) == pytest.approx(w, rel=1e-9)
+    # friction does not hide the oscillation (it is linearized as sliding, not by tanh's slope at rest)
+    assert "model.eps" in model.param_names
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_two_springs_shaft_mode_counts_only_where_the_motor_can_reach_it(seed):
+    rng = np.random.default_rng(seed)
+    K2 = rng.uniform(10, 60)
+    model = compile_text(f"M-S-B-C-S-L\nS2: Spring(input = b, K = {K2} N*m/rad, d = 0 N*m*s/rad)\n"
+                         "L: Link(a = rigid, L_m = 0 kg, d = 0 N*m*s/rad)", params="calibrated")
+    J_r, J_l = _inertia(model, "r"), _inertia(model, "l")
+    w_shaft = math.sqrt(K2 * (1 / J_r + 1 / J_l))  # the free shaft r against the link through S2
+    # B: the brake holds s, the clutch is open: r-S2-l oscillates, but no motor command reaches it
+    assert mode_frequency(model, "B") == pytest.approx(w_shaft, rel=1e-9)
+    assert mode_frequency(model, "B", from_rest=True) == 0.0
+    # B_C: r is held with s; the link swings on S2 alone, still out of the motor's reach
+    assert mode_frequency(model, "B_C") == pytest.approx(math.sqrt(K2 / J_l), rel=1e-9)
+    assert mode_frequency(model, "B_C", from_rest=True) == 0.0
+
+
+def _sequences(model, n):
+    return [s for k in range(1, n + 1) for s in itertools.product(model.mode_names, repeat=k)]
+
+
+def test_the_bsa_default_grid_does_not_move():
+    for params in ("paper", "calibrated"):
+        bsa = compile_file(CONFIGS / "bsa.tb", params=params)
+        for seq in _sequences(bsa, 3):
+            for tf in (0.2, 0.5, 1.0, 2.0):
+                spec, plain = make_spec(seq, tf=tf, model=bsa), make_spec(seq, tf=tf)
+                assert spec.collocation == plain.collocation and dict(spec.ipopt) == {}, (params, seq, tf)
+            assert make_spec(seq, tf_max=0.5, q0=0.5, model=bsa).collocation == make_spec(seq, tf_max=0.5).collocation
+
+
+def test_every_phase_of_two_springs_gets_its_points_per_period():
+    model = compile_file(CONFIGS / "two_springs.tb", params="calibrated")
+    stiff = 0
+    for seq in _sequences(model, 2):
+        for tf in (0.4, 1.0, 2.0):
+            spec = make_spec(seq, tf=tf, model=model)
+            for ph, (mode, col) in enumerate(zip(seq, spec.collocation)):
+                span = tf if ph == len(seq) - 1 else min(tf, LEADING_SPAN)
+                periods = mode_frequency(model, mode, from_rest=ph == 0) * span / (2 * math.pi)
+                # resolved, or at the interval cap
+                assert col.degree * col.intervals >= POINTS_PER_PERIOD * periods or col.intervals >= 160
+            if spec.ipopt:
+                stiff += 1
+                assert dict(spec.ipopt) == STIFF_IPOPT
+    assert stiff > 0
+    # the launch problem of issue 9: SEA's 74 rad/s (K2 = 30 N*m/rad on the light input shaft)
+    spec = make_spec(("B", "SEA"), tf=1.0, model=model)
+    assert [c.degree for c in spec.collocation] == [3, 5]
+
+
+@pytest.mark.slow
+def test_two_springs_certified_solve_agrees_with_the_simulation():
+    model = compile_file(CONFIGS / "two_springs.tb", params="calibrated")
+    sol = solve_launch(model, make_spec(("B", "SEA"), tf=1.0, model=model))
+    sim, disc = sol.info["simulation"], sol.info["discretization"]
+    assert sol.success
+    assert sim["mismatch"] < 0.01
+    assert abs(sim["v_simulation"] - sol.objective) < 0.01 * sol.objective
+    assert disc["converged"], disc["rounds"]
