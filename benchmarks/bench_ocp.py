@@ -7,7 +7,10 @@ the total of `reproduce` (both experiments, both actuators, 2 workers), the
 full-sweep consistency checks, and the ratio against a plain single-start
 CasADi Opti formulation of the same BSA BRK->SEA problem written below.
 
-    python benchmarks/bench_ocp.py [--params calibrated] [--repeats 5] [--quick]
+The stiff chain configs/two_springs.tb (issue 9 item 5): the certified B->SEA
+solve, median over 3, against the plain degree-3 grid (`--only two_springs`).
+
+    python benchmarks/bench_ocp.py [--params calibrated] [--repeats 5] [--quick] [--only two_springs]
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from testbed.optimal.globalize import optimize
 from testbed.optimal.transcription import build_ocp
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "bsa.tb"
+TWO_SPRINGS = CONFIG.parent / "two_springs.tb"
 
 
 def plain_opti(model, tf: float = 1.0, n1: int = 10, n2: int = 30, d: int = 3):
@@ -128,6 +132,36 @@ def bench_certified(model, repeats):
     return statistics.median(walls)
 
 
+def bench_two_springs(params: str, repeats: int = 3):
+    """Issue 9 item 5: the certified B->SEA solve of configs/two_springs.tb at t_f = 1 s
+    (K2 = 30 N*m/rad on a light shaft) on the stiffness-sized default grid (`make_spec(...,
+    model=)`), median over `repeats`; then once on the plain degree-3 grid (`make_spec` without
+    the model: the grid before issue 9 item 5) as the baseline."""
+    model = compile_file(TWO_SPRINGS, params=params)
+
+    def once(spec):
+        t0 = time.perf_counter()
+        sol = solve_launch(model, spec)
+        return time.perf_counter() - t0, sol
+
+    def line(label, walls, sol):
+        d, eff = sol.info["discretization"], sol.info.get("effort", {})
+        print(f"two_springs B->SEA t_f = 1 s, {label}: v = {sol.objective:.4f} rad/s "
+              f"(durations {np.round(sol.durations, 3)}), median {statistics.median(walls):.1f} s over {len(walls)} "
+              f"({', '.join(f'{w:.1f}' for w in walls)}); Ipopt runs {eff.get('ipopt_runs', '?')}, "
+              f"iterations {eff.get('iterations', '?')}; start grid "
+              f"{[(c.degree, c.intervals) for c in sol.spec.collocation]} -> final {d['grid']}, "
+              f"simulation mismatch {100 * sol.info['simulation']['mismatch']:.3f} %, "
+              f"error estimate {d['error_estimate']}, converged {d['converged']}")
+
+    spec = make_spec(("B", "SEA"), tf=1.0, model=model)
+    runs = [once(spec) for _ in range(repeats)]
+    line("stiffness-sized grid", [w for w, _ in runs], runs[-1][1])
+    wall, sol = once(make_spec(("B", "SEA"), tf=1.0))
+    line("plain degree-3 grid", [wall], sol)
+    return statistics.median(w for w, _ in runs)
+
+
 def bench_cli(repeats):
     """A whole `testbed solve` (a fresh process) against `python -c "import testbed"`."""
     import subprocess
@@ -152,7 +186,11 @@ def main():
     ap.add_argument("--params", default="calibrated")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="skip reproduce")
+    ap.add_argument("--only", choices=["two_springs"], help="run one measurement only")
     args = ap.parse_args()
+    if args.only == "two_springs":
+        bench_two_springs(args.params, min(args.repeats, 3))
+        return
     model = compile_file(CONFIG, params=args.params)
     print(f"== testbed OCP benchmark, parameter set {args.params} ==")
     t0 = time.perf_counter()
@@ -168,6 +206,7 @@ def main():
           f"mismatch {100 * full.info['simulation']['mismatch']:.3f} %")
     obj, it, wall, status = plain_opti(model)
     print(f"plain Opti BRK->SEA t_f = 1 s (cold, defaults): v = {obj:.4f} rad/s, {it} it, {wall:.2f} s, {status}")
+    bench_two_springs(args.params, min(args.repeats, 3))
     print(f"ratio plain Opti / testbed single solve: {wall / b_single:.1f}x time; "
           f"plain Opti / testbed globalized: {wall / b_glob:.2f}x time, "
           f"objective {obj:.3f} vs {b.objective:.3f} rad/s")
