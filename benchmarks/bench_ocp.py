@@ -144,21 +144,22 @@ def bench_two_springs(params: str, repeats: int = 3):
         sol = solve_launch(model, spec)
         return time.perf_counter() - t0, sol
 
-    def line(label, walls, sol):
+    def line(label, walls, sol, spec):
         d, eff = sol.info["discretization"], sol.info.get("effort", {})
         print(f"two_springs B->SEA t_f = 1 s, {label}: v = {sol.objective:.4f} rad/s "
               f"(durations {np.round(sol.durations, 3)}), median {statistics.median(walls):.1f} s over {len(walls)} "
               f"({', '.join(f'{w:.1f}' for w in walls)}); Ipopt runs {eff.get('ipopt_runs', '?')}, "
               f"iterations {eff.get('iterations', '?')}; start grid "
-              f"{[(c.degree, c.intervals) for c in sol.spec.collocation]} -> final {d['grid']}, "
+              f"{[(c.degree, c.intervals) for c in spec.collocation]} -> final {d['grid']}, "
               f"simulation mismatch {100 * sol.info['simulation']['mismatch']:.3f} %, "
               f"error estimate {d['error_estimate']}, converged {d['converged']}")
 
     spec = make_spec(("B", "SEA"), tf=1.0, model=model)
     runs = [once(spec) for _ in range(repeats)]
-    line("stiffness-sized grid", [w for w, _ in runs], runs[-1][1])
-    wall, sol = once(make_spec(("B", "SEA"), tf=1.0))
-    line("plain degree-3 grid", [wall], sol)
+    line("stiffness-sized grid", [w for w, _ in runs], runs[-1][1], spec)
+    plain = make_spec(("B", "SEA"), tf=1.0)
+    wall, sol = once(plain)
+    line("plain degree-3 grid", [wall], sol, plain)
     return statistics.median(w for w, _ in runs)
 
 
