@@ -18,3 +18,28 @@ def test_same_solve_twice_gives_identical_results():
     assert results[0][0] == results[1][0]
     assert results[0][1] == results[1][1]
     np.testing.assert_array_equal(results[0][2], results[1][2])
+
+
+def test_fork_map_keeps_task_order_and_raises_a_task_error():
+    from testbed.optimal.parallel import fork_map
+
+    assert fork_map([lambda i=i: i * i for i in range(5)], n=2) == [0, 1, 4, 9, 16]
+    try:
+        fork_map([lambda: 1, lambda: 1 / 0], n=2)
+    except ZeroDivisionError:
+        pass
+    else:
+        raise AssertionError("the worker's exception was lost")
+
+
+def test_one_worker_and_two_give_the_same_certified_answer(monkeypatch):
+    """Issue 9: the starts and the refinement's basins run on both cores; the answer must not move."""
+    model = compile_text((CONFIGS / "bsa.tb").read_text(), params="calibrated")
+    spec = make_spec(("BRK", "SEA"), tf=0.4)
+    results = []
+    for n in ("1", "2"):
+        monkeypatch.setenv("TESTBED_WORKERS", n)
+        sol = optimize(model, spec, n_starts=6, refine=True)
+        results.append((sol.objective, tuple(sol.durations), sol.info["discretization"]["grid"],
+                        [r["objective"] for r in sol.info["starts"]]))
+    assert results[0] == results[1]

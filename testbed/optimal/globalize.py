@@ -69,6 +69,7 @@ from testbed.model import CasadiModel, MotorSource
 from testbed.naming import sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
                                      split_outputs, velocity_of)
+from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.simulate import rollout
@@ -295,8 +296,8 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     record = []
     best: Solution | None = None
     found: list[Solution] = []
-    for st in starts:
-        sol = ocp.solve(p, st.phases, spec=spec, raise_on_failure=False)
+    sols = fork_map([lambda st=st: ocp.solve(p, st.phases, spec=spec, raise_on_failure=False) for st in starts])
+    for st, sol in zip(starts, sols):
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
                        "iterations": sol.iterations, "wall_time": sol.wall_time})
         if sol.success:
@@ -472,16 +473,16 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     p = ocp.params(params)
     x0 = spec_data(model, spec, p).x0
-    if baseline is None and suffixes and len(spec.sequence) > 1:
-        sub = suffix_spec(spec)
-        if launch_refusal(model, sub.sequence, sub.q0) is None:
-            try:
-                baseline = optimize(model, sub, params=p, n_starts=n_starts, ladder=ladder, refine=False)
-            except SolverError:
-                baseline = None
-    rungs = []
+    # the suffix sequence and the continuation ladder are independent: one core each (`fork_map`)
+    tasks = {}
+    sub = suffix_spec(spec) if len(spec.sequence) > 1 else None
+    if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
+        tasks["suffix"] = lambda: _optimize_or_none(model, sub, params=p, n_starts=n_starts, ladder=ladder)
     if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
-        previous = _ladder(model, ocp, p, spec, n_starts, rungs)
+        tasks["ladder"] = lambda: _ladder(model, ocp, p, spec, n_starts)
+    done = dict(zip(tasks, fork_map(list(tasks.values()))))
+    baseline = done.get("suffix", baseline)
+    previous, rungs = done.get("ladder", (previous, []))
     starts: list[Start] = []
     floor, floor_start = None, None
     if previous is not None:
@@ -520,10 +521,19 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     return sol
 
 
-def _ladder(model, ocp, p, spec, n_starts, rungs) -> Solution | None:
+def _optimize_or_none(model, spec, **kw) -> Solution | None:
+    """`optimize` on the starting grid; None if no start converged."""
+    try:
+        return optimize(model, spec, refine=False, **kw)
+    except SolverError:
+        return None
+
+
+def _ladder(model, ocp, p, spec, n_starts) -> tuple[Solution | None, list[dict]]:
     """The internal continuation ladder: solve at ``LADDER`` fractions of t_f, each
-    rung continuing from the one below (rest prepended); returns the top rung."""
-    prev = None
+    rung continuing from the one below (rest prepended); returns the top rung and
+    the record of every rung."""
+    prev, rungs = None, []
     for frac in LADDER:
         rung = dataclasses.replace(spec, tf=spec.tf * frac)
         starts = []
@@ -539,4 +549,4 @@ def _ladder(model, ocp, p, spec, n_starts, rungs) -> Solution | None:
         rungs.append({"tf": rung.tf, "objective": sol.objective, "starts": len(sol.info["starts"]),
                       "iterations": sol.info["iterations_total"]})
         prev = sol
-    return prev
+    return prev, rungs

@@ -10,24 +10,29 @@ ICLOCS do, h-refines where the error is largest:
 1. Simulate the optimal command at 1 kHz (CVODES, `verify`): the mismatch of
    the final velocity, the worst state deviation per phase, and the worst
    path-bound excess in the simulation.
-2. If the last two refinements each changed the objective by less than
-   `tol_objective` (0.05 %), the simulation agrees within `tol_simulation` (0.1 %) and every
-   path bound holds within `tol_path` (0.1 % of the bound), stop.
+2. If the last refinement changed the objective by less than `tol_objective`
+   (0.05 %), the simulation agrees within `tol_simulation` (0.1 %) and every
+   path bound holds within `tol_path` (0.1 % of the bound), stop: two
+   independent checks of the grid (the objective's convergence and the
+   simulation), on a grid where the near basins were re-solved too (3.).
 3. Else multiply the intervals of the phases whose state error is at least a
    quarter of the worst by 4 (the first time: the default grid is coarse by
-   design) or 2 (later), keep zero-length phases as
-   they are, and re-solve warm from the current solution (its collocation
-   polynomials interpolated onto the new grid: one short Ipopt run, same
-   basin).  With a path excess, the spring and angle bounds are also
-   tightened by the measured excess for the re-solve (a back-off, once the
-   objective has nearly converged: refining alone shrinks the excess first),
-   so the simulated trajectory lands inside.  On the first refinement the
-   starts of the best and near basins (`Solution.alternatives`) are re-solved
-   on the finer grid too: a coarse grid merges near basins, and the best
-   fine-grid basin is not always the refined coarse best.
-4. Once converged, the same starts are re-solved once more on the final grid
-   (a certificate of the basin on that grid); if one beats the refined best
-   by more than `tol_objective`, it takes over and the refinement goes on.
+   design) or 2 (later), keep zero-length phases as they are, and re-solve
+   warm from the current solution (its collocation polynomials interpolated
+   onto the new grid: one short Ipopt run, same basin).  With a path excess,
+   the spring and angle bounds are also tightened by the measured excess for
+   the re-solve (a back-off, once the objective has nearly converged:
+   refining alone shrinks the excess first), so the simulated trajectory
+   lands inside.
+4. Near basins go along.  A coarse grid merges near basins, and the best
+   fine-grid basin is not always the refined coarse best: on the first
+   refinement the starts of the best and near basins
+   (`Solution.alternatives`) are re-solved cold on the finer grid; the best
+   of all is the new solution, and up to ``FINAL_SEEDS - 1`` others within
+   `NEAR` (2 %) of it are *tracked*: every later refinement re-solves them
+   warm beside the best (one short run each, never a cold start on a fine
+   grid), so the final grid is certified against them.  The re-solves of one
+   grid are independent and run on both cores (`testbed.optimal.parallel`).
 
 The record is ``solution.info["discretization"]``: the final grid (intervals
 per phase), the estimated discretization error (the relative objective change
@@ -51,14 +56,19 @@ import numpy as np
 
 from testbed.model import CasadiModel
 from testbed.optimal.problem import OcpSpec
+from testbed.optimal.parallel import fork_map
 from testbed.optimal.simulate import verify
 from testbed.optimal.transcription import Ocp, Solution, build_ocp
 
 TOL_OBJECTIVE = 5e-4
 TOL_SIMULATION = 1e-3
 TOL_PATH = 1e-3
-#: starts re-solved cold on the final grid (the first ones: one per near basin, the best first)
+#: basins re-solved on every refined grid: the best and up to FINAL_SEEDS - 1 near ones
 FINAL_SEEDS = 3
+#: the first refinement multiplies the worst phases' intervals by this (later ones by 2)
+FIRST_FACTOR = 4
+#: refinements in a row that must each move the objective by less than the tolerance
+SMALL_STEPS = 1
 
 _OCPS: "OrderedDict[tuple, Ocp]" = OrderedDict()
 _OCPS_MAX = 32
@@ -78,9 +88,11 @@ def cached_ocp(model: CasadiModel, spec: OcpSpec) -> Ocp:
 
 
 def _converged(check: dict, changes: list, tol_objective, tol_simulation, tol_path) -> bool:
-    """The last two refinements each moved the objective by < `tol_objective` (one small step can
-    be luck: a basin that the finer grid then leaves), and the simulation and path bounds agree."""
-    return (len(changes) >= 2 and max(changes[-2:]) < tol_objective and check["mismatch"] < tol_simulation
+    """The last `SMALL_STEPS` refinements each moved the objective by < `tol_objective`, the
+    1 kHz simulation agrees and the path bounds hold in it (two independent checks of the grid;
+    the near basins are re-solved on it before it is called certified)."""
+    return (len(changes) >= SMALL_STEPS and max(changes[-SMALL_STEPS:]) < tol_objective
+            and check["mismatch"] < tol_simulation
             and check["path_violation"] < tol_path)
 
 
@@ -108,58 +120,41 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     changes: list = []
     backoff = 0.0
     runs = [0]
-    checked, certified = None, False
-    seeds = list(sol.alternatives)
-    for _ in range(2 * max_rounds + 1):  # at most max_rounds refinements, each perhaps followed by a check
-        settled = _converged(check, changes, tol_objective, tol_simulation, tol_path)
-        spec = None if settled else _refined_spec(current, check, max_intervals,
-                                                  factor=4 if len(rounds) == 1 else 2)
-        last_small = _converged(check, changes[-1:] * 2, tol_objective, tol_simulation, tol_path)
-        if settled or (spec is None and last_small):
-            # certify the grid: the seeds re-solved cold on it must not find a better basin
-            # (at the grid cap one small step and this check stand for the second small step)
-            if checked == _grid(current.spec) or not seeds:  # checked on this grid already (or nothing to check)
-                certified = settled or checked == _grid(current.spec)
-                break
-            checked = _grid(current.spec)
-            rival = _best_of(model, current.spec, seeds[:FINAL_SEEDS], sol.params, runs)
-            rounds.append({"grid": _grid(current.spec), "final_check": None if rival is None else rival.objective})
-            if rival is None or rival.objective <= current.objective * (1 + tol_objective):
-                certified = True
-                break
-            change = (rival.objective - current.objective) / max(abs(current.objective), 1e-9)
-            changes.append(change)
-            rival.info = {**current.info, **{k: v for k, v in rival.info.items() if k not in current.info}}
-            rival.alternatives = []
-            current = rival
-            check = verify(model, current)
-            continue
-        if spec is None or sum("change" in r for r in rounds) >= max_rounds:
+    tracked: list = []  # the near basins on the current grid (Solutions), best first
+    for rnd in range(max_rounds):
+        if _converged(check, changes, tol_objective, tol_simulation, tol_path):
+            break
+        spec = _refined_spec(current, check, max_intervals, factor=FIRST_FACTOR if rnd == 0 else 2)
+        if spec is None:  # at the grid cap
             break
         if check["path_violation"] >= tol_path and changes and changes[-1] < 4 * tol_objective:
             # the grid is nearly converged and a bound is still exceeded between the points: back off
             backoff = min(backoff + check["path_violation"] + 0.25 * tol_path, 0.05)
-        nxt = _resolve(model, spec, current, backoff, sol.params, runs)
-        # basins reorder on the first refinement; later ones only move the best (warm)
-        alternatives = current.alternatives if len(rounds) < 2 else []
-        for alt in alternatives:  # starts of the best and near basins, re-solved on the finer grid
-            cand = _resolve(model, spec, alt, backoff, sol.params, runs)
-            if cand is not None and (nxt is None or cand.objective > nxt.objective * (1 + 1e-6)):
-                rounds.append({"grid": _grid(spec), "basin_switch": cand.objective,
-                               "from": None if nxt is None else nxt.objective})
-                nxt = cand
-        if nxt is None:
+        # the best warm, with the near basins: on the first refinement the starts that reached
+        # them (cold: a coarse grid merges basins), later their refined solutions (warm); both cores
+        guesses = [current, *(sol.alternatives if rnd == 0 else tracked)]
+        results = _resolve_all(model, spec, guesses, backoff, sol.params, runs)
+        found = [r for r in results if r is not None]
+        if not found:
             rounds.append({"grid": _grid(spec), "status": "failed"})
             break
-        nxt.alternatives = alternatives
+        nxt = max(found, key=lambda r: r.objective)  # the first of equals: the warm best
+        if nxt is not results[0]:
+            rounds.append({"grid": _grid(spec), "basin_switch": nxt.objective,
+                           "from": None if results[0] is None else results[0].objective})
+        near = nxt.objective - NEAR * abs(nxt.objective)
+        tracked = sorted((r for r in found if r is not nxt and r.objective >= near),
+                         key=lambda r: -r.objective)[:FINAL_SEEDS - 1]
         change = abs(nxt.objective - current.objective) / max(abs(current.objective), 1e-9)
         changes.append(change)
         nxt.info = {**current.info, **{k: v for k, v in nxt.info.items() if k not in current.info}}
+        nxt.alternatives = []
         current = nxt
         check = verify(model, current)
         rounds.append({"grid": _grid(spec), "objective": current.objective, "change": change,
                        "mismatch": check["mismatch"], "path_violation": check["path_violation"],
-                       "backoff": backoff, "iterations": current.iterations})
+                       "backoff": backoff, "iterations": current.iterations, "basins": len(found)})
+    certified = _converged(check, changes, tol_objective, tol_simulation, tol_path)
     if "effort" in current.info:  # the whole solve's Ipopt effort, refinement included
         current.info["effort"] = {"ipopt_runs": current.info["effort"]["ipopt_runs"] + runs[0],
                                   "iterations": current.info["effort"]["iterations"]
@@ -184,13 +179,15 @@ def _grid(spec: OcpSpec) -> list[int]:
     return [c.intervals for c in spec.collocation]
 
 
-def _best_of(model: CasadiModel, spec: OcpSpec, guesses, params, runs: list) -> Solution | None:
-    best = None
-    for g in guesses:
-        cand = _resolve(model, spec, g, 0.0, params, runs)
-        if cand is not None and (best is None or cand.objective > best.objective):
-            best = cand
-    return best
+def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, params,
+                 runs: list) -> list[Solution | None]:
+    """`_resolve` of each guess, in order, spread over the cores (`fork_map`); the NLP is
+    built here first so the workers inherit it."""
+    ocp = cached_ocp(model, spec)
+    ocp.prepare(*(WARM_VARIANTS if any(isinstance(g, Solution) for g in guesses) else ("fast",)))
+    out = fork_map([lambda g=g: _resolve(model, spec, g, backoff, params) for g in guesses])
+    runs[0] += sum(n for _, n in out)
+    return [s for s, _ in out]
 
 
 def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 2) -> OcpSpec | None:
@@ -213,23 +210,30 @@ def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 
 
 #: a warm re-solve on a finer grid that loses more than this (relative) has left its basin
 DROP = 0.01
+#: Ipopt variants a warm re-solve tries in turn: the monotone barrier from the interpolated
+#: guess first (the adaptive one sometimes wanders for hundreds of iterations on a fine grid)
+WARM_VARIANTS = ("warm", "fast")
+#: basins within this (relative) of the refined best are re-solved on the final grid
+NEAR = 0.02
 
 
-def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params, runs: list) -> Solution | None:
+def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -> tuple[Solution | None, int]:
     """Re-solve on the new grid from `guess` (a solution: warm; phases: a start),
     path bounds tightened by `backoff` (relative).  A warm re-solve must stay
-    within `DROP` of the guess's value (else it wandered off: None)."""
+    within `DROP` of the guess's value (else it wandered off: None).  Returns the
+    solution and the number of Ipopt runs it took."""
     ocp = cached_ocp(model, spec)
     tight = _tightened(model, params, backoff) if backoff > 0 else params
     warm = isinstance(guess, Solution)
     floor = guess.objective - (DROP + backoff) * abs(guess.objective) if warm else -math.inf
-    for variant in ("fast", "careful") if warm else ("fast",):
+    n = 0
+    for variant in WARM_VARIANTS if warm else ("fast",):
         nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant)
-        runs[0] += 1
+        n += 1
         if nxt.success and nxt.objective >= floor:
             nxt.params = params  # report against the stated bounds
-            return nxt
-    return None
+            return nxt, n
+    return None, n
 
 
 def _tightened(model: CasadiModel, params, backoff: float):

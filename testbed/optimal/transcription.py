@@ -327,19 +327,26 @@ class Ocp:
         self.solver = self._solver("fast")
         self.build_time = time.perf_counter() - t0
 
+    def prepare(self, *variants: str) -> None:
+        """Build the Ipopt instances of `variants` now (before forking workers that use them)."""
+        for variant in variants:
+            self._solver(variant)
+
     def _solver(self, variant: str) -> ca.Function:
         """The Ipopt instance of an option `variant` (built on first use).
 
         ``fast``: adaptive barrier (10x fewer iterations on most starts);
-        ``careful`` / ``floor``: monotone barrier, warm start near the guess.
+        ``careful`` / ``floor``: monotone barrier, warm start near the guess;
+        ``warm``: the same for a guess that is a solution on another grid (at most 200 iterations).
         """
         if variant not in self._solvers:
             pin_linear_solver_threads()
             ipopt = dict(IPOPT_DEFAULTS)
-            if variant in ("careful", "floor"):
+            if variant in ("careful", "floor", "warm"):
                 ipopt.update({"mu_strategy": "monotone", "warm_start_init_point": "yes",
                               "mu_init": 1e-3, "warm_start_bound_push": 1e-6,
-                              "warm_start_mult_bound_push": 1e-6, "max_iter": 1500})
+                              "warm_start_mult_bound_push": 1e-6,
+                              "max_iter": 200 if variant == "warm" else 1500})
             ipopt.update(self.spec.ipopt)
             self._solvers[variant] = ca.nlpsol(f"ocp_{variant}", "ipopt", self._nlp,
                                                {"ipopt": ipopt, "print_time": False,
@@ -433,7 +440,7 @@ class Ocp:
             Same structure as the built spec, other t_f / q0 / direction.
         raise_on_failure : bool
             Raise `SolverError` on a non-success Ipopt status (default).
-        variant : {"fast", "careful", "floor"}
+        variant : {"fast", "careful", "floor", "warm"}
             Ipopt option set (see `_solver`).
         floor : float, optional
             Require ``direction * v(t_f) >= floor`` (a value known attainable).
