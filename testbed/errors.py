@@ -37,6 +37,12 @@ class TestbedError(Exception):
         self.pos = pos
         self.source = source  # full source text, for the caret display
 
+    def __reduce__(self):
+        # errors cross process boundaries (workers of searches, sweeps, `fork_map`) whole:
+        # message, position and every attribute (a SolverError's Ipopt status)
+        state = {k: v for k, v in self.__dict__.items() if k not in ("message", "pos", "source")}
+        return (_rebuild, (type(self), self.message, self.pos, self.source, state))
+
     def render(self) -> str:
         """``file:line:col: error: message`` plus the line and a caret."""
         if self.pos is None:
@@ -51,6 +57,13 @@ class TestbedError(Exception):
 
     def __str__(self) -> str:
         return f"{self.pos}: {self.message}" if self.pos else self.message
+
+
+def _rebuild(cls, message, pos, source, state):
+    err = cls.__new__(cls)
+    TestbedError.__init__(err, message, pos=pos, source=source)
+    err.__dict__.update(state)
+    return err
 
 
 def _position_key(err: TestbedError) -> tuple:

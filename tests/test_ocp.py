@@ -228,3 +228,32 @@ def test_sweep_uses_two_workers(sea_cal):
     res = sweep_with_baseline(sea_cal, None, ("SEA",), "tf", [0.2, 0.4, 0.6], workers=2)
     pids = {s.info["pid"] for s in res[0].solutions}
     assert len(pids) == 2 and os.getpid() in pids
+
+
+def test_mapped_build_is_the_same_nlp(bsa_cal):
+    """The mesh refinement's mapped build (one interval Function mapped over the intervals) states
+    the NLP the SX build does: same decision vector, same rows up to order, same warm re-solve."""
+    import numpy as np
+
+    spec = make_spec(("BRK", "SEA"), tf=0.5, collocation=(Collocation("radau", 3, 4), Collocation("radau", 3, 12)))
+    sx, mx = build_ocp(bsa_cal, spec), build_ocp(bsa_cal, spec, mapped=True)
+    assert mx.mapped and sx.nw == mx.nw and sx.ng == mx.ng
+    assert all((a == b).all() for a, b in zip(sx.idx_X, mx.idx_X)) and sx.idx_T == mx.idx_T
+    assert sorted(map(str, sx._g_kind)) == sorted(map(str, mx._g_kind))
+    rng = np.random.default_rng(3)
+    w = rng.normal(size=sx.nw) * 0.3
+    pv = np.append(sx.params(None), 1.0)
+    rows = {}
+    for ocp in (sx, mx):
+        import casadi as ca
+
+        g = np.array(ca.Function("g", [ocp._nlp["x"], ocp._nlp["p"]], [ocp._nlp["g"], ocp._nlp["f"]])(w, pv)[0]).ravel()
+        by_kind = {}
+        for kind, val in zip(ocp._g_kind, g):
+            by_kind.setdefault(str(kind), []).append(val)
+        rows[ocp.mapped] = {k: np.sort(v) for k, v in by_kind.items()}
+    for k in rows[False]:
+        np.testing.assert_allclose(rows[False][k], rows[True][k], rtol=1e-12, atol=1e-12)
+    coarse = optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.5), n_starts=3, suffixes=False, ladder=False)
+    a, b = sx.solve(None, coarse, spec=spec), mx.solve(None, coarse, spec=spec)
+    assert a.objective == pytest.approx(b.objective, rel=1e-8)

@@ -37,3 +37,16 @@ def test_infeasible_floor_is_reported_with_its_class():
         ocp.solve(floor=100.0)  # 100 rad/s in 0.2 s: Ipopt proves it infeasible (deterministic: one BLAS thread)
     assert info.value.exit_code == 6 and info.value.status == "Infeasible_Problem_Detected"
     assert info.value.status in info.value.message
+
+
+def test_errors_cross_process_boundaries_whole():
+    """Workers (`fork_map`, searches, sweeps) send errors back pickled: class, status, position kept."""
+    import pickle
+
+    from testbed.errors import ConfigSyntaxError, SourcePosition, solver_error
+
+    err = pickle.loads(pickle.dumps(solver_error("Restoration_Failed", "phase SEA")))
+    assert type(err).__name__ == "RestorationFailedError" and err.status == "Restoration_Failed"
+    assert err.exit_code == 5 and str(err) == "phase SEA"
+    syn = pickle.loads(pickle.dumps(ConfigSyntaxError("bad", SourcePosition("a.tb", 3, 7), source="x\ny\nz")))
+    assert str(syn) == "a.tb:3:7: bad" and syn.render().endswith("^")

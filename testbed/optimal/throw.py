@@ -36,6 +36,7 @@ from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, 
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.audit import energy_audit
+from testbed.optimal.parallel import fork_map
 from testbed.optimal.problem import params_vector
 from testbed.optimal.simulate import rk4_step, segments_of, simulate
 
@@ -424,15 +425,20 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     _check_one_motor_limit(model, p)
     x0 = rest_state(model, dict(spec.pose))
     seqs = dict(spec.sequences)
-    candidates, solutions, screened = [], {}, []
+    candidates, solutions = [], {}
     best: tuple[Solution, Interleaving] | None = None
-    failures = []
-    for il in interleavings(seqs, arm_info(model).get("mode_separator", "|")):
-        ospec = spec.ocp_spec(il.sequence, x0)
+    sep = arm_info(model).get("mode_separator", "|")
+
+    def ocp_of(ospec: OcpSpec) -> Ocp:
         ckey = ("ocp", spec.objective, ospec.structure)
         if ckey not in cache:
             cache[ckey] = build_ocp(omodel, ospec)
-        ocp: Ocp = cache[ckey]
+        return cache[ckey]
+
+    def screen(il: Interleaving):
+        """One event order from its structural starts and its first rollout (or the others)."""
+        ospec = spec.ocp_spec(il.sequence, x0)
+        ocp = ocp_of(ospec)
         starts: list[Start] = []
         floor, floor_start = None, None
         if previous is not None and spec.tf is not None and previous.spec.tf is not None \
@@ -449,30 +455,36 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
                 if floor is None or base.objective > floor:
                     floor, floor_start = base.objective, starts[-1]
         rollouts = rollout_starts(omodel, p, spec, il, x0, n=n_starts)
-        screen = starts + rollouts[:1]  # every order from its first start; the best ones from all
+        failures, sol = [], None
         try:
-            sol = solve_point(ocp, p, ospec, screen, floor=floor, floor_start=floor_start)
+            sol = solve_point(ocp, p, ospec, starts + rollouts[:1], floor=floor, floor_start=floor_start)
         except SolverError as exc:
             failures.append(exc)
-            sol = None
         if sol is None and rollouts[1:]:  # the first start failed: the others before giving up
             try:
                 sol = solve_point(ocp, p, ospec, rollouts[1:])
             except SolverError as exc:
                 failures.append(exc)
-        screened.append((il, ocp, ospec, rollouts[1:], sol))
-    ranked = sorted((s for s in screened if s[4] is not None), key=lambda s: -s[4].objective)
-    for il, ocp, ospec, more, sol in ranked[:rescreen]:
-        if not more:
-            continue
+        return ospec, rollouts[1:], sol, failures
+
+    def again(ospec: OcpSpec, more: list) -> Solution | None:
         try:
-            again = solve_point(ocp, p, ospec, more)
+            return solve_point(ocp_of(ospec), p, ospec, more)
         except SolverError:
-            continue
-        if again.objective > sol.objective:
-            again.info["starts"] = sol.info.get("starts", []) + again.info.get("starts", [])
-            screened[[s[0] for s in screened].index(il)] = (il, ocp, ospec, more, again)
-    for il, ocp, ospec, more, sol in screened:
+            return None
+
+    # the event orders are independent: on both cores (each worker builds its orders' NLPs)
+    orders = interleavings(seqs, sep)
+    screened = [(il, *out) for il, out in zip(orders, fork_map([lambda il=il: screen(il) for il in orders]))]
+    failures = [exc for *_, fails in screened for exc in fails]
+    ranked = sorted((s for s in screened if s[3] is not None), key=lambda s: -s[3].objective)[:rescreen]
+    ranked = [s for s in ranked if s[2]]  # every order from its first start; the best ones from all
+    for (il, ospec, more, sol, fails), sol2 in zip(ranked, fork_map([lambda s=s: again(s[1], s[2])
+                                                                     for s in ranked])):
+        if sol2 is not None and sol2.objective > sol.objective:
+            sol2.info["starts"] = sol.info.get("starts", []) + sol2.info.get("starts", [])
+            screened[[s[0] for s in screened].index(il)] = (il, ospec, more, sol2, fails)
+    for il, ospec, more, sol, _ in screened:
         if sol is None:
             candidates.append({"order": il.label(), "sequence": sequence_id(il.sequence), "status": "no start converged",
                                "objective": math.nan})

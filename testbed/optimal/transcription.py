@@ -227,12 +227,13 @@ class Solution:
 class Ocp:
     """A transcribed multi-phase OCP; build with `build_ocp`, solve many times."""
 
-    def __init__(self, model: CasadiModel, spec: OcpSpec):
+    def __init__(self, model: CasadiModel, spec: OcpSpec, mapped: bool = False):
         self.model = model
         self.spec = spec
         self.modes = [model.mode(m) for m in spec.sequence]  # raises UnknownModeError
         self.vidx = velocity_index(model, spec.body)
-        self._build()
+        self.mapped = mapped and all(c.scheme == "radau" for c in spec.collocation)
+        self._build_mapped() if self.mapped else self._build()
 
     # --- transcription ------------------------------------------------------
     def _build(self) -> None:
@@ -323,6 +324,99 @@ class Ocp:
         self._nlp = {"x": ca.vertcat(*nlp.w), "p": ca.vertcat(p, direction), "f": -direction * value,
                      "g": ca.vertcat(*nlp.g)}
         self._solvers: dict[str, ca.Function] = {}
+        t0 = time.perf_counter()
+        self.solver = self._solver("fast")
+        self.build_time = time.perf_counter() - t0
+
+    def _build_mapped(self) -> None:
+        """The same NLP (same decision vector, same rows, other row order) as CasADi MX with one
+        interval Function mapped over each phase's intervals: Ipopt's derivative functions are
+        then built per interval, not per NLP (a fine grid's `nlpsol` took seconds).  Radau only."""
+        model, spec = self.model, self.spec
+        nx, nu = model.nx, model.nu
+        out_fn = _sx(model.functions["outputs"])
+        ns = len(model.springs)
+        self._linear_spring = [sb.gain is not None for sb in spec_data(model, spec).springs]
+        path_kinds = [k for s in range(ns) for k in ([("phi", s)] if self._linear_spring[s]
+                                                     else [("phi", s), ("tau", s)])]
+        nw = 0
+
+        def take(n):
+            nonlocal nw
+            nw += n
+            return np.arange(nw - n, nw)
+
+        self.idx_T, self.idx_X, self.idx_U, self.idx_end, self.colloc = [], [], [], [], []
+        layout = []
+        for mode, col in zip(self.modes, spec.collocation):
+            d, N = col.degree, col.intervals
+            iT = take(1)
+            iX = np.zeros((N, d + 1, nx), dtype=int)
+            iU = np.zeros((N, nu), dtype=int)
+            for k in range(N):
+                if k > 0:
+                    iX[k, 0], iX[k, 1:] = iX[k - 1, d], take(d * nx).reshape(d, nx)
+                else:
+                    iX[k] = take((d + 1) * nx).reshape(d + 1, nx)
+                iU[k] = take(nu)
+            self.idx_T.append(int(iT[0]))
+            self.idx_X.append(iX)
+            self.idx_U.append(iU)
+            self.idx_end.append(iX[N - 1, d])
+            layout.append((mode, col, iX, iU))
+        w = ca.MX.sym("w", nw)
+        p = ca.MX.sym("p", model.n_params)
+        direction = ca.MX.sym("direction")
+        g, kinds, phases = [], [], []
+
+        def add_g(expr, kind_list, phase):
+            g.append(expr)
+            kinds.extend(kind_list)
+            phases.extend([phase] * len(kind_list))
+
+        def path_fn():
+            xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", model.n_params)
+            phi, tau, _, _ = split_outputs(model, out_fn(xs, us, ps))
+            rows = [r for s in range(ns) for r in ([phi[s]] if self._linear_spring[s] else [phi[s], tau[s]])]
+            return ca.Function("path", [xs, us, ps], [ca.vertcat(*rows) if rows else ca.SX(0, 1)])
+
+        pathf = path_fn()
+        npath = len(path_kinds)
+        x_prev_end, T_all = None, []
+        for ph, (mode, col, iX, iU) in enumerate(layout):
+            d, N = col.degree, col.intervals
+            tau, C, _ = _collocation_matrices(col.scheme, d)
+            self.colloc.append(tau)
+            f = _sx(model.f(mode.name))
+            gmap = _sx(model.g(mode.name))
+            # one interval: collocation residuals (nx x d) and path rows at its d points
+            Xk, uk = ca.SX.sym("X", nx, d + 1), ca.SX.sym("u", nu)
+            hk, pk = ca.SX.sym("h"), ca.SX.sym("p", model.n_params)
+            res = [sum(C[r, j] * Xk[:, r] for r in range(d + 1)) - hk * f(Xk[:, j], uk, pk) for j in range(1, d + 1)]
+            pth = [pathf(Xk[:, j], uk, pk) for j in range(1, d + 1)]
+            interval = ca.Function(f"interval_{ph}", [Xk, uk, hk, pk], [ca.horzcat(*res), ca.horzcat(*pth)])
+            T = w[self.idx_T[ph]]
+            T_all.append(T)
+            X = ca.reshape(w[iX.reshape(-1).tolist()], nx, N * (d + 1))
+            U = ca.reshape(w[iU.reshape(-1).tolist()], nu, N)
+            R, P = interval.map(N)(X, U, T / N, p)
+            x_start = X[:, 0]
+            if x_prev_end is not None:
+                add_g(x_start - gmap(x_prev_end, p), [("eq",)] * nx, ph)
+            if npath:
+                add_g(pathf(x_start, U[:, 0], p), path_kinds, ph)
+            add_g(ca.vec(R), [("eq",)] * (nx * d * N), ph)
+            if npath:
+                add_g(ca.vec(P), path_kinds * (d * N), ph)
+            x_prev_end = X[:, -1]
+        value = terminal_value(model, spec.objective, self.vidx, x_prev_end, p)
+        add_g(sum(T_all), [("tf",)], None)
+        add_g(direction * value, [("floor",)], None)
+        self._g_kind, self._g_phase = kinds, phases
+        self.nw = nw
+        self.ng = len(kinds)
+        self._nlp = {"x": w, "p": ca.vertcat(p, direction), "f": -direction * value, "g": ca.vertcat(*g)}
+        self._solvers = {}
         t0 = time.perf_counter()
         self.solver = self._solver("fast")
         self.build_time = time.perf_counter() - t0
@@ -583,14 +677,19 @@ def _describe(spec: OcpSpec) -> str:
     return f"{tf}, q0 = {math.degrees(spec.q0):g} deg"
 
 
-def build_ocp(model: CasadiModel, spec: OcpSpec) -> Ocp:
+def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool = False) -> Ocp:
     """Transcribe `spec` for `model` into a reusable Ipopt solver.
+
+    ``mapped=True`` builds the same NLP from one interval Function mapped over
+    the intervals (`Ocp._build_mapped`): about 7x faster to build on a fine
+    grid, 2-3x slower per Ipopt iteration, so it pays for the few iterations of
+    a warm re-solve (the mesh refinement's later rounds), not for cold starts.
 
     Examples
     --------
     >>> ocp = build_ocp(model, OcpSpec(("SEA",), tf=1.0))    # doctest: +SKIP
     >>> ocp.solve().objective                               # doctest: +SKIP
     """
-    return Ocp(model, spec)
+    return Ocp(model, spec, mapped=mapped)
 
 
