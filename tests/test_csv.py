@@ -101,3 +101,19 @@ def test_torque_source_columns_have_torque_units():
     assert m.control_names == ["tau_m"]
     units = column_units(m, ["theta_dot", "chi", "tau_m", "tau_s_S", "lambda_C"])
     assert units == {"theta_dot": "rad/s", "chi": "rad", "tau_m": "N*m", "tau_s_S": "N*m", "lambda_C": "N*m"}
+
+
+def test_header_says_a_collapsed_phase_and_how_the_optimum_was_certified(launch, tmp_path):
+    """Issue 9 item 4: a phase below 1 ms is named collapsed in the CSV comment header too."""
+    import copy
+
+    from testbed.report.writers import write_csv
+
+    model, sol = launch
+    comments, _, _ = _read(write_csv(model, sol, tmp_path / "a.csv"))
+    assert any(c.startswith("certificate: confidence ") for c in comments)
+    assert any(c.startswith("grid: ") and "discretization error" in c for c in comments)
+    collapsed = copy.copy(sol)
+    collapsed.durations = [2e-4, sol.tf - 2e-4]
+    seq = next(c for c in _read(write_csv(model, collapsed, tmp_path / "b.csv"))[0] if c.startswith("sequence:"))
+    assert seq == "sequence: BRK->SEA (BRK collapsed: same as SEA)"

@@ -142,14 +142,33 @@ def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[
         f"testbed {_version()}: optimal launch trajectory at {rate:g} Hz",
         f"model: {model.name} ({model.motor_source}-source motor, {model.options.get('control', '')})",
         f"parameter set: {model.options.get('parameter_set', '')}",
-        f"sequence: {sequence_id(sol.sequence)}",
+        f"sequence: {sequence_id(sol.sequence)}" + (
+            f" ({', '.join(sol.collapsed)} collapsed: same as {sequence_id(sol.effective_sequence)})"
+            if sol.collapsed else ""),
         f"status: {sol.status}; final link velocity {sol.final_velocity:.6g} rad/s",
+        *_certification_lines(sol),
         f"t_f: {sol.tf:.6g} s; phase durations [s]: {', '.join(f'{d:.6g}' for d in sol.durations)}",
         f"switch times [s]: {', '.join(f'{t:.6g}' for t in sol.switch_times) or 'none'}",
         f"switch delays: {delays}; cmd_<switch> edges are moved earlier by the delay of their direction",
         "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
         "read with pandas.read_csv(path, comment='#'); units in [brackets]",
     ]
+
+
+def _certification_lines(sol: Solution) -> list[str]:
+    """How the optimum was certified (starts, confidence; the final grid), when it was."""
+    lines = []
+    cert = sol.info.get("certificate")
+    if cert:
+        lines.append(f"certificate: confidence {cert['confidence']}, {cert['agree']} of {cert['starts']} starts "
+                     f"within 0.1 % of the best, embeddings {', '.join(cert['embeddings']) or 'none'}")
+    disc = sol.info.get("discretization")
+    if disc:
+        err = disc.get("error_estimate")
+        lines.append(f"grid: {'+'.join(map(str, disc['grid']))} intervals ({disc['scheme']}); estimated "
+                     f"discretization error {'n/a' if err is None else f'{100 * err:.3g} %'}; "
+                     f"{'converged' if disc['converged'] else 'NOT converged'}")
+    return lines
 
 
 def _version() -> str:
