@@ -257,3 +257,18 @@ def test_mapped_build_is_the_same_nlp(bsa_cal):
     coarse = optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.5), n_starts=3, suffixes=False, ladder=False)
     a, b = sx.solve(None, coarse, spec=spec), mx.solve(None, coarse, spec=spec)
     assert a.objective == pytest.approx(b.objective, rel=1e-8)
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_refined_sweep_point_is_the_solve_of_that_point(sea_cal):
+    """Issue 9 item 1: `sweep` (refined by default) and `solve` agree within 0.1 % on the same problem."""
+    from testbed.optimal.launch import solve_launch
+    from testbed.studies.sweep import sweep_with_baseline
+
+    values = [0.2, 0.4]  # (at 0.6 s both hit the 320-interval cap unconverged, 0.12 % apart)
+    res = sweep_with_baseline(sea_cal, None, ("SEA",), "tf", values, workers=1, refine=True)[0]
+    for v, sol in zip(values, res.solutions):
+        alone = solve_launch(sea_cal, make_spec(("SEA",), tf=v), check=False)
+        assert sol.objective == pytest.approx(alone.objective, rel=1e-3)
+        assert sol.info["discretization"]["converged"]

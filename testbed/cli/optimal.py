@@ -204,7 +204,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         try:
             results = sweep_with_baseline(model if args.library else args.file, args.params, tuple(args.sequence),
                                           kind, values, tf_max=tf_max, progress=recorder or progress,
-                                          workers=args.workers)
+                                          workers=args.workers, refine=not args.no_refine,
+                                          refine_progress=lambda done, total, sol: update(
+                                              done, total, f"mesh refinement: last {sol.objective:.3f} rad/s"))
         finally:
             if recorder:
                 recorder.table.close()  # the points solved so far stay in the file
@@ -293,6 +295,9 @@ def register(subparsers) -> None:
     w.add_argument("--plot", metavar="F", help="write a PNG plot of v(t_f) over the sweep")
     w.add_argument("--csv", metavar="F", help="write each point to this CSV as soon as it is solved")
     w.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
+    w.add_argument("--no-refine", action="store_true",
+                   help="skip refining each point's mesh (the sweep grid's optima, up to ~1 %% low; "
+                        "refined points are the values `solve` reports)")
     w.set_defaults(func=_cmd_sweep)
 
     r = subparsers.add_parser("reproduce", parents=[common],

@@ -203,7 +203,7 @@ def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 
     cols = list(sol.spec.collocation)
     changed = False
     for ph in live:
-        if (errs[ph] >= 0.25 * worst or ph == live[-1] and worst == 0) and cols[ph].intervals * 2 <= max_intervals:
+        if (errs[ph] >= 0.25 * worst or ph == live[-1] and worst == 0) and cols[ph].intervals < max_intervals:
             cols[ph] = dataclasses.replace(cols[ph], intervals=min(cols[ph].intervals * factor, max_intervals))
             changed = True
     if not changed:

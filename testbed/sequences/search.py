@@ -26,6 +26,7 @@ from testbed.naming import sequence_label
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
+from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.transcription import build_ocp
 
@@ -272,12 +273,16 @@ def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3) -> 
     if not solved:
         return
     best = solved[0][1][0].objective
-    for seq, (sol, status, wall) in solved[:most]:
-        if sol.objective < best - near * abs(best):
-            break
+    leaders = [(seq, r) for seq, r in solved[:most] if r[0].objective >= best - near * abs(best)]
+
+    def timed(sol):
         t = time.perf_counter()
         fine = refine_mesh(model, sol)
-        results[seq] = (fine, fine.status, wall + time.perf_counter() - t)
+        return fine, time.perf_counter() - t
+
+    # independent refinements: on both cores (`fork_map`)
+    for (seq, (_, _, wall)), (fine, dt) in zip(leaders, fork_map([lambda s=r[0]: timed(s) for _, r in leaders])):
+        results[seq] = (fine, fine.status, wall + dt)
 
 
 def _rest_phase(mode: str, last):

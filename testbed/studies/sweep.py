@@ -166,8 +166,33 @@ def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params
     return bsa
 
 
+def refine_points(model: CasadiModel, result: SweepResult,
+                  progress: Callable[[int, int, Solution], None] | None = None) -> SweepResult:
+    """Mesh-refine every point of a sweep the way a single solve is (`testbed.optimal.refine`).
+
+    The continuation runs on the sweep's one grid; each point's optimum is
+    then refined on its own (near basins included), so a sweep point is the
+    answer `testbed solve` gives for that problem.  The points are
+    independent and go two at a time (`fork_map`: both cores).
+    """
+    from testbed.optimal.parallel import fork_map, workers
+    from testbed.optimal.refine import refine
+
+    sols = list(result.solutions)
+    step = max(1, workers())
+    t0 = time.perf_counter()
+    for a in range(0, len(sols), step):
+        idx = list(range(a, min(a + step, len(sols))))
+        for i, fine in zip(idx, fork_map([lambda s=sols[i]: refine(model, s) for i in idx])):
+            sols[i] = fine
+        if progress is not None:
+            progress(idx[-1] + 1, len(sols), sols[idx[-1]])
+    return dataclasses.replace(result, solutions=sols, wall_time=result.wall_time + time.perf_counter() - t0)
+
+
 def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, values: Sequence[float],
-                        tf_max: float = DEFAULT_TF_MAX, progress=None, workers: int = 2) -> list:
+                        tf_max: float = DEFAULT_TF_MAX, progress=None, workers: int = 2,
+                        refine: bool = False, refine_progress=None) -> list:
     """A user's sweep on both cores, consistent by construction.
 
     Multi-phase sequence: the main process sweeps `sequence` (with progress)
@@ -175,14 +200,36 @@ def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, valu
     enforces sequence >= baseline and, along t_f, monotonicity.  Single mode:
     the two halves of the values are swept in parallel and joined by `repair`.
 
+    refine : bool
+        Then mesh-refine every point of every result (`refine_points`): the
+        certified value a single solve reports.
+
     Returns
     -------
     list of SweepResult
         ``[main]`` or ``[main, baseline]``.
     """
+    model = model_from_source(source, params)
+    results = _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers)
+    if refine:
+        total = sum(len(r.values) for r in results)
+        done = [0]
+
+        def tick(n, _total, sol):
+            if refine_progress is not None:
+                refine_progress(done[0] + n, total, sol)
+
+        refined = []
+        for r in results:
+            refined.append(refine_points(model, r, tick))
+            done[0] += len(r.values)
+        results = refined
+    return results
+
+
+def _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers) -> list:
     values = list(values)
     sequence = tuple(sequence)
-    model = model_from_source(source, params)
     source = str(model.saved_copy())  # workers load this model instead of recompiling
     if workers <= 1:
         base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max) if len(sequence) > 1 else None
