@@ -3,6 +3,7 @@ SPEC §5 (BSA arm >= the same arm in SEA only; never decreasing in t_f)."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -194,7 +195,9 @@ def test_throw_experiment_writes_table_and_figures(tmp_path, capsys):
                  "--intervals", "8", "--gif"])
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "BSA arm" in out and "FAIL" not in out
+    assert "BSA arm" in out and "FAIL" not in out and "(certified)" in out
+    rows = json.loads((tmp_path / "throw.json").read_text())["rows"]
+    assert all(r["bsa_converged"] and r["bsa_certified"] >= r["bsa_sea_only_certified"] * (1 - 1e-3) for r in rows)
     for name in ("throw_sweep.png", "throw_strobe_bsa.png", "throw_strobe_sea.png", "throw.txt", "throw.json",
                  "throw_bsa.gif", "throw_sea.gif"):
         assert (tmp_path / name).stat().st_size > 0

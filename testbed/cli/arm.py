@@ -82,7 +82,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else None
         kwargs = {"tfs": tfs} if tfs else {}
         study = run_experiment(out, params=args.params, n_starts=args.starts, intervals=args.intervals,
-                               gif=args.gif is not None, progress=lambda s: print(s, file=sys.stderr), **kwargs)
+                               gif=args.gif is not None, progress=lambda s: print(s, file=sys.stderr),
+                               certify=not args.no_refine, **kwargs)
         if args.json:
             json.dump({"rows": study.rows, "checks": study.checks}, sys.stdout, indent=2, default=_plain)
             sys.stdout.write("\n")
@@ -178,7 +179,8 @@ def register(subparsers) -> None:
                    help="collocation intervals per phase of the screening grid (default 10; the best order is "
                         "then mesh-refined)")
     t.add_argument("--no-refine", action="store_true",
-                   help="skip the mesh refinement of the best order (a quick look on the screening grid)")
+                   help="skip the mesh refinement of the best order (a quick look on the screening grid; "
+                        "with --experiment: no certified columns)")
     t.add_argument("--plot", metavar="F", help="write the stroboscopic figure (PNG)")
     t.add_argument("--gif", metavar="F", nargs="?", const="", default=None,
                    help="write an animated GIF (with --experiment: next to the figures)")

@@ -496,11 +496,26 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
             best = (sol, il)
     if best is None:
         raise failures[0]
-    final = refine_mesh(omodel, best[0]) if refine else best[0]  # warm re-solves of the best order only
-    result = ThrowResult(spec, model.name, final, best[1], solutions, candidates)
+    result = ThrowResult(spec, model.name, best[0], best[1], solutions, candidates)
+    if refine:  # the best order only
+        return certify_throw(model, result, omodel)
     result.verification = verify_throw(omodel, result, x0)
-    result.audit = energy_audit(omodel, final)
+    result.audit = energy_audit(omodel, best[0])
     return result
+
+
+def certify_throw(model: CasadiModel, result: ThrowResult, omodel: CasadiModel | None = None) -> ThrowResult:
+    """Mesh-refine a screened throw's best order (`testbed.optimal.refine`), then replay and audit it.
+
+    `solve_throw` (refine=True) ends with this; a sweep screens every t_f first
+    and certifies the points after (`testbed.studies.throw.throw_sweep`).
+    """
+    omodel = omodel if omodel is not None else with_objective(model, result.spec.objective)
+    final = refine_mesh(omodel, result.best)
+    out = dataclasses.replace(result, best=final)
+    out.verification = verify_throw(omodel, out, rest_state(model, dict(result.spec.pose)))
+    out.audit = energy_audit(omodel, final)
+    return out
 
 
 def _check_one_motor_limit(model: CasadiModel, p: np.ndarray) -> None:

@@ -17,10 +17,13 @@ from testbed.compiler import compile_file
 from testbed.compiler.library import data_path
 from testbed.errors import TestbedError
 from testbed.model import CasadiModel
-from testbed.optimal.throw import Objective, ThrowResult, ThrowSpec, solve_throw
+from testbed.optimal.parallel import fork_map
+from testbed.optimal.throw import Objective, ThrowResult, ThrowSpec, certify_throw, solve_throw
 
 THROW_TF = tuple(round(0.3 + 0.1 * k, 1) for k in range(8))  # 0.3 ... 1.0 s
 TOLERANCE = 1e-6
+#: the rules on certified (refined) values: two values' discretization errors (0.05 % each) apart
+CERTIFIED_TOLERANCE = 1e-3
 
 
 @dataclass
@@ -43,7 +46,7 @@ def _joint_names(model: CasadiModel) -> list[str]:
 
 def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[float] = THROW_TF,
                 objective: Objective = Objective(), n_starts: int = 3, intervals: int = 10,
-                progress: Callable[[str], None] | None = None) -> ThrowStudy:
+                progress: Callable[[str], None] | None = None, certify: bool = False) -> ThrowStudy:
     """Solve the throw at every t_f for the three series and check the consistency rules.
 
     Series: ``bsa`` (the BSA arm, each joint BRK -> SEA), ``bsa_sea_only`` (the same arm,
@@ -51,6 +54,11 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
     (the arm of SEA joints, `sea`).  Checks: bsa >= bsa_sea_only at every t_f, and each
     series non-decreasing in t_f (continuation by braked rest makes both hold for a
     correct optimizer).
+
+    With `certify`, every point's best event order is then mesh-refined as a single
+    throw is (`certify_throw`, two points at a time): the rows get ``<series>_certified``
+    values, and the same rules are checked on them within `CERTIFIED_TOLERANCE` (each
+    certified value carries up to 0.05 % of discretization error).
 
     Examples
     --------
@@ -102,11 +110,28 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
             progress(f"t_f = {tf:.2f} s: BSA arm {row.get('bsa', math.nan):.3f}, SEA only "
                      f"{row.get('bsa_sea_only', math.nan):.3f}" + (f", SEA arm {row.get('sea', math.nan):.3f}"
                                                                    if sea is not None else ""))
-    return ThrowStudy(rows, results, consistency(rows, ["bsa", "bsa_sea_only"] + (["sea"] if sea else [])))
+    names = ["bsa", "bsa_sea_only"] + (["sea"] if sea else [])
+    checks = consistency(rows, names)
+    if certify:
+        models = {"bsa": bsa, "bsa_sea_only": bsa, "sea": sea}
+        keys = list(results)
+        for k, fine in zip(keys, fork_map([lambda k=k: certify_throw(models[k[0]], results[k]) for k in keys])):
+            results[k] = fine
+            row = next(r for r in rows if r["tf"] == k[1])
+            row[f"{k[0]}_certified"] = fine.objective
+            row[f"{k[0]}_grid"] = (fine.discretization or {}).get("grid")
+            row[f"{k[0]}_converged"] = (fine.discretization or {}).get("converged")
+            if progress:
+                progress(f"certified {k[0]} at t_f = {k[1]:.2f} s: {fine.objective:.4f}")
+        certified = [{"tf": r["tf"], **{s: r.get(f"{s}_certified", math.nan) for s in names}} for r in rows]
+        checks += [dict(c, rule=c["rule"] + " (certified)")
+                   for c in consistency(certified, names, tol=CERTIFIED_TOLERANCE, relative=True)]
+    return ThrowStudy(rows, results, checks)
 
 
-def consistency(rows: Sequence[dict], series: Sequence[str], tol: float = TOLERANCE) -> list[dict]:
-    """The rules of SPEC §5 over a sweep's rows.
+def consistency(rows: Sequence[dict], series: Sequence[str], tol: float = TOLERANCE,
+                relative: bool = False) -> list[dict]:
+    """The rules of SPEC §5 over a sweep's rows (`tol` absolute, or relative to the larger value).
 
     >>> [c["ok"] for c in consistency([{"tf": .3, "bsa": 1.0, "bsa_sea_only": 0.9},
     ...                                {"tf": .4, "bsa": 1.1, "bsa_sea_only": 1.0}], ["bsa", "bsa_sea_only"])]
@@ -115,11 +140,12 @@ def consistency(rows: Sequence[dict], series: Sequence[str], tol: float = TOLERA
     checks = []
     for r in rows:
         a, b = r.get("bsa", math.nan), r.get("bsa_sea_only", math.nan)
-        checks.append({"rule": f"BSA arm >= SEA only at t_f = {r['tf']:.2f} s", "ok": bool(a >= b - tol),
+        slack = tol * max(abs(a), abs(b)) if relative else tol
+        checks.append({"rule": f"BSA arm >= SEA only at t_f = {r['tf']:.2f} s", "ok": bool(a >= b - slack),
                        "values": (a, b)})
     for s in series:
         values = [r.get(s, math.nan) for r in rows]
-        ok = all(v2 >= v1 - tol for v1, v2 in zip(values, values[1:]))
+        ok = all(v2 >= v1 - (tol * max(abs(v1), abs(v2)) if relative else tol) for v1, v2 in zip(values, values[1:]))
         checks.append({"rule": f"{s} non-decreasing in t_f", "ok": bool(ok), "values": tuple(values)})
     return checks
 
@@ -127,7 +153,9 @@ def consistency(rows: Sequence[dict], series: Sequence[str], tol: float = TOLERA
 def table(study: ThrowStudy) -> str:
     """The experiment's table as text."""
     has_sea = any("sea" in r for r in study.rows)
+    cert = any("bsa_certified" in r for r in study.rows)
     head = f"{'t_f [s]':>7}  {'BSA arm':>8}  {'SEA only':>8}  {'gain':>6}" + (f"  {'SEA arm':>8}" if has_sea else "") \
+        + (f"  {'certified: BSA':>14}  {'SEA only':>8}" + (f"  {'SEA arm':>8}" if has_sea else "") if cert else "") \
         + "  event order / release"
     lines = [head, "-" * len(head)]
     for r in study.rows:
@@ -135,6 +163,9 @@ def table(study: ThrowStudy) -> str:
                 f"{r.get('gain_percent', math.nan):5.1f}%")
         if has_sea:
             line += f"  {r.get('sea', math.nan):8.3f}"
+        if cert:
+            line += (f"  {r.get('bsa_certified', math.nan):14.4f}  {r.get('bsa_sea_only_certified', math.nan):8.4f}"
+                     + (f"  {r.get('sea_certified', math.nan):8.4f}" if has_sea else ""))
         line += "  " + r.get("release", r.get("bsa_status", ""))
         lines.append(line)
     lines.append("")
@@ -144,11 +175,11 @@ def table(study: ThrowStudy) -> str:
 
 def run_experiment(out: Path | None = None, params: str = "calibrated", tfs: Sequence[float] = THROW_TF,
                    n_starts: int = 3, intervals: int = 10, gif: bool = False,
-                   progress: Callable[[str], None] | None = None) -> ThrowStudy:
+                   progress: Callable[[str], None] | None = None, certify: bool = True) -> ThrowStudy:
     """`testbed throw --experiment`: compile both configs, sweep, check, write table and figures."""
     bsa = compile_file(data_path("arm2_bsa.tb"), params=params)
     sea = compile_file(data_path("arm2_sea.tb"), params=params)
-    study = throw_sweep(bsa, sea, tfs, n_starts=n_starts, intervals=intervals, progress=progress)
+    study = throw_sweep(bsa, sea, tfs, n_starts=n_starts, intervals=intervals, progress=progress, certify=certify)
     if out is not None:
         from testbed.report.arm_plots import plot_strobe, plot_throw_sweep, write_gif
 
