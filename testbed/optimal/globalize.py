@@ -35,7 +35,8 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    first few differ in structure and alternate the charge direction.  For a
    torque-source motor the same laws are tracked by tau_m = tau_s +
    J_m (u_des - theta_dot) / 10 ms.
-3. **Best of** all successful starts; each start's label, Ipopt status,
+3. **Best of** all successful starts (run on both cores, `fork_map`; the suffix
+   sequence's solve runs beside the ladder the same way); each start's label, Ipopt status,
    objective, iterations and time are kept in ``solution.info["starts"]``.
    `SolverError` (with every status) if none succeeded -- never a fake optimum.
 4. **Floor repair**: if the best is below the value of a structural start (a
