@@ -34,6 +34,7 @@ from testbed.model import CasadiModel
 from testbed.naming import sequence_id
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
+from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.parallel import fork_map
@@ -515,6 +516,38 @@ def certify_throw(model: CasadiModel, result: ThrowResult, omodel: CasadiModel |
     out = dataclasses.replace(result, best=final)
     out.verification = verify_throw(omodel, out, rest_state(model, dict(result.spec.pose)))
     out.audit = energy_audit(omodel, final)
+    return out
+
+
+def continue_certified(model: CasadiModel, result: ThrowResult, shorter: ThrowResult) -> ThrowResult:
+    """`result`, or the certified throw at a shorter t_f continued by rest if that is better.
+
+    Refinement follows each point's own basin, so certified values need not be
+    non-decreasing in t_f the way screened ones are.  The shorter throw's refined
+    solution with rest prepended (its first mode holds the arm at rest) is
+    re-solved on its own final grid at this t_f: feasible, at least its value
+    up to discretization error.  The better of the two is returned; a continued
+    one keeps the shorter one's event order and grid, says so in
+    ``best.info["continued_from"]`` and is replayed and audited again.
+    """
+    omodel = with_objective(model, result.spec.objective)
+    prev = shorter.best
+    tf = result.spec.tf
+    if tf is None or shorter.spec.tf is None or shorter.spec.tf > tf:
+        return result
+    x0 = rest_state(model, dict(result.spec.pose))
+    if not rest_holding(omodel, prev.sequence[0], prev.params, x0):
+        return result
+    spec = dataclasses.replace(prev.spec, tf=tf)
+    ocp = cached_ocp(omodel, spec, mapped=True)  # a fine grid, a good guess: the quick build
+    sol = ocp.solve(prev.params, prepend_rest(prev.phases, tf - shorter.spec.tf), spec=spec, raise_on_failure=False)
+    if not sol.success or sol.objective <= result.objective * (1 + 1e-6):
+        return result
+    sol.info = {**prev.info, "continued_from": {"tf": shorter.spec.tf, "objective": prev.objective,
+                                                "own": result.objective}}
+    out = dataclasses.replace(result, best=sol, interleaving=shorter.interleaving)
+    out.verification = verify_throw(omodel, out, x0)
+    out.audit = energy_audit(omodel, sol)
     return out
 
 

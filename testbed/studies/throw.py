@@ -18,7 +18,8 @@ from testbed.compiler.library import data_path
 from testbed.errors import TestbedError
 from testbed.model import CasadiModel
 from testbed.optimal.parallel import fork_map
-from testbed.optimal.throw import Objective, ThrowResult, ThrowSpec, certify_throw, solve_throw
+from testbed.optimal.throw import (Objective, ThrowResult, ThrowSpec, certify_throw, continue_certified,
+                                   solve_throw)
 
 THROW_TF = tuple(round(0.3 + 0.1 * k, 1) for k in range(8))  # 0.3 ... 1.0 s
 TOLERANCE = 1e-6
@@ -58,7 +59,9 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
     With `certify`, every point's best event order is then mesh-refined as a single
     throw is (`certify_throw`, two points at a time): the rows get ``<series>_certified``
     values, and the same rules are checked on them within `CERTIFIED_TOLERANCE` (each
-    certified value carries up to 0.05 % of discretization error).
+    certified value carries up to 0.05 % of discretization error).  Along t_f a
+    certified point is at least its shorter neighbour continued by rest
+    (`continue_certified`): refinement follows each point's own basin.
 
     Examples
     --------
@@ -115,8 +118,13 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
     if certify:
         models = {"bsa": bsa, "bsa_sea_only": bsa, "sea": sea}
         keys = list(results)
-        for k, fine in zip(keys, fork_map([lambda k=k: certify_throw(models[k[0]], results[k]) for k in keys])):
-            results[k] = fine
+        fines = dict(zip(keys, fork_map([lambda k=k: certify_throw(models[k[0]], results[k]) for k in keys])))
+        for s in names:  # along t_f, a certified point is at least the shorter one continued by rest
+            pts = sorted((k for k in keys if k[0] == s), key=lambda k: k[1])
+            for a, b in zip(pts, pts[1:]):
+                fines[b] = continue_certified(models[s], fines[b], fines[a])
+        for k in keys:
+            results[k] = fine = fines[k]
             row = next(r for r in rows if r["tf"] == k[1])
             row[f"{k[0]}_certified"] = fine.objective
             row[f"{k[0]}_grid"] = (fine.discretization or {}).get("grid")
