@@ -220,3 +220,15 @@ def test_consistency_rules_on_single_solves_of_other_configs():
     stg = solve_launch(heavy, make_spec(("STG", "SEA"), tf_max=0.5, q0=q0), check=False)
     sea = solve_launch(heavy, make_spec(("SEA",), tf_max=0.5, q0=q0), check=False)
     assert stg.objective >= sea.objective * (1 - 1e-3)
+
+
+def test_final_grid_agreement_raises_the_confidence():
+    from testbed.optimal.refine import _certify_on_final_grid
+    from testbed.optimal.transcription import Solution
+
+    sol = Solution(make_spec(("SEA",), tf=1.0), "m", "Solve_Succeeded", 2.0, 2.0, [], [1.0], 1, 0.1, np.zeros(1))
+    sol.info["certificate"] = {"agree": 1, "confidence": "low"}
+    _certify_on_final_grid(sol, [{"grid": [40]}, {"grid": [160], "basin_values": [2.0, 1.9995, 1.997, 1.5]}])
+    assert sol.info["certificate"]["agree_final_grid"] == 2 and sol.info["certificate"]["confidence"] == "medium"
+    _certify_on_final_grid(sol, [{"grid": [160], "basin_values": [2.0, 1.99995, 1.9999]}])
+    assert sol.info["certificate"]["confidence"] == "high" and sol.info["certificate"]["basins_final_grid"] == 3

@@ -120,8 +120,10 @@ def _report(sol) -> str:
     cert = sol.info.get("certificate")
     if cert:
         second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"
+        final = (f", {cert['agree_final_grid']} of {cert['basins_final_grid']} basins re-solved on the final grid"
+                 if "agree_final_grid" in cert else "")
         lines.append(f"  confidence           {cert['confidence']}: {cert['agree']} of {cert['starts']} starts "
-                     f"within 0.1 % of the best, next basin {second} rad/s, embeddings "
+                     f"within 0.1 % of the best{final}, next basin {second} rad/s, embeddings "
                      f"{', '.join(cert['embeddings']) or 'none'}")
     return "\n".join(lines)
 

@@ -153,13 +153,15 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         check = verify(model, current)
         rounds.append({"grid": _grid(spec), "objective": current.objective, "change": change,
                        "mismatch": check["mismatch"], "path_violation": check["path_violation"],
-                       "backoff": backoff, "iterations": current.iterations, "basins": len(found)})
+                       "backoff": backoff, "iterations": current.iterations, "basins": len(found),
+                       "basin_values": sorted((r.objective for r in found), reverse=True)})
     certified = _converged(check, changes, tol_objective, tol_simulation, tol_path)
     if "effort" in current.info:  # the whole solve's Ipopt effort, refinement included
         current.info["effort"] = {"ipopt_runs": current.info["effort"]["ipopt_runs"] + runs[0],
                                   "iterations": current.info["effort"]["iterations"]
                                   + sum(r.get("iterations", 0) for r in rounds)}
     current.info["simulation"] = check
+    _certify_on_final_grid(current, rounds)
     current.info["discretization"] = {
         "grid": _grid(current.spec),
         "scheme": f"{current.spec.collocation[-1].scheme} degree {current.spec.collocation[-1].degree}",
@@ -173,6 +175,22 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         "rounds": rounds,
     }
     return current
+
+
+def _certify_on_final_grid(sol: Solution, rounds: list, tol: float = 1e-3) -> None:
+    """Add the final grid's agreement to the certificate: how many of the basins re-solved
+    there (the best and the tracked near ones, from independent starts) reached the best
+    value within `tol`; the confidence word is then that of the better of the two counts."""
+    cert = sol.info.get("certificate")
+    last = next((r for r in reversed(rounds) if "basin_values" in r), None)
+    if cert is None or last is None:
+        return
+    scale = max(abs(sol.objective), 1e-9)
+    agree = sum(v >= sol.objective - tol * scale for v in last["basin_values"])
+    cert["agree_final_grid"] = int(agree)
+    cert["basins_final_grid"] = len(last["basin_values"])
+    n = max(cert.get("agree", 0), agree)
+    cert["confidence"] = "high" if n >= 3 else ("medium" if n == 2 else "low")
 
 
 def _grid(spec: OcpSpec) -> list[int]:
