@@ -39,8 +39,11 @@ STIFF_MAX_INTERVALS = 160
 #: Ipopt options of a problem with a stiff phase: MUMPS' scaling on (`IPOPT_DEFAULTS` turn it
 #: off for the BSA's sake).  Measured on configs/two_springs.tb: without it the stiff
 #: collocation rows (h K / J ~ 1e3) make MUMPS delay pivots and reallocate (1-2 s per
-#: iteration, starts at Ipopt's 20 s wall limit); with it no start exceeds 2 s.
-STIFF_IPOPT = {"mumps_scaling": 77}
+#: iteration, starts at Ipopt's 20 s wall limit); with it no start exceeds 2 s.  A degree-5
+#: phase refined to 320 intervals needs 10-20 s per warm re-solve on the shared machine, so the
+#: wall limit is 60 s there (at 20 s the 320-interval re-solve failed under load: a result
+#: that depended on the machine's load).
+STIFF_IPOPT = {"mumps_scaling": 77, "max_wall_time": 60.0}
 
 
 def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiModel | None = None,
@@ -64,8 +67,10 @@ def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiMo
     configs/two_springs.tb (K2 = 30 N*m/rad on a 5.3e-4 kg*m^2 shaft, 74 rad/s in SEA) the
     degree-3 grid gives 10 points per period and its globalization lands in
     a basin 6.5 % below the one degree 5 finds (4.49 against 4.79 rad/s,
-    both verified by simulation).  The BSA's, the SEA's and the clutched
-    SEA's grids are unchanged (>= 14 points per period in every mode).
+    both verified by simulation).  The BSA's and the SEA's grids are
+    unchanged (>= 17 points per period in every mode, tested); so are the
+    clutched SEA's but where a sequence ends in DEC (its free shaft on the
+    spring, 169 rad/s).
 
     Examples
     --------
