@@ -107,7 +107,7 @@ def test_two_springs_certified_solve_agrees_with_the_simulation(two_springs):
 
 @pytest.mark.slow
 def test_two_springs_is_not_below_the_plain_degree_3_grid(two_springs):
-    # measured: 4.794 rad/s (B 0.19 s) against 4.489 (B 0.41 s) on the plain grid, both simulated
+    # measured: 4.80 rad/s (B 0.16-0.19 s) against 4.48 (B 0.41 s) on the plain grid, both simulated
     from testbed.optimal.globalize import optimize
 
     model, sol = two_springs
@@ -116,7 +116,7 @@ def test_two_springs_is_not_below_the_plain_degree_3_grid(two_springs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the objective changes 0.16 % from 160 to 320 intervals and the "
+@pytest.mark.xfail(strict=True, reason="the objective changes 0.5 % from 160 to 320 intervals and the "
                    "refinement stops at its 320-interval cap (testbed/optimal/refine.py): issue 9 item 5, open")
 def test_two_springs_certification_converges(two_springs):
     _, sol = two_springs
