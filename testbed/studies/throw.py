@@ -129,8 +129,16 @@ def throw_sweep(bsa: CasadiModel, sea: CasadiModel | None = None, tfs: Sequence[
             row[f"{k[0]}_certified"] = fine.objective
             row[f"{k[0]}_grid"] = (fine.discretization or {}).get("grid")
             row[f"{k[0]}_converged"] = (fine.discretization or {}).get("converged")
+            if k[0] == "bsa":  # the certified throw's event order (refinement may change it)
+                row["order"] = fine.interleaving.label()
+                row["release"] = fine.release_order()
+                row["switch_times"] = [e["time"] for e in fine.events()]
             if progress:
                 progress(f"certified {k[0]} at t_f = {k[1]:.2f} s: {fine.objective:.4f}")
+        for r in rows:
+            if r.get("bsa_certified") and r.get("bsa_sea_only_certified"):
+                r["gain_percent_screened"] = r.get("gain_percent")
+                r["gain_percent"] = 100.0 * (r["bsa_certified"] / r["bsa_sea_only_certified"] - 1.0)
         certified = [{"tf": r["tf"], **{s: r.get(f"{s}_certified", math.nan) for s in names}} for r in rows]
         checks += [dict(c, rule=c["rule"] + " (certified)")
                    for c in consistency(certified, names, tol=CERTIFIED_TOLERANCE, relative=True)]
@@ -164,7 +172,7 @@ def table(study: ThrowStudy) -> str:
     cert = any("bsa_certified" in r for r in study.rows)
     head = f"{'t_f [s]':>7}  {'BSA arm':>8}  {'SEA only':>8}  {'gain':>6}" + (f"  {'SEA arm':>8}" if has_sea else "") \
         + (f"  {'certified: BSA':>14}  {'SEA only':>8}" + (f"  {'SEA arm':>8}" if has_sea else "") if cert else "") \
-        + "  event order / release"
+        + "  event order / release" + (" (certified; gain of the certified values)" if cert else "")
     lines = [head, "-" * len(head)]
     for r in study.rows:
         line = (f"{r['tf']:7.2f}  {r.get('bsa', math.nan):8.3f}  {r.get('bsa_sea_only', math.nan):8.3f}  "
