@@ -10,7 +10,7 @@ CasADi Opti formulation of the same BSA BRK->SEA problem written below.
 The stiff chain configs/two_springs.tb (issue 9 item 5): the certified B->SEA
 solve, median over 3, against the plain degree-3 grid (`--only two_springs`).
 
-    python benchmarks/bench_ocp.py [--params calibrated] [--repeats 5] [--quick] [--only two_springs]
+    python benchmarks/bench_ocp.py [--params calibrated] [--repeats 5] [--quick] [--only two_springs|certified]
 """
 
 from __future__ import annotations
@@ -187,10 +187,23 @@ def main():
     ap.add_argument("--params", default="calibrated")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="skip reproduce")
-    ap.add_argument("--only", choices=["two_springs"], help="run one measurement only")
+    ap.add_argument("--only", choices=["two_springs", "certified"], help="run one measurement only")
     args = ap.parse_args()
     if args.only == "two_springs":
         bench_two_springs(args.params, min(args.repeats, 3))
+        return
+    if args.only == "certified":  # issue 9's figures: both cores, one core, the whole command, plain Opti
+        import os
+
+        model = compile_file(CONFIG, params=args.params)
+        both = bench_certified(model, args.repeats)
+        os.environ["TESTBED_WORKERS"] = "1"
+        one = bench_certified(compile_file(CONFIG, params=args.params), args.repeats)
+        del os.environ["TESTBED_WORKERS"]
+        print(f"two workers against one: {one / both:.2f}x faster")
+        bench_cli(args.repeats)
+        obj, it, wall, status = plain_opti(model)
+        print(f"plain Opti BRK->SEA t_f = 1 s (cold, defaults): v = {obj:.4f} rad/s, {it} it, {wall:.2f} s, {status}")
         return
     model = compile_file(CONFIG, params=args.params)
     print(f"== testbed OCP benchmark, parameter set {args.params} ==")

@@ -507,8 +507,6 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
-    if refine:
-        sol = refine_mesh(model, sol)
     if rungs:
         sol.info["ladder"] = rungs
     effort = {"ipopt_runs": len(sol.info["starts"]) + sum(r["starts"] for r in rungs),
@@ -519,6 +517,8 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             for k in effort:
                 effort[k] += baseline.info["effort"][k]
     sol.info["effort"] = effort
+    if refine:  # adds its own Ipopt runs to the effort
+        sol = refine_mesh(model, sol)
     return sol
 
 
