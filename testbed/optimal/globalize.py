@@ -297,6 +297,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     record = []
     best: Solution | None = None
     found: list[Solution] = []
+    starts, duplicates = _distinct(starts)
     sols = fork_map([lambda st=st: ocp.solve(p, st.phases, spec=spec, raise_on_failure=False) for st in starts])
     for st, sol in zip(starts, sols):
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
@@ -328,9 +329,36 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
                                    f"({_fmt(spec)}); {statuses}")
     best.alternatives = _other_basins(best, found)
     best.info["starts"] = record
+    if duplicates:
+        best.info["duplicate_starts"] = duplicates
     best.info["wall_time_total"] = float(sum(r["wall_time"] for r in record))
     best.info["iterations_total"] = int(sum(max(r["iterations"], 0) for r in record))
     return best
+
+
+def _distinct(starts: Sequence[Start]) -> tuple[list[Start], dict]:
+    """`starts` without those whose guess equals an earlier one's (a rollout law that never
+    acts differently: pump and push from rest until the first reversal), and which was whose.
+    Identical guesses give identical Ipopt runs, so each is solved once and counted once.
+
+    >>> ph = [PhaseTrajectory("SEA", 1.0, np.zeros(1), np.zeros((1, 2)), np.zeros(1), np.zeros((1, 1)))]
+    >>> kept, dup = _distinct([Start("a", ph), Start("b", list(ph)), Start("c", ph[:0])])
+    >>> [s.label for s in kept], dup
+    (['a', 'c'], {'b': 'a'})
+    """
+    kept, seen, dup = [], {}, {}
+    for st in starts:
+        if isinstance(st.phases, Solution):
+            kept.append(st)
+            continue
+        key = tuple((ph.mode, float(ph.duration), ph.t.tobytes(), ph.x.tobytes(), ph.tu.tobytes(), ph.u.tobytes())
+                    for ph in st.phases)
+        if key in seen:
+            dup[st.label] = seen[key]
+            continue
+        seen[key] = st.label
+        kept.append(st)
+    return kept, dup
 
 
 def _other_basins(best: Solution, found: Sequence[tuple], n: int = 6, near: float = 0.02) -> list:
