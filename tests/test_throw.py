@@ -235,3 +235,13 @@ def test_different_motor_limits_are_refused_not_ignored():
                          "b.M: Motor(u_max = 3 rad/s)\n")
     with pytest.raises(RequestError, match="motor limits differ"):
         solve_throw(model, ThrowSpec((("a", ("SEA",)), ("b", ("SEA",))), tf=0.3))
+
+
+def test_solve_on_an_arm_says_what_it_maximized(capsys):
+    """Issue 11: `solve` on an arm maximizes a joint's velocity; it says which, and points to `throw`."""
+    from testbed.cli.main import main
+
+    code = main(["solve", str(ROOT / "configs" / "arm2_bsa.tb"), "--sequence", "SEA|SEA", "--tf", "0.3",
+                 "--no-refine", "--starts", "2"])
+    err = capsys.readouterr().err
+    assert code == 0 and "an arm: this maximized elbow.q_dot" in err and "testbed throw" in err

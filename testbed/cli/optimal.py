@@ -154,6 +154,12 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(_report(sol))
+        if model.options.get("arm"):  # an arm: say what was maximized, and where the tip speed is
+            from testbed.optimal.problem import velocity_index
+
+            print(f"  note                 an arm: this maximized {model.state_names[velocity_index(model, sol.spec.body)]} "
+                  "(a relative joint velocity); `testbed throw` maximizes the tip speed over the joints' "
+                  "event orders", file=sys.stderr)
     return 0
 
 
