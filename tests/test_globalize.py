@@ -232,3 +232,15 @@ def test_final_grid_agreement_raises_the_confidence():
     assert sol.info["certificate"]["agree_final_grid"] == 2 and sol.info["certificate"]["confidence"] == "medium"
     _certify_on_final_grid(sol, [{"grid": [160], "basin_values": [2.0, 1.99995, 1.9999]}])
     assert sol.info["certificate"]["confidence"] == "high" and sol.info["certificate"]["basins_final_grid"] == 3
+
+
+@pytest.mark.slow
+def test_three_phase_solve_finds_the_swing_catch_launch(bsa_cal):
+    """SEA->BRK->SEA at t_f = 1 s: swing up, catch near the apex, charge, release. The charge-first
+    starts alone stayed at BRK->SEA's value (5.887); the search found 6.59 from a sibling."""
+    three = solve_launch(bsa_cal, make_spec(("SEA", "BRK", "SEA"), tf=1.0))
+    two = solve_launch(bsa_cal, make_spec(("BRK", "SEA"), tf=1.0), check=False)
+    assert three.objective > 1.05 * two.objective
+    assert three.info["simulation"]["mismatch"] < 1e-3
+    en = three.info["energy"]
+    assert abs(en["impact_loss"]) < 1e-2 * en["motor_work"] and abs(en["relative_residual"]) < 1e-3

@@ -225,10 +225,21 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int 
             if spec.tf is None:
                 plain.append((lab + "/half", [0.6 * H], [law]))
         combos = [plain[i] for i in _diverse_order(len(plain))] + combos
+    if n >= 3:
+        # swing, hold, launch: pump the link up in the first phase, catch it near its apex in
+        # the middle ones while the motor charges the spring, release it in the last (with
+        # gravity, SEA->BRK->SEA at t_f = 1 s reaches 6.59 rad/s against BRK->SEA's 5.89;
+        # no charge-first start finds that basin)
+        swing = []
+        for sg in (d, -d):
+            T = [0.7 * H] + [0.15 * H / (n - 2)] * (n - 2) + [0.15 * H]
+            ls = [laws.pump(sg)] + [laws.push(sg)] * (n - 2) + [laws.hold()]
+            swing.append((f"swing{'+' if sg > 0 else '-'}@{0.7 * H:.3g}s", T, ls))
+        combos = swing + combos
     if spec.tf is None:
         n_max = int(round(1.5 * n_max))  # two horizons per structure; these solves are short
     return [Start(lab, rollout(model, data.p, data.x0, list(zip(spec.sequence, T, ls))))
-            for lab, T, ls in combos[:n_max]]
+            for lab, T, ls in combos[:n_max + (2 if n >= 3 else 0)]]
 
 
 def _diverse_order(n: int) -> list[int]:
