@@ -11,9 +11,10 @@ import math
 import sys
 from pathlib import Path
 
-from testbed.cli.optimal import discretization_text, parse_value, parse_values
+from testbed.cli.optimal import parse_value, parse_values
 from testbed.errors import RequestError
 from testbed.naming import sequence_label
+from testbed.report.writers import discretization_text
 
 
 def parse_objective(text: str):

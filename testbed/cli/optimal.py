@@ -21,6 +21,7 @@ from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar
+from testbed.report.writers import certificate_text, discretization_text
 from testbed.naming import parse_sequence, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
@@ -71,20 +72,6 @@ def _spec(args, model):
     return make_spec(args.sequence, tf=tf, tf_max=tf_max, q0=q0, direction=args.direction, model=model)
 
 
-def discretization_text(disc: dict) -> str:
-    """One line for a mesh refinement's record (``info["discretization"]``, `testbed.optimal.refine`).
-
-    >>> discretization_text({"error_estimate": 2e-4, "grid": [10, 40], "scheme": "radau degree 3",
-    ...                      "path_violation": 0.0, "path_worst": "none", "converged": True})
-    'error 0.020 % (last refinement), grid 10+40 intervals (radau degree 3), path bounds in the 1 kHz simulation held'
-    """
-    err = f"{100 * disc['error_estimate']:.3f} %" if disc["error_estimate"] is not None else "not estimated"
-    held = disc["path_violation"] < 1e-3
-    bounds = "held" if held else f"exceeded by {100 * disc['path_violation']:.2f} % ({disc['path_worst']})"
-    return (f"error {err} (last refinement), grid {'+'.join(map(str, disc['grid']))} intervals ({disc['scheme']}), "
-            f"path bounds in the 1 kHz simulation {bounds}" + ("" if disc["converged"] else "; NOT converged"))
-
-
 def _report(sol) -> str:
     sim = sol.info.get("simulation", {})
     lines = [
@@ -119,12 +106,7 @@ def _report(sol) -> str:
         lines.append("  discretization       " + discretization_text(disc))
     cert = sol.info.get("certificate")
     if cert:
-        second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"
-        final = (f", {cert['agree_final_grid']} of {cert['basins_final_grid']} basins re-solved on the final grid"
-                 if "agree_final_grid" in cert else "")
-        lines.append(f"  confidence           {cert['confidence']}: {cert['agree']} of {cert['starts']} starts "
-                     f"within 0.1 % of the best{final}, next basin {second} rad/s, embeddings "
-                     f"{', '.join(cert['embeddings']) or 'none'}")
+        lines.append("  confidence           " + certificate_text(cert))
     return "\n".join(lines)
 
 

@@ -408,6 +408,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     >>> solve_throw(model, spec).release_order()                                           # doctest: +SKIP
     'shoulder switched first (BRK -> SEA) at 0.312 s; then elbow (BRK -> SEA) at 0.401 s'
     """
+    reuse = cache is not None  # the caller keeps the NLPs for later calls (a sweep)
     cache = {} if cache is None else cache
     if baseline is None and auto_baseline and any(len(seq) > 1 for _, seq in spec.sequences):
         # each joint in its last mode only (SEA only for BRK,SEA): embedded, the throw is never below it
@@ -474,8 +475,12 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
         except SolverError:
             return None
 
-    # the event orders are independent: on both cores (each worker builds its orders' NLPs)
+    # the event orders are independent: on both cores.  Each worker builds its orders' NLPs,
+    # unless the caller reuses them: then they are built here, before the fork, once
     orders = interleavings(seqs, sep)
+    if reuse:
+        for il in orders:
+            ocp_of(spec.ocp_spec(il.sequence, x0))
     screened = [(il, *out) for il, out in zip(orders, fork_map([lambda il=il: screen(il) for il in orders]))]
     failures = [exc for *_, fails in screened for exc in fails]
     ranked = sorted((s for s in screened if s[3] is not None), key=lambda s: -s[3].objective)[:rescreen]

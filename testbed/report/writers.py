@@ -157,18 +157,37 @@ def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[
 
 def _certification_lines(sol: Solution) -> list[str]:
     """How the optimum was certified (starts, confidence; the final grid), when it was."""
-    lines = []
-    cert = sol.info.get("certificate")
-    if cert:
-        lines.append(f"certificate: confidence {cert['confidence']}, {cert['agree']} of {cert['starts']} starts "
-                     f"within 0.1 % of the best, embeddings {', '.join(cert['embeddings']) or 'none'}")
-    disc = sol.info.get("discretization")
-    if disc:
-        err = disc.get("error_estimate")
-        lines.append(f"grid: {'+'.join(map(str, disc['grid']))} intervals ({disc['scheme']}); estimated "
-                     f"discretization error {'n/a' if err is None else f'{100 * err:.3g} %'}; "
-                     f"{'converged' if disc['converged'] else 'NOT converged'}")
-    return lines
+    cert, disc = sol.info.get("certificate"), sol.info.get("discretization")
+    return ([f"certificate: confidence {certificate_text(cert)}"] if cert else []) + (
+        [f"grid: estimated discretization {discretization_text(disc)}"] if disc else [])
+
+
+def certificate_text(cert: dict) -> str:
+    """One line for a solution's certificate (``info["certificate"]``, `testbed.optimal.globalize`).
+
+    >>> certificate_text({"confidence": "high", "agree": 1, "starts": 8, "second_basin": 5.8598,
+    ...                   "embeddings": ["embedding"], "agree_final_grid": 3, "basins_final_grid": 3})
+    'high: 1 of 8 starts within 0.1 % of the best, 3 of 3 basins re-solved on the final grid, next basin 5.8598 rad/s, embeddings embedding'
+    """
+    second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"
+    final = (f", {cert['agree_final_grid']} of {cert['basins_final_grid']} basins re-solved on the final grid"
+             if "agree_final_grid" in cert else "")
+    return (f"{cert['confidence']}: {cert['agree']} of {cert['starts']} starts within 0.1 % of the best{final}, "
+            f"next basin {second} rad/s, embeddings {', '.join(cert['embeddings']) or 'none'}")
+
+
+def discretization_text(disc: dict) -> str:
+    """One line for a mesh refinement's record (``info["discretization"]``, `testbed.optimal.refine`).
+
+    >>> discretization_text({"error_estimate": 2e-4, "grid": [10, 40], "scheme": "radau degree 3",
+    ...                      "path_violation": 0.0, "path_worst": "none", "converged": True})
+    'error 0.020 % (last refinement), grid 10+40 intervals (radau degree 3), path bounds in the 1 kHz simulation held'
+    """
+    err = f"{100 * disc['error_estimate']:.3f} %" if disc["error_estimate"] is not None else "not estimated"
+    held = disc["path_violation"] < 1e-3
+    bounds = "held" if held else f"exceeded by {100 * disc['path_violation']:.2f} % ({disc['path_worst']})"
+    return (f"error {err} (last refinement), grid {'+'.join(map(str, disc['grid']))} intervals ({disc['scheme']}), "
+            f"path bounds in the 1 kHz simulation {bounds}" + ("" if disc["converged"] else "; NOT converged"))
 
 
 def _version() -> str:
