@@ -231,32 +231,57 @@ def test_sweep_uses_two_workers(sea_cal):
 
 
 def test_mapped_build_is_the_same_nlp(bsa_cal):
-    """The mesh refinement's mapped build (one interval Function mapped over the intervals) states
-    the NLP the SX build does: same decision vector, same rows up to order, same warm re-solve."""
+    """The mapped build (one interval Function mapped over the intervals) states the NLP the SX
+    build does: same decision vector, same rows in the same order, same warm re-solve."""
+    import casadi as ca
     import numpy as np
 
     spec = make_spec(("BRK", "SEA"), tf=0.5, collocation=(Collocation("radau", 3, 4), Collocation("radau", 3, 12)))
-    sx, mx = build_ocp(bsa_cal, spec), build_ocp(bsa_cal, spec, mapped=True)
-    assert mx.mapped and sx.nw == mx.nw and sx.ng == mx.ng
+    sx, mx = build_ocp(bsa_cal, spec, mapped=False), build_ocp(bsa_cal, spec, mapped=True)
+    assert mx.mapped and not sx.mapped and sx.nw == mx.nw and sx.ng == mx.ng
     assert all((a == b).all() for a, b in zip(sx.idx_X, mx.idx_X)) and sx.idx_T == mx.idx_T
-    assert sorted(map(str, sx._g_kind)) == sorted(map(str, mx._g_kind))
+    assert sx._g_kind == mx._g_kind
     rng = np.random.default_rng(3)
     w = rng.normal(size=sx.nw) * 0.3
     pv = np.append(sx.params(None), 1.0)
-    rows = {}
-    for ocp in (sx, mx):
-        import casadi as ca
-
-        g = np.array(ca.Function("g", [ocp._nlp["x"], ocp._nlp["p"]], [ocp._nlp["g"], ocp._nlp["f"]])(w, pv)[0]).ravel()
-        by_kind = {}
-        for kind, val in zip(ocp._g_kind, g):
-            by_kind.setdefault(str(kind), []).append(val)
-        rows[ocp.mapped] = {k: np.sort(v) for k, v in by_kind.items()}
-    for k in rows[False]:
-        np.testing.assert_allclose(rows[False][k], rows[True][k], rtol=1e-12, atol=1e-12)
+    g = [np.array(ca.Function("g", [o._nlp["x"], o._nlp["p"]], [o._nlp["g"]])(w, pv)).ravel() for o in (sx, mx)]
+    np.testing.assert_allclose(g[0], g[1], rtol=1e-12, atol=1e-12)
     coarse = optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.5), n_starts=3, suffixes=False, ladder=False)
     a, b = sx.solve(None, coarse, spec=spec), mx.solve(None, coarse, spec=spec)
     assert a.objective == pytest.approx(b.objective, rel=1e-8)
+
+
+@pytest.mark.parametrize("config", ["bsa.tb", "arm2_bsa.tb"])
+def test_mapped_derivatives_are_casadis(config):
+    """The mapped build's Jacobian, Hessian and gradient, assembled from one interval's
+    (`testbed.optimal.structured`), equal CasADi's own derivatives of the same NLP at random
+    points (a reset map between phases, several springs on the arm)."""
+    import casadi as ca
+    import numpy as np
+
+    from testbed.compiler import compile_file
+    from testbed.optimal.transcription import IPOPT_DEFAULTS
+
+    model = compile_file(CONFIGS / config, params="calibrated")
+    seq = ("BRK", "SEA") if config == "bsa.tb" else ("BRK|BRK", "SEA|BRK", "SEA|SEA")
+    cols = tuple(Collocation("radau", 3, n) for n in (3, 4, 5)[:len(seq)])
+    spec = make_spec(seq, tf=0.5, collocation=cols)
+    mx = build_ocp(model, spec, mapped=True)
+    plain = ca.nlpsol("plain", "ipopt", mx._nlp, {"ipopt": dict(IPOPT_DEFAULTS), "print_time": False})
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        w = rng.normal(size=mx.nw) * 0.3
+        pv = np.append(mx.params(None) * rng.uniform(0.8, 1.2, model.n_params), rng.choice([-1.0, 1.0]))
+        lam = rng.normal(size=mx.ng)
+        sigma = rng.uniform(0.5, 2.0)
+        for name, args in (("nlp_grad_f", (w, pv)), ("nlp_jac_g", (w, pv)), ("nlp_hess_l", (w, pv, sigma, lam))):
+            ours = mx.solver.get_function(name)(*args)
+            ours = ours if isinstance(ours, (tuple, list)) else [ours]
+            ref = plain.get_function(name)(*args)
+            ref = ref if isinstance(ref, (tuple, list)) else [ref]
+            for a, b in zip(ours, ref):
+                np.testing.assert_allclose(np.array(ca.densify(a)), np.array(ca.densify(b)), rtol=1e-10, atol=1e-10,
+                                           err_msg=name)
 
 
 @pytest.mark.slow

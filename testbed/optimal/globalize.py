@@ -309,6 +309,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     best: Solution | None = None
     found: list[Solution] = []
     starts, duplicates = _distinct(starts)
+    ocp.prepare("fast")  # here, not in each worker
     sols = fork_map([lambda st=st: ocp.solve(p, st.phases, spec=spec, raise_on_failure=False) for st in starts])
     for st, sol in zip(starts, sols):
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
@@ -511,6 +512,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if reason:
         raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
+    ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
     x0 = spec_data(model, spec, p).x0
     # the suffix sequence and the continuation ladder are independent: one core each (`fork_map`)

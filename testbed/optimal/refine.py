@@ -58,7 +58,7 @@ from testbed.model import CasadiModel
 from testbed.optimal.problem import OcpSpec
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.simulate import verify
-from testbed.optimal.transcription import Ocp, Solution, build_ocp
+from testbed.optimal.transcription import MAPPED_SIZE, Ocp, Solution, build_ocp, nlp_size
 
 TOL_OBJECTIVE = 5e-4
 TOL_SIMULATION = 1e-3
@@ -74,8 +74,9 @@ _OCPS: "OrderedDict[tuple, Ocp]" = OrderedDict()
 _OCPS_MAX = 32
 
 
-def cached_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool = False) -> Ocp:
+def cached_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> Ocp:
     """`build_ocp`, built once per (model, structure, build) in this process (the last 32 kept)."""
+    mapped = nlp_size(model, spec) >= MAPPED_SIZE if mapped is None else mapped
     key = (id(model), spec.structure, mapped)
     ocp = _OCPS.get(key)
     if ocp is None or ocp.model is not model:
@@ -201,12 +202,10 @@ def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, par
                  runs: list) -> list[Solution | None]:
     """`_resolve` of each guess, in order, spread over the cores (`fork_map`); the NLP is
     built here first so the workers inherit it."""
-    # warm re-solves only (few iterations) on a large NLP: the mapped build, quick to build
-    mapped = all(isinstance(g, Solution) for g in guesses) and _size(model, spec) >= MAPPED_SIZE
-    ocp = cached_ocp(model, spec, mapped)
+    ocp = cached_ocp(model, spec)
     # the variants tried first, built before the fork (once); a fallback is built where it is needed
     ocp.prepare(*{WARM_VARIANTS[0] if isinstance(g, Solution) else "fast" for g in guesses})
-    out = fork_map([lambda g=g: _resolve(model, spec, g, backoff, params, mapped) for g in guesses])
+    out = fork_map([lambda g=g: _resolve(model, spec, g, backoff, params) for g in guesses])
     runs[0] += sum(n for _, n in out)
     return [s for s, _ in out]
 
@@ -238,22 +237,12 @@ WARM_VARIANTS = ("warm", "fast")
 NEAR = 0.02
 
 
-def _size(model: CasadiModel, spec: OcpSpec) -> int:
-    """Decision variables of `spec`'s NLP (before it is built)."""
-    return sum(c.intervals * (c.degree * model.nx + model.nu) for c in spec.collocation)
-
-
-#: NLPs of at least this many variables are built mapped for warm re-solves (`build_ocp`)
-MAPPED_SIZE = 5000
-
-
-def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params,
-             mapped: bool = False) -> tuple[Solution | None, int]:
+def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -> tuple[Solution | None, int]:
     """Re-solve on the new grid from `guess` (a solution: warm; phases: a start),
     path bounds tightened by `backoff` (relative).  A warm re-solve must stay
     within `DROP` of the guess's value (else it wandered off: None).  Returns the
     solution and the number of Ipopt runs it took."""
-    ocp = cached_ocp(model, spec, mapped)
+    ocp = cached_ocp(model, spec)
     tight = _tightened(model, params, backoff) if backoff > 0 else params
     warm = isinstance(guess, Solution)
     floor = guess.objective - (DROP + backoff) * abs(guess.objective) if warm else -math.inf

@@ -480,7 +480,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     orders = interleavings(seqs, sep)
     if reuse:
         for il in orders:
-            ocp_of(spec.ocp_spec(il.sequence, x0))
+            ocp_of(spec.ocp_spec(il.sequence, x0)).prepare("fast")
     screened = [(il, *out) for il, out in zip(orders, fork_map([lambda il=il: screen(il) for il in orders]))]
     failures = [exc for *_, fails in screened for exc in fails]
     ranked = sorted((s for s in screened if s[3] is not None), key=lambda s: -s[3].objective)[:rescreen]

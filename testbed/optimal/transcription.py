@@ -14,7 +14,10 @@ are shared variables.  Path constraints: |theta| <= theta_max as variable
 bounds, one phi row per spring carrying min(phi_max, tau_max / K) when
 tau_s = K phi (two identical active rows would make the KKT system singular;
 with hysteresis both rows), |u| <= u_max (u = 0 in `motor_locked` modes).
-The NLP (CasADi SX) is built once per (model, sequence, collocation); its
+The NLP is built once per (model, sequence, collocation), as SX expressions
+or, from `MAPPED_SIZE` variables on, as one interval Function mapped over the
+intervals with its derivatives assembled from the interval's
+(`testbed.optimal.structured`; `build_ocp`); its
 parameters are the physical parameter vector p and the objective direction.  Final time (fixed or
 free), the initial state (q0) and all bounds enter as numeric bounds at solve
 time, so one `Ocp` serves a whole sweep (fixed and free t_f alike).
@@ -40,6 +43,7 @@ import numpy as np
 from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
+from testbed.optimal.structured import MappedBlock, derivative_functions
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, params_vector,
                                      spec_data, split_outputs, terminal_value, velocity_index)
 
@@ -64,6 +68,9 @@ SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 COLLAPSED = 1e-3
 
 
+
+#: Ipopt-interface options and the internal functions of a built instance that fill them
+SHARED_DERIVATIVES = (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))
 
 _PINNED: list = []
 
@@ -233,7 +240,14 @@ class Ocp:
         self.modes = [model.mode(m) for m in spec.sequence]  # raises UnknownModeError
         self.vidx = velocity_index(model, spec.body)
         self.mapped = mapped and all(c.scheme == "radau" for c in spec.collocation)
+        t0 = time.perf_counter()
         self._build_mapped() if self.mapped else self._build()
+        self.build_time = time.perf_counter() - t0  # the NLP's expressions; Ipopt instances come on first use
+
+    @property
+    def solver(self) -> ca.Function:
+        """The default (``fast``) Ipopt instance."""
+        return self._solver("fast")
 
     # --- transcription ------------------------------------------------------
     def _build(self) -> None:
@@ -324,14 +338,12 @@ class Ocp:
         self._nlp = {"x": ca.vertcat(*nlp.w), "p": ca.vertcat(p, direction), "f": -direction * value,
                      "g": ca.vertcat(*nlp.g)}
         self._solvers: dict[str, ca.Function] = {}
-        t0 = time.perf_counter()
-        self.solver = self._solver("fast")
-        self.build_time = time.perf_counter() - t0
 
     def _build_mapped(self) -> None:
-        """The same NLP (same decision vector, same rows, other row order) as CasADi MX with one
-        interval Function mapped over each phase's intervals: Ipopt's derivative functions are
-        then built per interval, not per NLP (a fine grid's `nlpsol` took seconds).  Radau only."""
+        """The same NLP (same decision vector, same rows in the same order) as CasADi MX with
+        one interval Function mapped over each phase's intervals; Ipopt's derivative functions
+        are assembled from the interval's (`testbed.optimal.structured`), not derived for the
+        whole NLP (an arm's 40-interval `nlpsol` took 1.2 s, 0.1 s so).  Radau only."""
         model, spec = self.model, self.spec
         nx, nu = model.nx, model.nu
         out_fn = _sx(model.functions["outputs"])
@@ -382,7 +394,7 @@ class Ocp:
 
         pathf = path_fn()
         npath = len(path_kinds)
-        x_prev_end, T_all = None, []
+        x_prev_end, T_all, blocks = None, [], []
         for ph, (mode, col, iX, iU) in enumerate(layout):
             d, N = col.degree, col.intervals
             tau, C, _ = _collocation_matrices(col.scheme, d)
@@ -391,23 +403,27 @@ class Ocp:
             gmap = _sx(model.g(mode.name))
             # one interval: collocation residuals (nx x d) and path rows at its d points
             Xk, uk = ca.SX.sym("X", nx, d + 1), ca.SX.sym("u", nu)
-            hk, pk = ca.SX.sym("h"), ca.SX.sym("p", model.n_params)
-            res = [sum(C[r, j] * Xk[:, r] for r in range(d + 1)) - hk * f(Xk[:, j], uk, pk) for j in range(1, d + 1)]
-            pth = [pathf(Xk[:, j], uk, pk) for j in range(1, d + 1)]
-            interval = ca.Function(f"interval_{ph}", [Xk, uk, hk, pk], [ca.horzcat(*res), ca.horzcat(*pth)])
+            Tk, pk = ca.SX.sym("T"), ca.SX.sym("p", model.n_params)
+            res = [sum(C[r, j] * Xk[:, r] for r in range(d + 1)) - Tk / N * f(Xk[:, j], uk, pk)
+                   for j in range(1, d + 1)]
+            # the SX build's row order: at each point its collocation rows, then its path rows
+            rows_k = [e for j in range(d) for e in (res[j], pathf(Xk[:, j + 1], uk, pk))]
+            interval = ca.Function(f"interval_{ph}", [Xk, uk, Tk, pk], [ca.vertcat(*rows_k)])
             T = w[self.idx_T[ph]]
             T_all.append(T)
             X = ca.reshape(w[iX.reshape(-1).tolist()], nx, N * (d + 1))
             U = ca.reshape(w[iU.reshape(-1).tolist()], nu, N)
-            R, P = interval.map(N)(X, U, T / N, p)
+            Y = interval.map(N)(X, U, T, p)
             x_start = X[:, 0]
             if x_prev_end is not None:
                 add_g(x_start - gmap(x_prev_end, p), [("eq",)] * nx, ph)
             if npath:
                 add_g(pathf(x_start, U[:, 0], p), path_kinds, ph)
-            add_g(ca.vec(R), [("eq",)] * (nx * d * N), ph)
-            if npath:
-                add_g(ca.vec(P), path_kinds * (d * N), ph)
+            ny = d * (nx + npath)
+            rows = len(kinds) + np.arange(N * ny).reshape(N, ny)
+            add_g(ca.vec(Y), ([("eq",)] * nx + path_kinds) * (d * N), ph)
+            cols = np.hstack([iX.reshape(N, -1), iU, np.full((N, 1), self.idx_T[ph])])
+            blocks.append(MappedBlock(interval, cols, rows))
             x_prev_end = X[:, -1]
         value = terminal_value(model, spec.objective, self.vidx, x_prev_end, p)
         add_g(sum(T_all), [("tf",)], None)
@@ -416,10 +432,11 @@ class Ocp:
         self.nw = nw
         self.ng = len(kinds)
         self._nlp = {"x": w, "p": ca.vertcat(p, direction), "f": -direction * value, "g": ca.vertcat(*g)}
+        in_blocks = np.zeros(self.ng, dtype=bool)
+        for b in blocks:
+            in_blocks[b.rows.reshape(-1)] = True
+        self._structure = (blocks, np.flatnonzero(~in_blocks))
         self._solvers = {}
-        t0 = time.perf_counter()
-        self.solver = self._solver("fast")
-        self.build_time = time.perf_counter() - t0
 
     def prepare(self, *variants: str) -> None:
         """Build the Ipopt instances of `variants` now (before forking workers that use them)."""
@@ -432,6 +449,11 @@ class Ocp:
         ``fast``: adaptive barrier (10x fewer iterations on most starts);
         ``careful`` / ``floor``: monotone barrier, warm start near the guess;
         ``warm``: the same for a guess that is a solution on another grid (at most 200 iterations).
+
+        Creating an instance derives the NLP's Jacobian and Hessian (seconds for an
+        arm's fine grid); the variants differ only in Ipopt options, so the second
+        and later ones take the first one's derivative functions (`SHARED_DERIVATIVES`).
+        Build the variants a forked worker will use before the fork (`prepare`).
         """
         if variant not in self._solvers:
             pin_linear_solver_threads()
@@ -442,9 +464,14 @@ class Ocp:
                               "warm_start_mult_bound_push": 1e-6,
                               "max_iter": 200 if variant == "warm" else 1500})
             ipopt.update(self.spec.ipopt)
-            self._solvers[variant] = ca.nlpsol(f"ocp_{variant}", "ipopt", self._nlp,
-                                               {"ipopt": ipopt, "print_time": False,
-                                                "error_on_fail": False})
+            opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+            if self._solvers:  # the first instance's derivative functions serve every variant
+                first = next(iter(self._solvers.values()))
+                opts.update({key: first.get_function(name) for key, name in SHARED_DERIVATIVES})
+            elif self.mapped:  # assembled from the interval's (`testbed.optimal.structured`)
+                opts.update(derivative_functions(self._nlp["x"], self._nlp["p"], self._nlp["f"], self._nlp["g"],
+                                                 *self._structure))
+            self._solvers[variant] = ca.nlpsol(f"ocp_{variant}", "ipopt", self._nlp, opts)
         return self._solvers[variant]
 
     # --- bounds -------------------------------------------------------------
@@ -677,19 +704,36 @@ def _describe(spec: OcpSpec) -> str:
     return f"{tf}, q0 = {math.degrees(spec.q0):g} deg"
 
 
-def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool = False) -> Ocp:
+#: NLPs of at least this many decision variables are built mapped (`build_ocp`)
+MAPPED_SIZE = 1500
+
+
+def nlp_size(model: CasadiModel, spec: OcpSpec) -> int:
+    """Decision variables of `spec`'s NLP, before it is built (the phase durations aside)."""
+    return sum(c.intervals * (c.degree * model.nx + model.nu) for c in spec.collocation)
+
+
+def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> Ocp:
     """Transcribe `spec` for `model` into a reusable Ipopt solver.
 
-    ``mapped=True`` builds the same NLP from one interval Function mapped over
-    the intervals (`Ocp._build_mapped`): about 7x faster to build on a fine
-    grid, 2-3x slower per Ipopt iteration, so it pays for the few iterations of
-    a warm re-solve (the mesh refinement's later rounds), not for cold starts.
+    Two builds of the same NLP (same variables, same rows in the same order):
+    SX expressions of the whole NLP, derived by CasADi (``mapped=False``), or
+    one interval Function mapped over the intervals with the derivatives
+    assembled from the interval's (``mapped=True``, `Ocp._build_mapped`):
+    5-10x faster to build, as fast per Ipopt iteration on a large NLP and a
+    few per cent slower on a small one.  The default (None) takes the mapped
+    build from `MAPPED_SIZE` decision variables on: the refined grids and the
+    arms; the single-joint default grids stay SX.  The Hessians' structural
+    patterns differ in a few entries (SX keeps some that are always zero), so
+    Ipopt's pivoting, and from a cold start the basin, can differ between the
+    two builds; the choice depends only on the problem, so every entry point
+    builds the same one.
 
     Examples
     --------
     >>> ocp = build_ocp(model, OcpSpec(("SEA",), tf=1.0))    # doctest: +SKIP
     >>> ocp.solve().objective                               # doctest: +SKIP
     """
+    if mapped is None:
+        mapped = nlp_size(model, spec) >= MAPPED_SIZE
     return Ocp(model, spec, mapped=mapped)
-
-
