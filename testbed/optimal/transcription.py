@@ -62,6 +62,14 @@ IPOPT_DEFAULTS: dict = {
     "acceptable_iter": 10,
 }
 
+#: the ``warm`` variant: a guess that is a solution (on another grid) with its multipliers.  A
+#: small barrier and bound pushes keep Ipopt in that basin: with mu_init = 1e-3 the warm
+#: re-solve of SEA (t_f = 0.4 s) from 128 onto 256 intervals fell 0.13 % into another basin
+#: (3.6902 rad/s); with 1e-6 it stays (3.6954), as from 128 onto 160 and 192
+WARM_IPOPT = {"mu_strategy": "monotone", "warm_start_init_point": "yes", "mu_init": 1e-6,
+              "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
+              "warm_start_slack_bound_push": 1e-9, "max_iter": 200}
+
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 #: a phase shorter than this [s] is reported as collapsed (the trajectory is the shorter sequence's)
@@ -458,11 +466,12 @@ class Ocp:
         if variant not in self._solvers:
             pin_linear_solver_threads()
             ipopt = dict(IPOPT_DEFAULTS)
-            if variant in ("careful", "floor", "warm"):
+            if variant in ("careful", "floor"):
                 ipopt.update({"mu_strategy": "monotone", "warm_start_init_point": "yes",
                               "mu_init": 1e-3, "warm_start_bound_push": 1e-6,
-                              "warm_start_mult_bound_push": 1e-6,
-                              "max_iter": 200 if variant == "warm" else 1500})
+                              "warm_start_mult_bound_push": 1e-6, "max_iter": 1500})
+            elif variant == "warm":
+                ipopt.update(WARM_IPOPT)
             ipopt.update(self.spec.ipopt)
             opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
             if self._solvers:  # the first instance's derivative functions serve every variant
