@@ -14,9 +14,13 @@ sparsity by constant index maps (the Hessian's entries shared by neighbouring
 intervals -- a Radau end point, the phase duration -- summed by one constant
 sparse matrix).  The rows outside the mapped blocks (reset maps, the first
 path row of a phase, ``sum T = t_f``, the floor, the objective) are few and
-small: their derivatives come from CasADi's SX AD.  The result is the same
-Jacobian and Hessian (tested against CasADi's own at random points), so the
-NLP and every Ipopt iterate are unchanged, at the mapped build's cost.
+small: their derivatives come from CasADi's SX AD.  The values are CasADi's
+(tested against its own derivatives of the same NLP at random points), at the
+mapped build's cost: an arm's 40-interval NLP is ready for Ipopt in 0.2 s
+instead of 1.4 s, and an iteration costs about what the SX build's does.  The
+SX build's Hessian pattern keeps a few entries that are always zero (the
+first phase's duration against some of its states); this one omits them, so
+MUMPS may pivot differently (`testbed.optimal.transcription.build_ocp`).
 """
 
 from __future__ import annotations
