@@ -66,7 +66,7 @@ TOL_PATH = 1e-3
 #: basins re-solved on every refined grid: the best and up to FINAL_SEEDS - 1 near ones
 FINAL_SEEDS = 3
 #: the first refinement multiplies the worst phases' intervals by this (later ones by 2)
-FIRST_FACTOR = 4
+FIRST_FACTOR = 2
 #: refinements in a row that must each move the objective by less than the tolerance
 SMALL_STEPS = 1
 
@@ -99,7 +99,7 @@ def _converged(check: dict, changes: list, tol_objective, tol_simulation, tol_pa
 
 def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTIVE,
            tol_simulation: float = TOL_SIMULATION, tol_path: float = TOL_PATH,
-           max_rounds: int = 4, max_intervals: int = 320) -> Solution:
+           max_rounds: int = 6, max_intervals: int = 320) -> Solution:
     """h-refine `sol` until its objective, simulation and path bounds are converged.
 
     Returns the refined solution (or `sol` itself if no refinement succeeded),
