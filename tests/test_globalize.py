@@ -159,8 +159,9 @@ def test_stiffer_spring_heavier_link_single_solves_find_the_brake_phase():
     assert brk_sea.objective >= many.objective * (1 - 1e-3)
     assert brk_sea.objective >= sea.objective - 1e-6
     assert brk_sea.durations[0] > 0.1 and not brk_sea.collapsed
-    # SEA alone is at least the SEA-only solution the BRK,SEA solve embedded
-    assert sea.objective >= brk_sea.info["baseline"]["objective"] * (1 - 1e-3)
+    # SEA alone is at least the SEA-only solution the BRK,SEA solve embedded, on the grid both were
+    # found on (the embedded baseline is a default-grid value; the refined one is a fine grid's)
+    assert sea.info["discretization"]["rounds"][0]["objective"] >= brk_sea.info["baseline"]["objective"] * (1 - 1e-3)
 
 
 def _fine_reference(model, spec_kw, n_starts=30):

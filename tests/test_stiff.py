@@ -116,8 +116,6 @@ def test_two_springs_is_not_below_the_plain_degree_3_grid(two_springs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the objective changes 0.5 % from 160 to 320 intervals and the "
-                   "refinement stops at its 320-interval cap (testbed/optimal/refine.py): issue 9 item 5, open")
 def test_two_springs_certification_converges(two_springs):
     _, sol = two_springs
     assert sol.info["discretization"]["converged"], sol.info["discretization"]["rounds"]

@@ -151,7 +151,7 @@ def test_refined_throw_matches_a_fine_grid_resolve_of_its_event_order():
     assert verify(omodel, res.best)["v_simulation"] == pytest.approx(res.objective, rel=1e-3)
     fine_spec = dataclasses.replace(res.best.spec, collocation=tuple(
         dataclasses.replace(c, intervals=2 * c.intervals) for c in res.best.spec.collocation))
-    fine = build_ocp(omodel, fine_spec).solve(res.best.params, guess=res.best, spec=fine_spec)
+    fine = build_ocp(omodel, fine_spec).solve(res.best.params, guess=res.best, spec=fine_spec, variant="warm")
     assert fine.success
     assert abs(fine.objective - res.objective) <= 5e-4 * abs(fine.objective), (fine.objective, res.objective)
 

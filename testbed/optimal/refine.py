@@ -15,11 +15,13 @@ ICLOCS do, h-refines where the error is largest:
    path bound holds within `tol_path` (0.1 % of the bound), stop: two
    independent checks of the grid (the objective's convergence and the
    simulation), on a grid where the near basins were re-solved too (3.).
-3. Else multiply the intervals of the phases whose state error is at least a
-   quarter of the worst by 4 (the first time: the default grid is coarse by
-   design) or 2 (later), keep zero-length phases as they are, and re-solve
-   warm from the current solution (its collocation polynomials interpolated
-   onto the new grid: one short Ipopt run, same basin).  With a path excess,
+3. Else double the intervals of the phases whose state error is at least a
+   quarter of the worst (at most 6 rounds, up to the 320-interval cap; a first
+   x4 step made the cold re-solves of 4. cost 4.6 s on 160 intervals against
+   1.3 s on 80 for BRK->SEA), keep zero-length phases as they are, and
+   re-solve warm from the current solution (its collocation polynomials
+   interpolated onto the new grid, with its multipliers: one short Ipopt run
+   with a small barrier, ``variant="warm"``, same basin).  With a path excess,
    the spring and angle bounds are also tightened by the measured excess for
    the re-solve (a back-off, once the objective has nearly converged:
    refining alone shrinks the excess first), so the simulated trajectory
