@@ -206,21 +206,10 @@ def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, par
     built here first so the workers inherit it."""
     ocp = cached_ocp(model, spec)
     # the variants tried first, built before the fork (once); a fallback is built where it is needed
-    # the best also with a larger barrier (`EXPLORE`), its better result kept
-    explore = isinstance(guesses[0], Solution)
-    ocp.prepare(*{WARM_VARIANTS[0] if isinstance(g, Solution) else "fast" for g in guesses},
-                *((EXPLORE,) if explore else ()))
-    tasks = [lambda g=g: _resolve(model, spec, g, backoff, params) for g in guesses]
-    if explore:
-        tasks.append(lambda: _resolve(model, spec, guesses[0], backoff, params, variants=(EXPLORE,)))
-    out = fork_map(tasks)
+    ocp.prepare(*{WARM_VARIANTS[0] if isinstance(g, Solution) else "fast" for g in guesses})
+    out = fork_map([lambda g=g: _resolve(model, spec, g, backoff, params) for g in guesses])
     runs[0] += sum(n for _, n in out)
-    sols = [s for s, _ in out]
-    if explore:
-        other = sols.pop()
-        if other is not None and (sols[0] is None or other.objective > sols[0].objective):
-            sols[0] = other
-    return sols
+    return [s for s, _ in out]
 
 
 def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 2) -> OcpSpec | None:
@@ -246,16 +235,11 @@ DROP = 0.01
 #: Ipopt variants a warm re-solve tries in turn: the monotone barrier from the interpolated
 #: guess first (the adaptive one sometimes wanders for hundreds of iterations on a fine grid)
 WARM_VARIANTS = ("warm", "fast")
-#: the best guess is also re-solved with this variant (the monotone barrier from mu = 1e-3): the
-#: small barrier of ``warm`` keeps a solution's basin (SEA, t_f = 0.4 s: 3.6954 where this one fell
-#: to 3.6902), this one finds the better neighbour on rugged problems (the SEA arm at t_f = 1 s)
-EXPLORE = "explore"
 #: basins within this (relative) of the refined best are re-solved on the final grid
 NEAR = 0.02
 
 
-def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params,
-             variants: tuple | None = None) -> tuple[Solution | None, int]:
+def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -> tuple[Solution | None, int]:
     """Re-solve on the new grid from `guess` (a solution: warm; phases: a start),
     path bounds tightened by `backoff` (relative).  A warm re-solve must stay
     within `DROP` of the guess's value (else it wandered off: None).  Returns the
@@ -265,7 +249,7 @@ def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params,
     warm = isinstance(guess, Solution)
     floor = guess.objective - (DROP + backoff) * abs(guess.objective) if warm else -math.inf
     n = 0
-    for variant in variants or (WARM_VARIANTS if warm else ("fast",)):
+    for variant in WARM_VARIANTS if warm else ("fast",):
         nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant)
         n += 1
         if nxt.success and nxt.objective >= floor:

@@ -456,8 +456,7 @@ class Ocp:
 
         ``fast``: adaptive barrier (10x fewer iterations on most starts);
         ``careful`` / ``floor``: monotone barrier, warm start near the guess;
-        ``warm``: a guess that is a solution on another grid, with a small barrier (`WARM_IPOPT`);
-        ``explore``: the same from mu = 1e-3, as ``careful`` (at most 200 iterations).
+        ``warm``: the same for a guess that is a solution on another grid (at most 200 iterations).
 
         Creating an instance derives the NLP's Jacobian and Hessian (seconds for an
         arm's fine grid); the variants differ only in Ipopt options, so the second
@@ -467,11 +466,10 @@ class Ocp:
         if variant not in self._solvers:
             pin_linear_solver_threads()
             ipopt = dict(IPOPT_DEFAULTS)
-            if variant in ("careful", "floor", "explore"):
+            if variant in ("careful", "floor"):
                 ipopt.update({"mu_strategy": "monotone", "warm_start_init_point": "yes",
                               "mu_init": 1e-3, "warm_start_bound_push": 1e-6,
-                              "warm_start_mult_bound_push": 1e-6,
-                              "max_iter": 200 if variant == "explore" else 1500})
+                              "warm_start_mult_bound_push": 1e-6, "max_iter": 1500})
             elif variant == "warm":
                 ipopt.update(WARM_IPOPT)
             ipopt.update(self.spec.ipopt)
@@ -572,7 +570,7 @@ class Ocp:
             Same structure as the built spec, other t_f / q0 / direction.
         raise_on_failure : bool
             Raise `SolverError` on a non-success Ipopt status (default).
-        variant : {"fast", "careful", "floor", "warm", "explore"}
+        variant : {"fast", "careful", "floor", "warm"}
             Ipopt option set (see `_solver`).
         floor : float, optional
             Require ``direction * v(t_f) >= floor`` (a value known attainable).
