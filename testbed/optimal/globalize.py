@@ -228,7 +228,7 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int 
     if n >= 3:
         # swing, hold, launch: pump the link up in the first phase, catch it near its apex in
         # the middle ones while the motor charges the spring, release it in the last (with
-        # gravity, SEA->BRK->SEA at t_f = 1 s reaches 6.64 rad/s against BRK->SEA's 5.89;
+        # gravity, SEA->BRK->SEA at t_f = 1 s reaches 6.63 rad/s against BRK->SEA's 5.89;
         # no charge-first start finds that basin)
         swing = []
         for sg in (d, -d):
