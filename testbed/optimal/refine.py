@@ -60,15 +60,13 @@ from testbed.model import CasadiModel
 from testbed.optimal.problem import OcpSpec
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.simulate import verify
-from testbed.optimal.transcription import MAPPED_SIZE, Ocp, Solution, build_ocp, nlp_size
+from testbed.optimal.transcription import Ocp, Solution, build_ocp, mapped_by_default
 
 TOL_OBJECTIVE = 5e-4
 TOL_SIMULATION = 1e-3
 TOL_PATH = 1e-3
 #: basins re-solved on every refined grid: the best and up to FINAL_SEEDS - 1 near ones
 FINAL_SEEDS = 3
-#: the first refinement multiplies the worst phases' intervals by this (later ones by 2)
-FIRST_FACTOR = 2
 #: refinements in a row that must each move the objective by less than the tolerance
 SMALL_STEPS = 1
 
@@ -78,7 +76,7 @@ _OCPS_MAX = 32
 
 def cached_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> Ocp:
     """`build_ocp`, built once per (model, structure, build) in this process (the last 32 kept)."""
-    mapped = nlp_size(model, spec) >= MAPPED_SIZE if mapped is None else mapped
+    mapped = mapped_by_default(model, spec) if mapped is None else mapped
     key = (id(model), spec.structure, mapped)
     ocp = _OCPS.get(key)
     if ocp is None or ocp.model is not model:
@@ -127,7 +125,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     for rnd in range(max_rounds):
         if _converged(check, changes, tol_objective, tol_simulation, tol_path):
             break
-        spec = _refined_spec(current, check, max_intervals, factor=FIRST_FACTOR if rnd == 0 else 2)
+        spec = _refined_spec(current, check, max_intervals)
         if spec is None:  # at the grid cap
             break
         if check["path_violation"] >= tol_path and changes and changes[-1] < 4 * tol_objective:

@@ -722,6 +722,11 @@ def nlp_size(model: CasadiModel, spec: OcpSpec) -> int:
     return sum(c.intervals * (c.degree * model.nx + model.nu) for c in spec.collocation)
 
 
+def mapped_by_default(model: CasadiModel, spec: OcpSpec) -> bool:
+    """The build `build_ocp` takes without a choice: mapped from `MAPPED_SIZE` variables on."""
+    return nlp_size(model, spec) >= MAPPED_SIZE
+
+
 def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> Ocp:
     """Transcribe `spec` for `model` into a reusable Ipopt solver.
 
@@ -743,6 +748,4 @@ def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> 
     >>> ocp = build_ocp(model, OcpSpec(("SEA",), tf=1.0))    # doctest: +SKIP
     >>> ocp.solve().objective                               # doctest: +SKIP
     """
-    if mapped is None:
-        mapped = nlp_size(model, spec) >= MAPPED_SIZE
-    return Ocp(model, spec, mapped=mapped)
+    return Ocp(model, spec, mapped=mapped_by_default(model, spec) if mapped is None else mapped)
