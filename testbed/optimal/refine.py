@@ -210,8 +210,8 @@ def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, par
     return [s for s, _ in out]
 
 
-def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 2) -> OcpSpec | None:
-    """Multiply by `factor` the intervals of the phases with the largest simulation error."""
+def _refined_spec(sol: Solution, check: dict, max_intervals: int) -> OcpSpec | None:
+    """Double the intervals of the phases with the largest simulation error."""
     errs = check["phase_state_error"]
     live = [ph for ph, T in enumerate(sol.durations) if T > 0]
     if not live:
@@ -221,7 +221,7 @@ def _refined_spec(sol: Solution, check: dict, max_intervals: int, factor: int = 
     changed = False
     for ph in live:
         if (errs[ph] >= 0.25 * worst or ph == live[-1] and worst == 0) and cols[ph].intervals < max_intervals:
-            cols[ph] = dataclasses.replace(cols[ph], intervals=min(cols[ph].intervals * factor, max_intervals))
+            cols[ph] = dataclasses.replace(cols[ph], intervals=min(cols[ph].intervals * 2, max_intervals))
             changed = True
     if not changed:
         return None
