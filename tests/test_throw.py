@@ -98,7 +98,7 @@ def test_throw_consistency_on_a_few_final_times():
             assert res.best.success
             assert res.verification["mismatch"] < 2e-2, res.verification
             assert res.audit["relative_residual"] < 1e-2, res.audit
-            assert abs(sum(res.best.durations) - tf) < 1e-8
+            assert abs(sum(res.best.durations) - tf) < 1e-7  # Ipopt's tolerance on the t_f row
         # the reported tip speed is the tip speed of the final state
         v = np.array(model.functions["tip_velocity"](bsa.best.phases[-1].x[-1], bsa.best.params)).ravel()
         assert bsa.objective == pytest.approx(float(np.linalg.norm(v)), rel=1e-6)

@@ -60,9 +60,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import weakref
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+import casadi as ca
 import numpy as np
 
 from testbed.errors import RequestError, SolverError, solver_error
@@ -73,8 +75,8 @@ from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, laun
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
-from testbed.optimal.simulate import rollout
-from testbed.optimal.transcription import Ocp, Solution
+from testbed.optimal.simulate import rk4_step
+from testbed.optimal.transcription import Ocp, Solution, _sx
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,32 @@ class Start:
     phases: Sequence[PhaseTrajectory] | Solution
 
 
+#: the kinds of a rollout law (`Law`)
+HOLD, PUSH, PUMP = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Law:
+    """A rollout's feedback law in one phase: `kind` with `sign` until local time `switch`,
+    then `then_kind` with `then_sign` (`Laws` gives them meaning: `Laws.step`)."""
+
+    kind: int
+    sign: int = 1
+    switch: float = math.inf
+    then_kind: int = HOLD
+    then_sign: int = 1
+
+    def vector(self) -> list[float]:
+        return [self.kind, self.sign, min(self.switch, 1e30), self.then_kind, self.then_sign]
+
+
 class Laws:
-    """Feedback laws for guesses, aware of the problem's bounds (`ProblemData`)."""
+    """Feedback laws for guesses, aware of the problem's bounds (`ProblemData`).
+
+    A law is data (`Law`); `rollout` simulates a sequence of them with one compiled CasADi
+    Function per mode (RK4 with the law inside, `Laws.step`), a few calls per phase instead
+    of one Python round trip per 2 ms step (the rollouts were a quarter of a certified solve).
+    """
 
     def __init__(self, data: ProblemData):
         model = self.model = data.model
@@ -102,6 +128,7 @@ class Laws:
         coord = {b.name: b.coordinate for b in model.bodies}
         self.v_out = velocity_of(model, coord.get(model.springs[0].output_body)) if sb else None
         self.torque = model.motor_source == MotorSource.TORQUE
+        self.tau_max, self.theta_dot, self.j_m = math.inf, None, 0.0
         if self.torque:
             # torque-source motor: a velocity law becomes tau_m = tau_s + J_m (u_des - theta_dot) / t_v
             self.tau_max = data.u_max
@@ -119,61 +146,119 @@ class Laws:
             return math.inf
         return tau_max * abs(phi / tau)
 
-    def _phi_casadi(self, x):
-        return float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[0]).ravel()[0])
+    @staticmethod
+    def push(sign: int) -> Law:
+        """u_max in the direction `sign`, stopped short of the angle and spring bounds."""
+        return Law(PUSH, sign)
 
-    def _phi_row(self) -> np.ndarray | None:
-        """phi of the first spring as a row vector c (phi = c x) if it is linear in x, else None:
-        a dot product per rollout step instead of a CasADi call."""
-        nx = self.model.nx
-        c = np.array([self._phi_casadi(e) for e in np.eye(nx)]) - self._phi_casadi(np.zeros(nx))
-        x = np.random.default_rng(1).normal(size=nx)
-        return c if abs(c @ x - self._phi_casadi(x)) < 1e-9 * (1 + abs(c @ x)) else None
+    @staticmethod
+    def hold() -> Law:
+        return Law(HOLD)
 
-    def _phi(self, x):
-        if not self.model.springs:
-            return 0.0
-        if not hasattr(self, "_c"):
-            self._c = self._phi_row()
-        return float(self._c @ x) if self._c is not None else self._phi_casadi(x)
+    @staticmethod
+    def pump(sign: int) -> Law:
+        """u_max in the direction of the spring output's velocity (`sign` from rest)."""
+        return Law(PUMP, sign)
 
-    def _safe(self, u, x):
-        s = np.sign(u)
-        if s == 0:
-            return 0.0
-        if s * x[self.ti] >= 0.97 * self.theta_max or s * self._phi(x) >= 0.95 * self.phi_max:
-            return 0.0
-        return u
+    def bounds(self) -> list[float]:
+        """The numbers the laws read: u_max, theta_max, phi_max, tau_max, J_m."""
+        return [self.u_max, self.theta_max, self.phi_max, self.tau_max, self.j_m]
 
-    def _command(self, velocity_law: Callable) -> Callable:
-        if not self.torque:
-            return velocity_law
+    def step(self, mode: str) -> ca.Function:
+        """``(x, t, h, law, bounds, p, active) -> (x_next, u)``: the law's command at local time
+        t, zero-order held over one RK4 step of `mode` (u = 0 where ``active`` is 0: a mode
+        that holds the motor); cached per model, mode and state layout."""
+        model = self.model
+        key = (id(model), mode, self.ti, self.v_out, self.theta_dot, self.torque)
+        hit = _LAW_STEPS.get(key)
+        if hit is not None and hit[0]() is model:
+            return hit[1]
+        out = _sx(model.functions["outputs"])
+        x = ca.SX.sym("x", model.nx)
+        t, h, active = ca.SX.sym("t"), ca.SX.sym("h"), ca.SX.sym("active")
+        q = ca.SX.sym("law", 5)
+        b = ca.SX.sym("bounds", 5)
+        p = ca.SX.sym("p", model.n_params)
+        u_max, theta_max, phi_max, tau_max, j_m = (b[i] for i in range(5))
+        phi_s, tau_s, _, _ = split_outputs(model, out(x, 0.0, p))
+        phi = phi_s[0] if model.springs else 0.0
+        tau = tau_s[0] if model.springs else 0.0
 
-        def law(t, x):
-            tau_s = (float(np.array(split_outputs(self.model, self.out(x, 0.0, self.p))[1]).ravel()[0])
-                     if self.model.springs else 0.0)
-            u_des = velocity_law(t, x)
-            tau = tau_s + self.j_m * (u_des - x[self.theta_dot]) / 0.01
-            return float(np.clip(tau, -self.tau_max, self.tau_max))
-        return law
+        def safe(u):
+            s = ca.sign(u)
+            blocked = ca.logic_or(s * x[self.ti] >= 0.97 * theta_max, s * phi >= 0.95 * phi_max)
+            return ca.if_else(ca.logic_or(s == 0, blocked), 0.0, u)
 
-    def push(self, sign: int) -> Callable:
-        return self._command(lambda t, x: self._safe(sign * self.u_max, x))
+        v = x[self.v_out] if self.v_out is not None else 0.0
 
-    def hold(self) -> Callable:
-        return self._command(lambda t, x: 0.0)
+        def command(kind, sign):
+            pump_sign = ca.if_else(ca.fabs(v) < 1e-2, sign, ca.sign(v))
+            return ca.if_else(kind == HOLD, 0.0, ca.if_else(kind == PUSH, safe(sign * u_max), safe(pump_sign * u_max)))
 
-    def pump(self, sign: int) -> Callable:
-        def law(t, x):
-            v = x[self.v_out] if self.v_out is not None else 0.0
-            s = sign if abs(v) < 1e-2 else np.sign(v)
-            return self._safe(s * self.u_max, x)
-        return self._command(law)
+        u_des = ca.if_else(t < q[2], command(q[0], q[1]), command(q[3], q[4]))
+        if self.torque:
+            u = ca.fmin(ca.fmax(tau + j_m * (u_des - x[self.theta_dot]) / 0.01, -tau_max), tau_max)
+        else:
+            u = u_des
+        u = ca.if_else(active > 0.5, u, 0.0)
+        x_next = rk4_step(model, mode)(x, u, p, h)
+        fn = ca.Function(f"law_step_{len(_LAW_STEPS)}", [x, t, h, q, b, p, active], [x_next, u])
+        _LAW_STEPS[key] = (weakref.ref(model), fn)
+        return fn
+
+    def rollout(self, x0: np.ndarray, phases: Sequence[tuple[str, float, Law]],
+                dt: float = 2e-3) -> list[PhaseTrajectory]:
+        """Simulate phases ``(mode, duration, law)``: RK4 on steps of at most `dt`, the reset
+        map at each switch (as `testbed.optimal.simulate.rollout` does for any callable law).
+        A phase of n steps takes one call per binary digit of n (`_accumulated`)."""
+        model, p = self.model, self.p
+        x = np.asarray(x0, dtype=float).copy()
+        bounds = self.bounds()
+        out = []
+        for i, (mode, T, law) in enumerate(phases):
+            if i > 0:
+                x = np.array(model.g(mode)(x, p)).ravel()
+            n = max(int(np.ceil(T / dt)), 1) if T > 0 else 0
+            h = T / n if n else 0.0
+            active = 0.0 if model.mode(mode).motor_locked else 1.0  # the OCP holds u = 0 there
+            xs, us = [x[None]], []
+            k = 0
+            for size in _binary_chunks(n):
+                fn = _accumulated(self.step(mode), size)
+                t = np.arange(k, k + size) * h
+                X, U = fn(x, t[None], h, law.vector(), bounds, p, active)
+                X, U = np.array(X), np.array(U).ravel()
+                xs.append(X.T)
+                us.append(U)
+                x = X[:, -1].copy()
+                k += size
+            u = np.concatenate(us) if us else np.zeros(1)
+            out.append(PhaseTrajectory(mode, float(T), np.arange(n + 1) * h, np.vstack(xs),
+                                       np.arange(len(u)) * h, u[:, None]))
+        return out
 
 
-def _then(first: Callable, T1: float, second: Callable) -> Callable:
+_LAW_STEPS: dict = {}
+_ACCUMULATED: dict = {}
+
+
+def _binary_chunks(n: int) -> list[int]:
+    """n as a sum of powers of two, largest first (10 -> [8, 2])."""
+    return [1 << b for b in reversed(range(n.bit_length())) if n >> b & 1]
+
+
+def _accumulated(step: ca.Function, size: int) -> ca.Function:
+    """`size` steps of `step` in one Function (x carried, t one column per step)."""
+    key = (step.name(), size)
+    fn = _ACCUMULATED.get(key)
+    if fn is None or fn[0] is not step:
+        fn = _ACCUMULATED[key] = (step, step.mapaccum(f"{step.name()}_{size}", size))
+    return fn[1]
+
+
+def _then(first: Law, T1: float, second: Law) -> Law:
     """`first` until local time T1, then `second` (a two-stage law inside one phase)."""
-    return lambda t, x: first(t, x) if t < T1 else second(t, x)
+    return Law(first.kind, first.sign, T1, second.kind, second.sign)
 
 
 def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int = 6) -> list[Start]:
@@ -238,7 +323,7 @@ def rollout_starts(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_max: int 
         combos = swing + combos
     if spec.tf is None:
         n_max = int(round(1.5 * n_max))  # two horizons per structure; these solves are short
-    return [Start(lab, rollout(model, data.p, data.x0, list(zip(spec.sequence, T, ls))))
+    return [Start(lab, laws.rollout(data.x0, list(zip(spec.sequence, T, ls))))
             for lab, T, ls in combos[:n_max + (2 if n >= 3 else 0)]]
 
 
