@@ -32,7 +32,7 @@
 
 typedef int ix;
 
-enum { H_MAGIC, H_N, H_NNZL, H_PERM, H_LP, H_LI, H_LX, H_D, H_SIZE };
+enum { H_MAGIC, H_N, H_NNZL, H_PERM, H_LP, H_LI, H_LX, H_D, H_KEY, H_SIZE };
 #define MAGIC 0x7e57bed
 #define RELATIVE_PIVOT 1e-6
 
@@ -316,6 +316,10 @@ static void permuted(ix n, ix nz, const ix *irn, const ix *icn, const ix *iperm,
 static ix need_iw(ix n, ix nz, ix nnzl) { return H_SIZE + n + (n + 1) + nnzl + 4 * n + (n + 1) + 2 * nz + 8; }
 static ix need_a(ix n, ix nz, ix nnzl) { return nz + nnzl + 3 * n + 8; }
 
+/* Counts the analyses in this process: ma27bd_ finds the matrix's permuted pattern and
+ * elimination tree in IW from its previous call when the key there is this analysis's. */
+static ix analyses = 0;
+
 void ma27id_(ix *icntl, double *cntl) {
     for (int i = 0; i < 30; i++) icntl[i] = 0;
     for (int i = 0; i < 5; i++) cntl[i] = 0.0;
@@ -354,6 +358,7 @@ void ma27ad_(ix *N, ix *NZ, const ix *irn, const ix *icn, ix *iw, ix *liw, ix *i
     permuted(n, nz, irn, icn, iperm, Ap, Ar, Ae);
     ix nnzl = symbolic(n, Ap, Ar, work, work + n, work + 2 * n);
     ikeep[2 * n] = nnzl; /* n >= 1, so 3n > 2n */
+    if (n >= 2) ikeep[2 * n + 1] = ++analyses; /* the key of the structure ma27bd_ keeps in IW */
     info[4] = need_a(n, nz, nnzl);
     info[5] = need_iw(n, nz, nnzl);
     free(Ap);
@@ -386,22 +391,28 @@ void ma27bd_(ix *N, ix *NZ, const ix *irn, const ix *icn, double *A, ix *la, ix 
        *flag = lnz + n, *pattern = flag + n, *Ap = pattern + n, *Ar = Ap + n + 1, *Ae = Ar + nz;
     /* double layout: the input values stay in A[0, nz) */
     double *Lx = A + nz, *D = Lx + nnzl, *Y = D + n, *rowmax = Y + n;
-    h[H_MAGIC] = MAGIC;
-    h[H_N] = n;
-    h[H_NNZL] = nnzl;
-    h[H_PERM] = H_SIZE;
-    h[H_LP] = H_SIZE + n;
-    h[H_LI] = H_SIZE + 2 * n + 1;
-    h[H_LX] = nz;
-    h[H_D] = nz + nnzl;
-    memcpy(P, perm, (size_t)n * sizeof(ix));
-    permuted(n, nz, irn, icn, iperm, Ap, Ar, Ae);
-    if (symbolic(n, Ap, Ar, parent, lnz, flag) != nnzl) {
-        info[0] = -1; /* the structure changed since the analysis */
-        return;
+    ix key = n >= 2 ? ikeep[2 * n + 1] : 0;
+    int cached = key != 0 && h[H_MAGIC] == MAGIC && h[H_N] == n && h[H_NNZL] == nnzl && h[H_KEY] == key;
+    if (!cached) { /* the first factorization after an analysis: pattern, tree and column counts */
+        h[H_MAGIC] = 0;
+        memcpy(P, perm, (size_t)n * sizeof(ix));
+        permuted(n, nz, irn, icn, iperm, Ap, Ar, Ae);
+        if (symbolic(n, Ap, Ar, parent, lnz, flag) != nnzl) {
+            info[0] = -1; /* the structure changed since the analysis */
+            return;
+        }
+        Lp[0] = 0;
+        for (ix k = 0; k < n; k++) Lp[k + 1] = Lp[k] + lnz[k];
+        h[H_N] = n;
+        h[H_NNZL] = nnzl;
+        h[H_PERM] = H_SIZE;
+        h[H_LP] = H_SIZE + n;
+        h[H_LI] = H_SIZE + 2 * n + 1;
+        h[H_LX] = nz;
+        h[H_D] = nz + nnzl;
+        h[H_KEY] = key;
+        h[H_MAGIC] = MAGIC;
     }
-    Lp[0] = 0;
-    for (ix k = 0; k < n; k++) Lp[k + 1] = Lp[k] + lnz[k];
     for (ix k = 0; k < n; k++) {
         Y[k] = 0.0;
         rowmax[k] = 0.0;

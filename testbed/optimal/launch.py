@@ -42,8 +42,11 @@ STIFF_MAX_INTERVALS = 160
 #: iteration, starts at Ipopt's 20 s wall limit); with it no start exceeds 2 s.  A degree-5
 #: phase refined to 320 intervals needs 10-20 s per warm re-solve on the shared machine, so the
 #: wall limit is 60 s there (at 20 s the 320-interval re-solve failed under load: a result
-#: that depended on the machine's load).
-STIFF_IPOPT = {"mumps_scaling": 77, "max_wall_time": 60.0}
+#: that depended on the machine's load).  Such a problem keeps MUMPS with its scaling rather than
+#: testbed's own LDL^T (`testbed.optimal.transcription.kkt_solver_options`), which has no
+#: scaling: on two_springs' starts it ran 4 of 8 to Ipopt's iteration limit (MUMPS: 1 of 8) and
+#: the globalized solve found 4.4897 rad/s instead of 4.7946.
+STIFF_IPOPT = {"linear_solver": "mumps", "mumps_scaling": 77, "max_wall_time": 60.0}
 
 
 def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiModel | None = None,
