@@ -201,6 +201,16 @@ def main():
         one = bench_certified(compile_file(CONFIG, params=args.params), args.repeats)
         del os.environ["TESTBED_WORKERS"]
         print(f"two workers against one: {one / both:.2f}x faster")
+        # the same, with Ipopt's bundled MUMPS in place of testbed's KKT factorization (the
+        # solver instances are built on first use, so the NLP cache is emptied first)
+        from testbed.optimal import refine
+
+        os.environ["TESTBED_LINEAR_SOLVER"] = "mumps"
+        refine._OCPS.clear()
+        mumps = bench_certified(compile_file(CONFIG, params=args.params), max(1, args.repeats // 2))
+        del os.environ["TESTBED_LINEAR_SOLVER"]
+        refine._OCPS.clear()
+        print(f"testbed's LDL^T against MUMPS: {mumps / both:.2f}x faster")
         bench_cli(args.repeats)
         obj, it, wall, status = plain_opti(model)
         print(f"plain Opti BRK->SEA t_f = 1 s (cold, defaults): v = {obj:.4f} rad/s, {it} it, {wall:.2f} s, {status}")

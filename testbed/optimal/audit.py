@@ -48,12 +48,10 @@ def energy_audit(model: CasadiModel, solution, points_per_second: int = 4000) ->
         t = np.linspace(starts[k] + eps, starts[k + 1] - eps, n)
         X, U, _ = solution.sample(t)
         locked = model.mode(solution.sequence[k]).motor_locked
-        pm = np.empty(n)
-        pf = np.empty(n)
-        for i in range(n):
-            u = 0.0 if locked else U[i]  # a vector for several motors (an arm)
-            a, b = power(X[i], u, p)
-            pm[i], pf[i] = float(a), float(b)
+        U = np.zeros((n, model.nu)) if locked else np.asarray(U, dtype=float).reshape(n, -1)
+        # every sample in one call (`map`), the same arithmetic as one call per sample
+        a, b = power.map(n)(np.asarray(X).T, U.T, p)
+        pm, pf = np.array(a).ravel(), np.array(b).ravel()
         w_motor += float(np.trapezoid(pm, t))
         w_fric += float(np.trapezoid(pf, t))
     phases = solution.phases

@@ -581,10 +581,12 @@ class Ocp:
                     xs = (lambda s, _ph=ph: polynomial.phase_x(_ph, s))
             w[self.idx_T[ph]] = T
             h = T / N
-            for k in range(N):
-                s = (k + tau) * h
-                w[iX[k].ravel()] = xs(s).ravel()
-                w[iU[k]] = us(np.array([(k + 0.5) * h]))[0]
+            k = np.arange(N)
+            # all intervals at once, in interval order (a Radau interval's first point is the
+            # previous one's last: the later write, at the same time s, is the one kept)
+            s = ((k[:, None] + tau[None, :]) * h).ravel()
+            w[iX.reshape(-1)] = xs(s).ravel()
+            w[iU] = us((k + 0.5) * h).reshape(iU.shape)
             w[iend] = xs(np.array([T]))[0]
         return w
 
