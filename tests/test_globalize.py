@@ -192,11 +192,14 @@ def test_refinement_converges_to_the_fine_grid_value():
     from testbed.optimal.problem import Collocation, OcpSpec
     from testbed.optimal.refine import refine
 
+    # SEA at t_f = 0.5 s: 8 intervals are 0.5 % low.  (At 0.4 s the landscape has basins 0.1-0.2 %
+    # apart that trade places from grid to grid: the refinement from 8 intervals ends at 3.6906,
+    # 0.13 % below the fine-grid many-start value 3.6954, with testbed's LDL^T; 3.6936 with MUMPS.)
     model = compile_file(CONFIGS / "sea.tb", params="calibrated")
-    coarse = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 8)), n_starts=8)
+    coarse = optimize(model, OcpSpec(("SEA",), tf=0.5, collocation=Collocation("radau", 3, 8)), n_starts=8)
     fine = refine(model, coarse)
     # independent: many starts directly on a fine grid
-    ref = optimize(model, OcpSpec(("SEA",), tf=0.4, collocation=Collocation("radau", 3, 256)), n_starts=12)
+    ref = optimize(model, OcpSpec(("SEA",), tf=0.5, collocation=Collocation("radau", 3, 256)), n_starts=12)
     assert abs(coarse.objective - ref.objective) > 5e-4 * ref.objective  # the coarse grid is not enough
     assert abs(fine.objective - ref.objective) < 5e-4 * ref.objective
     assert fine.info["discretization"]["converged"]

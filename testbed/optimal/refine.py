@@ -15,8 +15,8 @@ ICLOCS do, h-refines where the error is largest:
    path bound holds within `tol_path` (0.1 % of the bound), stop: two
    independent checks of the grid (the objective's convergence and the
    simulation), on a grid where the near basins were re-solved too (3.).
-3. Else double the intervals of the phases whose state error is at least a
-   quarter of the worst (at most 6 rounds, up to the 320-interval cap; a first
+3. Else double the intervals of the phases whose own state error (the phase
+   simulated from its collocated start) is at least a quarter of the worst (at most 6 rounds, up to the 320-interval cap; a first
    x4 step made the cold re-solves of 4. cost 4.6 s on 160 intervals against
    1.3 s on 80 for BRK->SEA), keep zero-length phases as they are, and
    re-solve warm from the current solution (its collocation polynomials
@@ -211,8 +211,9 @@ def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, par
 
 
 def _refined_spec(sol: Solution, check: dict, max_intervals: int) -> OcpSpec | None:
-    """Double the intervals of the phases with the largest simulation error."""
-    errs = check["phase_state_error"]
+    """Double the intervals of the phases with the largest simulation error (each phase's own,
+    simulated from its collocated start: `testbed.optimal.simulate.verify`)."""
+    errs = check.get("phase_local_error") or check["phase_state_error"]
     live = [ph for ph, T in enumerate(sol.durations) if T > 0]
     if not live:
         return None
