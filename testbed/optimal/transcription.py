@@ -586,7 +586,7 @@ class Ocp:
             # previous one's last: the later write, at the same time s, is the one kept)
             s = ((k[:, None] + tau[None, :]) * h).ravel()
             w[iX.reshape(-1)] = xs(s).ravel()
-            w[iU] = us((k + 0.5) * h).reshape(iU.shape)
+            w[iU] = np.broadcast_to(us((k + 0.5) * h), iU.shape)  # a one-column guess drives every motor
             w[iend] = xs(np.array([T]))[0]
         return w
 
