@@ -70,7 +70,7 @@ def _summary(res) -> str:
     lines.append(f"simulation check: {v['objective_simulation']:.4f} (mismatch {100 * v['mismatch']:.3f} %)")
     a = res.audit
     lines.append(f"energy audit: motor {a['motor_work']:.4f} J = kinetic {a['delta_kinetic']:.4f} + potential "
-                 f"{a['delta_potential']:.4f} + friction {a['friction_loss']:.4f} + impacts {a['impact_loss']:.4f} "
+                 f"{a['delta_potential']:.4f} + friction {a['friction_loss']:.4f} + impacts {round(a['impact_loss'], 4) + 0.0:.4f} "
                  f"(residual {100 * a['relative_residual']:.3f} %)")
     return "\n".join(lines)
 

@@ -90,7 +90,7 @@ def _report(sol) -> str:
     if en:
         lines.append(f"  energy [J]           motor work {en['motor_work']:.4f} = kinetic {en['delta_kinetic']:+.4f} "
                      f"+ potential {en['delta_potential']:+.4f} + friction {en['friction_loss']:.4f} "
-                     f"+ impacts {en['impact_loss']:.4f}  (residual {100 * en['relative_residual']:.3f} %)")
+                     f"+ impacts {round(en['impact_loss'], 4) + 0.0:.4f}  (residual {100 * en['relative_residual']:.3f} %)")
     rp = sol.info.get("replay")
     if rp:
         lines.append(f"  replay               hysteresis {rp.get('hysteresis', float('nan')):.4f} "
