@@ -604,6 +604,9 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     tasks = {}
     sub = suffix_spec(spec) if len(spec.sequence) > 1 else None
     if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
+        # its NLP is built here, before the fork: a worker's cache dies with it, so a build
+        # there was repeated by every later solve of this problem in this process
+        _prepare_suffixes(model, sub)
         tasks["suffix"] = lambda: _optimize_or_none(model, sub, params=p, n_starts=n_starts, ladder=ladder)
     if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
         tasks["ladder"] = lambda: _ladder(model, ocp, p, spec, n_starts)
@@ -646,6 +649,15 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if refine:  # adds its own Ipopt runs to the effort
         sol = refine_mesh(model, sol)
     return sol
+
+
+def _prepare_suffixes(model: CasadiModel, spec: OcpSpec) -> None:
+    """Build the NLPs (and the ``fast`` Ipopt instance) of `spec` and of its suffixes."""
+    while True:
+        cached_ocp(model, spec).prepare("fast")
+        if len(spec.sequence) == 1:
+            return
+        spec = suffix_spec(spec)
 
 
 def _optimize_or_none(model, spec, **kw) -> Solution | None:
