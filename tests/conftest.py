@@ -8,6 +8,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _model_cache(tmp_path_factory):
+    """The commands' compiled-model cache (`testbed.model_cache`) in a folder of this session."""
+    import os
+
+    os.environ["TESTBED_CACHE_DIR"] = str(tmp_path_factory.mktemp("model-cache"))
+    yield
 CONFIGS = ROOT / "configs"
 TEST_CONFIGS = Path(__file__).resolve().parent / "configs"
 

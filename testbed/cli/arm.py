@@ -95,10 +95,10 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         return 0 if study.consistent else 1
     if not args.file:
         raise RequestError("testbed throw: give an arm file (.tb) or --experiment")
-    from testbed.compiler import compile_file
+    from testbed.model_cache import compile_cached
     from testbed.optimal.throw import ThrowSpec, parse_sequences, solve_throw
 
-    model = compile_file(args.file, params=args.params)
+    model = compile_cached(args.file, params=args.params)
     if args.search:
         return _search(args, model)
     seqs = parse_sequences(model, args.sequence or [])

@@ -157,13 +157,10 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
 
 
 def _cmd_search(args: argparse.Namespace) -> int:
-
-    from testbed.compiler import compile_text
-    from testbed.compiler.parser import read_source
+    from testbed.model_cache import compile_cached
     from testbed.sequences.search import format_table, search
 
-    source = read_source(args.file)
-    model = compile_text(source, args.file, params=args.params, libraries=tuple(args.library))
+    model = compile_cached(args.file, params=args.params, libraries=tuple(args.library))
     from testbed.cli.optimal import parse_value
 
     q0 = parse_value(args.q0, "--q0") if args.q0 else 0.0

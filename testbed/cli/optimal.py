@@ -47,9 +47,9 @@ def add_library_flag(parser) -> None:
 
 
 def _model(args):
-    from testbed.compiler import compile_file
+    from testbed.model_cache import compile_cached  # compiled once, then loaded from disk
 
-    return compile_file(args.file, params=args.params, libraries=tuple(args.library))
+    return compile_cached(args.file, params=args.params, libraries=tuple(args.library))
 
 
 def _spec(args, model):
@@ -123,9 +123,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, ipopt={**spec.ipopt, "print_level": 5})
     hysteresis_model = None
     if args.replay:
-        from testbed.compiler import compile_file
+        from testbed.model_cache import compile_cached
 
-        hysteresis_model = compile_file(args.file, params=args.params, hysteresis=True, libraries=tuple(args.library))
+        hysteresis_model = compile_cached(args.file, params=args.params, hysteresis=True,
+                                          libraries=tuple(args.library))
     sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model,
                        refine=not args.no_refine)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
@@ -232,9 +233,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         raise RequestError(f"--tf: every final time must be positive, got {min(tf_values):g} s")
     source = args.file or DEFAULT_CONFIG
     if args.library:
-        from testbed.compiler import compile_file
+        from testbed.model_cache import compile_cached
 
-        source = compile_file(source, params=args.params, libraries=tuple(args.library))
+        source = compile_cached(source, params=args.params, libraries=tuple(args.library))
     rep = reproduce(params=args.params, out=args.output, source=source,
                     tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
     if args.json:

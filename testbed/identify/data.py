@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.compiler.units import registry
 from testbed.errors import DataError, suggest
 from testbed.model import CasadiModel, MotorSource
 
@@ -292,6 +291,8 @@ def _bad(path: Path, line: int, mat: bool, name: str, cell) -> float:
 
 
 def _factor(unit: str, target: str, what: str) -> float:
+    from testbed.compiler.units import registry  # pint: only when a log's units are read
+
     ureg = registry()
     try:
         q = ureg.Quantity(1.0, unit)

@@ -48,9 +48,9 @@ def model_from_source(source, params: str | None) -> CasadiModel:
         return source(params) if params is not None else source()
     if (Path(str(source)) / "model.json").is_file():
         return load_model(source)
-    from testbed.compiler import compile_file  # a .tb path given by the user
+    from testbed.model_cache import compile_cached  # a .tb path given by the user
 
-    return compile_file(source, params=params)
+    return compile_cached(source, params=params)
 
 
 def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float],

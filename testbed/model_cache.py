@@ -1,0 +1,126 @@
+"""Compiled models kept on disk, so a command does not derive the same model twice.
+
+Compiling a .tb file costs about 0.9 s (sympy, pint and lark imported, the
+equations derived), more than the rest of a `testbed solve` start-up.  The
+commands that only need the CasADi model (`solve`, `sweep`, `search`,
+`reproduce`, `explore`, `throw`, ...) call `compile_cached`: the model is saved
+once (`CasadiModel.save`, the format `testbed compile -o DIR` writes) under a key
+of everything the compile reads, and loaded from there (2 ms) the next time.
+
+The key is a SHA-256 over: the .tb file's path and bytes, the parameter set
+(its name, and a YAML file's bytes), the user's library files' bytes, the
+hysteresis flag, every file the compiler ships (configs/, the grammar), the
+compiler's own source files and the testbed and CasADi versions.  A change to
+any of them compiles afresh; so a cached model is always the one the compiler
+would derive now.  Bad input is never cached: errors come from the compiler, with
+file, line and column, every time.
+
+``TESTBED_CACHE=0`` turns the cache off; ``TESTBED_CACHE_DIR`` moves it (default
+``$XDG_CACHE_HOME/testbed/models`` or ``~/.cache/testbed/models``).  An
+unwritable folder only means no caching.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+from testbed.model import CasadiModel, load_model
+
+_ROOT = Path(__file__).resolve().parent
+
+
+def cache_dir() -> Path | None:
+    """Where cached models live; None when ``TESTBED_CACHE=0``."""
+    if os.environ.get("TESTBED_CACHE", "1").strip().lower() in ("0", "no", "off", "false"):
+        return None
+    if os.environ.get("TESTBED_CACHE_DIR"):
+        return Path(os.environ["TESTBED_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "testbed" / "models"
+
+
+def _shipped_files() -> list[Path]:
+    """The compiler's inputs that come with the package: sources, grammar, library, parameter sets."""
+    files = sorted((_ROOT / "compiler").glob("*.py")) + [_ROOT / "model.py", _ROOT / "errors.py"]
+    for package, folder in (("testbed.configs", "configs"), ("testbed.grammars", "grammars")):
+        base = None
+        try:
+            from importlib import resources
+
+            candidate = resources.files(package)
+            if candidate.is_dir():
+                base = Path(str(candidate))
+        except (ModuleNotFoundError, TypeError):
+            pass
+        base = base if base is not None else _ROOT.parent / folder
+        files += sorted(f for f in base.rglob("*") if f.suffix in (".yaml", ".yml", ".lark"))
+    return files
+
+
+def model_key(path: str | Path, params: str | None = None, hysteresis: bool = False,
+              libraries: Sequence[str | Path] = ()) -> str | None:
+    """The cache key of a compile, or None if an input cannot be read (then the compiler
+    reports it)."""
+    import casadi
+
+    from testbed import __version__
+
+    h = hashlib.sha256()
+
+    def add(label: str, data: bytes) -> None:
+        h.update(label.encode() + b"\0" + len(data).to_bytes(8, "little") + data)
+
+    try:
+        add("versions", f"{__version__} {casadi.__version__}".encode())
+        add("path", str(Path(path).resolve()).encode())
+        add("source", Path(path).read_bytes())
+        add("params", repr(params).encode())
+        if params is not None:
+            candidate = Path(params)
+            if candidate.suffix in (".yaml", ".yml") or candidate.parent != Path("."):
+                add("params file", candidate.read_bytes())
+        add("hysteresis", b"1" if hysteresis else b"0")
+        for lib in libraries:
+            add("library", str(Path(lib).resolve()).encode() + b"\0" + Path(lib).read_bytes())
+        for f in _shipped_files():
+            add("shipped " + f.name, f.read_bytes())
+    except OSError:
+        return None
+    return h.hexdigest()[:32]
+
+
+def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool = False,
+                   libraries: Sequence[str | Path] = ()) -> CasadiModel:
+    """`testbed.compiler.compile_file`, through the on-disk cache (see the module docstring)."""
+    folder = cache_dir()
+    key = model_key(path, params, hysteresis, libraries) if folder is not None else None
+    if key is not None and (folder / key / "model.json").is_file():
+        try:
+            return load_model(folder / key)
+        except Exception:  # a damaged entry: compile afresh and replace it
+            shutil.rmtree(folder / key, ignore_errors=True)
+    from testbed.compiler import compile_file
+
+    model = compile_file(path, params=params, hysteresis=hysteresis, libraries=tuple(libraries))
+    if key is not None:
+        _store(model, folder, key)
+    return model
+
+
+def _store(model: CasadiModel, folder: Path, key: str) -> None:
+    """Save `model` as ``folder/key`` (written aside and renamed: a reader never sees half)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=folder))
+        model.save(tmp)
+        try:
+            tmp.rename(folder / key)
+        except OSError:  # another process stored it first
+            shutil.rmtree(tmp, ignore_errors=True)
+    except OSError:
+        pass

@@ -1,0 +1,93 @@
+"""The compiled-model cache of the commands (`testbed.model_cache`): a hit is the model the
+compiler derives, any change to an input compiles afresh, bad input is never cached."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from testbed.compiler import compile_file
+from testbed.errors import ConfigSyntaxError, TestbedError
+from testbed.model_cache import compile_cached, model_key
+
+
+def _same(a, b, seed=0):
+    """Every Function of two models equal at random points."""
+    rng = np.random.default_rng(seed)
+    assert a.state_names == b.state_names and a.param_names == b.param_names and a.mode_names == b.mode_names
+    for name, fa in a.functions.items():
+        fb = b.functions[name]
+        args = [rng.normal(size=fa.size_in(i)) for i in range(fa.n_in())]
+        for oa, ob in zip(fa.call(args), fb.call(args)):
+            np.testing.assert_array_equal(np.array(oa), np.array(ob), err_msg=name)
+
+
+def test_a_hit_is_the_compilers_model(tmp_path, monkeypatch):
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = tmp_path / "bsa.tb"
+    cfg.write_text("M-S-B-C-L\n")
+    first = compile_cached(cfg, params="calibrated")
+    key = model_key(cfg, "calibrated")
+    assert (tmp_path / "cache" / key / "model.json").is_file()
+    second = compile_cached(cfg, params="calibrated")  # loaded
+    assert second is not first
+    _same(second, compile_file(cfg, params="calibrated"))
+
+
+def test_every_input_is_in_the_key(tmp_path):
+    cfg = tmp_path / "a.tb"
+    cfg.write_text("M-S-L\nL: Link(a = rigid)\n")
+    base = model_key(cfg)
+    assert model_key(cfg, "calibrated") != base
+    assert model_key(cfg, hysteresis=True) != base
+    lib = tmp_path / "lib.yaml"
+    lib.write_text("modules: {}\n")
+    assert model_key(cfg, libraries=[lib]) != base
+    with_lib = model_key(cfg, libraries=[lib])
+    lib.write_text("modules: {}\n# changed\n")
+    assert model_key(cfg, libraries=[lib]) != with_lib
+    params = tmp_path / "mine.yaml"
+    params.write_text("modules: {}\n")
+    first = model_key(cfg, str(params))
+    params.write_text("modules: {Spring: {K: 20}}\n")
+    assert model_key(cfg, str(params)) != first
+    cfg.write_text("M-S-L\nL: Link(a = rigid)\n# a comment\n")
+    assert model_key(cfg) != base
+    assert model_key(tmp_path / "missing.tb") is None  # the compiler reports it
+
+
+def test_an_edited_config_is_compiled_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = tmp_path / "c.tb"
+    cfg.write_text("M-S-L\nL: Link(a = rigid)\n")
+    assert compile_cached(cfg).mode_names == ["SEA"]
+    cfg.write_text("M-S-B-C-L\n")
+    assert compile_cached(cfg).mode_names == compile_file(cfg).mode_names != ["SEA"]
+
+
+def test_bad_input_is_reported_every_time_and_never_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = tmp_path / "bad.tb"
+    cfg.write_text("M-S-Q\n")
+    for _ in range(2):
+        with pytest.raises(TestbedError) as exc:
+            compile_cached(cfg)
+        assert "bad.tb:1:" in str(exc.value)
+    assert not any((tmp_path / "cache").glob("*/model.json"))
+    with pytest.raises(ConfigSyntaxError):
+        compile_cached(tmp_path / "missing.tb")
+
+
+def test_the_cache_can_be_turned_off_and_survives_a_damaged_entry(tmp_path, monkeypatch):
+    cfg = tmp_path / "d.tb"
+    cfg.write_text("M-S-L\nL: Link(a = rigid)\n")
+    monkeypatch.setenv("TESTBED_CACHE", "0")
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    compile_cached(cfg)
+    assert not (tmp_path / "cache").exists()
+    monkeypatch.setenv("TESTBED_CACHE", "1")
+    compile_cached(cfg)
+    entry = tmp_path / "cache" / model_key(cfg)
+    (entry / "model.json").write_text("{ not json")
+    _same(compile_cached(cfg), compile_file(cfg))  # compiled afresh
+    _same(compile_cached(cfg), compile_file(cfg))  # and stored again
