@@ -14,18 +14,21 @@ are shared variables.  Path constraints: |theta| <= theta_max as variable
 bounds, one phi row per spring carrying min(phi_max, tau_max / K) when
 tau_s = K phi (two identical active rows would make the KKT system singular;
 with hysteresis both rows), |u| <= u_max (u = 0 in `motor_locked` modes).
-The NLP is built once per (model, sequence, collocation), as SX expressions
-or, from `MAPPED_SIZE` variables on, as one interval Function mapped over the
-intervals with its derivatives assembled from the interval's
+The NLP is built once per (model, sequence, collocation), as one interval
+Function mapped over the intervals with its derivatives assembled from the
+interval's (Radau grids) or as SX expressions of the whole NLP (Legendre)
 (`testbed.optimal.structured`; `build_ocp`); its
 parameters are the physical parameter vector p and the objective direction.  Final time (fixed or
 free), the initial state (q0) and all bounds enter as numeric bounds at solve
 time, so one `Ocp` serves a whole sweep (fixed and free t_f alike).
 
-Ipopt's linear algebra (MUMPS on CasADi's OpenBLAS) is pinned to one thread
-(`pin_linear_solver_threads`): with several BLAS threads the pivoting order,
-and so the local optimum a start lands in, depended on ``OMP_NUM_THREADS``.
-Both cores are used by running starts in parallel processes instead.
+Ipopt factorizes its Newton systems with testbed's own sparse LDL^T
+(`kkt_solver_options`, testbed/optimal/kkt.c), single-threaded and without
+pivoting.  Where MUMPS is used (``TESTBED_LINEAR_SOLVER=mumps``, stiff problems)
+its OpenBLAS is pinned to one thread (`pin_linear_solver_threads`): with several
+BLAS threads the pivoting order, and so the local optimum a start lands in,
+depended on ``OMP_NUM_THREADS``.  Both cores are used by running starts in
+parallel processes instead.
 """
 
 from __future__ import annotations
@@ -750,18 +753,15 @@ def _describe(spec: OcpSpec) -> str:
     return f"{tf}, q0 = {math.degrees(spec.q0):g} deg"
 
 
-#: NLPs of at least this many decision variables are built mapped (`build_ocp`)
-MAPPED_SIZE = 1500
-
-
-def nlp_size(model: CasadiModel, spec: OcpSpec) -> int:
-    """Decision variables of `spec`'s NLP, before it is built (the phase durations aside)."""
-    return sum(c.intervals * (c.degree * model.nx + model.nu) for c in spec.collocation)
-
-
 def mapped_by_default(model: CasadiModel, spec: OcpSpec) -> bool:
-    """The build `build_ocp` takes without a choice: mapped from `MAPPED_SIZE` variables on."""
-    return nlp_size(model, spec) >= MAPPED_SIZE
+    """The build `build_ocp` takes without a choice: mapped wherever it applies (Radau grids).
+
+    With testbed's KKT factorization an Ipopt iteration costs about 1 ms, so the SX build's
+    slightly cheaper evaluations (0.4 against 0.5 ms for the BSA's 80-interval Jacobian) no
+    longer pay for its build: 0.4 s against 0.05 s for that grid, every one of a command's
+    first NLPs (a whole `testbed solve` 4.2 -> 3.4 s; the same answers on the README's and the
+    paper's problems)."""
+    return all(c.scheme == "radau" for c in spec.collocation)
 
 
 def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> Ocp:
@@ -773,8 +773,8 @@ def build_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) -> 
     assembled from the interval's (``mapped=True``, `Ocp._build_mapped`):
     5-10x faster to build, as fast per Ipopt iteration on a large NLP and a
     few per cent slower on a small one.  The default (None) takes the mapped
-    build from `MAPPED_SIZE` decision variables on: the refined grids and the
-    arms; the single-joint default grids stay SX.  The Hessians' structural
+    build wherever it applies (`mapped_by_default`: every Radau grid; Legendre
+    grids are SX).  The Hessians' structural
     patterns differ in a few entries (SX keeps some that are always zero), so
     Ipopt's pivoting, and from a cold start the basin, can differ between the
     two builds; the choice depends only on the problem, so every entry point
