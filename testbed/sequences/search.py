@@ -14,7 +14,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -171,31 +171,47 @@ def search(
     pool = None
     if workers > 1:
         pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(str(model.saved_copy()),))
-    done = 0
+    solvable = set(todo)
+
+    def job(seq):
+        # the best solved suffix, as an embedding start and a floor
+        base = None
+        for k in range(1, len(seq)):
+            sol = results.get(seq[k:], (None,))[0]
+            if sol is not None and (base is None or sol.objective > base.objective):
+                base = sol
+        return (seq, tf, q0, tf_max, params, base)
+
+    def ready(seq):  # every solvable suffix solved: its job (and so its result) is fixed
+        return all(seq[k:] in results for k in range(1, len(seq)) if seq[k:] in solvable)
+
+    def record(seq, out):
+        results[seq] = out
+        if progress:
+            progress(len(results), len(todo), sequence_label(seq))
+
     try:
-        for n in range(1, max_phases + 1):
-            level = [s for s in todo if len(s) == n]
-            jobs = []
-            for seq in level:
-                # best solved suffix, as an embedding start and a floor
-                base = None
-                for k in range(1, len(seq)):
-                    sol = results.get(seq[k:], (None,))[0]
-                    if sol is not None and (base is None or sol.objective > base.objective):
-                        base = sol
-                jobs.append((seq, tf, q0, tf_max, params, base))
-            if pool is not None:
-                outs = pool.map(_work, jobs)
-            else:
-                outs = (_solve_one(model, *job) for job in jobs)
-            for (seq, *_), out in zip(jobs, outs):
-                results[seq] = out
-                done += 1
-                if progress:
-                    progress(done, len(todo), sequence_label(seq))
+        if pool is None:
+            for seq in todo:  # shortest first: every suffix comes before its sequences
+                record(seq, _solve_one(model, *job(seq)))
+        else:
+            # a sequence starts as soon as its suffixes are solved (no barrier between lengths:
+            # SEA->DEC needs nothing and runs beside SEA); the order of completion changes only
+            # the progress reports, not a result
+            waiting, running = list(todo), {}
+            while waiting or running:
+                for seq in [s for s in waiting if ready(s)]:
+                    waiting.remove(seq)
+                    running[pool.submit(_work, job(seq))] = seq
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in sorted(finished, key=lambda f: todo.index(running[f])):
+                    record(running.pop(fut), fut.result())
     finally:
         if pool is not None:
             pool.shutdown()
+    ordered = {seq: results[seq] for seq in todo}  # the enumeration's order, whatever finished first
+    results.clear()
+    results.update(ordered)
 
     notes = _polish(model, results, tf, q0, tf_max, params, tolerance)
     if refine:
