@@ -245,3 +245,21 @@ def test_solve_on_an_arm_says_what_it_maximized(capsys):
                  "--no-refine", "--starts", "2"])
     err = capsys.readouterr().err
     assert code == 0 and "an arm: this maximized elbow.q_dot" in err and "testbed throw" in err
+
+
+def test_screening_rules_allow_the_grid_but_not_a_real_drop():
+    """On the screening grid the non-decreasing rule has the grid's slack (its intervals grow
+    with t_f: a continuation by rest is not exactly representable); BSA >= SEA only, an exact
+    embedding, stays strict."""
+    from testbed.studies.throw import SCREENING_MONOTONE_TOLERANCE, consistency
+
+    rows = [{"tf": 0.4, "bsa": 2.42, "bsa_sea_only": 1.8229}, {"tf": 0.5, "bsa": 2.43, "bsa_sea_only": 1.8016}]
+    ok = {c["rule"].split(" (")[0]: c["ok"] for c in consistency(rows, ["bsa", "bsa_sea_only"],
+                                                                  monotone_tol=SCREENING_MONOTONE_TOLERANCE)}
+    assert ok["bsa_sea_only non-decreasing in t_f"] and ok["bsa non-decreasing in t_f"]
+    assert not all(c["ok"] for c in consistency(rows, ["bsa_sea_only"]))  # strict: the 1.2 % drop fails
+    rows[1]["bsa_sea_only"] = 1.75  # 4 %: beyond the grid's slack
+    assert not all(c["ok"] for c in consistency(rows, ["bsa_sea_only"], monotone_tol=SCREENING_MONOTONE_TOLERANCE))
+    rows[1]["bsa"] = 1.74  # below SEA only at the same t_f: never allowed, whatever the slack
+    checks = consistency(rows, [], monotone_tol=1.0)
+    assert not [c for c in checks if c["rule"] == "BSA arm >= SEA only at t_f = 0.50 s"][0]["ok"]
