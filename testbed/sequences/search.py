@@ -244,13 +244,20 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
     relabelled, are a near-feasible start for the other.  Only sequences within
     `top` (relative) of the best are polished; each keeps its result if the
     polished one is not better.  Returns notes per improved sequence.
+
+    The sequences are polished best first, and a polished one can serve as the
+    guess of a later one.  The re-solves run on both cores from the guesses as
+    they stand before any polish (`fork_map`); walking the sequences in order,
+    a result is kept where its guesses are still those (the usual case), and
+    re-solved where an earlier polish changed them: the serial answer, faster.
     """
     solved = {s: r for s, r in results.items() if r[0] is not None}
     if not solved:
         return {}
     best = max(r[0].objective for r in solved.values())
-    notes = {}
-    for seq, (sol, _, wall) in sorted(solved.items(), key=lambda kv: -kv[1][0].objective):
+    order = sorted(solved.items(), key=lambda kv: -kv[1][0].objective)
+
+    def guesses_of(seq, sol):
         near_top = sol.objective >= best * (1 - top) - 1e-9
         better = [] if not near_top else sorted(
             (r[0] for s, r in solved.items() if len(s) == len(seq) and s != seq
@@ -262,24 +269,37 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
         if prefix is not None and prefix.objective > sol.objective * (1 + tolerance / 4) + 1e-9:
             # the prefix's solution with a zero-length last phase (exact if its reset keeps the link speed)
             guesses.append((prefix, list(prefix.phases) + [_rest_phase(seq[-1], prefix.phases[-1])]))
-        if not guesses:
-            continue
+        return guesses
+
+    def polish_one(sol, guesses):
         t = time.perf_counter()
         ocp = build_ocp(model, sol.spec)
-        improved = None
+        improved, origin = None, None
         for other, phases in guesses:
             for variant in ("fast", "careful"):
                 cand = ocp.solve(params if params is not None else sol.params, guess=phases, spec=sol.spec,
                                  raise_on_failure=False, variant=variant)
                 if cand.success and cand.objective > (improved or sol).objective:
-                    improved, origin = cand, other
+                    improved, origin = cand, other.sequence
                 if cand.success and cand.objective >= other.objective * (1 - tolerance):
                     break
+        return improved, origin, time.perf_counter() - t
+
+    first = {seq: guesses_of(seq, sol) for seq, (sol, _, _) in order}
+    todo = [seq for seq, _ in order if first[seq]]
+    ahead = dict(zip(todo, fork_map([lambda seq=seq: polish_one(solved[seq][0], first[seq]) for seq in todo])))
+    notes = {}
+    for seq, (sol, _, wall) in order:
+        guesses = guesses_of(seq, sol)
+        if not guesses:
+            continue
+        same = [id(o) for o, _ in guesses] == [id(o) for o, _ in first[seq]]
+        improved, origin, dt = ahead[seq] if same else polish_one(sol, guesses)
         if improved is not None:
             improved.info.update({k: v for k, v in sol.info.items() if k not in improved.info})
-            results[seq] = (improved, improved.status, wall + time.perf_counter() - t)
+            results[seq] = (improved, improved.status, wall + dt)
             solved[seq] = results[seq]
-            notes[seq] = f"polished from {sequence_label(origin.sequence)}"
+            notes[seq] = f"polished from {sequence_label(origin)}"
     return notes
 
 
