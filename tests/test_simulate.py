@@ -64,6 +64,22 @@ def test_collocation_matches_simulation(models, solutions, case):
     assert check["mismatch"] < 0.01, check
 
 
+def test_local_errors_are_each_phases_own(models, solutions):
+    """`verify`'s per-phase local error simulates each phase from its collocated start: in the
+    first phase (and a single-phase solution) it is the whole run's error; in a later phase the
+    whole run also carries the earlier phases' error, the local run does not."""
+    m = models[("bsa", "calibrated")]
+    sea = verify(m, solutions["SEA"])
+    assert sea["phase_local_error"] == pytest.approx(sea["phase_state_error"], rel=1e-12, abs=1e-15)
+    sol = solutions["BRK,SEA"]
+    check = verify(m, sol)
+    assert check["phase_local_error"][0] == pytest.approx(check["phase_state_error"][0], rel=1e-12, abs=1e-15)
+    # the second phase started from the collocated state where the first one ends: a run
+    # started from the simulated state instead (the whole run) differs by what it inherits
+    local, whole = check["phase_local_error"][1], check["phase_state_error"][1]
+    assert 0 <= local and np.isfinite(local) and local != whole
+
+
 def test_rollout_agrees_with_cvodes(models):
     m = models[("bsa", "calibrated")]
     p, x0 = m.p0(), initial_state(m)
