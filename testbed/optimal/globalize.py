@@ -62,7 +62,7 @@ import math
 import os
 import weakref
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 import casadi as ca
 import numpy as np
