@@ -75,7 +75,7 @@ from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, laun
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
-from testbed.optimal.simulate import rk4_step
+from testbed.optimal.simulate import _cached, rk4_step
 from testbed.optimal.transcription import Ocp, Solution, _sx
 
 
@@ -170,9 +170,9 @@ class Laws:
         that holds the motor); cached per model, mode and state layout."""
         model = self.model
         key = (id(model), mode, self.ti, self.v_out, self.theta_dot, self.torque)
-        hit = _LAW_STEPS.get(key)
-        if hit is not None and hit[0]() is model:
-            return hit[1]
+        hit = _cached(_LAW_STEPS, model, key)
+        if hit is not None:
+            return hit
         out = _sx(model.functions["outputs"])
         x = ca.SX.sym("x", model.nx)
         t, h, active = ca.SX.sym("t"), ca.SX.sym("h"), ca.SX.sym("active")

@@ -230,7 +230,7 @@ def _local_errors(model: CasadiModel, solution: Solution, data: ProblemData, rat
             out.append(first)
             continue
         segs = [Segment(traj.mode, start + k * h, h, U[k]) for k in range(U.shape[0])]
-        x_start = data.x0 if ph == 0 else solution.phases[ph - 1].x[-1]
+        x_start = solution.phases[ph - 1].x[-1]  # where the collocated previous phase ends
         sim = simulate(model, data.p, x_start, segs, rate=rate)
         ts, xs = sim.t[1:], sim.x[1:]  # the first sample is the state before the reset, at time 0
         X, _, P = solution.sample(ts)
