@@ -6,10 +6,12 @@
  *
  *   analysis (ma27ad_)       a minimum-degree ordering of the matrix graph, with two rules for
  *                            saddle-point matrices: a dual node (one of the trailing rows that are
- *                            an independent set: Ipopt's multipliers) is eliminated only after one
- *                            of its neighbours (Bridson's constrained ordering, so that its pivot
- *                            is -j' H^-1 j rather than its zero diagonal), and dense nodes (a phase
- *                            duration enters every collocation row) go last;
+ *                            an independent set: Ipopt's multipliers) is matched to a primal
+ *                            neighbour of its own and eliminated only after it (a constrained
+ *                            ordering after Bridson, so that its pivot is -j' H^-1 j rather than its
+ *                            zero diagonal; two duals freed by one primal node would form a rank-one
+ *                            block, a zero pivot), and dense nodes (a phase duration enters every
+ *                            collocation row) go last;
  *   factorization (ma27bd_)  an up-looking LDL^T without pivoting (the elimination tree and the
  *                            exact column counts first, then one row of L at a time); a pivot
  *                            below CNTL(1) * 1e-6 times its row's largest entry, zero or NaN makes
@@ -65,7 +67,7 @@ static void drop(list *l, ix x) {
 /* ---- degree buckets (doubly linked, LIFO within a degree: deterministic) ---------------- */
 typedef struct {
     ix *head, *next, *prev, *deg;
-    ix n, min;
+    ix min;
 } buckets;
 
 static void b_insert(buckets *b, ix v, ix d) {
@@ -186,7 +188,6 @@ static int order(ix n, const ix *ptr, const ix *adj, ix *perm) {
     ix *mark = (ix *)malloc((size_t)n * sizeof(ix));
     list *g = (list *)calloc((size_t)n, sizeof(list));
     buckets b;
-    b.n = n;
     b.min = n;
     b.head = (ix *)malloc((size_t)(n + 1) * sizeof(ix));
     b.next = (ix *)malloc((size_t)n * sizeof(ix));
