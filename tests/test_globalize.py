@@ -248,3 +248,36 @@ def test_three_phase_solve_finds_the_swing_catch_launch(bsa_cal):
     assert three.info["simulation"]["mismatch"] < 1e-3
     en = three.info["energy"]
     assert abs(en["impact_loss"]) < 1e-2 * en["motor_work"] and abs(en["relative_residual"]) < 1e-3
+
+
+def test_lbfgs_starts_run_the_quasi_newton_hessian_and_are_kept_apart(bsa_cal):
+    from testbed.optimal.globalize import Start, _distinct, rollout_starts, solve_point
+    from testbed.optimal.refine import cached_ocp
+
+    spec = make_spec(("SEA",), tf=0.4)
+    ocp = cached_ocp(bsa_cal, spec)
+    p = ocp.params()
+    law = rollout_starts(bsa_cal, p, spec, n_max=1)[0]
+    twins = [law, Start(law.label + "/lbfgs", law.phases, "lbfgs")]
+    assert _distinct(twins)[0] == twins  # the same guess with another Hessian is another start
+    sol = solve_point(ocp, p, spec, twins)
+    assert [r["start"] for r in sol.info["starts"]] == [law.label, law.label + "/lbfgs"]
+    ocp.solve(p, law.phases, spec=spec, variant="lbfgs")
+    assert ocp._solver("lbfgs").stats()["n_call_nlp_hess_l"] == 0  # no exact Hessian evaluated
+    ocp.solve(p, law.phases, spec=spec)
+    assert ocp._solver("fast").stats()["n_call_nlp_hess_l"] > 0
+
+
+def test_a_single_solve_is_not_below_what_its_own_laws_reach_with_either_hessian(bsa_cal):
+    # SEA-only at t_f = 1 s: the exact Hessian's starts and the continuation ladder stopped at
+    # 5.8217 rad/s; the same rollout laws solved with an L-BFGS Hessian reach 5.8786
+    from testbed.optimal.globalize import rollout_starts
+    from testbed.optimal.refine import cached_ocp
+
+    spec = make_spec(("SEA",), tf=1.0)
+    ocp = cached_ocp(bsa_cal, spec)
+    p = ocp.params()
+    reached = [s.objective for st in rollout_starts(bsa_cal, p, spec, n_max=8) for variant in ("fast", "lbfgs")
+               if (s := ocp.solve(p, st.phases, spec=spec, raise_on_failure=False, variant=variant)).success]
+    sol = optimize(bsa_cal, spec)
+    assert sol.objective >= max(reached) * (1 - 1e-3), (sol.objective, sorted(reached)[-3:])

@@ -35,6 +35,18 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    first few differ in structure and alternate the charge direction.  For a
    torque-source motor the same laws are tracked by tau_m = tau_s +
    J_m (u_des - theta_dot) / 10 ms.
+   **Two Hessians.**  With a fixed t_f the first ``LBFGS_STARTS`` (4)
+   distinct rollouts are solved twice: with the exact Hessian and with a
+   limited-memory BFGS one (``variant="lbfgs"``); they replace the last two
+   exact-Hessian rollouts.  From the same guess the quasi-Newton model's
+   positive definite curvature leads Ipopt into other basins, often better
+   ones: on 10 launch problems (BSA, SEA, a stiff heavy BSA; fixed and free
+   t_f) it never did worse on the starting grid (with a free t_f never
+   better either, so it is not used there), and SEA-only at t_f = 1 s
+   reached 5.8786 rad/s where the exact Hessian's starts and continuation
+   stopped at 5.8217 (refined: 5.8874 against 5.8711; configs/sea.tb 5.9210
+   against 5.8808).  A ladder rung runs ``RUNG_STARTS`` (2) rollouts
+   besides its continuation (4 before), which pays for the rest.
 3. **Best of** all successful starts (run on both cores, `fork_map`; the suffix
    sequence's solve runs beside the ladder the same way); each start's label, Ipopt status,
    objective, iterations and time are kept in ``solution.info["starts"]``.
@@ -85,6 +97,8 @@ class Start:
 
     label: str
     phases: Sequence[PhaseTrajectory] | Solution
+    #: the Ipopt option set it is solved with (`testbed.optimal.transcription.Ocp.solve`)
+    variant: str = "fast"
 
 
 #: the kinds of a rollout law (`Law`)
@@ -394,8 +408,9 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     best: Solution | None = None
     found: list[Solution] = []
     starts, duplicates = _distinct(starts)
-    ocp.prepare("fast")  # here, not in each worker
-    sols = fork_map([lambda st=st: ocp.solve(p, st.phases, spec=spec, raise_on_failure=False) for st in starts])
+    ocp.prepare(*dict.fromkeys(st.variant for st in starts))  # here, not in each worker
+    sols = fork_map([lambda st=st: ocp.solve(p, st.phases, spec=spec, raise_on_failure=False, variant=st.variant)
+                     for st in starts])
     for st, sol in zip(starts, sols):
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
                        "iterations": sol.iterations, "wall_time": sol.wall_time})
@@ -448,8 +463,8 @@ def _distinct(starts: Sequence[Start]) -> tuple[list[Start], dict]:
         if isinstance(st.phases, Solution):
             kept.append(st)
             continue
-        key = tuple((ph.mode, float(ph.duration), ph.t.tobytes(), ph.x.tobytes(), ph.tu.tobytes(), ph.u.tobytes())
-                    for ph in st.phases)
+        key = (st.variant,) + tuple((ph.mode, float(ph.duration), ph.t.tobytes(), ph.x.tobytes(),
+                                     ph.tu.tobytes(), ph.u.tobytes()) for ph in st.phases)
         if key in seen:
             dup[st.label] = seen[key]
             continue
@@ -472,14 +487,14 @@ def _other_basins(best: Solution, found: Sequence[tuple], n: int = 6, near: floa
     ranked = [r for r in ranked if r[0].objective >= best.objective - near * max(abs(best.objective), 1e-9)]
     firsts, rest, seen = [], [], []
     for sol, st in ranked:
-        if st.label in STRUCTURAL:
+        if st.label in STRUCTURAL or st.variant != "fast":  # (an L-BFGS start's basin: by its solution)
             continue
         if all(abs(sol.objective - v) > 1e-3 * max(abs(v), 1e-9) for v in seen):
             seen.append(sol.objective)
             firsts.append(st)
         else:
             rest.append(st)
-    return [st.phases for st in (firsts + rest)[:n]]
+    return (firsts + rest)[:n]
 
 
 def _smoothed(ocp, p, spec, starts, record):
@@ -543,6 +558,12 @@ STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder")
 
 #: fractions of t_f at which the internal continuation ladder solves first
 LADDER = (0.5, 0.7, 0.9)
+#: rollout starts of a ladder rung besides the continuation from the rung below (at least; a
+#: sixth of ``n_starts`` with more)
+RUNG_STARTS = 2
+#: the best-ranked rollout starts that are also solved with a limited-memory BFGS Hessian
+#: (``variant="lbfgs"``)
+LBFGS_STARTS = 4
 
 
 def suffix_spec(spec: OcpSpec) -> OcpSpec:
@@ -632,7 +653,12 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
                 floor, floor_start = baseline.objective, starts[-1]
     # with a continuation start the rollouts only need to cover other structures
     n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
-    starts.extend(rollout_starts(model, p, spec, n_max=n_roll))
+    rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
+    if spec.tf is None:  # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems)
+        starts.extend(rolls)
+    else:  # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
+        starts.extend(rolls[:max(min(len(rolls), LBFGS_STARTS), len(rolls) - 2)])
+        starts.extend(Start(st.label + "/lbfgs", st.phases, "lbfgs") for st in rolls[:min(LBFGS_STARTS, n_starts)])
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
@@ -678,7 +704,7 @@ def _ladder(model, ocp, p, spec, n_starts) -> tuple[Solution | None, list[dict]]
         starts = []
         if prev is not None:
             starts.append(Start("ladder", prepend_rest(prev.phases, rung.tf - prev.tf)))
-        starts.extend(rollout_starts(model, p, rung, n_max=max(2, n_starts // 3)))
+        starts.extend(rollout_starts(model, p, rung, n_max=max(RUNG_STARTS, n_starts // 6)))
         try:
             sol = solve_point(ocp, p, rung, starts,
                               floor=prev.objective if prev is not None else None,

@@ -204,7 +204,8 @@ def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, par
     built here first so the workers inherit it."""
     ocp = cached_ocp(model, spec)
     # the variants tried first, built before the fork (once); a fallback is built where it is needed
-    ocp.prepare(*{WARM_VARIANTS[0] if isinstance(g, Solution) else "fast" for g in guesses})
+    ocp.prepare(*dict.fromkeys(WARM_VARIANTS[0] if isinstance(g, Solution) else getattr(g, "variant", "fast")
+                               for g in guesses))
     out = fork_map([lambda g=g: _resolve(model, spec, g, backoff, params) for g in guesses])
     runs[0] += sum(n for _, n in out)
     return [s for s, _ in out]
@@ -247,8 +248,11 @@ def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -
     tight = _tightened(model, params, backoff) if backoff > 0 else params
     warm = isinstance(guess, Solution)
     floor = guess.objective - (DROP + backoff) * abs(guess.objective) if warm else -math.inf
+    cold = ("fast",)
+    if not warm and hasattr(guess, "variant"):  # a start (`testbed.optimal.globalize.Start`): its own variant
+        cold, guess = (guess.variant,), guess.phases
     n = 0
-    for variant in WARM_VARIANTS if warm else ("fast",):
+    for variant in WARM_VARIANTS if warm else cold:
         nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant)
         n += 1
         if nxt.success and nxt.objective >= floor:

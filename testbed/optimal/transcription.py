@@ -73,6 +73,11 @@ WARM_IPOPT = {"mu_strategy": "monotone", "warm_start_init_point": "yes", "mu_ini
               "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
               "warm_start_slack_bound_push": 1e-9, "max_iter": 200}
 
+#: the ``lbfgs`` variant: the ``fast`` one with a limited-memory BFGS Hessian.  Its positive
+#: definite model of the Lagrangian's curvature reaches other basins than the exact Hessian from
+#: the same rollout start, often better ones (`testbed.optimal.globalize`)
+LBFGS_IPOPT = {"hessian_approximation": "limited-memory"}
+
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 #: a phase shorter than this [s] is reported as collapsed (the trajectory is the shorter sequence's)
@@ -493,7 +498,8 @@ class Ocp:
 
         ``fast``: adaptive barrier (10x fewer iterations on most starts);
         ``careful`` / ``floor``: monotone barrier, warm start near the guess;
-        ``warm``: the same for a guess that is a solution on another grid (at most 200 iterations).
+        ``warm``: the same for a guess that is a solution on another grid (at most 200 iterations);
+        ``lbfgs``: ``fast`` with a limited-memory quasi-Newton Hessian (`LBFGS_IPOPT`).
 
         Creating an instance derives the NLP's Jacobian and Hessian (seconds for an
         arm's fine grid); the variants differ only in Ipopt options, so the second
@@ -510,6 +516,8 @@ class Ocp:
                               "warm_start_mult_bound_push": 1e-6, "max_iter": 1500})
             elif variant == "warm":
                 ipopt.update(WARM_IPOPT)
+            elif variant == "lbfgs":
+                ipopt.update(LBFGS_IPOPT)
             ipopt.update(self.spec.ipopt)
             opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
             if self._solvers:  # the first instance's derivative functions serve every variant
@@ -610,7 +618,7 @@ class Ocp:
             Same structure as the built spec, other t_f / q0 / direction.
         raise_on_failure : bool
             Raise `SolverError` on a non-success Ipopt status (default).
-        variant : {"fast", "careful", "floor", "warm"}
+        variant : {"fast", "careful", "floor", "warm", "lbfgs"}
             Ipopt option set (see `_solver`).
         floor : float, optional
             Require ``direction * v(t_f) >= floor`` (a value known attainable).
