@@ -107,12 +107,17 @@ def test_two_springs_certified_solve_agrees_with_the_simulation(two_springs):
 
 @pytest.mark.slow
 def test_two_springs_is_not_below_the_plain_degree_3_grid(two_springs):
-    # measured: 4.80 rad/s (B 0.16-0.19 s) against 4.48 (B 0.41 s) on the plain grid, both simulated
+    # measured: 4.80 rad/s (B 0.16-0.19 s) against 4.48 (B 0.41 s) on the plain grid, both simulated;
+    # since its L-BFGS starts the plain grid finds 4.8124 with B 0.19 s, but its 10 points per
+    # period overstate it: the command reaches 4.7898 in the simulation.  What a launch achieves
+    # is its simulated value, so that is what the certified solve must not fall below.
     from testbed.optimal.globalize import optimize
+    from testbed.optimal.simulate import verify
 
     model, sol = two_springs
     plain = optimize(model, make_spec(("B", "SEA"), tf=1.0), refine=False)
-    assert sol.objective >= plain.objective * (1 - 1e-3)
+    assert sol.info["simulation"]["v_simulation"] >= verify(model, plain)["v_simulation"] * (1 - 1e-3)
+    assert sol.objective >= verify(model, plain)["v_simulation"] * (1 - 1e-3)
 
 
 @pytest.mark.slow

@@ -38,7 +38,8 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    **Two Hessians.**  With a fixed t_f the first ``LBFGS_STARTS`` (4)
    distinct rollouts are solved twice: with the exact Hessian and with a
    limited-memory BFGS one (``variant="lbfgs"``); they replace the last two
-   exact-Hessian rollouts.  From the same guess the quasi-Newton model's
+   exact-Hessian rollouts (not with a free t_f nor on a stiff problem:
+   see `optimize`).  From the same guess the quasi-Newton model's
    positive definite curvature leads Ipopt into other basins, often better
    ones: on 10 launch problems (BSA, SEA, a stiff heavy BSA; fixed and free
    t_f) it never did worse on the starting grid (with a free t_f never
@@ -654,7 +655,11 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     # with a continuation start the rollouts only need to cover other structures
     n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
     rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
-    if spec.tf is None:  # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems)
+    if spec.tf is None or spec.ipopt:
+        # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems); a stiff
+        # problem (its own Ipopt options, `testbed.optimal.launch.STIFF_IPOPT`): on
+        # configs/two_springs.tb their best (4.8088 rad/s, 0.24 % off the simulation) refined
+        # down through basins 0.1 % apart to the interval cap, unconverged (4.7914)
         starts.extend(rolls)
     else:  # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
         starts.extend(rolls[:max(min(len(rolls), LBFGS_STARTS), len(rolls) - 2)])
