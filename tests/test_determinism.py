@@ -43,3 +43,27 @@ def test_one_worker_and_two_give_the_same_certified_answer(monkeypatch):
         results.append((sol.objective, tuple(sol.durations), sol.info["discretization"]["grid"],
                         [r["objective"] for r in sol.info["starts"]]))
     assert results[0] == results[1]
+
+
+def _nested(k):
+    import os
+    import time
+
+    from testbed.optimal.parallel import fork_map
+
+    return fork_map([lambda j=j: (time.sleep(0.05), (k, j, os.getpid()))[1] for j in range(6)])
+
+
+def test_a_map_inside_a_task_borrows_the_core_another_task_left_idle():
+    from testbed.optimal.parallel import fork_map
+
+    out = fork_map([lambda: "quick", lambda: _nested(1)], n=2)
+    assert out[0] == "quick"
+    assert [(k, j) for k, j, _ in out[1]] == [(1, j) for j in range(6)]  # task order kept
+    assert len({pid for _, _, pid in out[1]}) > 1  # the nested tasks ran on both cores
+    try:
+        fork_map([lambda: "quick", lambda: fork_map([lambda: 1, lambda: 1 / 0, lambda: 2])], n=2)
+    except ZeroDivisionError:
+        pass
+    else:
+        raise AssertionError("a nested task's exception was lost")

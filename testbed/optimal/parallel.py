@@ -18,6 +18,15 @@ answer is the same with one worker or two.  `workers` decides how many:
   unsafe), on a platform with ``fork``;
 * there, ``TESTBED_WORKERS`` from the environment if set (1 turns forking
   off), else 2 with at least two usable cores.
+
+Maps inside tasks share the cores.  The tasks of one map are taken one at a
+time from a shared counter, by this process and its helpers.  A `fork_map`
+inside a task (the suffix sequence's own ladder and starts, run as one task
+beside the sequence's ladder) was serial: when the other task finished first,
+its core sat idle (0.8 s of a 2.7 s certified BRK->SEA solve).  Now a process
+that waits for its helpers lends its core to the tree, and a nested map about
+to run a task with more left over forks a helper onto a lent core (`_Tree`).
+Which process runs a task never changes its result.
 """
 
 from __future__ import annotations
@@ -28,9 +37,6 @@ import threading
 from typing import Callable, Sequence, TypeVar
 
 T = TypeVar("T")
-
-_TASKS: Sequence[Callable] | None = None
-
 
 def workers() -> int:
     """How many processes `fork_map` uses here (see the module docstring).
@@ -55,27 +61,129 @@ def workers() -> int:
     return 2 if cores >= 2 else 1
 
 
-def _run(i: int):
-    return _TASKS[i]()
+class _Tree:
+    """The process tree of one top-level `fork_map`: a semaphore of idle cores.
+
+    Every process of the tree that runs tasks holds a core; ``idle`` counts the
+    others.  A process waiting for its helpers lends its core (releases one),
+    and a process about to run a task of a map with tasks left over borrows an
+    idle core for a helper that shares that map's remaining tasks.  So a map
+    nested in a task (the suffix sequence's own starts inside the suffix task)
+    spreads onto a core that another task has left idle.
+    """
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.idle = ctx.Semaphore(0)
+
+
+_TREE: _Tree | None = None
+
+
+class _Map:
+    """One map's shared state: the next task index and the results' queue."""
+
+    def __init__(self, tree: _Tree, tasks):
+        self.tasks = tasks
+        self.next = tree.ctx.Value("i", 0)
+        self.results = tree.ctx.SimpleQueue()
+
+    def take(self) -> int:
+        with self.next.get_lock():
+            i = self.next.value
+            self.next.value += 1
+        return i
+
+    def left(self) -> bool:
+        return self.next.value < len(self.tasks)
+
+
+def _spawn(tree: _Tree, job: _Map):
+    """Fork a helper that runs `job`'s remaining tasks, then gives its core back."""
+    proc = tree.ctx.Process(target=_helper, args=(tree, job), daemon=False)
+    proc.start()
+    return proc
+
+
+def _helper(tree: _Tree, job: _Map) -> None:
+    global _TREE
+    _TREE = tree
+    try:
+        _loop(tree, job, lambda i, ok, value: job.results.put((i, ok, value)))
+    finally:
+        job.results.put(None)  # this helper is done
+        tree.idle.release()
+
+
+def _loop(tree: _Tree, job: _Map, emit) -> list:
+    """Run `job`'s tasks until none is left, borrowing idle cores for helpers; returns them."""
+    helpers = []
+    while True:
+        i = job.take()
+        if i >= len(job.tasks):
+            return helpers
+        if job.left() and tree.idle.acquire(block=False):
+            helpers.append(_spawn(tree, job))
+        try:
+            emit(i, True, job.tasks[i]())
+        except BaseException as exc:  # noqa: BLE001 -- raised in the map's caller
+            emit(i, False, exc)
+
+
+def _shared_map(tree: _Tree, tasks, forced: int = 0, lend: bool = True) -> list:
+    """``[task() for task in tasks]`` with helpers on borrowed (and `forced` new) cores."""
+    job = _Map(tree, tasks)
+    out: dict = {}
+
+    def keep(i, ok, value):
+        out[i] = (ok, value)
+
+    helpers = [_spawn(tree, job) for _ in range(min(forced, len(tasks) - 1))]
+    helpers += _loop(tree, job, keep)
+    if helpers:
+        if lend:
+            tree.idle.release()  # this core waits: lend it
+        done = 0
+        while done < len(helpers):
+            msg = job.results.get()
+            if msg is None:
+                done += 1
+            else:
+                out[msg[0]] = msg[1:]
+        for proc in helpers:
+            proc.join()
+        if lend:
+            tree.idle.acquire()  # and take one back before running on
+    results = []
+    for i in range(len(tasks)):
+        ok, value = out[i]
+        if not ok:
+            raise value
+        results.append(value)
+    return results
 
 
 def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None) -> list[T]:
-    """``[task() for task in tasks]``, spread over `n` forked processes (default `workers`).
+    """``[task() for task in tasks]``, spread over `n` processes (default `workers`).
 
     Results come back in task order; an exception in a task is raised here.
-    With one worker or one task everything runs in this process.
+    With one worker or one task everything runs in this process.  This process
+    runs tasks too, beside ``n - 1`` forked helpers; a `fork_map` called inside a
+    task shares the cores of the same tree (`_Tree`): it forks a helper onto a
+    core another task has left idle, and runs serially if none is.
 
     >>> fork_map([lambda: 1, lambda: 2, lambda: 3])
     [1, 2, 3]
     """
-    global _TASKS
+    global _TREE
+    if _TREE is not None:  # inside a task of a map: idle cores only
+        return _shared_map(_TREE, tasks) if len(tasks) > 1 else [task() for task in tasks]
     n = workers() if n is None else n
     n = min(n, len(tasks))
     if n <= 1:
         return [task() for task in tasks]
-    _TASKS = tasks
+    _TREE = _Tree(mp.get_context("fork"))
     try:
-        with mp.get_context("fork").Pool(n) as pool:
-            return pool.map(_run, range(len(tasks)), chunksize=1)
+        return _shared_map(_TREE, tasks, forced=n - 1)
     finally:
-        _TASKS = None
+        _TREE = None
