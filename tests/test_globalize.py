@@ -251,8 +251,9 @@ def test_three_phase_solve_finds_the_swing_catch_launch(bsa_cal):
 
 
 def test_lbfgs_starts_run_the_quasi_newton_hessian_and_are_kept_apart(bsa_cal):
-    from testbed.optimal.globalize import Start, _distinct, rollout_starts, solve_point
+    from testbed.optimal.globalize import Start, _distinct, rollout_starts, solve_point, solve_start
     from testbed.optimal.refine import cached_ocp
+    from testbed.optimal.transcription import LBFGS_ITERATIONS
 
     spec = make_spec(("SEA",), tf=0.4)
     ocp = cached_ocp(bsa_cal, spec)
@@ -262,10 +263,16 @@ def test_lbfgs_starts_run_the_quasi_newton_hessian_and_are_kept_apart(bsa_cal):
     assert _distinct(twins)[0] == twins  # the same guess with another Hessian is another start
     sol = solve_point(ocp, p, spec, twins)
     assert [r["start"] for r in sol.info["starts"]] == [law.label, law.label + "/lbfgs"]
-    ocp.solve(p, law.phases, spec=spec, variant="lbfgs")
+    quasi = ocp.solve(p, law.phases, spec=spec, variant="lbfgs", raise_on_failure=False)
     assert ocp._solver("lbfgs").stats()["n_call_nlp_hess_l"] == 0  # no exact Hessian evaluated
+    assert quasi.iterations <= LBFGS_ITERATIONS
     ocp.solve(p, law.phases, spec=spec)
     assert ocp._solver("fast").stats()["n_call_nlp_hess_l"] > 0
+    # an L-BFGS run cut at its iteration limit is finished by the exact Hessian from where it stopped
+    done = solve_start(ocp, p, spec, twins[1])
+    assert done.success
+    if not quasi.success:
+        assert done.info["variant"] == "lbfgs+warm" and done.iterations > quasi.iterations
 
 
 def test_a_single_solve_is_not_below_what_its_own_laws_reach_with_either_hessian(bsa_cal):

@@ -409,9 +409,9 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     best: Solution | None = None
     found: list[Solution] = []
     starts, duplicates = _distinct(starts)
-    ocp.prepare(*dict.fromkeys(st.variant for st in starts))  # here, not in each worker
-    sols = fork_map([lambda st=st: ocp.solve(p, st.phases, spec=spec, raise_on_failure=False, variant=st.variant)
-                     for st in starts])
+    variants = [v for st in starts for v in ((st.variant, "warm") if st.variant == "lbfgs" else (st.variant,))]
+    ocp.prepare(*dict.fromkeys(variants))  # here, not in each worker
+    sols = fork_map([lambda st=st: solve_start(ocp, p, spec, st) for st in starts])
     for st, sol in zip(starts, sols):
         record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
                        "iterations": sol.iterations, "wall_time": sol.wall_time})
@@ -447,6 +447,21 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     best.info["wall_time_total"] = float(sum(r["wall_time"] for r in record))
     best.info["iterations_total"] = int(sum(max(r["iterations"], 0) for r in record))
     return best
+
+
+def solve_start(ocp: Ocp, p: np.ndarray, spec: OcpSpec, start: Start) -> Solution:
+    """One start's Ipopt run in its variant.  An L-BFGS run (``lbfgs``: at most
+    `testbed.optimal.transcription.LBFGS_ITERATIONS`, by when it has chosen its basin; its tail converges slowly) that has
+    not converged is finished by the exact Hessian from where it stopped (``warm``); the
+    record counts both runs' iterations and time."""
+    sol = ocp.solve(p, start.phases, spec=spec, raise_on_failure=False, variant=start.variant)
+    if start.variant != "lbfgs" or sol.success or not np.isfinite(sol.objective):
+        return sol
+    polished = ocp.solve(p, sol, spec=spec, raise_on_failure=False, variant="warm")
+    polished.iterations += sol.iterations
+    polished.wall_time += sol.wall_time
+    polished.info["variant"] = "lbfgs+warm"
+    return polished
 
 
 def _distinct(starts: Sequence[Start]) -> tuple[list[Start], dict]:
@@ -662,7 +677,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         # down through basins 0.1 % apart to the interval cap, unconverged (4.7914)
         starts.extend(rolls)
     else:  # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
-        starts.extend(rolls[:max(min(len(rolls), LBFGS_STARTS), len(rolls) - 2)])
+        starts.extend(rolls[:max(2, len(rolls) - 2)])
         starts.extend(Start(st.label + "/lbfgs", st.phases, "lbfgs") for st in rolls[:min(LBFGS_STARTS, n_starts)])
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
