@@ -677,7 +677,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         # down through basins 0.1 % apart to the interval cap, unconverged (4.7914)
         starts.extend(rolls)
     else:  # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
-        starts.extend(rolls[:max(2, len(rolls) - 2)])
+        # (a sweep's point, continued from its neighbour: of all but two; a lone solve keeps four
+        # at least: with two, SEA at t_f = 0.5 s on 256 intervals lost the 4.2379 basin, 3.6968)
+        keep = 2 if previous is not None and not rungs else min(len(rolls), LBFGS_STARTS)
+        starts.extend(rolls[:max(keep, len(rolls) - 2)])
         starts.extend(Start(st.label + "/lbfgs", st.phases, "lbfgs") for st in rolls[:min(LBFGS_STARTS, n_starts)])
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
