@@ -121,6 +121,22 @@ def test_two_springs_is_not_below_the_plain_degree_3_grid(two_springs):
 
 
 @pytest.mark.slow
+@pytest.mark.ci
 def test_two_springs_certification_converges(two_springs):
     _, sol = two_springs
     assert sol.info["discretization"]["converged"], sol.info["discretization"]["rounds"]
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_two_springs_is_globalized_on_degree_3_and_certified_on_degree_5(two_springs):
+    from testbed.report.writers import summary
+
+    model, sol = two_springs
+    scr = sol.info["screening"]
+    assert [d for d, _ in scr["grid"]] == [3, 3]  # the starts ran on the screening grid
+    assert [c.degree for c in sol.spec.collocation] == [3, 5]  # the answer is the stiff grid's
+    assert scr["runs"][-1]["status"] == "Solve_Succeeded"
+    assert summary(sol)["screening"] == scr
+    # the stiff grid resolves the 74 rad/s mode: its simulation agrees within 0.1 %
+    assert sol.info["simulation"]["mismatch"] < 1e-3

@@ -101,6 +101,12 @@ def _report(sol) -> str:
     lines.append(f"  effort               {len(starts)} starts, {sol.info.get('iterations_total', sol.iterations)} "
                  f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt"
                  + (f" (whole solve: {eff['ipopt_runs']} Ipopt runs, {eff['iterations']} iterations)" if eff else ""))
+    scr = sol.info.get("screening")
+    if scr:  # a stiff problem: globalized on a lower degree, then re-solved on its own grid
+        degrees = sorted({d for d, _ in scr["grid"]})
+        lines.append(f"  screening            globalized on degree {'+'.join(map(str, degrees))} "
+                     f"({'+'.join(str(n) for _, n in scr['grid'])} intervals): {scr['objective']:.4f} rad/s, "
+                     f"then re-solved on the stiff grid")
     disc = sol.info.get("discretization")
     if disc:
         lines.append("  discretization       " + discretization_text(disc))

@@ -633,6 +633,11 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     reason = launch_refusal(model, spec.sequence, spec.q0)
     if reason:
         raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
+    if spec.screen_degree is not None:  # a stiff problem: globalized on its screening grid
+        screened = optimize(model, spec.screening(), params=params, baseline=baseline, previous=previous,
+                            n_starts=n_starts, suffixes=suffixes, ladder=ladder)
+        sol = _lift(ocp if ocp is not None else cached_ocp(model, spec), screened, spec)
+        return refine_mesh(model, sol) if refine else sol
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
@@ -670,11 +675,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     # with a continuation start the rollouts only need to cover other structures
     n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
     rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
-    if spec.tf is None or spec.ipopt:
-        # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems); a stiff
-        # problem (its own Ipopt options, `testbed.optimal.launch.STIFF_IPOPT`): on
-        # configs/two_springs.tb their best (4.8088 rad/s, 0.24 % off the simulation) refined
-        # down through basins 0.1 % apart to the interval cap, unconverged (4.7914)
+    if spec.tf is None:  # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems)
         starts.extend(rolls)
     else:  # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
         # (a sweep's point, continued from its neighbour: of all but two; a lone solve keeps four
@@ -697,6 +698,32 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     sol.info["effort"] = effort
     if refine:  # adds its own Ipopt runs to the effort
         sol = refine_mesh(model, sol)
+    return sol
+
+
+def _lift(ocp: Ocp, screened: Solution, spec: OcpSpec) -> Solution:
+    """The screening grid's best re-solved warm on `spec`'s own grid (``warm``, then ``fast``
+    from the same guess), with the globalization's record; `SolverError` if neither converges.
+    The screening grid's near basins are not carried over: their starts re-solved cold on a
+    stiff grid are what the screening avoids."""
+    record = []
+    for variant in ("warm", "fast"):
+        sol = ocp.solve(screened.params, guess=screened, spec=spec, raise_on_failure=False, variant=variant)
+        record.append({"start": f"screening/{variant}", "status": sol.status, "objective": sol.objective,
+                       "iterations": sol.iterations, "wall_time": sol.wall_time})
+        if sol.success:
+            break
+    else:
+        raise solver_error(sol.status, f"the screening grid's optimum of {ocp.model.name} "
+                                       f"{sequence_label(spec.sequence)} ({_fmt(spec)}) did not converge on "
+                                       f"its own grid: " + ", ".join(f"{r['start']}: {r['status']}" for r in record))
+    sol.info = {**screened.info, **{k: v for k, v in sol.info.items() if k not in screened.info}}
+    sol.info["screening"] = {"grid": [[c.degree, c.intervals] for c in screened.spec.collocation],
+                             "objective": screened.objective, "runs": record}
+    effort = dict(screened.info.get("effort", {"ipopt_runs": 0, "iterations": 0}))
+    sol.info["effort"] = {"ipopt_runs": effort["ipopt_runs"] + len(record),
+                          "iterations": effort["iterations"] + sum(max(r["iterations"], 0) for r in record)}
+    sol.alternatives = []
     return sol
 
 

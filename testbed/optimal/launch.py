@@ -36,17 +36,18 @@ LEADING_SPAN = 0.25
 STIFF_DEGREE = 5
 #: at most this many intervals in a stiff phase of the default grid (the refinement may double it)
 STIFF_MAX_INTERVALS = 160
-#: Ipopt options of a problem with a stiff phase: MUMPS' scaling on (`IPOPT_DEFAULTS` turn it
-#: off for the BSA's sake).  Measured on configs/two_springs.tb: without it the stiff
-#: collocation rows (h K / J ~ 1e3) make MUMPS delay pivots and reallocate (1-2 s per
-#: iteration, starts at Ipopt's 20 s wall limit); with it no start exceeds 2 s.  A degree-5
-#: phase refined to 320 intervals needs 10-20 s per warm re-solve on the shared machine, so the
-#: wall limit is 60 s there (at 20 s the 320-interval re-solve failed under load: a result
-#: that depended on the machine's load).  Such a problem keeps MUMPS with its scaling rather than
-#: testbed's own LDL^T (`testbed.optimal.transcription.kkt_solver_options`), which has no
-#: scaling: on two_springs' starts it ran 4 of 8 to Ipopt's iteration limit (MUMPS: 1 of 8) and
-#: the globalized solve found 4.4897 rad/s instead of 4.7946.
-STIFF_IPOPT = {"linear_solver": "mumps", "mumps_scaling": 77, "max_wall_time": 60.0}
+#: The globalization of a problem with a stiff phase runs on its screening grid: degree
+#: `SCREEN_DEGREE` where the stiff grid has `STIFF_DEGREE` (`OcpSpec.screen_degree`,
+#: `testbed.optimal.globalize.optimize`); only the best is re-solved warm on the stiff grid and
+#: refined there.  Measured on configs/two_springs.tb: cold starts on the degree-5 grid cost 250
+#: to 400 Ipopt iterations each and needed MUMPS with its scaling (testbed's unscaled LDL^T ran
+#: 4 of 8 to the iteration limit): 51 s for the certified solve.  On degree 3 the starts run
+#: with testbed's LDL^T, the warm re-solves on degree 5 do too, and the certified solve takes
+#: about 9 s (4.7936 rad/s against 4.7946, converged on 10+160 intervals, simulation 0.04 %).
+SCREEN_DEGREE = 3
+#: Ipopt options of a stiff problem's own grid: a longer wall limit for its refined re-solves
+#: (at 20 s a 320-interval degree-5 re-solve with MUMPS had failed under load)
+STIFF_IPOPT = {"max_wall_time": 60.0}
 
 
 def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiModel | None = None,
@@ -68,9 +69,11 @@ def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiMo
     oscillation must be resolved, not commanded) and, if that is still too
     few, more intervals, at most `STIFF_MAX_INTERVALS`.  On
     configs/two_springs.tb (K2 = 30 N*m/rad on a 5.3e-4 kg*m^2 shaft, 74 rad/s in SEA) the
-    degree-3 grid gives 10 points per period and its globalization lands in
-    a basin 6.5 % below the one degree 5 finds (4.49 against 4.79 rad/s,
-    both verified by simulation).  The BSA's and the SEA's grids are
+    degree-3 grid gives 10 points per period: its optimum is 0.5 % off in the
+    simulation (4.81 claimed, 4.79 simulated), and before the L-BFGS starts
+    its globalization landed 6.5 % below degree 5's basin (4.49 against 4.79
+    rad/s).  The degree-3 grid remains the stiff problem's screening grid
+    (`SCREEN_DEGREE`): the starts run there, the answer is degree 5's.  The BSA's and the SEA's grids are
     unchanged (>= 17 points per period in every mode, tested); so are the
     clutched SEA's but where a sequence ends in DEC (its free shaft on the
     spring, 169 rad/s).
@@ -109,7 +112,7 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     `horizon` fixes the grid for a whole sweep (so one solver serves it).
     With `model` (and `params`: None for the model's set) the grid is sized
     by the stiffest mode of each phase (`default_collocation`) and a stiff
-    problem gets `STIFF_IPOPT`; every entry point passes its model, so they
+    problem gets `STIFF_IPOPT` and is globalized on its `SCREEN_DEGREE` grid; every entry point passes its model, so they
     solve the same problem.
 
     Examples
@@ -123,9 +126,9 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
         check_horizon(tf, "t_f")
     H = check_horizon(horizon if horizon is not None else (tf if tf is not None else tf_max), "t_f (or t_f max)")
     col = collocation if collocation is not None else default_collocation(sequence, H, model, params)
-    ipopt = dict(STIFF_IPOPT) if collocation is None and is_stiff(col) else {}
+    stiff = collocation is None and is_stiff(col)
     return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col,
-                   ipopt=ipopt)
+                   ipopt=dict(STIFF_IPOPT) if stiff else {}, screen_degree=SCREEN_DEGREE if stiff else None)
 
 
 def _optimize_task(args):

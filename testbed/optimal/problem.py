@@ -15,6 +15,7 @@ and the parameters, in CasADi or numpy) and its name in `OcpSpec.objective`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
@@ -115,6 +116,10 @@ class OcpSpec:
         One setting for all phases or one per phase.
     ipopt : mapping
         Extra Ipopt options (override `IPOPT_DEFAULTS`).
+    screen_degree : int or None
+        Globalize on this collocation degree where the grid's is higher, then
+        re-solve the best on the grid itself (`screening`; a stiff problem's
+        default grid, `testbed.optimal.launch.make_spec`).  None: on the grid.
 
     Examples
     --------
@@ -134,6 +139,7 @@ class OcpSpec:
     x0: tuple[float, ...] | None = None
     collocation: Collocation | tuple[Collocation, ...] = Collocation()
     ipopt: Mapping = field(default_factory=dict)
+    screen_degree: int | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "sequence", tuple(self.sequence))
@@ -161,6 +167,19 @@ class OcpSpec:
     def horizon(self) -> float:
         """The fixed final time or the upper bound of a free one."""
         return self.tf if self.tf is not None else self.tf_max
+
+    def screening(self) -> "OcpSpec":
+        """The problem on its screening grid: every phase at most `screen_degree`, with the
+        default Ipopt options (this spec itself without a `screen_degree`).
+
+        >>> stiff = OcpSpec(("SEA",), tf=1.0, collocation=Collocation("radau", 5, 40), screen_degree=3)
+        >>> stiff.screening().collocation
+        (Collocation(scheme='radau', degree=3, intervals=40),)
+        """
+        if self.screen_degree is None:
+            return self
+        cols = tuple(dataclasses.replace(c, degree=min(c.degree, self.screen_degree)) for c in self.collocation)
+        return dataclasses.replace(self, collocation=cols, ipopt={}, screen_degree=None)
 
     @property
     def structure(self) -> tuple:

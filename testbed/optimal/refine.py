@@ -165,7 +165,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     _certify_on_final_grid(current, rounds)
     current.info["discretization"] = {
         "grid": _grid(current.spec),
-        "scheme": f"{current.spec.collocation[-1].scheme} degree {current.spec.collocation[-1].degree}",
+        "scheme": _scheme(current.spec),
         "error_estimate": change,
         "simulation_mismatch": check["mismatch"],
         "path_violation": check["path_violation"],
@@ -192,6 +192,13 @@ def _certify_on_final_grid(sol: Solution, rounds: list, tol: float = 1e-3) -> No
     cert["basins_final_grid"] = len(last["basin_values"])
     n = max(cert.get("agree", 0), agree)
     cert["confidence"] = "high" if n >= 3 else ("medium" if n == 2 else "low")
+
+
+def _scheme(spec: OcpSpec) -> str:
+    """``radau degree 3``, or per phase where the degrees differ (``radau degree 3+5``)."""
+    degrees = [c.degree for c in spec.collocation]
+    shown = str(degrees[0]) if len(set(degrees)) == 1 else "+".join(map(str, degrees))
+    return f"{spec.collocation[-1].scheme} degree {shown}"
 
 
 def _grid(spec: OcpSpec) -> list[int]:

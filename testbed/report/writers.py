@@ -288,6 +288,7 @@ def summary(sol: Solution) -> dict:
         "certificate": sol.info.get("certificate"),
         "confidence": (sol.info.get("certificate") or {}).get("confidence"),
         "discretization": sol.info.get("discretization"),
+        "screening": sol.info.get("screening"),
         "effort": sol.info.get("effort"),
     }
 

@@ -93,8 +93,8 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
     prev = None
     for n, i in enumerate(order):
         v = values[i]
-        spec = (OcpSpec(base.sequence, tf=v, collocation=base.collocation) if kind == "tf"
-                else OcpSpec(base.sequence, tf_max=tf_max, q0=v, collocation=base.collocation))
+        # the base's grid, Ipopt options and screening, this point's t_f or q0
+        spec = dataclasses.replace(base, tf=v) if kind == "tf" else dataclasses.replace(base, q0=v)
         b = baseline.solutions[baseline.values.index(v)] if baseline is not None and v in baseline.values else None
         # the suffix is the `baseline` sweep (or `repair` against it), not re-solved at every point
         sol = optimize(model, spec, params=params, ocp=ocp, baseline=b, previous=prev, n_starts=n_starts,
