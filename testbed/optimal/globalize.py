@@ -37,9 +37,9 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    J_m (u_des - theta_dot) / 10 ms.
    **Two Hessians.**  With a fixed t_f the first ``LBFGS_STARTS`` (4)
    distinct rollouts are solved twice: with the exact Hessian and with a
-   limited-memory BFGS one (``variant="lbfgs"``); they replace the last two
-   exact-Hessian rollouts (not with a free t_f nor on a stiff problem:
-   see `optimize`).  From the same guess the quasi-Newton model's
+   limited-memory BFGS one (``variant="lbfgs"``, `solve_start`); they
+   replace the last two exact-Hessian rollouts (a sweep's point, continued
+   from its neighbour, keeps two).  From the same guess the quasi-Newton model's
    positive definite curvature leads Ipopt into other basins, often better
    ones: on 10 launch problems (BSA, SEA, a stiff heavy BSA; fixed and free
    t_f) it never did worse on the starting grid (with a free t_f never
@@ -59,7 +59,14 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    construction whenever Ipopt converges at all.
 5. **Friction-smoothing continuation** as the last resort when every start
    fails: solve with ``model.eps`` x 10, re-solve from there at the true eps.
-6. **Certificate** (`certify`): how many starts reached the best value within
+6. **Stiff problems** (`OcpSpec.screen_degree`, set by
+   `testbed.optimal.launch.make_spec` where a phase needs Radau degree 5):
+   all of the above runs on the degree-3 screening grid (`OcpSpec.screening`),
+   then the best is re-solved warm on the problem's own grid (`_lift`) and
+   refined there; ``info["screening"]`` records it.  Cold starts on a stiff
+   degree-5 grid cost 250-400 Ipopt iterations each (configs/two_springs.tb:
+   51 s for a certified solve, 7.4 s now).
+7. **Certificate** (`certify`): how many starts reached the best value within
    0.1 %, the second basin's value, the embeddings used, a ``confidence``
    word; the starts of the best and near basins go on to the mesh refinement
    (`testbed.optimal.refine`), which re-solves them on finer grids.
@@ -450,10 +457,12 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
 
 
 def solve_start(ocp: Ocp, p: np.ndarray, spec: OcpSpec, start: Start) -> Solution:
-    """One start's Ipopt run in its variant.  An L-BFGS run (``lbfgs``: at most
-    `testbed.optimal.transcription.LBFGS_ITERATIONS`, by when it has chosen its basin; its tail converges slowly) that has
-    not converged is finished by the exact Hessian from where it stopped (``warm``); the
-    record counts both runs' iterations and time."""
+    """One start's Ipopt run in its variant.
+
+    An L-BFGS run (``lbfgs``) stops after `testbed.optimal.transcription.LBFGS_ITERATIONS`,
+    by when it has chosen its basin (its tail converges slowly); unconverged, it is finished
+    by the exact Hessian from where it stopped (``warm``).  The record counts both runs'
+    iterations and time."""
     sol = ocp.solve(p, start.phases, spec=spec, raise_on_failure=False, variant=start.variant)
     if start.variant != "lbfgs" or sol.success or not np.isfinite(sol.objective):
         return sol
