@@ -140,3 +140,32 @@ def test_two_springs_is_globalized_on_degree_3_and_certified_on_degree_5(two_spr
     assert summary(sol)["screening"] == scr
     # the stiff grid resolves the 74 rad/s mode: its simulation agrees within 0.1 %
     assert sol.info["simulation"]["mismatch"] < 1e-3
+
+
+@pytest.mark.slow
+def test_a_sweep_of_a_stiff_problem_screens_every_point_like_a_solve():
+    # the sweep's points kept the base spec's grid but not its Ipopt options, so a stiff sweep
+    # stopped with "spec differs from the built OCP"; now each point is screened and lifted
+    from testbed.studies.sweep import sweep
+
+    model = compile_file(CONFIGS / "two_springs.tb", params="calibrated")
+    res = sweep(model, ("SEA",), "tf", [0.9, 1.0])
+    for sol in res.solutions:
+        assert sol.success and [c.degree for c in sol.spec.collocation] == [5]
+        assert [d for d, _ in sol.info["screening"]["grid"]] == [3]
+    assert res.objectives[1] >= res.objectives[0] * (1 - 1e-3)
+
+
+@pytest.mark.slow
+def test_a_stiff_sequence_is_not_below_its_suffix_after_the_lift():
+    # DEC->SEA on two_springs: its screening optimum embeds SEA's, but lifted onto the stiff grid
+    # (DEC: the free shaft at 169 rad/s) it came out at 4.2586 rad/s, below SEA's 4.2757
+    from testbed.optimal.globalize import optimize
+
+    model = compile_file(CONFIGS / "two_springs.tb", params="calibrated")
+    spec = make_spec(("DEC", "SEA"), tf=1.0, model=model)
+    assert spec.screen_degree is not None
+    sol = optimize(model, spec)
+    sea = optimize(model, make_spec(("SEA",), tf=1.0, model=model))
+    assert sol.info["baseline"]["objective"] == pytest.approx(sea.objective, rel=1e-9)  # the same suffix solve
+    assert sol.objective >= sea.objective * (1 - 1e-6)

@@ -643,10 +643,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if reason:
         raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
     if spec.screen_degree is not None:  # a stiff problem: globalized on its screening grid
-        screened = optimize(model, spec.screening(), params=params, baseline=baseline, previous=previous,
-                            n_starts=n_starts, suffixes=suffixes, ladder=ladder)
-        sol = _lift(ocp if ocp is not None else cached_ocp(model, spec), screened, spec)
-        return refine_mesh(model, sol) if refine else sol
+        return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine)
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
@@ -710,6 +707,41 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     return sol
 
 
+def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine) -> Solution:
+    """`optimize` of a stiff problem: the suffix sequence first (itself screened and lifted, so
+    its value is the one its own solve gives), the globalization on the screening grid with the
+    suffix's and the neighbour's screening-grid solutions as embedding and continuation, the
+    lift onto the problem's grid, floored by the suffix: if the lifted optimum is below the
+    suffix's, the suffix's own trajectory (leading phases at zero length) is lifted too."""
+    sub = suffix_spec(spec) if len(spec.sequence) > 1 else None
+    own = None  # the suffix's solve here (its effort is this solve's too)
+    if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
+        baseline = own = _optimize_or_none(model, sub, params=params, n_starts=n_starts, ladder=ladder)
+    on_screen = (lambda s: None if s is None else (s.screened or s))  # noqa: E731
+    screened = optimize(model, spec.screening(), params=params, baseline=on_screen(baseline),
+                        previous=on_screen(previous), n_starts=n_starts, suffixes=False if baseline else suffixes,
+                        ladder=ladder)
+    ocp = ocp if ocp is not None else cached_ocp(model, spec)
+    sol = _lift(ocp, screened, spec)
+    if baseline is not None and sol.objective < baseline.objective - 1e-6 * max(abs(baseline.objective), 1.0):
+        ph = embed(baseline.phases, spec.sequence)
+        if ph is not None:
+            alt = ocp.solve(screened.params, guess=ph, spec=spec, raise_on_failure=False, variant="warm")
+            sol.info["screening"]["runs"].append({"start": "screening/suffix-embedding", "status": alt.status,
+                                                  "objective": alt.objective, "iterations": alt.iterations,
+                                                  "wall_time": alt.wall_time})
+            sol.info["effort"]["ipopt_runs"] += 1
+            sol.info["effort"]["iterations"] += max(alt.iterations, 0)
+            if alt.success and alt.objective > sol.objective:
+                alt.info, alt.screened = sol.info, screened
+                sol = alt
+    if baseline is not None:
+        sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
+    if own is not None and own.info.get("effort"):
+        sol.info["effort"] = {k: sol.info["effort"][k] + own.info["effort"][k] for k in sol.info["effort"]}
+    return refine_mesh(model, sol) if refine else sol
+
+
 def _lift(ocp: Ocp, screened: Solution, spec: OcpSpec) -> Solution:
     """The screening grid's best re-solved warm on `spec`'s own grid (``warm``, then ``fast``
     from the same guess), with the globalization's record; `SolverError` if neither converges.
@@ -733,6 +765,7 @@ def _lift(ocp: Ocp, screened: Solution, spec: OcpSpec) -> Solution:
     sol.info["effort"] = {"ipopt_runs": effort["ipopt_runs"] + len(record),
                           "iterations": effort["iterations"] + sum(max(r["iterations"], 0) for r in record)}
     sol.alternatives = []
+    sol.screened = screened
     return sol
 
 
