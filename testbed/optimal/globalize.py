@@ -743,12 +743,14 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
 
 
 def _lift(ocp: Ocp, screened: Solution, spec: OcpSpec) -> Solution:
-    """The screening grid's best re-solved warm on `spec`'s own grid (``warm``, then ``fast``
-    from the same guess), with the globalization's record; `SolverError` if neither converges.
+    """The screening grid's best re-solved warm on `spec`'s own grid (``warm``, then ``careful``
+    and ``fast`` from the same guess: two_springs' SEA->DEC, whose DEC shaft rings at 169 rad/s,
+    needs the monotone barrier from a larger mu), with the globalization's record; `SolverError`
+    if none converges.
     The screening grid's near basins are not carried over: their starts re-solved cold on a
     stiff grid are what the screening avoids."""
     record = []
-    for variant in ("warm", "fast"):
+    for variant in ("warm", "careful", "fast"):
         sol = ocp.solve(screened.params, guess=screened, spec=spec, raise_on_failure=False, variant=variant)
         record.append({"start": f"screening/{variant}", "status": sol.status, "objective": sol.objective,
                        "iterations": sol.iterations, "wall_time": sol.wall_time})
