@@ -169,3 +169,18 @@ def test_a_stiff_sequence_is_not_below_its_suffix_after_the_lift():
     sea = optimize(model, make_spec(("SEA",), tf=1.0, model=model))
     assert sol.info["baseline"]["objective"] == pytest.approx(sea.objective, rel=1e-9)  # the same suffix solve
     assert sol.objective >= sea.objective * (1 - 1e-6)
+
+
+@pytest.mark.slow
+def test_the_lift_converges_where_the_free_shaft_rings_fastest():
+    # SEA->DEC: the clutch opens onto S2's free input shaft (169 rad/s); the small-barrier warm
+    # re-solve and the adaptive barrier both ran out of iterations lifting it onto degree 5
+    from testbed.optimal.globalize import optimize
+    from testbed.optimal.simulate import verify
+
+    model = compile_file(CONFIGS / "two_springs.tb", params="calibrated")
+    spec = make_spec(("SEA", "DEC"), tf=1.0, model=model)
+    assert spec.collocation[-1].degree == 5
+    sol = optimize(model, spec)
+    assert sol.success and sol.info["screening"]["runs"][-1]["status"] == "Solve_Succeeded"
+    assert verify(model, sol)["mismatch"] < 1e-2
