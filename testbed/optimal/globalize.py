@@ -717,7 +717,9 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
     own = None  # the suffix's solve here (its effort is this solve's too)
     if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
         baseline = own = _optimize_or_none(model, sub, params=params, n_starts=n_starts, ladder=ladder)
-    on_screen = (lambda s: None if s is None else (s.screened or s))  # noqa: E731
+    def on_screen(s: Solution | None) -> Solution | None:  # a solution's screening-grid twin
+        return None if s is None else (s.screened or s)
+
     screened = optimize(model, spec.screening(), params=params, baseline=on_screen(baseline),
                         previous=on_screen(previous), n_starts=n_starts, suffixes=False if baseline else suffixes,
                         ladder=ladder)

@@ -200,7 +200,7 @@ class Solution:
     w: np.ndarray = field(repr=False, default=None)
     intervals: list = field(repr=False, default_factory=list)  # per phase: (tau, X (N,d+1,nx), U (N,nu), h)
     info: dict = field(default_factory=dict)  # globalization record, simulation check, ...
-    alternatives: list = field(repr=False, default_factory=list)  # best solutions of other basins
+    alternatives: list = field(repr=False, default_factory=list)  # starts of near basins (refine re-solves them)
     #: a stiff problem's optimum on its screening grid, which this one was lifted from
     #: (`testbed.optimal.globalize.optimize`); None otherwise
     screened: "Solution | None" = field(repr=False, default=None)

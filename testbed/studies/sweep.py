@@ -21,7 +21,7 @@ from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec
-from testbed.optimal.ocp import Ocp, OcpSpec, Solution, build_ocp
+from testbed.optimal.ocp import Ocp, Solution, build_ocp
 
 
 @dataclass
