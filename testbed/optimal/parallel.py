@@ -20,7 +20,11 @@ answer is the same with one worker or two.  `workers` decides how many:
   off), else 2 with at least two usable cores.
 
 Maps inside tasks share the cores.  The tasks of one map are taken one at a
-time from a shared counter, by this process and its helpers.  A `fork_map`
+time from a shared counter by its processes (a top-level map's helpers; a
+nested map's own process and the helpers it forks).  This process runs no
+task of a top-level map itself: its state stays as it was, as with a pool
+(with it running tasks, `throw --experiment` took 99 s instead of 81 s and the
+certified BRK->SEA solve 2.43 s instead of 2.30 s).  A `fork_map`
 inside a task (the suffix sequence's own ladder and starts, run as one task
 beside the sequence's ladder) was serial: when the other task finished first,
 its core sat idle (0.8 s of a 2.7 s certified BRK->SEA solve).  Now a process
@@ -130,16 +134,20 @@ def _loop(tree: _Tree, job: _Map, emit) -> list:
             emit(i, False, exc)
 
 
-def _shared_map(tree: _Tree, tasks, forced: int = 0, lend: bool = True) -> list:
-    """``[task() for task in tasks]`` with helpers on borrowed (and `forced` new) cores."""
+def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True) -> list:
+    """``[task() for task in tasks]`` with helpers on borrowed (and `forced` new) cores; `here`:
+    this process runs tasks too (a nested map), else it only waits (the top-level map: its
+    state stays what it was, as the tasks' caches die with the helpers)."""
     job = _Map(tree, tasks)
     out: dict = {}
 
     def keep(i, ok, value):
         out[i] = (ok, value)
 
-    helpers = [_spawn(tree, job) for _ in range(min(forced, len(tasks) - 1))]
-    helpers += _loop(tree, job, keep)
+    helpers = [_spawn(tree, job) for _ in range(min(forced, len(tasks)))]
+    if here:
+        helpers += _loop(tree, job, keep)
+    lend = here  # a process that ran tasks holds a core
     if helpers:
         if lend:
             tree.idle.release()  # this core waits: lend it
@@ -167,10 +175,10 @@ def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None) -> list[T]:
     """``[task() for task in tasks]``, spread over `n` processes (default `workers`).
 
     Results come back in task order; an exception in a task is raised here.
-    With one worker or one task everything runs in this process.  This process
-    runs tasks too, beside ``n - 1`` forked helpers; a `fork_map` called inside a
-    task shares the cores of the same tree (`_Tree`): it forks a helper onto a
-    core another task has left idle, and runs serially if none is.
+    With one worker or one task everything runs in this process, else in `n`
+    forked helpers.  A `fork_map` called inside a task shares the cores of the
+    same tree (`_Tree`): it runs its tasks in its own process and forks a helper
+    onto a core another task has left idle, serially if none is.
 
     >>> fork_map([lambda: 1, lambda: 2, lambda: 3])
     [1, 2, 3]
@@ -184,6 +192,6 @@ def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None) -> list[T]:
         return [task() for task in tasks]
     _TREE = _Tree(mp.get_context("fork"))
     try:
-        return _shared_map(_TREE, tasks, forced=n - 1)
+        return _shared_map(_TREE, tasks, forced=n, here=False)
     finally:
         _TREE = None
