@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Sequence
 
 from testbed.model import CasadiModel, load_model
+from testbed.resources import data_path
 
 _ROOT = Path(__file__).resolve().parent
 
@@ -48,16 +49,7 @@ def _shipped_files() -> list[Path]:
     """The compiler's inputs that come with the package: sources, grammar, library, parameter sets."""
     files = sorted((_ROOT / "compiler").glob("*.py")) + [_ROOT / "model.py", _ROOT / "errors.py"]
     for package, folder in (("testbed.configs", "configs"), ("testbed.grammars", "grammars")):
-        base = None
-        try:
-            from importlib import resources
-
-            candidate = resources.files(package)
-            if candidate.is_dir():
-                base = Path(str(candidate))
-        except (ModuleNotFoundError, TypeError):
-            pass
-        base = base if base is not None else _ROOT.parent / folder
+        base = data_path("", package, folder)
         files += sorted(f for f in base.rglob("*") if f.suffix in (".yaml", ".yml", ".lark"))
     return files
 

@@ -12,12 +12,12 @@ import functools
 import math
 import re
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
 
+from testbed.resources import data_path  # noqa: F401 -- re-exported
 from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
 from testbed.model import MotorSource, SwitchKind
@@ -312,17 +312,6 @@ def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str)
 
 def default_library_path() -> Path:
     return data_path("modules.yaml")
-
-
-def data_path(name: str) -> Path:
-    """A file or folder of configs/ from the installed package or the checkout."""
-    try:
-        candidate = resources.files("testbed.configs").joinpath(name)
-        if candidate.is_file() or candidate.is_dir():
-            return Path(str(candidate))
-    except (ModuleNotFoundError, TypeError):
-        pass
-    return Path(__file__).resolve().parents[2] / "configs" / name
 
 
 def load_library(path: str | Path | None = None, layers: Sequence[str | Path] = ()) -> Library:

@@ -29,7 +29,7 @@ from typing import Sequence
 
 import numpy as np
 
-from testbed.compiler.library import data_path
+from testbed.resources import data_path
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX

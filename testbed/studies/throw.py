@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from testbed.compiler import compile_file
-from testbed.compiler.library import data_path
+from testbed.resources import data_path
 from testbed.errors import TestbedError
 from testbed.model import CasadiModel
 from testbed.optimal.parallel import fork_map
