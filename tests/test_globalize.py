@@ -288,3 +288,22 @@ def test_a_single_solve_is_not_below_what_its_own_laws_reach_with_either_hessian
                if (s := ocp.solve(p, st.phases, spec=spec, raise_on_failure=False, variant=variant)).success]
     sol = optimize(bsa_cal, spec)
     assert sol.objective >= max(reached) * (1 - 1e-3), (sol.objective, sorted(reached)[-3:])
+
+
+def test_a_single_solve_embeds_its_prefix(bsa_cal):
+    # SEA->DEC: no suffix can launch (DEC alone), so nothing structural reached SEA's basin and
+    # the solve stopped at 4.62 rad/s; a start from SEA's own solution, DEC at zero length, gets
+    # more (what the zero-length DEC phase keeps of it: 5.24 on the default grid)
+    from testbed.optimal.globalize import embed_prefix
+    from testbed.optimal.refine import cached_ocp
+
+    seq = ("SEA", "DEC")
+    sea = optimize(bsa_cal, make_spec(seq[:1], tf=1.0))
+    spec = make_spec(seq, tf=1.0)
+    ocp = cached_ocp(bsa_cal, spec)
+    direct = ocp.solve(ocp.params(), embed_prefix(sea.phases, seq), spec=spec, raise_on_failure=False)
+    assert direct.success
+    sol = optimize(bsa_cal, spec)
+    assert "prefix-embedding" in [r["start"] for r in sol.info["starts"]]
+    assert sol.info["prefix"]["objective"] == pytest.approx(sea.objective, rel=1e-9)
+    assert sol.objective >= direct.objective * (1 - 1e-3)

@@ -26,6 +26,12 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
      allows zero-length phases).  BRK->SEA from SEA, STG->SEA from SEA.
    * Continuation in q0: the neighbour's solution (forward, then a backward
      pass in `experiments.sweep`).
+   * Prefix embedding: a solution of ``sequence[:-1]`` (solved first where it
+     can launch, or handed in by the search) with the last phase at zero
+     length (`embed_prefix`).  A start only, not a floor: the last switch's
+     reset may change the objective (SEA->DEC on the BSA: SEA's 5.8786 rad/s
+     becomes 5.24 with a zero-length DEC phase; without the start the solve
+     stopped at 4.62).
 2. **Dynamically consistent starts** (`rollout_starts`): forward simulations
    (RK4) of feedback laws -- charge the spring in either direction during the
    first phase (for a fraction of the horizon or the full-charge time
@@ -387,6 +393,25 @@ def embed(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[Ph
     return lead + list(phases)
 
 
+def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[PhaseTrajectory] | None:
+    """Place a solution of a prefix of `sequence` in its first phases, the trailing extra
+    phases at zero duration in its final state.  None if it is not a prefix.
+
+    >>> ph = [PhaseTrajectory("SEA", 1.0, np.array([0.0, 1.0]), np.array([[0.0], [2.0]]),
+    ...                       np.array([0.0]), np.zeros((1, 1)))]
+    >>> [(p.mode, p.duration, float(p.x[0, 0])) for p in embed_prefix(ph, ("SEA", "DEC"))]
+    [('SEA', 1.0, 0.0), ('DEC', 0.0, 2.0)]
+    """
+    modes = [ph.mode for ph in phases]
+    k = len(modes)
+    if k >= len(sequence) or list(sequence[:k]) != modes:
+        return None
+    xf = phases[-1].x[-1]
+    tail = [PhaseTrajectory(m, 0.0, np.array([0.0]), xf[None], np.array([0.0]), np.zeros_like(phases[-1].u[:1]))
+            for m in sequence[k:]]
+    return list(phases) + tail
+
+
 def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
     """True if `mode` keeps the system at rest at x0 with u = 0."""
     if model.motor_source == MotorSource.TORQUE:
@@ -579,7 +604,7 @@ def certify(best: Solution, record: Sequence[dict], tol: float = 1e-3) -> dict:
 
 
 #: labels of the structural starts (continuation and embedding), as in ``info["starts"]``
-STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder")
+STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder", "prefix-embedding")
 
 #: fractions of t_f at which the internal continuation ladder solves first
 LADDER = (0.5, 0.7, 0.9)
@@ -596,10 +621,17 @@ def suffix_spec(spec: OcpSpec) -> OcpSpec:
     return dataclasses.replace(spec, sequence=spec.sequence[1:], collocation=spec.collocation[1:])
 
 
+def prefix_spec(spec: OcpSpec) -> OcpSpec:
+    """`spec` without its last phase; its new last phase gets the last phase's grid (it carries
+    the launch now)."""
+    return dataclasses.replace(spec, sequence=spec.sequence[:-1],
+                               collocation=spec.collocation[:-2] + spec.collocation[-1:])
+
+
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
              baseline: Solution | None = None, previous: Solution | None = None,
              n_starts: int = 12, suffixes: bool = True, ladder: bool = True,
-             refine: bool = False) -> Solution:
+             refine: bool = False, prefix: Solution | None = None) -> Solution:
     """Globalized solve of one problem.
 
     Parameters
@@ -621,6 +653,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         first and continues from there with a rest phase prepended.
     n_starts : int
         Number of rollout starts (fewer are used when continuation applies).
+    prefix : Solution, optional
+        Solution of the prefix ``sequence[:-1]``, embedded as a start with the last phase
+        at zero length (`embed_prefix`).  Without one (and with `suffixes`) the prefix is
+        solved first by this same function where it can launch (SEA for SEA->DEC).
     refine : bool
         Refine the mesh of the best solution until its discretization error is
         controlled (`testbed.optimal.refine`; `solve_launch` does by default);
@@ -643,7 +679,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if reason:
         raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
     if spec.screen_degree is not None:  # a stiff problem: globalized on its screening grid
-        return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine)
+        return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine, prefix)
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
@@ -656,10 +692,15 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         # there was repeated by every later solve of this problem in this process
         _prepare_suffixes(model, sub)
         tasks["suffix"] = lambda: _optimize_or_none(model, sub, params=p, n_starts=n_starts, ladder=ladder)
+    pre = prefix_spec(spec) if len(spec.sequence) > 1 else None
+    if prefix is None and suffixes and pre is not None and launch_refusal(model, pre.sequence, pre.q0) is None:
+        cached_ocp(model, pre).prepare("fast")
+        tasks["prefix"] = lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder)
     if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
         tasks["ladder"] = lambda: _ladder(model, ocp, p, spec, n_starts)
     done = dict(zip(tasks, fork_map(list(tasks.values()))))
     baseline = done.get("suffix", baseline)
+    prefix = done.get("prefix", prefix)
     previous, rungs = done.get("ladder", (previous, []))
     starts: list[Start] = []
     floor, floor_start = None, None
@@ -678,6 +719,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             starts.append(Start("embedding", ph))
             if floor is None or baseline.objective > floor:
                 floor, floor_start = baseline.objective, starts[-1]
+    if prefix is not None:  # a start only: the last switch's reset may change the objective
+        ph = embed_prefix(prefix.phases, spec.sequence)
+        if ph is not None:
+            starts.append(Start("prefix-embedding", ph))
     # with a continuation start the rollouts only need to cover other structures
     n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
     rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
@@ -701,13 +746,19 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         if baseline.info.get("effort") and suffixes:  # solved here (not handed in by a search or sweep)
             for k in effort:
                 effort[k] += baseline.info["effort"][k]
+    if prefix is not None:
+        sol.info["prefix"] = {"sequence": list(prefix.sequence), "objective": prefix.objective}
+        if "prefix" in done and prefix.info.get("effort"):  # solved here
+            for k in effort:
+                effort[k] += prefix.info["effort"][k]
     sol.info["effort"] = effort
     if refine:  # adds its own Ipopt runs to the effort
         sol = refine_mesh(model, sol)
     return sol
 
 
-def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine) -> Solution:
+def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine,
+              prefix=None) -> Solution:
     """`optimize` of a stiff problem: the suffix sequence first (itself screened and lifted, so
     its value is the one its own solve gives), the globalization on the screening grid with the
     suffix's and the neighbour's screening-grid solutions as embedding and continuation, the
@@ -722,7 +773,7 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
 
     screened = optimize(model, spec.screening(), params=params, baseline=on_screen(baseline),
                         previous=on_screen(previous), n_starts=n_starts, suffixes=False if baseline else suffixes,
-                        ladder=ladder)
+                        ladder=ladder, prefix=on_screen(prefix))
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     sol = _lift(ocp, screened, spec)
     if baseline is not None and sol.objective < baseline.objective - 1e-6 * max(abs(baseline.objective), 1.0):

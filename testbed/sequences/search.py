@@ -113,10 +113,11 @@ def _spec(sequence, tf, q0, tf_max, model=None, params=None):
     return make_spec(sequence, tf_max=tf_max, q0=q0, model=model, params=params)
 
 
-def _solve_one(model, sequence, tf, q0, tf_max, params, baseline):
+def _solve_one(model, sequence, tf, q0, tf_max, params, baseline, prefix=None):
     t = time.perf_counter()
     try:
-        sol = optimize(model, _spec(sequence, tf, q0, tf_max, model, params), params=params, baseline=baseline)
+        sol = optimize(model, _spec(sequence, tf, q0, tf_max, model, params), params=params, baseline=baseline,
+                       prefix=prefix)
         return sol, sol.status, time.perf_counter() - t
     except SolverError as exc:
         return None, exc.status, time.perf_counter() - t
@@ -131,8 +132,7 @@ def _init_worker(model_dir: str):
 
 
 def _work(args):
-    sequence, tf, q0, tf_max, params, baseline = args
-    return _solve_one(_WORKER["model"], sequence, tf, q0, tf_max, params, baseline)
+    return _solve_one(_WORKER["model"], *args)
 
 
 def search(
@@ -174,16 +174,17 @@ def search(
     solvable = set(todo)
 
     def job(seq):
-        # the best solved suffix, as an embedding start and a floor
+        # the best solved suffix, as an embedding start and a floor; the prefix, as a start
         base = None
         for k in range(1, len(seq)):
             sol = results.get(seq[k:], (None,))[0]
             if sol is not None and (base is None or sol.objective > base.objective):
                 base = sol
-        return (seq, tf, q0, tf_max, params, base)
+        return (seq, tf, q0, tf_max, params, base, results.get(seq[:-1], (None,))[0])
 
-    def ready(seq):  # every solvable suffix solved: its job (and so its result) is fixed
-        return all(seq[k:] in results for k in range(1, len(seq)) if seq[k:] in solvable)
+    def ready(seq):  # every solvable suffix and the prefix solved: its job (and result) is fixed
+        return all(seq[k:] in results for k in range(1, len(seq)) if seq[k:] in solvable) and (
+            len(seq) == 1 or seq[:-1] not in solvable or seq[:-1] in results)
 
     def record(seq, out):
         results[seq] = out
