@@ -293,7 +293,7 @@ def test_a_single_solve_is_not_below_what_its_own_laws_reach_with_either_hessian
 def test_a_single_solve_embeds_its_prefix(bsa_cal):
     # SEA->DEC: no suffix can launch (DEC alone), so nothing structural reached SEA's basin and
     # the solve stopped at 4.62 rad/s; a start from SEA's own solution, DEC at zero length, gets
-    # more (what the zero-length DEC phase keeps of it: 5.24 on the default grid)
+    # more (5.24 on the default grid, where SEA is a leading phase on 10 intervals)
     from testbed.optimal.globalize import embed_prefix
     from testbed.optimal.refine import cached_ocp
 

@@ -28,10 +28,12 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
      pass in `experiments.sweep`).
    * Prefix embedding: a solution of ``sequence[:-1]`` (solved first where it
      can launch, or handed in by the search) with the last phase at zero
-     length (`embed_prefix`).  A start only, not a floor: the last switch's
-     reset may change the objective (SEA->DEC on the BSA: SEA's 5.8786 rad/s
-     becomes 5.24 with a zero-length DEC phase; without the start the solve
-     stopped at 4.62).
+     length (`embed_prefix`).  A start only, not a floor: the prefix's last
+     phase is a leading phase of the sequence, on its 10 intervals (SEA->DEC
+     on the BSA: SEA's pumping launch, 5.8786 rad/s on 40 intervals, gives
+     5.24 on 10; the refinement doubles that phase: 5.8874), and a last
+     switch's reset may change the objective.  Without the start the solve
+     stopped at 4.62.
 2. **Dynamically consistent starts** (`rollout_starts`): forward simulations
    (RK4) of feedback laws -- charge the spring in either direction during the
    first phase (for a fraction of the horizon or the full-charge time
@@ -719,7 +721,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             starts.append(Start("embedding", ph))
             if floor is None or baseline.objective > floor:
                 floor, floor_start = baseline.objective, starts[-1]
-    if prefix is not None:  # a start only: the last switch's reset may change the objective
+    if prefix is not None:  # a start only: its last phase is on a leading phase's grid here
         ph = embed_prefix(prefix.phases, spec.sequence)
         if ph is not None:
             starts.append(Start("prefix-embedding", ph))
