@@ -447,8 +447,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     ocp.prepare(*dict.fromkeys(variants))  # here, not in each worker
     sols = fork_map([lambda st=st: solve_start(ocp, p, spec, st) for st in starts])
     for st, sol in zip(starts, sols):
-        record.append({"start": st.label, "status": sol.status, "objective": sol.objective,
-                       "iterations": sol.iterations, "wall_time": sol.wall_time})
+        record.append(_entry(st.label, sol))
         if sol.success:
             found.append((sol, st))
         if sol.success and (best is None or sol.objective > best.objective):
@@ -458,9 +457,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
         for variant in ("careful", "floor"):
             sol = ocp.solve(p, floor_start.phases, spec=spec, raise_on_failure=False, variant=variant,
                             floor=floor - 1e-7 if variant == "floor" else None)
-            record.append({"start": f"{floor_start.label}/{variant}", "status": sol.status,
-                           "objective": sol.objective, "iterations": sol.iterations,
-                           "wall_time": sol.wall_time})
+            record.append(_entry(f"{floor_start.label}/{variant}", sol))
             if sol.success and (best is None or sol.objective > best.objective):
                 best = sol
             if best is not None and best.objective >= floor - tol:
@@ -481,6 +478,12 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     best.info["wall_time_total"] = float(sum(r["wall_time"] for r in record))
     best.info["iterations_total"] = int(sum(max(r["iterations"], 0) for r in record))
     return best
+
+
+def _entry(label: str, sol: Solution) -> dict:
+    """One Ipopt run's line of ``info["starts"]``."""
+    return {"start": label, "status": sol.status, "objective": sol.objective, "iterations": sol.iterations,
+            "wall_time": sol.wall_time}
 
 
 def solve_start(ocp: Ocp, p: np.ndarray, spec: OcpSpec, start: Start) -> Solution:
@@ -782,9 +785,7 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
         ph = embed(baseline.phases, spec.sequence)
         if ph is not None:
             alt = ocp.solve(screened.params, guess=ph, spec=spec, raise_on_failure=False, variant="warm")
-            sol.info["screening"]["runs"].append({"start": "screening/suffix-embedding", "status": alt.status,
-                                                  "objective": alt.objective, "iterations": alt.iterations,
-                                                  "wall_time": alt.wall_time})
+            sol.info["screening"]["runs"].append(_entry("screening/suffix-embedding", alt))
             sol.info["effort"]["ipopt_runs"] += 1
             sol.info["effort"]["iterations"] += max(alt.iterations, 0)
             if alt.success and alt.objective > sol.objective:
@@ -807,8 +808,7 @@ def _lift(ocp: Ocp, screened: Solution, spec: OcpSpec) -> Solution:
     record = []
     for variant in ("warm", "careful", "fast"):
         sol = ocp.solve(screened.params, guess=screened, spec=spec, raise_on_failure=False, variant=variant)
-        record.append({"start": f"screening/{variant}", "status": sol.status, "objective": sol.objective,
-                       "iterations": sol.iterations, "wall_time": sol.wall_time})
+        record.append(_entry(f"screening/{variant}", sol))
         if sol.success:
             break
     else:
