@@ -33,6 +33,7 @@ from testbed.resources import data_path
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
+from testbed.optimal.parallel import fork_map
 from testbed.report.plots import plot_energy, plot_sweep
 from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
 
@@ -180,14 +181,14 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
     """exp1_stat.png, exp2_stat.png, energy.png and reproduce.json into `out`."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    files = [
-        plot_sweep(rep.tf, out / "exp1_stat.png", r"$t_f$ [s]",
+    plots = [
+        lambda: plot_sweep(rep.tf, out / "exp1_stat.png", r"$t_f$ [s]",
                    paper=[(1.0, PAPER["tf=1 BSA [rad/s]"], "paper BSA"), (1.0, PAPER["tf=1 SEA [rad/s]"], "paper SEA")],
                    title=f"fixed $t_f$, from rest ({rep.params})",
                    labels=[f"BSA {sequence_label(rep.tf[0].sequence)}", "SEA only (BSA in SEA mode)"],
                    note="Plateaus: where waiting helps no more, the optimum of a shorter $t_f$ with a rest "
                         "phase first is the best (continuation)."),
-        plot_sweep(list(rep.q0) + [rep.extra[k] for k in ("q0 BRK->SEA",) if k in rep.extra],
+        lambda: plot_sweep(list(rep.q0) + [rep.extra[k] for k in ("q0 BRK->SEA",) if k in rep.extra],
                    out / "exp2_stat.png", r"$q_0$ [deg]", xscale=180 / math.pi,
                    paper=[(30.0, PAPER["q0=30deg BSA [rad/s]"], "paper BSA"), (30.0, PAPER["q0=30deg SEA [rad/s]"], "paper SEA")],
                    title=f"from $q_0$ at rest, free $t_f \\leq$ {DEFAULT_TF_MAX:g} s ({rep.params})",
@@ -204,7 +205,8 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
                 i = [abs(v - tf) < 1e-9 for v in r.values].index(True)
                 pairs.append((f"t_f={tf:g}", r.solutions[i]))
     if pairs:
-        files.append(plot_energy(model, pairs, out / "energy.png"))
+        plots.append(lambda: plot_energy(model, pairs, out / "energy.png"))
+    files = fork_map(plots)  # the figures on both cores (matplotlib's import and savefig: 2.3 s in a row)
     (out / "reproduce.json").write_text(json.dumps(rep.to_dict(), indent=2, default=float) + "\n")
     files.append(out / "reproduce.json")
     return files
