@@ -389,10 +389,12 @@ def embed(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[Ph
     k = len(sequence) - len(modes)
     if k < 0 or list(sequence[k:]) != modes:
         return None
-    x0 = phases[0].x[0]
-    lead = [PhaseTrajectory(m, 0.0, np.array([0.0]), x0[None], np.array([0.0]), np.zeros_like(phases[0].u[:1]))
-            for m in sequence[:k]]
-    return lead + list(phases)
+    return [_instant(m, phases[0].x[0], phases[0].u[:1]) for m in sequence[:k]] + list(phases)
+
+
+def _instant(mode: str, x: np.ndarray, u_like: np.ndarray) -> PhaseTrajectory:
+    """A zero-length phase of `mode` in state `x` (an embedding's extra phase)."""
+    return PhaseTrajectory(mode, 0.0, np.array([0.0]), x[None], np.array([0.0]), np.zeros_like(u_like))
 
 
 def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[PhaseTrajectory] | None:
@@ -408,10 +410,7 @@ def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> 
     k = len(modes)
     if k >= len(sequence) or list(sequence[:k]) != modes:
         return None
-    xf = phases[-1].x[-1]
-    tail = [PhaseTrajectory(m, 0.0, np.array([0.0]), xf[None], np.array([0.0]), np.zeros_like(phases[-1].u[:1]))
-            for m in sequence[k:]]
-    return list(phases) + tail
+    return list(phases) + [_instant(m, phases[-1].x[-1], phases[-1].u[:1]) for m in sequence[k:]]
 
 
 def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
@@ -542,7 +541,9 @@ def _other_basins(best: Solution, found: Sequence[tuple], n: int = 6, near: floa
     ranked = [r for r in ranked if r[0].objective >= best.objective - near * max(abs(best.objective), 1e-9)]
     firsts, rest, seen = [], [], []
     for sol, st in ranked:
-        if st.label in STRUCTURAL or st.variant != "fast":  # (an L-BFGS start's basin: by its solution)
+        # exact-Hessian rollouts only: an L-BFGS basin reaches the refinement through the best
+        # solution, and the near-basin search stays the one the fine-grid tests measured
+        if st.label in STRUCTURAL or st.variant != "fast":
             continue
         if all(abs(sol.objective - v) > 1e-3 * max(abs(v), 1e-9) for v in seen):
             seen.append(sol.objective)
