@@ -67,3 +67,31 @@ def test_a_map_inside_a_task_borrows_the_core_another_task_left_idle():
         pass
     else:
         raise AssertionError("a nested task's exception was lost")
+
+
+def _nested_large(n_tasks):
+    import os
+    import time
+
+    import numpy as np
+
+    from testbed.optimal.parallel import fork_map
+
+    time.sleep(0.2)  # the quick task's helper has given its core back by now
+    return fork_map([lambda j=j: (time.sleep(0.3), (j, os.getpid(), np.zeros(40_000)))[1]
+                     for j in range(n_tasks)])
+
+
+def test_a_helper_with_large_results_does_not_wait_for_the_busy_caller():
+    """A helper of a nested map keeps taking tasks while the map's own process runs tasks:
+    its results (here 320 KB each, more than a pipe holds) no longer block it until the
+    caller reads.  Before, the helper ran one task and the caller the other three."""
+    import collections
+
+    from testbed.optimal.parallel import fork_map
+
+    out = fork_map([lambda: "quick", lambda: _nested_large(4)], n=2)
+    assert [j for j, _, _ in out[1]] == list(range(4))
+    assert all(a.shape == (40_000,) for _, _, a in out[1])
+    per_process = collections.Counter(pid for _, pid, _ in out[1])
+    assert sorted(per_process.values()) == [2, 2], per_process

@@ -57,7 +57,9 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    against 5.8808).  A ladder rung runs ``RUNG_STARTS`` (2) rollouts
    besides its continuation (4 before), which pays for the rest.
 3. **Best of** all successful starts (run on both cores, `fork_map`; the suffix
-   sequence's solve runs beside the ladder the same way); each start's label, Ipopt status,
+   sequence's solve, the ladder and the rollout starts, which depend on neither,
+   are one map, so no core waits while the suffix's solve is left: the structural
+   starts follow it); each start's label, Ipopt status,
    objective, iterations and time are kept in ``solution.info["starts"]``.
    `SolverError` (with every status) if none succeeded -- never a fake optimum.
 4. **Floor repair**: if the best is below the value of a structural start (a
@@ -422,11 +424,15 @@ def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -
 
 
 def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
-                floor: float | None = None, floor_start: Start | None = None) -> Solution:
+                floor: float | None = None, floor_start: Start | None = None,
+                solved: dict | None = None) -> Solution:
     """Best successful solve over `starts`; repair against a known `floor`.
 
     Parameters
     ----------
+    solved : dict, optional
+        Runs of some of `starts` made already (`solve_start` of the same problem), by
+        ``(label, variant)``: taken as they are, in their place in the record.
     floor : float, optional
         A value known to be attainable (from `floor_start`, a feasible
         embedding).  If the best start stays below it, `floor_start` is
@@ -444,7 +450,11 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     starts, duplicates = _distinct(starts)
     variants = [v for st in starts for v in ((st.variant, "warm") if st.variant == "lbfgs" else (st.variant,))]
     ocp.prepare(*dict.fromkeys(variants))  # here, not in each worker
-    sols = fork_map([lambda st=st: solve_start(ocp, p, spec, st) for st in starts])
+    solved = solved or {}
+    todo = [st for st in starts if (st.label, st.variant) not in solved]
+    ran = dict(zip(((st.label, st.variant) for st in todo),
+                   fork_map([lambda st=st: solve_start(ocp, p, spec, st) for st in todo])))
+    sols = [solved.get((st.label, st.variant)) or ran[(st.label, st.variant)] for st in starts]
     for st, sol in zip(starts, sols):
         record.append(_entry(st.label, sol))
         if sol.success:
@@ -704,7 +714,17 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         tasks["prefix"] = lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder)
     if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
         tasks["ladder"] = lambda: _ladder(model, ocp, p, spec, n_starts)
+    # the rollout starts do not depend on the suffix, the prefix or the ladder: they run beside
+    # them, so no core waits while one of those is left (planned as if the structural starts
+    # will come; if none does, the rollouts that takes more are solved with them below)
+    structural = bool(tasks) or previous is not None or baseline is not None or prefix is not None
+    planned = _rollout_plan(model, p, spec, n_starts, structural, previous is not None and "ladder" not in tasks)
+    if any(st.variant != "fast" for st in planned):
+        ocp.prepare("lbfgs", "warm")
+    for st in planned:
+        tasks[(st.label, st.variant)] = lambda st=st: solve_start(ocp, p, spec, st)
     done = dict(zip(tasks, fork_map(list(tasks.values()))))
+    solved = {k: v for k, v in done.items() if isinstance(k, tuple)}
     baseline = done.get("suffix", baseline)
     prefix = done.get("prefix", prefix)
     previous, rungs = done.get("ladder", (previous, []))
@@ -729,18 +749,9 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
         ph = embed_prefix(prefix.phases, spec.sequence)
         if ph is not None:
             starts.append(Start("prefix-embedding", ph))
-    # with a continuation start the rollouts only need to cover other structures
-    n_roll = n_starts if not starts else max(min(n_starts, 4), n_starts // 2)
-    rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
-    if spec.tf is None:  # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems)
-        starts.extend(rolls)
-    else:  # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
-        # (a sweep's point, continued from its neighbour: of all but two; a lone solve keeps four
-        # at least: with two, SEA at t_f = 0.5 s on 256 intervals lost the 4.2379 basin, 3.6968)
-        keep = 2 if previous is not None and not rungs else min(len(rolls), LBFGS_STARTS)
-        starts.extend(rolls[:max(keep, len(rolls) - 2)])
-        starts.extend(Start(st.label + "/lbfgs", st.phases, "lbfgs") for st in rolls[:min(LBFGS_STARTS, n_starts)])
-    sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start)
+    starts.extend(planned if starts or not planned else
+                  _rollout_plan(model, p, spec, n_starts, False, previous is not None and not rungs))
+    sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start, solved=solved)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
     if rungs:
@@ -761,6 +772,23 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if refine:  # adds its own Ipopt runs to the effort
         sol = refine_mesh(model, sol)
     return sol
+
+
+def _rollout_plan(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_starts: int, structural: bool,
+                  continued: bool) -> list[Start]:
+    """The rollout starts `optimize` solves, in their order: `structural`, there are structural
+    starts too (then the rollouts only need to cover other structures); `continued`, a sweep's
+    point continued from its neighbour."""
+    n_roll = n_starts if not structural else max(min(n_starts, 4), n_starts // 2)
+    rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
+    if spec.tf is None:  # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems)
+        return rolls
+    # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
+    # (a sweep's point, continued from its neighbour: of all but two; a lone solve keeps four
+    # at least: with two, SEA at t_f = 0.5 s on 256 intervals lost the 4.2379 basin, 3.6968)
+    keep = 2 if continued else min(len(rolls), LBFGS_STARTS)
+    return rolls[:max(keep, len(rolls) - 2)] + [Start(st.label + "/lbfgs", st.phases, "lbfgs")
+                                                 for st in rolls[:min(LBFGS_STARTS, n_starts)]]
 
 
 def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine,

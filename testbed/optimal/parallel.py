@@ -37,6 +37,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import pickle
+import shutil
+import tempfile
 import threading
 from typing import Callable, Sequence, TypeVar
 
@@ -79,6 +82,27 @@ class _Tree:
     def __init__(self, ctx):
         self.ctx = ctx
         self.idle = ctx.Semaphore(0)
+        # results travel as files: a pickled Solution is larger than a pipe's buffer (64 KB),
+        # and the process that reads a nested map's results runs tasks itself first, so a
+        # helper writing its second result into the pipe blocked until then (0.5 s of a
+        # certified solve's critical path on one core)
+        shm = "/dev/shm"
+        self.folder = tempfile.mkdtemp(prefix="testbed-map-",
+                                       dir=shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None)
+
+    def stash(self, value) -> str:
+        """Write `value` to a file of this tree's; its name (a short message) for the pipe."""
+        fd, path = tempfile.mkstemp(dir=self.folder, suffix=".pkl")
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+        return path
+
+    @staticmethod
+    def unstash(path: str):
+        with open(path, "rb") as f:
+            value = pickle.load(f)
+        os.unlink(path)
+        return value
 
 
 _TREE: _Tree | None = None
@@ -113,7 +137,7 @@ def _helper(tree: _Tree, job: _Map) -> None:
     global _TREE
     _TREE = tree
     try:
-        _loop(tree, job, lambda i, ok, value: job.results.put((i, ok, value)))
+        _loop(tree, job, lambda i, ok, value: job.results.put((i, ok, tree.stash(value))))
     finally:
         job.results.put(None)  # this helper is done
         tree.idle.release()
@@ -157,7 +181,7 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True) -> list:
             if msg is None:
                 done += 1
             else:
-                out[msg[0]] = msg[1:]
+                out[msg[0]] = (msg[1], tree.unstash(msg[2]))
         for proc in helpers:
             proc.join()
         if lend:
@@ -194,4 +218,5 @@ def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None) -> list[T]:
     try:
         return _shared_map(_TREE, tasks, forced=n, here=False)
     finally:
+        shutil.rmtree(_TREE.folder, ignore_errors=True)
         _TREE = None
