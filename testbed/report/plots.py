@@ -42,6 +42,18 @@ def _plt():
     return plt
 
 
+def warm_up() -> None:
+    """Import matplotlib and draw one small figure with mathtext (fonts, parser): what the
+    first figure of a process otherwise pays (about 1 s).  `testbed.studies.paper.reproduce`
+    calls it while its sweeps run, so the processes that draw its figures inherit it."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(1, 1))
+    ax.set_xlabel(r"$t_f$ [s]")
+    ax.plot([0, 1], [0, 1])
+    fig.canvas.draw()
+    plt.close(fig)
+
+
 def visible_sequence(sol: Solution) -> tuple[str, ...]:
     """The modes of the phases that last at least `MIN_PHASE` (a collapsed phase is not shown)."""
     return tuple(m for m, T in zip(sol.sequence, sol.durations) if T >= MIN_PHASE) or tuple(sol.sequence[-1:])

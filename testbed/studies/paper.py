@@ -34,7 +34,7 @@ from testbed.model import CasadiModel
 from testbed.naming import sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
 from testbed.optimal.parallel import fork_map
-from testbed.report.plots import plot_energy, plot_sweep
+from testbed.report.plots import plot_energy, plot_sweep, warm_up
 from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
 
 #: the paper's reported values (hardware, Sec. IV)
@@ -140,7 +140,9 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
         tasks.append((str(msl), params, [("msl_tf", ("SEA",), "tf", [1.0], None),
                                          ("msl_q0", ("SEA",), "q0", [math.radians(30)], None)], DEFAULT_TF_MAX))
     res: dict = {}
-    for part in run_parallel(tasks, workers):
+    # the figures' processes fork from this one: matplotlib is imported here while the sweeps
+    # run (0.8 s that each of them paid after the sweeps)
+    for part in run_parallel(tasks, workers, while_waiting=warm_up if out is not None else None):
         res.update(part)
     tf_s, q_b, q_s = res["sea_tf"], res["bsa_q0"], res["sea_q0"]
     tf_b = res["bsa_tf"]

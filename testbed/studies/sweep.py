@@ -131,12 +131,20 @@ def _sweeps_task(args) -> dict:
     return done
 
 
-def run_parallel(tasks: Sequence[tuple], workers: int = 2) -> list:
-    """Run `_sweeps_task` jobs on `workers` processes (each builds its own solvers)."""
+def run_parallel(tasks: Sequence[tuple], workers: int = 2,
+                 while_waiting: Callable[[], None] | None = None) -> list:
+    """Run `_sweeps_task` jobs on `workers` processes (each builds its own solvers);
+    `while_waiting` runs here once they are under way (in a row without workers)."""
     if workers <= 1 or len(tasks) <= 1:
-        return [_sweeps_task(t) for t in tasks]
+        results = [_sweeps_task(t) for t in tasks]
+        if while_waiting is not None:
+            while_waiting()
+        return results
     with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-        return list(pool.map(_sweeps_task, tasks))
+        results = pool.map(_sweeps_task, tasks)  # submitted: the workers are forked by now
+        if while_waiting is not None:
+            while_waiting()
+        return list(results)
 
 
 def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None) -> SweepResult:
