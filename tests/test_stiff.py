@@ -18,7 +18,8 @@ from conftest import CONFIGS
 from testbed import compile_file, compile_text
 from testbed.optimal.launch import (LEADING_SPAN, POINTS_PER_PERIOD, STIFF_IPOPT, make_spec,
                                     solve_launch)
-from testbed.optimal.problem import mode_frequency
+from testbed.optimal.globalize import prefix_spec, suffix_spec
+from testbed.optimal.problem import launch_phase, mode_frequency
 
 
 def _inertia(model, name):
@@ -59,14 +60,46 @@ def _sequences(model, n):
     return [s for k in range(1, n + 1) for s in itertools.product(model.mode_names, repeat=k)]
 
 
+def _moved(plain, launch):
+    """The model-less grid with its launch grid (last) moved to phase `launch`."""
+    cols = list(plain)
+    cols[launch], cols[-1] = cols[-1], cols[launch]
+    return tuple(cols)
+
+
 def test_the_bsa_default_grid_does_not_move():
+    """The stiffness check leaves the BSA's grids as they are: the only difference the model
+    makes is where the launch grid goes (the last phase that drives the link)."""
+    moved = 0
     for params in ("paper", "calibrated"):
         bsa = compile_file(CONFIGS / "bsa.tb", params=params)
         for seq in _sequences(bsa, 3):
+            launch = launch_phase(bsa, seq)
+            moved += launch != len(seq) - 1
             for tf in (0.2, 0.5, 1.0, 2.0):
                 spec, plain = make_spec(seq, tf=tf, model=bsa), make_spec(seq, tf=tf)
-                assert spec.collocation == plain.collocation and dict(spec.ipopt) == {}, (params, seq, tf)
-            assert make_spec(seq, tf_max=0.5, q0=0.5, model=bsa).collocation == make_spec(seq, tf_max=0.5).collocation
+                assert spec.collocation == _moved(plain.collocation, launch) and dict(spec.ipopt) == {}, \
+                    (params, seq, tf)
+            assert make_spec(seq, tf_max=0.5, q0=0.5, model=bsa).collocation == \
+                _moved(make_spec(seq, tf_max=0.5).collocation, launch)
+    assert moved > 0  # SEA->DEC, SEA->STG, BRK->SEA->DEC, ...
+    assert [c.intervals for c in make_spec(("SEA", "DEC"), tf=1.0, model=bsa).collocation] == [40, 10]
+
+
+def test_a_sub_sequence_is_solved_on_its_own_grid():
+    """The suffix and the prefix an `optimize` solves get the grid their own solve gets, whether
+    the sequence's grid was made with the model or without it."""
+    bsa = compile_file(CONFIGS / "bsa.tb", params="calibrated")
+    for seq in (s for s in _sequences(bsa, 3) if len(s) > 1):
+        for model in (bsa, None):
+            spec = make_spec(seq, tf=1.0, model=model)
+            for sub, cut in ((suffix_spec(spec, bsa), seq[1:]), (prefix_spec(spec, bsa), seq[:-1])):
+                own = make_spec(cut, tf=1.0, model=bsa).collocation
+                # the model-less grid of a sequence ending in a coasting mode has its launch
+                # grid last, and so does its suffix
+                if model is None and launch_phase(bsa, seq) != len(seq) - 1 and cut == seq[1:]:
+                    own = make_spec(cut, tf=1.0).collocation
+                assert sub.collocation == own, (seq, model is None, sub.sequence)
 
 
 def test_every_phase_of_two_springs_gets_its_points_per_period():
@@ -76,7 +109,7 @@ def test_every_phase_of_two_springs_gets_its_points_per_period():
         for tf in (0.4, 1.0, 2.0):
             spec = make_spec(seq, tf=tf, model=model)
             for ph, (mode, col) in enumerate(zip(seq, spec.collocation)):
-                span = tf if ph == len(seq) - 1 else min(tf, LEADING_SPAN)
+                span = tf if ph == launch_phase(model, seq) else min(tf, LEADING_SPAN)
                 periods = mode_frequency(model, mode, from_rest=ph == 0) * span / (2 * math.pi)
                 # resolved, or at the interval cap
                 assert col.degree * col.intervals >= POINTS_PER_PERIOD * periods or col.intervals >= 160

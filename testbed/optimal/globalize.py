@@ -100,7 +100,7 @@ import numpy as np
 from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel, MotorSource
 from testbed.naming import sequence_label
-from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_refusal, spec_data,
+from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal, spec_data,
                                      split_outputs, velocity_of)
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
@@ -632,16 +632,30 @@ RUNG_STARTS = 2
 LBFGS_STARTS = 4
 
 
-def suffix_spec(spec: OcpSpec) -> OcpSpec:
-    """`spec` without its first phase (same bounds, the grid of the remaining phases)."""
-    return dataclasses.replace(spec, sequence=spec.sequence[1:], collocation=spec.collocation[1:])
+def suffix_spec(spec: OcpSpec, model: CasadiModel | None = None) -> OcpSpec:
+    """`spec` without its first phase (same bounds, the grid of the remaining phases; where the
+    first phase carried the launch, `_sub_spec`)."""
+    return _sub_spec(spec, model, slice(1, None))
 
 
-def prefix_spec(spec: OcpSpec) -> OcpSpec:
-    """`spec` without its last phase; its new last phase gets the last phase's grid (it carries
-    the launch now)."""
-    return dataclasses.replace(spec, sequence=spec.sequence[:-1],
-                               collocation=spec.collocation[:-2] + spec.collocation[-1:])
+def prefix_spec(spec: OcpSpec, model: CasadiModel | None = None) -> OcpSpec:
+    """`spec` without its last phase; where that carried the launch, the prefix's launch phase
+    gets its grid (`_sub_spec`)."""
+    return _sub_spec(spec, model, slice(None, -1))
+
+
+def _sub_spec(spec: OcpSpec, model: CasadiModel | None, keep: slice) -> OcpSpec:
+    """The phases `keep` of `spec`, with their grids; if the phase that carried the launch
+    (`launch_phase`: it has the launch grid of `testbed.optimal.launch.default_collocation`)
+    is dropped, the new launch phase takes its grid, so the sub-sequence is solved on the grid
+    its own solve gets (SEA in BRK->SEA, and in SEA->DEC: [40] from [10, 40] and from [40, 10])."""
+    seq, cols = spec.sequence[keep], list(spec.collocation[keep])
+    launch, last = launch_phase(model, spec.sequence), len(spec.sequence) - 1
+    if spec.collocation[last].intervals > spec.collocation[launch].intervals:
+        launch = last  # a grid made without the model (`make_spec` without it) has it last
+    if launch not in range(len(spec.sequence))[keep]:
+        cols[launch_phase(model, seq)] = spec.collocation[launch]
+    return dataclasses.replace(spec, sequence=seq, collocation=tuple(cols))
 
 
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
@@ -702,13 +716,13 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     x0 = spec_data(model, spec, p).x0
     # the suffix sequence and the continuation ladder are independent: one core each (`fork_map`)
     tasks = {}
-    sub = suffix_spec(spec) if len(spec.sequence) > 1 else None
+    sub = suffix_spec(spec, model) if len(spec.sequence) > 1 else None
     if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
         # its NLP is built here, before the fork: a worker's cache dies with it, so a build
         # there was repeated by every later solve of this problem in this process
         _prepare_suffixes(model, sub)
         tasks["suffix"] = lambda: _optimize_or_none(model, sub, params=p, n_starts=n_starts, ladder=ladder)
-    pre = prefix_spec(spec) if len(spec.sequence) > 1 else None
+    pre = prefix_spec(spec, model) if len(spec.sequence) > 1 else None
     if prefix is None and suffixes and pre is not None and launch_refusal(model, pre.sequence, pre.q0) is None:
         cached_ocp(model, pre).prepare("fast")
         tasks["prefix"] = lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder)
@@ -798,7 +812,7 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
     suffix's and the neighbour's screening-grid solutions as embedding and continuation, the
     lift onto the problem's grid, floored by the suffix: if the lifted optimum is below the
     suffix's, the suffix's own trajectory (leading phases at zero length) is lifted too."""
-    sub = suffix_spec(spec) if len(spec.sequence) > 1 else None
+    sub = suffix_spec(spec, model) if len(spec.sequence) > 1 else None
     own = None  # the suffix's solve here (its effort is this solve's too)
     if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
         baseline = own = _optimize_or_none(model, sub, params=params, n_starts=n_starts, ladder=ladder)
@@ -861,7 +875,7 @@ def _prepare_suffixes(model: CasadiModel, spec: OcpSpec) -> None:
         cached_ocp(model, spec).prepare("fast")
         if len(spec.sequence) == 1:
             return
-        spec = suffix_spec(spec)
+        spec = suffix_spec(spec, model)
 
 
 def _optimize_or_none(model, spec, **kw) -> Solution | None:

@@ -17,7 +17,7 @@ from testbed.errors import SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
-from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, mode_frequency, params_vector
+from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, launch_phase, mode_frequency, params_vector
 from testbed.optimal.transcription import Ocp, Solution
 from testbed.optimal.simulate import replay as _replay
 from testbed.optimal.simulate import verify
@@ -52,17 +52,22 @@ STIFF_IPOPT = {"max_wall_time": 60.0}
 
 def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiModel | None = None,
                         params=None) -> tuple[Collocation, ...]:
-    """Radau degree 3; 10 intervals per leading phase, 40 per second (>= 20) in the last;
-    a stiff phase (with `model`) gets degree `STIFF_DEGREE`.
+    """Radau degree 3; 10 intervals per leading phase, 40 per second (>= 20) in the launch
+    phase; a stiff phase (with `model`) gets degree `STIFF_DEGREE`.
 
-    The last phase carries the launch (bang-bang commands, friction at
-    velocity reversals); 30 intervals over 1 s left collocation vs simulation
-    at up to 1.1 % on some local optima, 40 keep it near 0.1 %.
+    The launch phase (bang-bang commands, friction at velocity reversals) is
+    the last one (`testbed.optimal.problem.launch_phase`), or with `model` the
+    last whose mode drives the link where the last mode leaves the link to
+    coast (SEA in SEA->DEC gets the 40 intervals, DEC the 10: on [10, 40]
+    SEA's pumping launch reached 5.24 rad/s against SEA-only's 5.8786, so a
+    search ranked every sequence ending in DEC or STG low); 30 intervals over
+    1 s left collocation vs simulation at up to 1.1 % on some local optima,
+    40 keep it near 0.1 %.
 
     With the model, each phase is checked against its fastest oscillation
     (`mode_frequency`, linearized at rest; in the first phase only what the
     motor excites from rest): over the phase's span (the horizon for the
-    last phase, `LEADING_SPAN` for a leading one: the 10 : 40 ratio of the
+    launch phase, `LEADING_SPAN` for a leading one: the 10 : 40 ratio of the
     grid at t_f = 1 s), the grid must give `POINTS_PER_PERIOD` collocation
     points per period.  A phase that does not gets degree `STIFF_DEGREE` (more points
     per interval, the same 40 commands per second: the stiff spring's
@@ -83,12 +88,13 @@ def default_collocation(sequence: Sequence[str], horizon: float, model: CasadiMo
     >>> [c.intervals for c in default_collocation(("BRK", "SEA"), 1.0)]
     [10, 40]
     """
-    last = Collocation("radau", 3, max(20, int(math.ceil(40 * horizon))))
-    cols = [Collocation("radau", 3, 10)] * (len(sequence) - 1) + [last]
+    launch = launch_phase(model, sequence)
+    cols = [Collocation("radau", 3, 10)] * len(sequence)
+    cols[launch] = Collocation("radau", 3, max(20, int(math.ceil(40 * horizon))))
     if model is None:
         return tuple(cols)
     for ph, mode in enumerate(sequence):
-        share = horizon if ph == len(sequence) - 1 else min(horizon, LEADING_SPAN)
+        share = horizon if ph == launch else min(horizon, LEADING_SPAN)
         periods = mode_frequency(model, mode, params, from_rest=ph == 0) * share / (2 * math.pi)
         col = cols[ph]
         if periods <= 0 or col.degree * col.intervals >= POINTS_PER_PERIOD * periods:
@@ -189,7 +195,7 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
     baseline, sol = None, None
     if len(spec.sequence) > 1 and workers > 1:
         # the suffix on the second core while this one runs the sequence's own starts
-        sub = suffix_spec(spec)
+        sub = suffix_spec(spec, model)
         with ProcessPoolExecutor(max_workers=1) as pool:
             fut = pool.submit(_optimize_task, (str(model.saved_copy()), sub,
                                                None if params is None else params_vector(model, params),

@@ -320,6 +320,24 @@ def launch_refusal(model: CasadiModel, sequence: Sequence[str], q0: float = 0.0)
     return None
 
 
+def launch_phase(model: CasadiModel | None, sequence: Sequence[str]) -> int:
+    """The phase that carries the launch: the last one, unless its mode leaves the link to
+    itself (DEC, STG on the BSA: the link coasts there, so a sequence ending in one is its
+    prefix with a coast, SEA->DEC at best SEA with DEC collapsed), then the last phase whose
+    mode drives the link (the last one without `model`, or if none does).
+
+    >>> import testbed
+    >>> bsa = testbed.compile_text("M-S-B-C-L")
+    >>> launch_phase(bsa, ("BRK", "SEA")), launch_phase(bsa, ("SEA", "DEC")), launch_phase(None, ("SEA", "DEC"))
+    (1, 0, 1)
+    """
+    last = len(sequence) - 1
+    if model is None or model.mode(sequence[last]).link_driven:
+        return last
+    driven = [ph for ph, mode in enumerate(sequence) if model.mode(mode).link_driven]
+    return driven[-1] if driven else last
+
+
 def default_direction(q0: float) -> int:
     """+1 from q0 = 0, else the direction the link falls (``-sign(q0)``)."""
     return 1 if q0 == 0 else (-1 if q0 > 0 else 1)
