@@ -293,7 +293,7 @@ def test_a_single_solve_is_not_below_what_its_own_laws_reach_with_either_hessian
 def test_a_single_solve_embeds_its_prefix(bsa_cal):
     # SEA->DEC: no suffix can launch (DEC alone), so nothing structural reached SEA's basin and
     # the solve stopped at 4.62 rad/s; a start from SEA's own solution, DEC at zero length, gets
-    # more (5.24 on the default grid, where SEA is a leading phase on 10 intervals)
+    # more (5.24 on the model-less grid [10, 40], where SEA is a leading phase on 10 intervals)
     from testbed.optimal.globalize import embed_prefix
     from testbed.optimal.refine import cached_ocp
 
@@ -307,3 +307,37 @@ def test_a_single_solve_embeds_its_prefix(bsa_cal):
     assert "prefix-embedding" in [r["start"] for r in sol.info["starts"]]
     assert sol.info["prefix"]["objective"] == pytest.approx(sea.objective, rel=1e-9)
     assert sol.objective >= direct.objective * (1 - 1e-3)
+
+
+def test_a_sequence_ending_in_a_coasting_mode_is_not_below_its_prefix(bsa_cal):
+    """SEA->DEC and SEA->STG on the default grid (SEA, the launch phase, on its 40 intervals):
+    at least SEA-only's value; on [10, 40] SEA->DEC stopped at 5.24 against SEA's 5.8786, so
+    the search ranked every sequence ending in DEC or STG low."""
+    sea = optimize(bsa_cal, make_spec(("SEA",), tf=1.0, model=bsa_cal))
+    for seq in (("SEA", "DEC"), ("SEA", "STG")):
+        spec = make_spec(seq, tf=1.0, model=bsa_cal)
+        assert [c.intervals for c in spec.collocation] == [40, 10]
+        sol = optimize(bsa_cal, spec)
+        assert sol.objective >= sea.objective * (1 - 1e-3), (seq, sol.objective, sea.objective)
+
+
+def test_an_embedded_prefix_is_attained_only_with_the_switch_reset(bsa_cal):
+    """SEA's solution with STG appended at zero length: feasible (so a floor) with SEA's value
+    once the brake's reset is applied to the appended state; without it the reset rows fail."""
+    from testbed.optimal.globalize import embed_prefix, rollout_starts
+    from testbed.optimal.refine import cached_ocp
+
+    sea_spec = make_spec(("SEA",), tf=1.0, model=bsa_cal)
+    sea_ocp = cached_ocp(bsa_cal, sea_spec)
+    p = sea_ocp.params()
+    sea = sea_ocp.solve(p, rollout_starts(bsa_cal, p, sea_spec, n_max=1)[0].phases)
+    spec = make_spec(("SEA", "STG"), tf=1.0, model=bsa_cal)
+    ocp = cached_ocp(bsa_cal, spec)
+    reset = lambda mode, x: bsa_cal.g(mode)(x, p)  # noqa: E731
+    with_reset = embed_prefix(sea.phases, spec.sequence, reset=reset)
+    assert ocp.attained(with_reset, p) == pytest.approx(sea.objective, rel=1e-9)
+    psi_dot = bsa_cal.state_names.index("psi_dot")
+    assert with_reset[-1].x[0, psi_dot] == pytest.approx(0.0, abs=1e-12)  # the brake holds the shaft
+    plain = embed_prefix(sea.phases, spec.sequence)
+    assert abs(plain[-1].x[0, psi_dot]) > 1.0  # it turned with the link until the switch
+    assert ocp.attained(plain, p) is None

@@ -28,12 +28,14 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
      pass in `experiments.sweep`).
    * Prefix embedding: a solution of ``sequence[:-1]`` (solved first where it
      can launch, or handed in by the search) with the last phase at zero
-     length (`embed_prefix`).  A start only, not a floor: the prefix's last
-     phase is a leading phase of the sequence, on its 10 intervals (SEA->DEC
-     on the BSA: SEA's pumping launch, 5.8786 rad/s on 40 intervals, gives
-     5.24 on 10; the refinement doubles that phase: 5.8874), and a last
-     switch's reset may change the objective.  Without the start the solve
-     stopped at 4.62.
+     length in the state the switch's reset gives (`embed_prefix`).  It is the
+     floor too where it satisfies the sequence's constraints as it stands
+     (`Ocp.attained`): where the last mode lets the link coast (DEC, STG), the
+     launch phase is the prefix's last one and has its grid
+     (`testbed.optimal.problem.launch_phase`), so SEA->DEC and SEA->STG are at
+     least SEA (5.8786 rad/s on the default grid; without the start the solve
+     stopped at 4.62, with SEA on a leading phase's 10 intervals at 5.24, and
+     from the state before the brake's reset Ipopt wandered to 5.8534).
 2. **Dynamically consistent starts** (`rollout_starts`): forward simulations
    (RK4) of feedback laws -- charge the spring in either direction during the
    first phase (for a fraction of the horizon or the full-charge time
@@ -399,9 +401,13 @@ def _instant(mode: str, x: np.ndarray, u_like: np.ndarray) -> PhaseTrajectory:
     return PhaseTrajectory(mode, 0.0, np.array([0.0]), x[None], np.array([0.0]), np.zeros_like(u_like))
 
 
-def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> list[PhaseTrajectory] | None:
+def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str],
+                 reset=None) -> list[PhaseTrajectory] | None:
     """Place a solution of a prefix of `sequence` in its first phases, the trailing extra
-    phases at zero duration in its final state.  None if it is not a prefix.
+    phases at zero duration in its final state, or with `reset` (``reset(mode, x)``: the
+    state after entering `mode`, `CasadiModel.g`) in the state each switch's reset gives
+    (SEA->STG: the brake stops the spring's output shaft; the free link keeps its speed).
+    None if it is not a prefix.
 
     >>> ph = [PhaseTrajectory("SEA", 1.0, np.array([0.0, 1.0]), np.array([[0.0], [2.0]]),
     ...                       np.array([0.0]), np.zeros((1, 1)))]
@@ -412,7 +418,11 @@ def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str]) -> 
     k = len(modes)
     if k >= len(sequence) or list(sequence[:k]) != modes:
         return None
-    return list(phases) + [_instant(m, phases[-1].x[-1], phases[-1].u[:1]) for m in sequence[k:]]
+    out, x = list(phases), phases[-1].x[-1]
+    for m in sequence[k:]:
+        x = x if reset is None else np.asarray(reset(m, x), dtype=float).ravel()
+        out.append(_instant(m, x, phases[-1].u[:1]))
+    return out
 
 
 def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
@@ -759,10 +769,16 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             starts.append(Start("embedding", ph))
             if floor is None or baseline.objective > floor:
                 floor, floor_start = baseline.objective, starts[-1]
-    if prefix is not None:  # a start only: its last phase is on a leading phase's grid here
-        ph = embed_prefix(prefix.phases, spec.sequence)
+    if prefix is not None:
+        ph = embed_prefix(prefix.phases, spec.sequence, reset=lambda mode, x: model.g(mode)(x, p))
         if ph is not None:
             starts.append(Start("prefix-embedding", ph))
+            # a floor where it is feasible here as it stands: the prefix's grid is this one's
+            # (the launch phase's: `suffix_spec`/`prefix_spec`) and the reset leaves its value
+            # (SEA->STG: from this start Ipopt's barrier wandered to 5.8534 below SEA's 5.8786)
+            value = ocp.attained(ph, p, spec)
+            if value is not None and (floor is None or value > floor):
+                floor, floor_start = value, starts[-1]
     starts.extend(planned if starts or not planned else
                   _rollout_plan(model, p, spec, n_starts, False, previous is not None and not rungs))
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start, solved=solved)

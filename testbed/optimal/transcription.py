@@ -677,6 +677,26 @@ class Ocp:
                 f"({_describe(spec)}): {status}; {sol.info['worst_constraint']}")
         return sol
 
+    def attained(self, guess: Sequence[PhaseTrajectory], params=None, spec: OcpSpec | None = None,
+                 tol: float = 1e-7) -> float | None:
+        """The objective of `guess` (phase trajectories) on this grid if it satisfies every
+        constraint within `tol` (then that value is attainable: a floor for the optimum), else None.
+
+        >>> ocp.attained(embed_prefix(sea.phases, ("SEA", "DEC")))   # doctest: +SKIP
+        5.8786...
+        """
+        spec = self.spec if spec is None else spec
+        data = spec_data(self.model, spec, params)
+        lbx, ubx, lbg, ubg = self._bounds(data, spec)
+        w = self.w_from_phases(guess, data.x0)
+        gv = np.array(self._solver("fast").get_function("nlp_g")(w, np.append(data.p, spec.objective_direction)))
+        gv = gv.ravel()
+        worst = max(np.max(np.maximum(lbg - gv, gv - ubg), initial=0.0),
+                    np.max(np.maximum(lbx - w, w - ubx), initial=0.0))
+        if not np.isfinite(worst) or worst > tol:
+            return None
+        return self._solution(spec, data.p, w, "guess", 0, 0.0).objective
+
     def _worst(self, gv, lbg, ubg, w, lbx, ubx) -> str:
         """Where the returned point violates the problem most: phase and constraint, as text."""
         gviol = np.maximum(np.maximum(lbg - gv, gv - ubg), 0.0)
