@@ -56,8 +56,9 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    better either, so it is not used there), and SEA-only at t_f = 1 s
    reached 5.8786 rad/s where the exact Hessian's starts and continuation
    stopped at 5.8217 (refined: 5.8874 against 5.8711; configs/sea.tb 5.9210
-   against 5.8808).  A ladder rung runs ``RUNG_STARTS`` (2) rollouts
-   besides its continuation (4 before), which pays for the rest.
+   against 5.8808).  The ladder's first rung runs ``RUNG_STARTS`` (2)
+   rollouts, a later one ``UPPER_RUNG_STARTS`` (1) besides its continuation
+   (4 each before), which pays for the rest.
 3. **Best of** all successful starts (run on both cores, `fork_map`; the suffix
    sequence's solve, the ladder and the rollout starts, which depend on neither,
    are one map, so no core waits while the suffix's solve is left: the structural
@@ -634,9 +635,12 @@ STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder", "prefix-
 
 #: fractions of t_f at which the internal continuation ladder solves first
 LADDER = (0.5, 0.7, 0.9)
-#: rollout starts of a ladder rung besides the continuation from the rung below (at least; a
-#: sixth of ``n_starts`` with more)
+#: rollout starts of the ladder's first rung (at least; a sixth of ``n_starts`` with more)
 RUNG_STARTS = 2
+#: rollout starts of a later rung besides the continuation from the rung below: without one,
+#: BRK->SEA at t_f = 0.7 s stopped at 5.3858 rad/s (5.7138 with it); one or two gave the same
+#: values on nine BSA, SEA and stiff-heavy-BSA problems, one 7 % faster
+UPPER_RUNG_STARTS = 1
 #: the best-ranked rollout starts that are also solved with a limited-memory BFGS Hessian
 #: (``variant="lbfgs"``)
 LBFGS_STARTS = 4
@@ -912,7 +916,8 @@ def _ladder(model, ocp, p, spec, n_starts) -> tuple[Solution | None, list[dict]]
         starts = []
         if prev is not None:
             starts.append(Start("ladder", prepend_rest(prev.phases, rung.tf - prev.tf)))
-        starts.extend(rollout_starts(model, p, rung, n_max=max(RUNG_STARTS, n_starts // 6)))
+        starts.extend(rollout_starts(model, p, rung, n_max=max(RUNG_STARTS, n_starts // 6) if prev is None
+                                     else UPPER_RUNG_STARTS))
         try:
             sol = solve_point(ocp, p, rung, starts,
                               floor=prev.objective if prev is not None else None,
