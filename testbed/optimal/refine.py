@@ -134,7 +134,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         # the best warm, with the near basins: on the first refinement the starts that reached
         # them (cold: a coarse grid merges basins), later their refined solutions (warm); both cores
         guesses = [current, *(sol.alternatives if rnd == 0 else tracked)]
-        results = _resolve_all(model, spec, guesses, backoff, sol.params, runs)
+        results, first_check = _resolve_all(model, spec, guesses, backoff, sol.params, runs)
         found = [r for r in results if r is not None]
         if not found:
             rounds.append({"grid": _grid(spec), "status": "failed"})
@@ -151,7 +151,7 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         nxt.info = {**current.info, **{k: v for k, v in nxt.info.items() if k not in current.info}}
         nxt.alternatives = []
         current = nxt
-        check = verify(model, current)
+        check = first_check if nxt is results[0] and first_check is not None else verify(model, current)
         rounds.append({"grid": _grid(spec), "objective": current.objective, "change": change,
                        "mismatch": check["mismatch"], "path_violation": check["path_violation"],
                        "backoff": backoff, "iterations": current.iterations, "basins": len(found),
@@ -206,16 +206,23 @@ def _grid(spec: OcpSpec) -> list[int]:
 
 
 def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, params,
-                 runs: list) -> list[Solution | None]:
+                 runs: list) -> tuple[list[Solution | None], dict | None]:
     """`_resolve` of each guess, in order, spread over the cores (`fork_map`); the NLP is
-    built here first so the workers inherit it."""
+    built here first so the workers inherit it.  The first guess (the current best, warm:
+    usually the next best too) is also simulated (`verify`) in its task, beside the other
+    guesses' re-solves (0.1 s a round that ran after them); returns the solutions and that check."""
     ocp = cached_ocp(model, spec)
     # the variants tried first, built before the fork (once); a fallback is built where it is needed
     ocp.prepare(*dict.fromkeys(WARM_VARIANTS[0] if isinstance(g, Solution) else getattr(g, "variant", "fast")
                                for g in guesses))
-    out = fork_map([lambda g=g: _resolve(model, spec, g, backoff, params) for g in guesses])
-    runs[0] += sum(n for _, n in out)
-    return [s for s, _ in out]
+
+    def task(i, g):
+        sol, n = _resolve(model, spec, g, backoff, params)
+        return sol, n, (verify(model, sol) if i == 0 and sol is not None else None)
+
+    out = fork_map([lambda i=i, g=g: task(i, g) for i, g in enumerate(guesses)])
+    runs[0] += sum(n for _, n, _ in out)
+    return [s for s, _, _ in out], out[0][2]
 
 
 def _refined_spec(sol: Solution, check: dict, max_intervals: int) -> OcpSpec | None:
