@@ -217,3 +217,18 @@ def test_the_lift_converges_where_the_free_shaft_rings_fastest():
     sol = optimize(model, spec)
     assert sol.success and sol.info["screening"]["runs"][-1]["status"] == "Solve_Succeeded"
     assert verify(model, sol)["mismatch"] < 1e-2
+
+
+@pytest.mark.slow
+def test_a_stiff_sequence_is_not_below_the_prefix_a_search_hands_in():
+    # SEA->B_C on two_springs: the screened optimum embeds SEA's screening twin, but lifted onto
+    # the stiff grid it came out at 4.2697 rad/s, 0.14 % below SEA's 4.2757; the search's SEA
+    # (solved on its own stiff grid) is now lifted in its place where the lift lands lower
+    from testbed.optimal.globalize import optimize
+
+    model = compile_file(CONFIGS / "two_springs.tb", params="calibrated")
+    sea = optimize(model, make_spec(("SEA",), tf=1.0, model=model))
+    spec = make_spec(("SEA", "B_C"), tf=1.0, model=model)
+    assert spec.screen_degree is not None
+    sol = optimize(model, spec, prefix=sea)
+    assert sol.objective >= sea.objective * (1 - 1e-6), (sol.objective, sea.objective)

@@ -854,6 +854,20 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
             if alt.success and alt.objective > sol.objective:
                 alt.info, alt.screened = sol.info, screened
                 sol = alt
+    if prefix is not None and prefix.spec.structure == prefix_spec(spec, model).structure \
+            and sol.objective < prefix.objective - 1e-6 * max(abs(prefix.objective), 1.0):
+        # a prefix solved on its own grid (the search's): its embedding, lifted the same way
+        # (two_springs: SEA->B_C ended 0.14 % below SEA on the stiff grid)
+        p = screened.params
+        ph = embed_prefix(prefix.phases, spec.sequence, reset=lambda mode, x: model.g(mode)(x, p))
+        if ph is not None:
+            alt = ocp.solve(p, guess=ph, spec=spec, raise_on_failure=False, variant="warm")
+            sol.info["screening"]["runs"].append(_entry("screening/prefix-embedding", alt))
+            sol.info["effort"]["ipopt_runs"] += 1
+            sol.info["effort"]["iterations"] += max(alt.iterations, 0)
+            if alt.success and alt.objective > sol.objective:
+                alt.info, alt.screened = sol.info, screened
+                sol = alt
     if baseline is not None:
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
     if own is not None and own.info.get("effort"):
