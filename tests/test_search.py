@@ -62,6 +62,24 @@ def test_search_finds_at_least_brk_sea_on_the_bsa():
     assert brk_sea.objective >= sea.objective - 1e-3 * sea.objective  # the embedding floor holds
     assert result.best.rank == 1 and len(result.pruned) == 10
     assert "BRK→SEA" in result.comparison(("BRK", "SEA"))
+    # one answer per problem: the row the ranking names best is refined, and it is what a solve
+    # of that sequence gives (SEA, the shortest of the tie: it was the search grid's 5.8786
+    # beside BRK->SEA's refined 5.8882; refined 5.8874)
+    assert result.best.refined
+    again = solve_launch(model, make_spec(result.best.sequence, tf=1.0, model=model), check=False)
+    assert result.best.objective == pytest.approx(again.objective, rel=1e-3)
+
+
+def test_the_table_marks_the_values_of_the_search_grid():
+    from testbed.sequences.search import Ranked, SearchResult, format_table
+
+    rows = [Ranked(("SEA",), 5.8874, [1.0], "Solve_Succeeded", 1.0, rank=1, refined=True),
+            Ranked(("SEA", "DEC"), 5.8786, [1.0, 0.0], "Solve_Succeeded", 1.0, rank=1)]
+    lines = format_table(SearchResult("t_f = 1 s", rows, [], 2.0)).splitlines()
+    assert "5.8874 " in lines[3] and "5.8786*" in lines[4]
+    assert lines[-1].startswith("  * the search grid's value")
+    plain = format_table(SearchResult("t_f = 1 s", rows[1:], [], 1.0))  # nothing refined: no marks
+    assert "*" not in plain
 
 
 @pytest.mark.slow

@@ -181,7 +181,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
             "wall_time": result.wall_time,
             "ranking": [
                 {"rank": r.rank, "sequence": list(r.sequence), "objective": r.objective, "durations": r.durations,
-                 "status": r.status, "wall_time": r.wall_time, "tie_with": list(r.tie_with or [])}
+                 "status": r.status, "wall_time": r.wall_time, "tie_with": list(r.tie_with or []),
+                 "refined": r.refined}
                 for r in result.rows
             ],
             "pruned": [{"sequence": list(c.sequence), "reason": c.pruned} for c in result.pruned],

@@ -49,6 +49,8 @@ class Ranked:
     rank: int = 0
     tie_with: tuple[str, ...] | None = None
     note: str = ""
+    #: the value is a mesh-refined one (`testbed.optimal.refine`), not the search grid's
+    refined: bool = False
 
     @property
     def label(self) -> str:
@@ -216,13 +218,14 @@ def search(
 
     notes = _polish(model, results, tf, q0, tf_max, params, tolerance)
     if refine:
-        _refine_leaders(model, results)
+        _refine_leaders(model, results, tolerance=tolerance)
 
     rows = []
     for seq, (sol, status, wall) in results.items():
         rows.append(
             Ranked(seq, sol.objective if sol is not None else None, list(sol.durations) if sol is not None else [],
-                   status, wall, note=notes.get(seq, ""))
+                   status, wall, note=notes.get(seq, ""),
+                   refined=sol is not None and "discretization" in sol.info)
         )
     rows = rank(rows, tolerance)
     task = f"t_f = {tf:g} s" if tf is not None else f"t_f <= {tf_max:g} s (free)"
@@ -304,13 +307,23 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
     return notes
 
 
-def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3) -> None:
-    """Mesh-refine the solved sequences within `near` (relative) of the best, in place."""
+def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3, tolerance: float = 2e-3) -> None:
+    """Mesh-refine, in place, the `most` best solved sequences within `near` (relative) of the
+    best, and the shortest sequence that may tie with the best (within `tolerance`): the ranking
+    names it the best, so its value is a refined one too (SEA at t_f = 1 s: 5.8786 on the
+    search grid beside BRK->SEA's refined 5.8882, refined 5.8874)."""
     solved = sorted(((s, r) for s, r in results.items() if r[0] is not None), key=lambda kv: -kv[1][0].objective)
     if not solved:
         return
     best = solved[0][1][0].objective
     leaders = [(seq, r) for seq, r in solved[:most] if r[0].objective >= best - near * abs(best)]
+    # the band is wider than the tie by the search grid's error (about 0.5 %): the refined
+    # leaders' values move, and with them which sequences tie with the best
+    band = (tolerance + 5e-3) * max(1.0, abs(best))
+    ties = [(seq, r) for seq, r in solved if r[0].objective >= best - band]
+    shortest = min(ties, key=lambda kv: (len(kv[0]), -kv[1][0].objective))
+    if shortest[0] not in [seq for seq, _ in leaders]:
+        leaders.append(shortest)
 
     def timed(sol):
         t = time.perf_counter()
@@ -358,11 +371,16 @@ def format_table(result: SearchResult, limit: int | None = None) -> str:
              f"{result.wall_time:.1f} s"]
     header = f"{'rank':>4}  {'sequence':<18} {'v(t_f) [rad/s]':>14}  {'phase durations [s]':<26} {'status':<22} {'time [s]':>8}"
     lines += [header, "-" * len(header)]
+    marked = any(r.refined for r in result.rows)  # then the others' values are marked as the grid's
     for r in result.rows[:limit]:
         v = f"{r.objective:.4f}" if r.objective is not None else "-"
+        if marked and r.objective is not None:
+            v += " " if r.refined else "*"
         dur = ", ".join(f"{d:.3f}" for d in r.durations)
         tie = " (tie)" if r.tie_with else ""
         lines.append(f"{r.rank:>4}  {r.label:<18} {v:>14}  {dur:<26} {r.status + tie:<22} {r.wall_time:>8.2f}")
     if limit is not None and len(result.rows) > limit:
         lines.append(f"  ... {len(result.rows) - limit} more (--json for all)")
+    if marked and any(not r.refined and r.objective is not None for r in result.rows[:limit]):
+        lines.append("  * the search grid's value (not mesh-refined; `testbed solve --sequence ...` refines it)")
     return "\n".join(lines)
