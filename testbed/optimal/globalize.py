@@ -465,7 +465,7 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     todo = [st for st in starts if (st.label, st.variant) not in solved]
     ran = dict(zip(((st.label, st.variant) for st in todo),
                    fork_map([lambda st=st: solve_start(ocp, p, spec, st) for st in todo])))
-    sols = [solved.get((st.label, st.variant)) or ran[(st.label, st.variant)] for st in starts]
+    sols = [solved[key] if key in solved else ran[key] for key in ((st.label, st.variant) for st in starts)]
     for st, sol in zip(starts, sols):
         record.append(_entry(st.label, sol))
         if sol.success:
