@@ -231,6 +231,17 @@ def test_sweep_uses_two_workers(sea_cal):
     assert len(pids) == 2 and os.getpid() in pids
 
 
+def test_a_sweep_of_a_sequence_whose_last_mode_cannot_launch(bsa_cal):
+    """SEA->DEC: DEC alone cannot launch from rest, so it is no baseline; the sweep stopped with
+    "DEC cannot launch" before any point was solved."""
+    from testbed.studies.sweep import sweep_with_baseline
+
+    for workers in (1, 2):
+        res = sweep_with_baseline(bsa_cal, None, ("SEA", "DEC"), "tf", [0.3, 0.5], workers=workers)
+        assert len(res) == 1 and all(s.success for s in res[0].solutions)
+        assert res[0].objectives[1] >= res[0].objectives[0] - 1e-6
+
+
 def test_mapped_build_is_the_same_nlp(bsa_cal):
     """The mapped build (one interval Function mapped over the intervals) states the NLP the SX
     build does: same decision vector, same rows in the same order, same warm re-solve."""

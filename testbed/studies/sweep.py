@@ -22,6 +22,7 @@ from testbed.model import CasadiModel, load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
+from testbed.optimal.problem import launch_refusal
 
 
 @dataclass
@@ -240,12 +241,16 @@ def _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers
     values = list(values)
     sequence = tuple(sequence)
     source = str(model.saved_copy())  # workers load this model instead of recompiling
+    # the last mode alone is the baseline where it can launch at every value (not DEC or STG
+    # from rest: SEA->DEC's sweep stopped with "DEC cannot launch")
+    based = len(sequence) > 1 and not any(launch_refusal(model, sequence[-1:], v if kind == "q0" else 0.0)
+                                          for v in values)
     if workers <= 1:
-        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max) if len(sequence) > 1 else None
+        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max) if based else None
         main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=progress)
         return [main] + ([base] if base is not None else [])
     with ProcessPoolExecutor(max_workers=1) as pool:
-        if len(sequence) > 1:
+        if based:
             fut = pool.submit(_sweeps_task, (source, params, [("b", sequence[-1:], kind, values, None)], tf_max))
             main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
             base = fut.result()["b"]
