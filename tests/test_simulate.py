@@ -74,9 +74,21 @@ def test_local_errors_are_each_phases_own(models, solutions):
     sol = solutions["BRK,SEA"]
     check = verify(m, sol)
     assert check["phase_local_error"][0] == pytest.approx(check["phase_state_error"][0], rel=1e-12, abs=1e-15)
-    # the second phase started from the collocated state where the first one ends: a run
-    # started from the simulated state instead (the whole run) differs by what it inherits
-    local, whole = check["phase_local_error"][1], check["phase_state_error"][1]
+    # BRK holds the link: the whole run leaves BRK where the collocation does (1e-13), so the SEA
+    # phase's own error is the whole run's there, not simulated again; simulated again (as
+    # where an earlier phase has an error), it agrees
+    from testbed.optimal.problem import spec_data
+    from testbed.optimal.simulate import SAME_START, _local_errors
+
+    assert check["phase_state_error"][0] <= SAME_START
+    assert check["phase_local_error"][1] == check["phase_state_error"][1]
+    forced = _local_errors(m, sol, spec_data(m, sol.spec, sol.params), 1000.0,
+                           [1.0] + check["phase_state_error"][1:])
+    assert forced[1] == pytest.approx(check["phase_local_error"][1], rel=1e-6)
+    # STG->SEA: the STG phase's error is carried into SEA by the whole run, not by the local run
+    stg = verify(m, solutions["STG,SEA"])
+    assert stg["phase_state_error"][0] > SAME_START
+    local, whole = stg["phase_local_error"][1], stg["phase_state_error"][1]
     assert 0 <= local and np.isfinite(local) and local != whole
 
 

@@ -203,7 +203,7 @@ def verify(model: CasadiModel, solution: Solution, rate: float = 1000.0) -> dict
     dev = np.max(np.abs(X - sim.x), axis=1) if len(sim.t) else np.zeros(0)
     per_phase = [float(dev[P == ph].max(initial=0.0)) for ph in range(len(solution.durations))]
     excess, worst = path_excess(data, sim.x)
-    local = _local_errors(model, solution, data, rate, first=per_phase[0] if per_phase else 0.0)
+    local = _local_errors(model, solution, data, rate, per_phase)
     return {"v_collocation": v_col, "v_simulation": v_sim,
             "mismatch": abs(v_sim - v_col) / max(abs(v_col), 1e-9), "max_state_error": float(dev.max(initial=0.0)),
             "phase_state_error": per_phase, "phase_local_error": local,
@@ -211,14 +211,21 @@ def verify(model: CasadiModel, solution: Solution, rate: float = 1000.0) -> dict
             "samples": int(len(sim.t))}
 
 
+#: a whole run this close to the collocation until a phase starts starts that phase where the
+#: collocation does: the phase's own error is the whole run's there (no second simulation)
+SAME_START = 1e-9
+
+
 def _local_errors(model: CasadiModel, solution: Solution, data: ProblemData, rate: float,
-                  first: float) -> list[float]:
+                  whole: Sequence[float]) -> list[float]:
     """Per phase, the worst state deviation of a simulation of that phase alone, started from
     the collocation's own state at its start: the error the phase's grid makes.  The run over
     the whole horizon carries an error made in one phase into the later ones (a coarse first
     SEA phase of SEA->BRK->SEA showed as a 0.49 error in the BRK phase, whose grid cannot
-    change it), so the refinement reads these.  The first phase starts where the whole run
-    does: its local error is the whole run's (`first`), not simulated again."""
+    change it), so the refinement reads these.  Until the whole run has left the collocation
+    (`whole`: its deviation per phase) by more than `SAME_START`, a phase starts where the
+    whole run is, and its local error is the whole run's, not simulated again: the first
+    phase always, BRK->SEA's SEA phase after BRK's 1e-13 (half of a verify's time)."""
     out, t = [], 0.0
     for ph, (traj, (_, _, U, h)) in enumerate(zip(solution.phases, solution.intervals)):
         start = t
@@ -226,8 +233,8 @@ def _local_errors(model: CasadiModel, solution: Solution, data: ProblemData, rat
         if h <= 0 or traj.duration <= 0:
             out.append(0.0)
             continue
-        if ph == 0:
-            out.append(first)
+        if ph == 0 or max(whole[:ph]) <= SAME_START:
+            out.append(whole[ph])
             continue
         segs = [Segment(traj.mode, start + k * h, h, U[k]) for k in range(U.shape[0])]
         x_start = solution.phases[ph - 1].x[-1]  # where the collocated previous phase ends
