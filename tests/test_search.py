@@ -80,6 +80,9 @@ def test_the_table_marks_the_values_of_the_search_grid():
     assert lines[-1].startswith("  * the search grid's value")
     plain = format_table(SearchResult("t_f = 1 s", rows[1:], [], 1.0))  # nothing refined: no marks
     assert "*" not in plain
+    # the comparison lines mark a search grid's value the same way
+    assert "vs SEA→DEC 5.879*:" in SearchResult("t_f = 1 s", rows, [], 2.0).comparison(("SEA", "DEC"))
+    assert "*" not in SearchResult("t_f = 1 s", rows[1:], [], 1.0).comparison(("SEA", "DEC"))
 
 
 @pytest.mark.slow

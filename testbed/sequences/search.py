@@ -80,7 +80,10 @@ class SearchResult:
             return f"{sequence_label(sequence)}: not solved"
         gain = self.best.objective - ref.objective
         pct = 100 * gain / abs(ref.objective) if ref.objective else math.inf
-        return f"best {self.best.label} {self.best.objective:.3f} rad/s vs {ref.label} {ref.objective:.3f}: {gain:+.3f} rad/s ({pct:+.1f} %)"
+        # as in the table: a value of the search grid's is marked where others are refined
+        mark = "*" if not ref.refined and any(r.refined for r in self.rows) else ""
+        return (f"best {self.best.label} {self.best.objective:.3f} rad/s vs {ref.label} {ref.objective:.3f}{mark}: "
+                f"{gain:+.3f} rad/s ({pct:+.1f} %)")
 
 
 def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -> list[Candidate]:
