@@ -844,35 +844,41 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
                         ladder=ladder, prefix=on_screen(prefix))
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     sol = _lift(ocp, screened, spec)
-    if baseline is not None and sol.objective < baseline.objective - 1e-6 * max(abs(baseline.objective), 1.0):
-        ph = embed(baseline.phases, spec.sequence)
-        if ph is not None:
-            alt = ocp.solve(screened.params, guess=ph, spec=spec, raise_on_failure=False, variant="warm")
-            sol.info["screening"]["runs"].append(_entry("screening/suffix-embedding", alt))
-            sol.info["effort"]["ipopt_runs"] += 1
-            sol.info["effort"]["iterations"] += max(alt.iterations, 0)
-            if alt.success and alt.objective > sol.objective:
-                alt.info, alt.screened = sol.info, screened
-                sol = alt
-    if prefix is not None and prefix.spec.structure == prefix_spec(spec, model).structure \
-            and sol.objective < prefix.objective - 1e-6 * max(abs(prefix.objective), 1.0):
-        # a prefix solved on its own grid (the search's): its embedding, lifted the same way
-        # (two_springs: SEA->B_C ended 0.14 % below SEA on the stiff grid)
-        p = screened.params
-        ph = embed_prefix(prefix.phases, spec.sequence, reset=lambda mode, x: model.g(mode)(x, p))
-        if ph is not None:
-            alt = ocp.solve(p, guess=ph, spec=spec, raise_on_failure=False, variant="warm")
-            sol.info["screening"]["runs"].append(_entry("screening/prefix-embedding", alt))
-            sol.info["effort"]["ipopt_runs"] += 1
-            sol.info["effort"]["iterations"] += max(alt.iterations, 0)
-            if alt.success and alt.objective > sol.objective:
-                alt.info, alt.screened = sol.info, screened
-                sol = alt
+    p = screened.params
+    if baseline is not None:  # the suffix's own trajectory, leading phases at zero length
+        sol = _floored_lift(ocp, sol, screened, spec, baseline, "suffix-embedding",
+                            lambda: embed(baseline.phases, spec.sequence))
+    if prefix is not None and prefix.spec.structure == prefix_spec(spec, model).structure:
+        # a prefix solved on its own grid (the search's), lifted the same way (two_springs:
+        # SEA->B_C ended 0.14 % below SEA on the stiff grid)
+        sol = _floored_lift(ocp, sol, screened, spec, prefix, "prefix-embedding",
+                            lambda: embed_prefix(prefix.phases, spec.sequence,
+                                                 reset=lambda mode, x: model.g(mode)(x, p)))
     if baseline is not None:
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
     if own is not None and own.info.get("effort"):
         sol.info["effort"] = {k: sol.info["effort"][k] + own.info["effort"][k] for k in sol.info["effort"]}
     return refine_mesh(model, sol) if refine else sol
+
+
+def _floored_lift(ocp: Ocp, sol: Solution, screened: Solution, spec: OcpSpec, floor: Solution, label: str,
+                  guess) -> Solution:
+    """`sol` (the lifted optimum), or where it is below `floor` (a suffix's or prefix's solution
+    on its own grid) the warm re-solve from that solution's embedding (`guess()`) if it is better;
+    the run goes into the screening record and the effort either way."""
+    if sol.objective >= floor.objective - 1e-6 * max(abs(floor.objective), 1.0):
+        return sol
+    ph = guess()
+    if ph is None:
+        return sol
+    alt = ocp.solve(screened.params, guess=ph, spec=spec, raise_on_failure=False, variant="warm")
+    sol.info["screening"]["runs"].append(_entry(f"screening/{label}", alt))
+    sol.info["effort"]["ipopt_runs"] += 1
+    sol.info["effort"]["iterations"] += max(alt.iterations, 0)
+    if alt.success and alt.objective > sol.objective:
+        alt.info, alt.screened = sol.info, screened
+        return alt
+    return sol
 
 
 def _lift(ocp: Ocp, screened: Solution, spec: OcpSpec) -> Solution:
