@@ -236,10 +236,28 @@ def test_a_sweep_of_a_sequence_whose_last_mode_cannot_launch(bsa_cal):
     "DEC cannot launch" before any point was solved."""
     from testbed.studies.sweep import sweep_with_baseline
 
+    # its prefix SEA is swept instead and embedded where the sequence lands below it (SEA->DEC
+    # came out at 4.66 rad/s at t_f = 1 s without, against SEA's 5.88)
+    values = []
     for workers in (1, 2):
-        res = sweep_with_baseline(bsa_cal, None, ("SEA", "DEC"), "tf", [0.3, 0.5], workers=workers)
-        assert len(res) == 1 and all(s.success for s in res[0].solutions)
+        res = sweep_with_baseline(bsa_cal, None, ("SEA", "DEC"), "tf", [0.5, 1.0], workers=workers)
+        assert len(res) == 2 and res[1].sequence == ("SEA",) and all(s.success for s in res[0].solutions)
+        assert all(a >= b * (1 - 1e-6) for a, b in zip(res[0].objectives, res[1].objectives))
         assert res[0].objectives[1] >= res[0].objectives[0] - 1e-6
+        values.append(res[0].objectives)
+    assert values[0] == pytest.approx(values[1], rel=1e-3)  # one answer, one worker or two
+
+
+def test_a_refined_sweep_point_is_not_below_its_refined_baseline(bsa_cal):
+    """Refined one by one, BRK->SEA at t_f = 1 s (swept from 0.5 s) ended at 5.8778 rad/s beside
+    SEA's 5.8874; it is now floored by SEA's refined point and within 0.1 % of a single solve."""
+    from testbed.optimal.launch import solve_launch
+    from testbed.studies.sweep import sweep_with_baseline
+
+    main, base = sweep_with_baseline(bsa_cal, None, ("BRK", "SEA"), "tf", [0.5, 1.0], workers=2, refine=True)
+    assert all(a >= b * (1 - 1e-6) for a, b in zip(main.objectives, base.objectives))
+    solo = solve_launch(bsa_cal, make_spec(("BRK", "SEA"), tf=1.0, model=bsa_cal))
+    assert main.objectives[1] == pytest.approx(solo.objective, rel=1e-3)
 
 
 def test_mapped_build_is_the_same_nlp(bsa_cal):

@@ -148,13 +148,16 @@ def run_parallel(tasks: Sequence[tuple], workers: int = 2,
         return list(results)
 
 
-def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None) -> SweepResult:
+def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None,
+           prefix: bool = False) -> SweepResult:
     """Enforce the consistency rules on a sweep solved without its baseline.
 
     Points where BSA < SEA are re-solved with the SEA solution embedded (and
     as the floor); along t_f, points below their predecessor are re-solved
     with the predecessor continued (rest prepended).  Both starts are feasible
-    with the bound's value, so the rules then hold for true optima.
+    with the bound's value, so the rules then hold for true optima.  With
+    `prefix`, `sea` is a sweep of the sequence's prefix (SEA for SEA->DEC) and
+    is embedded with the last phase at zero length (`optimize`'s ``prefix``).
     """
     ocp = None
     order = np.argsort(bsa.values) if bsa.kind == "tf" else np.arange(len(bsa.values))
@@ -167,8 +170,9 @@ def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params
         if bad:
             if ocp is None:
                 ocp = build_ocp(model, dataclasses.replace(sol.spec))
-            new = optimize(model, sol.spec, params=params, ocp=ocp, baseline=s,
-                           previous=prev if bsa.kind == "tf" else None, n_starts=0)
+            new = optimize(model, sol.spec, params=params, ocp=ocp, baseline=None if prefix else s,
+                           prefix=s if prefix else None, previous=prev if bsa.kind == "tf" else None,
+                           n_starts=0)
             new.info["repaired_from"] = sol.objective
             if new.objective > sol.objective:
                 bsa.solutions[i] = new
@@ -234,27 +238,74 @@ def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, valu
             refined.append(refine_points(model, r, tick))
             done[0] += len(r.values)
         results = refined
+        if len(results) == 2:  # refined independently, a point can end below its baseline's
+            results[0] = floor_refined(model, results[0], results[1])
     return results
+
+
+def floor_refined(model: CasadiModel, main: SweepResult, base: SweepResult) -> SweepResult:
+    """Refined points of `main` below `base`'s refined point at the same value (its suffix or
+    prefix, refined on its own: BRK->SEA at t_f = 1 s ended at 5.8778 beside SEA's 5.8874 in a
+    sweep of 0.5 and 1 s), re-solved from that point's embedding on its grid, where it is a
+    floor, and refined again; the better of the two is kept."""
+    sols = list(main.solutions)
+    prefix = _is_prefix(main, base)
+    lead = len(main.sequence) - len(base.sequence)
+    for i, (sol, b) in enumerate(zip(sols, base.solutions)):
+        if sol is None or b is None or main.values[i] != base.values[i] \
+                or sol.objective >= b.objective - 1e-6 * max(abs(b.objective), 1.0):
+            continue
+        cols = (b.spec.collocation + sol.spec.collocation[len(base.sequence):] if prefix
+                else sol.spec.collocation[:lead] + b.spec.collocation)
+        spec = dataclasses.replace(sol.spec, collocation=cols)
+        try:
+            alt = optimize(model, spec, params=sol.params, baseline=None if prefix else b,
+                           prefix=b if prefix else None, n_starts=0, suffixes=False, ladder=False, refine=True)
+        except SolverError:
+            continue
+        if alt.objective > sol.objective:
+            alt.info["repaired_from"] = sol.objective
+            sols[i] = alt
+    return dataclasses.replace(main, solutions=sols)
+
+
+def _is_prefix(main: SweepResult, base: SweepResult) -> bool:
+    """`base` sweeps the prefix of `main`'s sequence (not its last mode)."""
+    return tuple(base.sequence) != tuple(main.sequence[-1:]) \
+        and tuple(base.sequence) == tuple(main.sequence[:len(base.sequence)])
 
 
 def _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers) -> list:
     values = list(values)
     sequence = tuple(sequence)
     source = str(model.saved_copy())  # workers load this model instead of recompiling
-    # the last mode alone is the baseline where it can launch at every value (not DEC or STG
-    # from rest: SEA->DEC's sweep stopped with "DEC cannot launch")
-    based = len(sequence) > 1 and not any(launch_refusal(model, sequence[-1:], v if kind == "q0" else 0.0)
-                                          for v in values)
-    if workers <= 1:
-        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max) if based else None
+    # the last mode alone is the baseline where it can launch at every value; where it cannot
+    # (DEC or STG from rest: SEA->DEC's sweep stopped with "DEC cannot launch"), the prefix is,
+    # embedded with the last phase at zero length (SEA->DEC came out at 4.66 rad/s at t_f = 1 s
+    # against SEA's 5.88 with neither)
+    def launches(seq):
+        return len(sequence) > 1 and not any(launch_refusal(model, seq, v if kind == "q0" else 0.0) for v in values)
+
+    based = launches(sequence[-1:])
+    prefixed = not based and launches(sequence[:-1])
+    if workers <= 1 and based:
+        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max)
         main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=progress)
-        return [main] + ([base] if base is not None else [])
+        return [main, base]
+    if workers <= 1 and prefixed:
+        pre = sweep(model, sequence[:-1], kind, values, tf_max=tf_max)
+        main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
+        return [repair(model, main, pre, prefix=True), pre]
+    if workers <= 1:
+        main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
+        return [repair(model, main, None) if kind == "tf" and len(sequence) > 1 else main]
     with ProcessPoolExecutor(max_workers=1) as pool:
-        if based:
-            fut = pool.submit(_sweeps_task, (source, params, [("b", sequence[-1:], kind, values, None)], tf_max))
+        if based or prefixed:
+            sub = sequence[-1:] if based else sequence[:-1]
+            fut = pool.submit(_sweeps_task, (source, params, [("b", sub, kind, values, None)], tf_max))
             main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
             base = fut.result()["b"]
-            return [repair(model, main, base), base]
+            return [repair(model, main, base, prefix=prefixed), base]
         order = sorted(values) if kind == "tf" else sorted(values, key=abs)
         lo, hi = order[: (len(order) + 1) // 2], order[(len(order) + 1) // 2:]
         fut = pool.submit(_sweeps_task, (source, params, [("hi", sequence, kind, hi, None)], tf_max)) if hi else None
