@@ -746,7 +746,8 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     # them, so no core waits while one of those is left (planned as if the structural starts
     # will come; if none does, the rollouts that takes more are solved with them below)
     structural = bool(tasks) or previous is not None or baseline is not None or prefix is not None
-    planned = _rollout_plan(model, p, spec, n_starts, structural, previous is not None and "ladder" not in tasks)
+    continued = previous is not None  # a sweep's point, continued from its neighbour (no ladder then)
+    planned = _rollout_plan(model, p, spec, n_starts, structural, continued)
     if any(st.variant != "fast" for st in planned):
         ocp.prepare("lbfgs", "warm")
     for st in planned:
@@ -783,8 +784,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             value = ocp.attained(ph, p, spec)
             if value is not None and (floor is None or value > floor):
                 floor, floor_start = value, starts[-1]
-    starts.extend(planned if starts or not planned else
-                  _rollout_plan(model, p, spec, n_starts, False, previous is not None and not rungs))
+    starts.extend(planned if starts or not planned else _rollout_plan(model, p, spec, n_starts, False, continued))
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start, solved=solved)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
