@@ -329,3 +329,19 @@ def test_a_refined_sweep_point_is_the_solve_of_that_point(sea_cal):
         alone = solve_launch(sea_cal, make_spec(("SEA",), tf=v), check=False)
         assert sol.objective == pytest.approx(alone.objective, rel=1e-3)
         assert sol.info["discretization"]["converged"]
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_refined_sweep_point_starts_from_the_grid_solve_starts_from(bsa_cal):
+    """A sweep solves every point on its horizon's grid (SEA at 0.6 s on the 40 intervals of 1 s);
+    refined from there it ended at 4.7842 rad/s on another final grid than `solve`'s 4.7905
+    (0.13 %).  Moved onto the point's own grid first, it takes the solve's path."""
+    from testbed.optimal.launch import solve_launch
+    from testbed.studies.sweep import sweep_with_baseline
+
+    res = sweep_with_baseline(bsa_cal, None, ("SEA",), "tf", [0.6, 1.0], workers=1, refine=True)[0]
+    alone = solve_launch(bsa_cal, make_spec(("SEA",), tf=0.6, model=bsa_cal))
+    point = res.solutions[0]
+    assert point.info["discretization"]["rounds"][0]["grid"] == alone.info["discretization"]["rounds"][0]["grid"]
+    assert point.objective == pytest.approx(alone.objective, rel=1e-3)

@@ -22,7 +22,7 @@ from testbed.model import CasadiModel, load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
-from testbed.optimal.problem import launch_refusal
+from testbed.optimal.problem import OcpSpec, launch_refusal
 
 
 @dataclass
@@ -185,23 +185,36 @@ def refine_points(model: CasadiModel, result: SweepResult,
     """Mesh-refine every point of a sweep the way a single solve is (`testbed.optimal.refine`).
 
     The continuation runs on the sweep's one grid; each point's optimum is
-    then refined on its own (near basins included), so a sweep point is the
-    answer `testbed solve` gives for that problem.  The points are
+    then moved onto the grid `testbed solve` starts that problem on (`regrid`) and refined
+    from there on its own (near basins included), so a sweep point is the answer `solve`
+    gives for that problem.  The points are
     independent and go two at a time (`fork_map`: both cores).
     """
     from testbed.optimal.parallel import fork_map, workers
-    from testbed.optimal.refine import refine
+    from testbed.optimal.refine import refine, regrid
+
+    def certified(sol: Solution) -> Solution:
+        return refine(model, regrid(model, sol, _own_spec(model, sol.spec)))
 
     sols = list(result.solutions)
     step = max(1, workers())
     t0 = time.perf_counter()
     for a in range(0, len(sols), step):
         idx = list(range(a, min(a + step, len(sols))))
-        for i, fine in zip(idx, fork_map([lambda s=sols[i]: refine(model, s) for i in idx])):
+        for i, fine in zip(idx, fork_map([lambda s=sols[i]: certified(s) for i in idx])):
             sols[i] = fine
         if progress is not None:
             progress(idx[-1] + 1, len(sols), sols[idx[-1]])
     return dataclasses.replace(result, solutions=sols, wall_time=result.wall_time + time.perf_counter() - t0)
+
+
+def _own_spec(model: CasadiModel, spec: OcpSpec) -> OcpSpec:
+    """`spec` on the grid a single solve of its problem gets (`make_spec` at its own t_f, not
+    the sweep's horizon), degrees and Ipopt options as they are."""
+    own = make_spec(spec.sequence, tf=spec.tf, tf_max=spec.tf_max, model=model).collocation
+    if [c.degree for c in own] != [c.degree for c in spec.collocation]:
+        return spec
+    return dataclasses.replace(spec, collocation=own)
 
 
 def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, values: Sequence[float],
