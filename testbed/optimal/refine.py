@@ -67,6 +67,10 @@ TOL_SIMULATION = 1e-3
 TOL_PATH = 1e-3
 #: basins re-solved on every refined grid: the best and up to FINAL_SEEDS - 1 near ones
 FINAL_SEEDS = 3
+#: a back-off aims the simulated path at this fraction of `TOL_PATH` beyond the bound (inside the
+#: tolerance): aimed 0.25 inside, BRK->SEA at t_f = 0.9 s backed off 0.16 % for a 0.14 % excess
+#: and lost 0.2 % of its launch (5.8928 -> 5.8804 rad/s), below its own t_f = 0.8 s point
+BACKOFF_AIM = 0.5
 #: refinements in a row that must each move the objective by less than the tolerance
 SMALL_STEPS = 1
 
@@ -128,9 +132,9 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         spec = _refined_spec(current, check, max_intervals)
         if spec is None:  # at the grid cap
             break
-        if check["path_violation"] >= tol_path and changes and changes[-1] < 4 * tol_objective:
+        if _backs_off(rounds, spec, changes, tol_objective, tol_path, max_intervals):
             # the grid is nearly converged and a bound is still exceeded between the points: back off
-            backoff = min(backoff + check["path_violation"] + 0.25 * tol_path, 0.05)
+            backoff = min(backoff + check["path_violation"] - BACKOFF_AIM * tol_path, 0.05)
         # the best warm, with the near basins: on the first refinement the starts that reached
         # them (cold: a coarse grid merges basins), later their refined solutions (warm); both cores
         guesses = [current, *(sol.alternatives if rnd == 0 else tracked)]
@@ -197,6 +201,22 @@ def regrid(model: CasadiModel, sol: Solution, spec: OcpSpec) -> Solution:
                                 "iterations": sol.info["effort"]["iterations"] + moved.iterations}
     moved.alternatives = list(sol.alternatives)
     return moved
+
+
+def _backs_off(rounds: list, spec: OcpSpec, changes: list, tol_objective: float, tol_path: float,
+               max_intervals: int) -> bool:
+    """Tighten the path bounds for the next re-solve?  Where a bound is exceeded between the
+    points (in the simulation) on a grid whose objective has nearly converged, and refining
+    alone has not cured it over two refinements, or the next grid is the cap's.
+    Refining first: BRK->SEA at t_f = 0.9 s exceeded |phi| by 0.14 % on 72 intervals; backed
+    off there it lost 0.17 % (5.8928 -> 5.8829 rad/s, below its t_f = 0.8 s point), refined
+    alone it held the bound on 144 (0.06 %) and ended at 5.8873; at 0.8 s the excess was 0.15 %
+    and 0.16 % on 32 and 64 intervals, 0.07 % on 128."""
+    measured = [r["path_violation"] for r in rounds if "path_violation" in r]
+    if measured[-1] < tol_path or not changes or changes[-1] >= 4 * tol_objective:
+        return False
+    last_chance = any(c.intervals >= max_intervals for c in spec.collocation)
+    return last_chance or (len(measured) >= 3 and min(measured[-3:]) >= tol_path)
 
 
 def _certify_on_final_grid(sol: Solution, rounds: list, tol: float = 1e-3) -> None:
