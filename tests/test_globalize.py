@@ -102,6 +102,43 @@ def test_brk_sea_at_tf_07_reaches_its_tf_06_value(bsa_cal):
     assert "embedding" in cert["embeddings"]
 
 
+
+def test_the_refinement_backs_off_only_where_refining_has_not_cured_an_excess():
+    """A path excess on one nearly converged grid is refined first (the next grid may hold the
+    bound: BRK->SEA at 0.9 s exceeded |phi| by 0.14 % on 72 intervals, 0.06 % on 144); two
+    grids in a row, or the cap next, and the bounds are tightened."""
+    from testbed.optimal.problem import Collocation, OcpSpec
+    from testbed.optimal.refine import _backs_off
+
+    spec = OcpSpec(("BRK", "SEA"), tf=0.9, collocation=(Collocation("radau", 3, 10), Collocation("radau", 3, 144)))
+    capped = OcpSpec(("BRK", "SEA"), tf=0.9, collocation=(Collocation("radau", 3, 10), Collocation("radau", 3, 320)))
+    once = [{"path_violation": 8e-4}, {"path_violation": 1.4e-3}]
+    twice = [{"path_violation": 1.5e-3}, {"path_violation": 1.6e-3}, {"basin_switch": 5.9}, {"path_violation": 1.2e-3}]
+    assert not _backs_off(once, spec, [1.7e-4], 5e-4, 1e-3, 320)
+    assert _backs_off(once, capped, [1.7e-4], 5e-4, 1e-3, 320)  # no later grid to cure it
+    assert not _backs_off(twice[:2], spec, [1.3e-4], 5e-4, 1e-3, 320)
+    assert _backs_off(twice, spec, [1.3e-4, 1.4e-5], 5e-4, 1e-3, 320)
+    assert not _backs_off(twice, spec, [1.3e-4, 3e-3], 5e-4, 1e-3, 320)  # the objective still moves
+    assert not _backs_off(twice + [{"path_violation": 5e-4}], spec, [1e-5] * 3, 5e-4, 1e-3, 320)
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_back_off_costs_nothing_where_refining_alone_holds_the_bounds(bsa_cal, monkeypatch):
+    """Backed off on 72 intervals, BRK->SEA at t_f = 0.9 s ended at 5.8804 rad/s, below its own
+    t_f = 0.8 s point (5.8872) and 0.1 % below the same refinement without a back-off, which
+    holds the path bounds by itself on 144 intervals (the reference: never backs off)."""
+    from testbed.optimal import refine as stage
+
+    coarse = optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.9, model=bsa_cal))
+    certified = stage.refine(bsa_cal, coarse)
+    monkeypatch.setattr(stage, "_backs_off", lambda *args: False)
+    free = stage.refine(bsa_cal, coarse)
+    assert free.info["discretization"]["path_violation"] < 1e-3  # ... and holds the bounds anyway
+    disc = certified.info["discretization"]
+    assert disc["converged"] and disc["path_violation"] < 1e-3
+    assert certified.objective >= free.objective * (1 - 5e-4)
+
 _THREADS = """
 import json, sys
 sys.path.insert(0, {root!r})
