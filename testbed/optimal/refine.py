@@ -21,11 +21,13 @@ ICLOCS do, h-refines where the error is largest:
    1.3 s on 80 for BRK->SEA), keep zero-length phases as they are, and
    re-solve warm from the current solution (its collocation polynomials
    interpolated onto the new grid, with its multipliers: one short Ipopt run
-   with a small barrier, ``variant="warm"``, same basin).  With a path excess,
-   the spring and angle bounds are also tightened by the measured excess for
-   the re-solve (a back-off, once the objective has nearly converged:
-   refining alone shrinks the excess first), so the simulated trajectory
-   lands inside.
+   with a small barrier, ``variant="warm"``, same basin).  Where a path
+   excess outlives refining (two grids in a row with a nearly converged
+   objective, or the cap is next: `_backs_off`), the spring and angle bounds
+   are also tightened for the re-solve by the measured excess less half the
+   tolerance (a back-off), so the simulated trajectory lands within it.
+   Refining alone usually cures an excess, and a back-off costs more than it
+   moves the bound (0.17 % of BRK->SEA's launch at 0.9 s for 0.09 %).
 4. Near basins go along.  A coarse grid merges near basins, and the best
    fine-grid basin is not always the refined coarse best: on the first
    refinement the starts of the best and near basins
