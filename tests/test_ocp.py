@@ -250,14 +250,15 @@ def test_a_sweep_of_a_sequence_whose_last_mode_cannot_launch(bsa_cal):
 
 def test_a_refined_sweep_point_is_not_below_its_refined_baseline(bsa_cal):
     """Refined one by one, BRK->SEA at t_f = 1 s (swept from 0.5 s) ended at 5.8778 rad/s beside
-    SEA's 5.8874; it is now floored by SEA's refined point and within 0.1 % of a single solve."""
+    SEA's 5.8874; a refined sweep's points and its baseline's are now single solves, and the
+    rule BSA >= SEA holds between those."""
     from testbed.optimal.launch import solve_launch
     from testbed.studies.sweep import sweep_with_baseline
 
     main, base = sweep_with_baseline(bsa_cal, None, ("BRK", "SEA"), "tf", [0.5, 1.0], workers=2, refine=True)
     assert all(a >= b * (1 - 1e-6) for a, b in zip(main.objectives, base.objectives))
     solo = solve_launch(bsa_cal, make_spec(("BRK", "SEA"), tf=1.0, model=bsa_cal))
-    assert main.objectives[1] == pytest.approx(solo.objective, rel=1e-3)
+    assert main.objectives[1] == pytest.approx(solo.objective, rel=1e-9)
 
 
 def test_mapped_build_is_the_same_nlp(bsa_cal):
@@ -333,15 +334,18 @@ def test_a_refined_sweep_point_is_the_solve_of_that_point(sea_cal):
 
 @pytest.mark.slow
 @pytest.mark.ci
-def test_a_refined_sweep_point_starts_from_the_grid_solve_starts_from(bsa_cal):
-    """A sweep solves every point on its horizon's grid (SEA at 0.6 s on the 40 intervals of 1 s);
-    refined from there it ended at 4.7842 rad/s on another final grid than `solve`'s 4.7905
-    (0.13 %).  Moved onto the point's own grid first, it takes the solve's path."""
+def test_a_refined_sweep_point_is_the_solve_of_that_point_on_one_worker_or_two(bsa_cal):
+    """Continued along the sweep on the 1 s horizon's grid and refined from there, SEA at 0.6 s
+    ended at 4.7842 rad/s against `solve`'s 4.7905 (0.13 %), and on sea.tb at 0.8 s 0.17 % apart:
+    a refined sweep's point is now `solve_launch` of its problem, wherever it runs."""
     from testbed.optimal.launch import solve_launch
     from testbed.studies.sweep import sweep_with_baseline
 
-    res = sweep_with_baseline(bsa_cal, None, ("SEA",), "tf", [0.6, 1.0], workers=1, refine=True)[0]
-    alone = solve_launch(bsa_cal, make_spec(("SEA",), tf=0.6, model=bsa_cal))
-    point = res.solutions[0]
-    assert point.info["discretization"]["rounds"][0]["grid"] == alone.info["discretization"]["rounds"][0]["grid"]
-    assert point.objective == pytest.approx(alone.objective, rel=1e-3)
+    alone = solve_launch(bsa_cal, make_spec(("SEA",), tf=0.6, model=bsa_cal), check=False)
+    for workers in (1, 2):
+        res = sweep_with_baseline(bsa_cal, None, ("SEA",), "tf", [0.6, 1.0], workers=workers, refine=True)
+        assert len(res) == 1 and res[0].values == [0.6, 1.0]
+        point = res[0].solutions[0]
+        assert point.objective == pytest.approx(alone.objective, rel=1e-9)
+        assert point.info["discretization"]["grid"] == alone.info["discretization"]["grid"]
+        assert res[0].objectives[1] >= point.objective

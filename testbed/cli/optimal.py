@@ -201,9 +201,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         try:
             results = sweep_with_baseline(model if args.library else args.file, args.params, tuple(args.sequence),
                                           kind, values, tf_max=tf_max, progress=recorder or progress,
-                                          workers=args.workers, refine=not args.no_refine,
-                                          refine_progress=lambda done, total, sol: update(
-                                              done, total, f"mesh refinement: last {sol.objective:.3f} rad/s"))
+                                          workers=args.workers, refine=not args.no_refine)
         finally:
             if recorder:
                 recorder.table.close()  # the points solved so far stay in the file
@@ -293,8 +291,8 @@ def register(subparsers) -> None:
     w.add_argument("--csv", metavar="F", help="write each point to this CSV as soon as it is solved")
     w.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
     w.add_argument("--no-refine", action="store_true",
-                   help="skip refining each point's mesh (the sweep grid's optima, up to ~1 %% low; "
-                        "refined points are the values `solve` reports)")
+                   help="a quick continuation sweep on one grid, unrefined (its optima up to ~1 %% low); "
+                        "by default every point is the certified `solve` of its problem")
     w.set_defaults(func=_cmd_sweep)
 
     r = subparsers.add_parser("reproduce", parents=[common],

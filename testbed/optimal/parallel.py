@@ -35,6 +35,7 @@ Which process runs a task never changes its result.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import pickle
@@ -45,13 +46,16 @@ from typing import Callable, Sequence, TypeVar
 
 T = TypeVar("T")
 
+_ONE: list = []  # `in_this_process` is active
+
+
 def workers() -> int:
     """How many processes `fork_map` uses here (see the module docstring).
 
     >>> workers() >= 1
     True
     """
-    if mp.parent_process() is not None or threading.current_thread() is not threading.main_thread():
+    if _ONE or mp.parent_process() is not None or threading.current_thread() is not threading.main_thread():
         return 1
     if "fork" not in mp.get_all_start_methods():
         return 1
@@ -66,6 +70,21 @@ def workers() -> int:
     except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
     return 2 if cores >= 2 else 1
+
+
+@contextlib.contextmanager
+def in_this_process():
+    """Within it, `fork_map` runs every task here (``--workers 1``: one process, the same answers).
+
+    >>> with in_this_process():
+    ...     workers()
+    1
+    """
+    _ONE.append(True)
+    try:
+        yield
+    finally:
+        _ONE.pop()
 
 
 class _Tree:

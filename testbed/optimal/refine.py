@@ -184,27 +184,6 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     return current
 
 
-def regrid(model: CasadiModel, sol: Solution, spec: OcpSpec) -> Solution:
-    """`sol` re-solved warm on `spec`'s grid (same problem, another grid), or `sol` itself if
-    that re-solve fails or leaves its basin (`DROP`).  Keeps its record and near basins.
-
-    A sweep solves every point on its horizon's grid (SEA at t_f = 0.6 s on the 40 intervals of
-    1 s); refined from there, a point ended on another grid than `solve`'s (24, 48, ... 320)
-    and 0.13 % lower (4.7842 against 4.7905 rad/s), more than the refinement's own tolerance
-    says two paths can differ.  From the grid `solve` starts on, it takes `solve`'s path."""
-    if tuple(spec.collocation) == tuple(sol.spec.collocation):
-        return sol
-    moved, n = _resolve(model, spec, sol, 0.0, sol.params)
-    if moved is None:
-        return sol
-    moved.info = {**sol.info, **{k: v for k, v in moved.info.items() if k not in sol.info}}
-    if "effort" in sol.info:
-        moved.info["effort"] = {"ipopt_runs": sol.info["effort"]["ipopt_runs"] + n,
-                                "iterations": sol.info["effort"]["iterations"] + moved.iterations}
-    moved.alternatives = list(sol.alternatives)
-    return moved
-
-
 def _backs_off(rounds: list, spec: OcpSpec, changes: list, tol_objective: float, tol_path: float,
                max_intervals: int) -> bool:
     """Tighten the path bounds for the next re-solve?  Where a bound is exceeded between the

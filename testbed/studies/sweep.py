@@ -1,13 +1,16 @@
-"""Sweeps over t_f or q0 with continuation, on one or two processes.
+"""Sweeps over t_f or q0: certified point by point, or with continuation on one grid.
 
-`sweep` solves one sequence along a range (each point warm-started from its
-neighbour, a rest phase prepended); `sweep_with_baseline` runs a sequence and
-its suffix on both cores and `repair`s the consistency rules; `run_parallel`
+`certified_sweep` solves every point with `solve_launch`, the answer `testbed solve` gives
+(a user's refined sweep); `sweep` solves one sequence along a range on the sweep's one grid
+(each point warm-started from its neighbour, a rest phase prepended: `reproduce` and
+``--no-refine``); `sweep_with_baseline` runs a sequence and its baseline (last mode alone, or
+prefix) either way, and without refinement `repair`s the consistency rules; `run_parallel`
 spreads chains of sweeps over worker processes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -20,7 +23,7 @@ import numpy as np
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.optimal.globalize import optimize
-from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec
+from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec, solve_launch
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
 from testbed.optimal.problem import OcpSpec, launch_refusal
 
@@ -180,56 +183,106 @@ def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params
     return bsa
 
 
-def refine_points(model: CasadiModel, result: SweepResult,
-                  progress: Callable[[int, int, Solution], None] | None = None) -> SweepResult:
-    """Mesh-refine every point of a sweep the way a single solve is (`testbed.optimal.refine`).
+def point_spec(model: CasadiModel, sequence: Sequence[str], kind: str, value: float,
+               tf_max: float = DEFAULT_TF_MAX) -> OcpSpec:
+    """The problem of one sweep point as `testbed solve` states it (its own grid)."""
+    return (make_spec(tuple(sequence), tf=value, model=model) if kind == "tf"
+            else make_spec(tuple(sequence), tf_max=tf_max, q0=value, model=model))
 
-    The continuation runs on the sweep's one grid; each point's optimum is
-    then moved onto the grid `testbed solve` starts that problem on (`regrid`) and refined
-    from there on its own (near basins included), so a sweep point is the answer `solve`
-    gives for that problem.  The points are
-    independent and go two at a time (`fork_map`: both cores).
+
+_WORKER_MODELS: dict = {}
+
+
+def _solve_point_task(args) -> Solution:
+    """Worker: `solve_launch` of one sweep point (the model loaded once per worker)."""
+    source, params, sequence, kind, value, tf_max = args
+    key = (str(source), params)
+    if key not in _WORKER_MODELS:
+        _WORKER_MODELS[key] = model_from_source(source, params)
+    model = _WORKER_MODELS[key]
+    return solve_launch(model, point_spec(model, sequence, kind, value, tf_max), check=False)
+
+
+def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind: str,
+                    values: Sequence[float], tf_max: float = DEFAULT_TF_MAX, workers: int = 2,
+                    progress: Callable[[int, int, Solution], None] | None = None) -> list:
+    """Every point of every sequence solved by `solve_launch` on its own: the certified answer
+    `testbed solve` gives for that problem, by construction (issue 9: one problem, one answer).
+
+    A continuation sweep refined point by point reached other basins than the solve on some
+    points (``configs/sea.tb``, SEA at t_f = 0.8 s: 5.6354 against 5.6448 rad/s, 0.17 %):
+    a point's coarse basins and its refinement path depend on where it was started from.
+    The points are independent: on `workers` processes, each running whole solves (one core
+    each), the longest first; which process solves a point never changes its answer.  With
+    ``workers=1`` everything runs in this process (`testbed.optimal.parallel.in_this_process`).
+    It costs about 1.4x the continuation sweep refined point by point that it replaces (BRK->SEA
+    and SEA over t_f = 0.1 ... 1 s on the BSA: 17-20 s against 12-14 s on two workers).
     """
-    from testbed.optimal.parallel import fork_map, workers
-    from testbed.optimal.refine import refine, regrid
-
-    def certified(sol: Solution) -> Solution:
-        return refine(model, regrid(model, sol, _own_spec(model, sol.spec)))
-
-    sols = list(result.solutions)
-    step = max(1, workers())
+    values = list(values)
+    jobs = [(si, i) for i in (np.argsort(values)[::-1] if kind == "tf" else range(len(values)))
+            for si in range(len(sequences))]
+    sols = [[None] * len(values) for _ in sequences]
     t0 = time.perf_counter()
-    for a in range(0, len(sols), step):
-        idx = list(range(a, min(a + step, len(sols))))
-        for i, fine in zip(idx, fork_map([lambda s=sols[i]: certified(s) for i in idx])):
-            sols[i] = fine
+    done = 0
+
+    def record(job, sol):
+        nonlocal done
+        sols[job[0]][job[1]] = sol
+        done += 1
         if progress is not None:
-            progress(idx[-1] + 1, len(sols), sols[idx[-1]])
-    return dataclasses.replace(result, solutions=sols, wall_time=result.wall_time + time.perf_counter() - t0)
+            progress(done, len(jobs), sol)
+
+    if workers <= 1 or len(jobs) <= 1:
+        from testbed.optimal.parallel import in_this_process
+
+        with contextlib.ExitStack() as stack:
+            if workers <= 1:
+                stack.enter_context(in_this_process())
+            for job in jobs:
+                record(job, solve_launch(model, point_spec(model, sequences[job[0]], kind, values[job[1]],
+                                                           tf_max), check=False))
+    else:
+        from concurrent.futures import as_completed
+
+        source = str(model.saved_copy())  # workers load this model instead of recompiling
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(_solve_point_task, (source, None, tuple(sequences[si]), kind, values[i],
+                                                       tf_max)): (si, i) for si, i in jobs}
+            for fut in as_completed(futures):
+                record(futures[fut], fut.result())
+    wall = time.perf_counter() - t0
+    return [SweepResult(kind, tuple(seq), values, sols[si], wall) for si, seq in enumerate(sequences)]
 
 
-def _own_spec(model: CasadiModel, spec: OcpSpec) -> OcpSpec:
-    """`spec` on the grid a single solve of its problem gets (`make_spec` at its own t_f, not
-    the sweep's horizon), degrees and Ipopt options as they are."""
-    own = make_spec(spec.sequence, tf=spec.tf, tf_max=spec.tf_max, model=model).collocation
-    if [c.degree for c in own] != [c.degree for c in spec.collocation]:
-        return spec
-    return dataclasses.replace(spec, collocation=own)
+def baseline_sequence(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float]) -> tuple | None:
+    """What a sweep of `sequence` is compared with: its last mode alone where that can launch at
+    every value, else its prefix where that can (SEA for SEA->DEC), else nothing."""
+    sequence = tuple(sequence)
+
+    def launches(seq):
+        return len(sequence) > 1 and not any(launch_refusal(model, seq, v if kind == "q0" else 0.0) for v in values)
+
+    if launches(sequence[-1:]):
+        return sequence[-1:]
+    if launches(sequence[:-1]):
+        return sequence[:-1]
+    return None
 
 
 def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, values: Sequence[float],
                         tf_max: float = DEFAULT_TF_MAX, progress=None, workers: int = 2,
-                        refine: bool = False, refine_progress=None) -> list:
+                        refine: bool = False) -> list:
     """A user's sweep on both cores, consistent by construction.
 
-    Multi-phase sequence: the main process sweeps `sequence` (with progress)
-    while a worker sweeps its last mode alone (the baseline); then `repair`
-    enforces sequence >= baseline and, along t_f, monotonicity.  Single mode:
-    the two halves of the values are swept in parallel and joined by `repair`.
-
     refine : bool
-        Then mesh-refine every point of every result (`refine_points`): the
-        certified value a single solve reports.
+        Every point is the single solve of its problem (`certified_sweep`): mesh-refined and
+        certified, the value `testbed solve` reports for it; the baseline (below) too.
+        `progress` is told of each point as it is solved (of the sequence or the baseline).
+
+    Without `refine`, a continuation sweep on the sweep's one grid: multi-phase sequence: the
+    main process sweeps `sequence` (with progress) while a worker sweeps its last mode alone
+    (the baseline); then `repair` enforces sequence >= baseline and, along t_f, monotonicity.
+    Single mode: the two halves of the values are swept in parallel and joined by `repair`.
 
     Returns
     -------
@@ -237,55 +290,11 @@ def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, valu
         ``[main]`` or ``[main, baseline]``.
     """
     model = model_from_source(source, params)
-    results = _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers)
     if refine:
-        total = sum(len(r.values) for r in results)
-        done = [0]
-
-        def tick(n, _total, sol):
-            if refine_progress is not None:
-                refine_progress(done[0] + n, total, sol)
-
-        refined = []
-        for r in results:
-            refined.append(refine_points(model, r, tick))
-            done[0] += len(r.values)
-        results = refined
-        if len(results) == 2:  # refined independently, a point can end below its baseline's
-            results[0] = floor_refined(model, results[0], results[1])
-    return results
-
-
-def floor_refined(model: CasadiModel, main: SweepResult, base: SweepResult) -> SweepResult:
-    """Refined points of `main` below `base`'s refined point at the same value (its suffix or
-    prefix, refined on its own: BRK->SEA at t_f = 1 s ended at 5.8778 beside SEA's 5.8874 in a
-    sweep of 0.5 and 1 s), re-solved from that point's embedding on its grid, where it is a
-    floor, and refined again; the better of the two is kept."""
-    sols = list(main.solutions)
-    prefix = _is_prefix(main, base)
-    lead = len(main.sequence) - len(base.sequence)
-    for i, (sol, b) in enumerate(zip(sols, base.solutions)):
-        if sol is None or b is None or main.values[i] != base.values[i] \
-                or sol.objective >= b.objective - 1e-6 * max(abs(b.objective), 1.0):
-            continue
-        cols = (b.spec.collocation + sol.spec.collocation[len(base.sequence):] if prefix
-                else sol.spec.collocation[:lead] + b.spec.collocation)
-        spec = dataclasses.replace(sol.spec, collocation=cols)
-        try:
-            alt = optimize(model, spec, params=sol.params, baseline=None if prefix else b,
-                           prefix=b if prefix else None, n_starts=0, suffixes=False, ladder=False, refine=True)
-        except SolverError:
-            continue
-        if alt.objective > sol.objective:
-            alt.info["repaired_from"] = sol.objective
-            sols[i] = alt
-    return dataclasses.replace(main, solutions=sols)
-
-
-def _is_prefix(main: SweepResult, base: SweepResult) -> bool:
-    """`base` sweeps the prefix of `main`'s sequence (not its last mode)."""
-    return tuple(base.sequence) != tuple(main.sequence[-1:]) \
-        and tuple(base.sequence) == tuple(main.sequence[:len(base.sequence)])
+        base = baseline_sequence(model, sequence, kind, values)
+        return certified_sweep(model, [tuple(sequence)] + ([base] if base else []), kind, values,
+                               tf_max=tf_max, workers=workers, progress=progress)
+    return _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers)
 
 
 def _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers) -> list:
@@ -296,11 +305,9 @@ def _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers
     # (DEC or STG from rest: SEA->DEC's sweep stopped with "DEC cannot launch"), the prefix is,
     # embedded with the last phase at zero length (SEA->DEC came out at 4.66 rad/s at t_f = 1 s
     # against SEA's 5.88 with neither)
-    def launches(seq):
-        return len(sequence) > 1 and not any(launch_refusal(model, seq, v if kind == "q0" else 0.0) for v in values)
-
-    based = launches(sequence[-1:])
-    prefixed = not based and launches(sequence[:-1])
+    base = baseline_sequence(model, sequence, kind, values)
+    based = base is not None and base == sequence[-1:]
+    prefixed = base is not None and not based
     if workers <= 1 and based:
         base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max)
         main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=progress)
