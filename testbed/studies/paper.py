@@ -127,13 +127,16 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     saved = str(model.saved_copy())  # workers load this model instead of recompiling
     q0 = [math.radians(v) for v in q0_deg]
     tf_values = list(tf_values)
-    # balance two workers: BSA-tf alone; SEA-tf plus the whole q0 experiment.
-    # BSA-tf then gets the SEA embeddings in `repair` (only where needed).
-    tasks = [(saved, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None),
-                               ("brk_q0", ("BRK", "SEA"), "q0", q0, None)], DEFAULT_TF_MAX),
+    # balance two workers: BSA-tf alone (then the M-S-L's two points below); SEA-tf and the
+    # whole q0 experiment.  Work in s, paper set: 6.1 + 0.9 against 7.9 (8.05 with BRK->SEA's
+    # q0 sweep beside BSA-tf instead); calibrated set, measured in a slower spell: 8.6 + 1.3
+    # against 11.8 (11.8 either way).  BSA-tf then gets the SEA embeddings in `repair` (only
+    # where needed).
+    tasks = [(saved, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None)], DEFAULT_TF_MAX),
              (saved, params, [("sea_tf", ("SEA",), "tf", tf_values, None),
                                ("sea_q0", ("SEA",), "q0", q0, None),
-                               ("bsa_q0", ("STG", "SEA"), "q0", q0, "sea_q0")], DEFAULT_TF_MAX)]
+                               ("bsa_q0", ("STG", "SEA"), "q0", q0, "sea_q0"),
+                               ("brk_q0", ("BRK", "SEA"), "q0", q0, None)], DEFAULT_TF_MAX)]
     msl = Path(str(source)).with_name("sea.tb") if isinstance(source, (str, Path)) else None
     if msl is not None and msl.is_file() and 1.0 in tf_values and any(abs(v - 30) < 1e-9 for v in q0_deg):
         # for reference: the separate M-S-L actuator (lighter: no brake/clutch hubs)
