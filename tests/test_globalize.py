@@ -378,3 +378,37 @@ def test_an_embedded_prefix_is_attained_only_with_the_switch_reset(bsa_cal):
     plain = embed_prefix(sea.phases, spec.sequence)
     assert abs(plain[-1].x[0, psi_dot]) > 1.0  # it turned with the link until the switch
     assert ocp.attained(plain, p) is None
+
+
+def test_shared_optima_give_a_suffix_already_globalized_the_same_answer(bsa_cal, monkeypatch):
+    """Inside `shared_optima`, SEA after BRK->SEA (whose suffix it is) is not globalized again:
+    the same optimum as a solve of SEA alone, with no Ipopt run."""
+    from testbed.optimal import transcription
+    from testbed.optimal.globalize import shared_optima
+
+    monkeypatch.setattr("testbed.optimal.parallel._ONE", [True])  # every Ipopt run counted here
+    sea_spec = make_spec(("SEA",), tf=0.3, model=bsa_cal)
+    alone = optimize(bsa_cal, sea_spec)
+    runs = []
+    solve = transcription.Ocp.solve
+    monkeypatch.setattr(transcription.Ocp, "solve", lambda self, *a, **k: runs.append(1) or solve(self, *a, **k))
+    with shared_optima():
+        both = optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.3, model=bsa_cal))
+        before = len(runs)
+        again = optimize(bsa_cal, sea_spec)
+        assert len(runs) == before  # found, not solved
+        again.info["certificate"]["touched"] = True  # a copy: the shared one stays as it was
+        assert "touched" not in optimize(bsa_cal, sea_spec).info["certificate"]
+    assert both.objective >= alone.objective - 1e-9
+    assert again.objective == alone.objective and again.durations == alone.durations
+    assert again.info["effort"] == alone.info["effort"]
+    after = len(runs)
+    optimize(bsa_cal, sea_spec)  # outside, solved again
+    assert len(runs) > after
+    monkeypatch.setattr("testbed.optimal.parallel._ONE", [])
+    with shared_optima():  # the suffix solved in a helper process is shared by its caller
+        from testbed.optimal import globalize
+
+        optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.3, model=bsa_cal))
+        shared = [sol for key, sol in globalize._SHARED[-1].items() if sol.sequence == ("SEA",)]
+        assert len(shared) == 1 and shared[0].objective == alone.objective

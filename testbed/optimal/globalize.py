@@ -79,7 +79,10 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    refined there; ``info["screening"]`` records it.  Cold starts on a stiff
    degree-5 grid cost 250-400 Ipopt iterations each (configs/two_springs.tb:
    51 s for a certified solve, 7.4 s now).
-7. **Certificate** (`certify`): how many starts reached the best value within
+7. **Shared optima** (`shared_optima`): inside it, a problem already globalized in this
+   process (as another's suffix or prefix, say) is not globalized again; the certified
+   sweep solves BRK->SEA and then its SEA baseline at each point this way.
+8. **Certificate** (`certify`): how many starts reached the best value within
    0.1 %, the second basin's value, the embeddings used, a ``confidence``
    word; the starts of the best and near basins go on to the mesh refinement
    (`testbed.optimal.refine`), which re-solves them on finer grids.
@@ -90,6 +93,8 @@ these problems) and MUMPS scaling off (`testbed.optimal.ocp.IPOPT_DEFAULTS`).
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import dataclasses
 import math
 import os
@@ -103,7 +108,7 @@ import numpy as np
 from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel, MotorSource
 from testbed.naming import sequence_label
-from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal, spec_data,
+from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal, params_vector, spec_data,
                                      split_outputs, velocity_of)
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
@@ -672,6 +677,38 @@ def _sub_spec(spec: OcpSpec, model: CasadiModel | None, keep: slice) -> OcpSpec:
     return dataclasses.replace(spec, sequence=seq, collocation=tuple(cols))
 
 
+#: the globalized (unrefined) optima of this process's `optimize` calls while `shared_optima`
+#: is active, by problem: {key: Solution}
+_SHARED: list = []
+
+
+@contextlib.contextmanager
+def shared_optima():
+    """Within it, a problem globalized once is not globalized again in this process.
+
+    `optimize` is deterministic, so a second call of the same problem (same model, spec,
+    parameter values and options; no neighbour, suffix or prefix handed in) gets a copy of
+    the first one's optimum on the starting grid, and refines it if asked.  A certified sweep
+    solves BRK->SEA and then SEA at each point: the second finds SEA already globalized as the
+    first one's suffix (`testbed.studies.sweep.certified_sweep`).
+    """
+    _SHARED.append({})
+    try:
+        yield
+    finally:
+        _SHARED.pop()
+
+
+def _shared_key(model: CasadiModel, spec: OcpSpec, p: np.ndarray, n_starts: int, suffixes: bool,
+                ladder: bool) -> tuple:
+    return (id(model), repr(spec), np.asarray(p, dtype=float).tobytes(), n_starts, suffixes, ladder)
+
+
+def _share(key: tuple | None, sol: Solution) -> None:
+    if key is not None and _SHARED:
+        _SHARED[-1][key] = copy.deepcopy(sol)
+
+
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
              baseline: Solution | None = None, previous: Solution | None = None,
              n_starts: int = 12, suffixes: bool = True, ladder: bool = True,
@@ -722,8 +759,16 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     reason = launch_refusal(model, spec.sequence, spec.q0)
     if reason:
         raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
+    handed = baseline is not None or previous is not None or prefix is not None
+    key = None
+    if _SHARED and not handed:
+        key = _shared_key(model, spec, params_vector(model, params), n_starts, suffixes, ladder)
+        if key in _SHARED[-1]:
+            sol = copy.deepcopy(_SHARED[-1][key])
+            return refine_mesh(model, sol) if refine else sol
     if spec.screen_degree is not None:  # a stiff problem: globalized on its screening grid
-        return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine, prefix)
+        return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine, prefix,
+                         share=key)
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
@@ -753,6 +798,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     for st in planned:
         tasks[(st.label, st.variant)] = lambda st=st: solve_start(ocp, p, spec, st)
     done = dict(zip(tasks, fork_map(list(tasks.values()))))
+    if _SHARED:  # solved in a helper process perhaps: shared from here
+        for name, sub_spec in (("suffix", sub), ("prefix", pre)):
+            if done.get(name) is not None:
+                _share(_shared_key(model, sub_spec, p, n_starts, True, ladder), done[name])
     solved = {k: v for k, v in done.items() if isinstance(k, tuple)}
     baseline = done.get("suffix", baseline)
     prefix = done.get("prefix", prefix)
@@ -803,6 +852,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
             for k in effort:
                 effort[k] += prefix.info["effort"][k]
     sol.info["effort"] = effort
+    _share(key, sol)
     if refine:  # adds its own Ipopt runs to the effort
         sol = refine_mesh(model, sol)
     return sol
@@ -826,7 +876,7 @@ def _rollout_plan(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_starts: in
 
 
 def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine,
-              prefix=None) -> Solution:
+              prefix=None, share: tuple | None = None) -> Solution:
     """`optimize` of a stiff problem: the suffix sequence first (itself screened and lifted, so
     its value is the one its own solve gives), the globalization on the screening grid with the
     suffix's and the neighbour's screening-grid solutions as embedding and continuation, the
@@ -858,6 +908,7 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
     if own is not None and own.info.get("effort"):
         sol.info["effort"] = {k: sol.info["effort"][k] + own.info["effort"][k] for k in sol.info["effort"]}
+    _share(share, sol)
     return refine_mesh(model, sol) if refine else sol
 
 

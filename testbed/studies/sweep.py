@@ -193,14 +193,22 @@ def point_spec(model: CasadiModel, sequence: Sequence[str], kind: str, value: fl
 _WORKER_MODELS: dict = {}
 
 
-def _solve_point_task(args) -> Solution:
-    """Worker: `solve_launch` of one sweep point (the model loaded once per worker)."""
-    source, params, sequence, kind, value, tf_max = args
-    key = (str(source), params)
-    if key not in _WORKER_MODELS:
-        _WORKER_MODELS[key] = model_from_source(source, params)
-    model = _WORKER_MODELS[key]
-    return solve_launch(model, point_spec(model, sequence, kind, value, tf_max), check=False)
+def _solve_value(model: CasadiModel, sequences, kind: str, value: float, tf_max: float) -> list:
+    """`solve_launch` of every sequence at one sweep value, in order, in this process: a later
+    sequence that an earlier one globalized as its suffix or prefix (SEA in BRK->SEA) is not
+    globalized again (`testbed.optimal.globalize.shared_optima`; the same answer)."""
+    from testbed.optimal.globalize import shared_optima
+
+    with shared_optima():
+        return [solve_launch(model, point_spec(model, seq, kind, value, tf_max), check=False) for seq in sequences]
+
+
+def _solve_value_task(args) -> list:
+    """Worker: `_solve_value` (the model loaded once per worker)."""
+    source, sequences, kind, value, tf_max = args
+    if source not in _WORKER_MODELS:
+        _WORKER_MODELS[source] = model_from_source(source, None)
+    return _solve_value(_WORKER_MODELS[source], sequences, kind, value, tf_max)
 
 
 def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind: str,
@@ -212,46 +220,49 @@ def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind
     A continuation sweep refined point by point reached other basins than the solve on some
     points (``configs/sea.tb``, SEA at t_f = 0.8 s: 5.6354 against 5.6448 rad/s, 0.17 %):
     a point's coarse basins and its refinement path depend on where it was started from.
-    The points are independent: on `workers` processes, each running whole solves (one core
-    each), the longest first; which process solves a point never changes its answer.  With
-    ``workers=1`` everything runs in this process (`testbed.optimal.parallel.in_this_process`).
-    It costs about 1.4x the continuation sweep refined point by point that it replaces (BRK->SEA
-    and SEA over t_f = 0.1 ... 1 s on the BSA: 17-20 s against 12-14 s on two workers).
+    The values are independent: on `workers` processes, each running the solves of one value
+    whole (one core each), the longest first; which process solves a point never changes its
+    answer.  With ``workers=1`` everything runs in this process
+    (`testbed.optimal.parallel.in_this_process`).  A later sequence of `sequences` that is an
+    earlier one's suffix or prefix (the baseline) reuses its globalization (`_solve_value`).
+    It costs about 1.2-1.3x the continuation sweep refined point by point that it replaces
+    (BRK->SEA and SEA over t_f = 0.1 ... 1 s on the BSA, the CLI on two workers, alternated:
+    16.8-18.6 s against 12.7-16.7 s).
     """
     values = list(values)
-    jobs = [(si, i) for i in (np.argsort(values)[::-1] if kind == "tf" else range(len(values)))
-            for si in range(len(sequences))]
+    sequences = [tuple(seq) for seq in sequences]
+    order = list(np.argsort(values)[::-1]) if kind == "tf" else list(range(len(values)))
     sols = [[None] * len(values) for _ in sequences]
     t0 = time.perf_counter()
     done = 0
 
-    def record(job, sol):
+    def record(i, found):
         nonlocal done
-        sols[job[0]][job[1]] = sol
-        done += 1
-        if progress is not None:
-            progress(done, len(jobs), sol)
+        for si, sol in enumerate(found):
+            sols[si][i] = sol
+            done += 1
+            if progress is not None:
+                progress(done, len(values) * len(sequences), sol)
 
-    if workers <= 1 or len(jobs) <= 1:
+    if workers <= 1 or len(values) <= 1:
         from testbed.optimal.parallel import in_this_process
 
         with contextlib.ExitStack() as stack:
             if workers <= 1:
                 stack.enter_context(in_this_process())
-            for job in jobs:
-                record(job, solve_launch(model, point_spec(model, sequences[job[0]], kind, values[job[1]],
-                                                           tf_max), check=False))
+            for i in order:
+                record(i, _solve_value(model, sequences, kind, values[i], tf_max))
     else:
         from concurrent.futures import as_completed
 
         source = str(model.saved_copy())  # workers load this model instead of recompiling
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_solve_point_task, (source, None, tuple(sequences[si]), kind, values[i],
-                                                       tf_max)): (si, i) for si, i in jobs}
+            futures = {pool.submit(_solve_value_task, (source, sequences, kind, values[i], tf_max)): i
+                       for i in order}
             for fut in as_completed(futures):
                 record(futures[fut], fut.result())
     wall = time.perf_counter() - t0
-    return [SweepResult(kind, tuple(seq), values, sols[si], wall) for si, seq in enumerate(sequences)]
+    return [SweepResult(kind, seq, values, sols[si], wall) for si, seq in enumerate(sequences)]
 
 
 def baseline_sequence(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float]) -> tuple | None:
