@@ -1,6 +1,7 @@
 """The same request gives the same answer, run to run."""
 
 import numpy as np
+import pytest
 
 from testbed.optimal.launch import make_spec
 from testbed.optimal.globalize import optimize
@@ -95,3 +96,23 @@ def test_a_helper_with_large_results_does_not_wait_for_the_busy_caller():
     assert all(a.shape == (40_000,) for _, _, a in out[1])
     per_process = collections.Counter(pid for _, pid, _ in out[1])
     assert sorted(per_process.values()) == [2, 2], per_process
+
+
+def test_a_finished_tasks_core_goes_to_another_tasks_nested_map():
+    """`run_parallel` (reproduce's chains of sweeps) maps its jobs with `fork_map`: when one
+    job is done, its core runs the nested maps of another (here four 0.3 s tasks after a quick
+    job: two processes), and `while_waiting` runs in the caller once, while the jobs run."""
+    import collections
+    import os
+
+    from testbed.optimal.parallel import fork_map
+
+    waited = []
+    out = fork_map([lambda: "quick", lambda: _nested_large(4)], n=2,
+                   while_waiting=lambda: waited.append(os.getpid()))
+    assert waited == [os.getpid()] and out[0] == "quick"
+    assert len(collections.Counter(pid for _, pid, _ in out[1])) == 2
+    assert fork_map([lambda: 1], n=2, while_waiting=lambda: waited.append(0)) == [1] and waited[-1] == 0
+
+    with pytest.raises(ZeroDivisionError):  # the caller's error, once the jobs are collected
+        fork_map([lambda: 1, lambda: 2], n=2, while_waiting=lambda: 1 / 0)

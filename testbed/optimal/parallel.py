@@ -177,10 +177,12 @@ def _loop(tree: _Tree, job: _Map, emit) -> list:
             emit(i, False, exc)
 
 
-def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True) -> list:
+def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True,
+                while_waiting: Callable[[], None] | None = None) -> list:
     """``[task() for task in tasks]`` with helpers on borrowed (and `forced` new) cores; `here`:
     this process runs tasks too (a nested map), else it only waits (the top-level map: its
-    state stays what it was, as the tasks' caches die with the helpers)."""
+    state stays what it was, as the tasks' caches die with the helpers) and runs
+    `while_waiting` once the helpers are forked."""
     job = _Map(tree, tasks)
     out: dict = {}
 
@@ -188,6 +190,12 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True) -> list:
         out[i] = (ok, value)
 
     helpers = [_spawn(tree, job) for _ in range(min(forced, len(tasks)))]
+    failed = None
+    if while_waiting is not None and not here:
+        try:
+            while_waiting()
+        except BaseException as exc:  # noqa: BLE001 -- raised once the helpers are collected
+            failed = exc
     if here:
         helpers += _loop(tree, job, keep)
     lend = here  # a process that ran tasks holds a core
@@ -205,6 +213,8 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True) -> list:
             proc.join()
         if lend:
             tree.idle.acquire()  # and take one back before running on
+    if failed is not None:
+        raise failed
     results = []
     for i in range(len(tasks)):
         ok, value = out[i]
@@ -214,28 +224,36 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True) -> list:
     return results
 
 
-def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None) -> list[T]:
+def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None,
+             while_waiting: Callable[[], None] | None = None) -> list[T]:
     """``[task() for task in tasks]``, spread over `n` processes (default `workers`).
 
     Results come back in task order; an exception in a task is raised here.
     With one worker or one task everything runs in this process, else in `n`
     forked helpers.  A `fork_map` called inside a task shares the cores of the
     same tree (`_Tree`): it runs its tasks in its own process and forks a helper
-    onto a core another task has left idle, serially if none is.
+    onto a core another task has left idle, serially if none is.  `while_waiting`
+    runs here once the helpers are under way (after the tasks without them).
 
     >>> fork_map([lambda: 1, lambda: 2, lambda: 3])
     [1, 2, 3]
     """
     global _TREE
     if _TREE is not None:  # inside a task of a map: idle cores only
-        return _shared_map(_TREE, tasks) if len(tasks) > 1 else [task() for task in tasks]
+        out = _shared_map(_TREE, tasks) if len(tasks) > 1 else [task() for task in tasks]
+        if while_waiting is not None:
+            while_waiting()
+        return out
     n = workers() if n is None else n
     n = min(n, len(tasks))
     if n <= 1:
-        return [task() for task in tasks]
+        out = [task() for task in tasks]
+        if while_waiting is not None:
+            while_waiting()
+        return out
     _TREE = _Tree(mp.get_context("fork"))
     try:
-        return _shared_map(_TREE, tasks, forced=n, here=False)
+        return _shared_map(_TREE, tasks, forced=n, here=False, while_waiting=while_waiting)
     finally:
         shutil.rmtree(_TREE.folder, ignore_errors=True)
         _TREE = None

@@ -127,11 +127,12 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     saved = str(model.saved_copy())  # workers load this model instead of recompiling
     q0 = [math.radians(v) for v in q0_deg]
     tf_values = list(tf_values)
-    # balance two workers: BSA-tf alone (then the M-S-L's two points below); SEA-tf and the
-    # whole q0 experiment.  Work in s, paper set: 6.1 + 0.9 against 7.9 (8.05 with BRK->SEA's
-    # q0 sweep beside BSA-tf instead); calibrated set, measured in a slower spell: 8.6 + 1.3
-    # against 11.8 (11.8 either way).  BSA-tf then gets the SEA embeddings in `repair` (only
-    # where needed).
+    # two workers: BSA-tf alone (then the M-S-L's two points below); SEA-tf and the whole q0
+    # experiment.  Work in s, paper set: 6.1 + 0.9 against 7.9 (8.05 with BRK->SEA's q0 sweep
+    # beside BSA-tf instead); calibrated set, measured in a slower spell: 8.6 + 1.3 against
+    # 11.8; the worker done first lends its core to the other's starts (`run_parallel`: the
+    # calibrated reproduce's sweeps 11.0-13.5 -> 9.2-12.1 s, alternated).  BSA-tf then gets
+    # the SEA embeddings in `repair` (only where needed).
     tasks = [(saved, params, [("bsa_tf", ("BRK", "SEA"), "tf", tf_values, None)], DEFAULT_TF_MAX),
              (saved, params, [("sea_tf", ("SEA",), "tf", tf_values, None),
                                ("sea_q0", ("SEA",), "q0", q0, None),

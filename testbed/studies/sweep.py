@@ -137,18 +137,14 @@ def _sweeps_task(args) -> dict:
 
 def run_parallel(tasks: Sequence[tuple], workers: int = 2,
                  while_waiting: Callable[[], None] | None = None) -> list:
-    """Run `_sweeps_task` jobs on `workers` processes (each builds its own solvers);
-    `while_waiting` runs here once they are under way (in a row without workers)."""
-    if workers <= 1 or len(tasks) <= 1:
-        results = [_sweeps_task(t) for t in tasks]
-        if while_waiting is not None:
-            while_waiting()
-        return results
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-        results = pool.map(_sweeps_task, tasks)  # submitted: the workers are forked by now
-        if while_waiting is not None:
-            while_waiting()
-        return list(results)
+    """Run `_sweeps_task` jobs on `workers` forked processes (`fork_map`: in task order, each
+    building its own solvers); `while_waiting` runs here once they are under way (in a row
+    without workers).  The processes share one tree: when one has run out of jobs, its core
+    goes to the starts of another's points (`reproduce`: the q0 experiment's worker had
+    11.8 s of work, BSA-tf's 9.9 s, and then waited)."""
+    from testbed.optimal.parallel import fork_map
+
+    return fork_map([lambda t=t: _sweeps_task(t) for t in tasks], n=max(1, workers), while_waiting=while_waiting)
 
 
 def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None,
