@@ -34,6 +34,7 @@ from testbed.model import CasadiModel
 from testbed.naming import sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
 from testbed.optimal.parallel import fork_map
+from testbed.optimal.parallel import workers as fork_workers
 from testbed.report.plots import plot_energy, plot_sweep, warm_up
 from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
 
@@ -212,7 +213,9 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
                 pairs.append((f"t_f={tf:g}", r.solutions[i]))
     if pairs:
         plots.append(lambda: plot_energy(model, pairs, out / "energy.png"))
-    files = fork_map(plots)  # the figures on both cores (matplotlib's import and savefig: 2.3 s in a row)
+    # the figures at once, one process each (0.33 s of savefig apiece; two processes for three
+    # figures drew them in two rounds, 0.9 s)
+    files = fork_map(plots, n=len(plots) if fork_workers() > 1 else 1)
     (out / "reproduce.json").write_text(json.dumps(rep.to_dict(), indent=2, default=float) + "\n")
     files.append(out / "reproduce.json")
     return files
