@@ -220,15 +220,18 @@ def test_cli_sweep_stays_monotone(capsys):
     assert all(b >= a - 1e-6 for a, b in zip(res["objectives"], res["objectives"][1:]))
 
 
-def test_sweep_uses_two_workers(sea_cal):
-    """The single-mode sweep splits its values over this process and a worker: both must have solved."""
+def test_an_unrefined_sweep_gives_the_same_values_with_one_worker_or_two(sea_cal):
+    """One problem, one answer: a single mode's values were split in halves over two processes,
+    the lower half solved on its own horizon's grid (SEA-only on the BSA at 0.5 s: 4.1449 against
+    4.1797 rad/s with one worker).  Now the same chain either way; one worker is this process."""
     import os
 
     from testbed.studies.sweep import sweep_with_baseline
 
-    res = sweep_with_baseline(sea_cal, None, ("SEA",), "tf", [0.2, 0.4, 0.6], workers=2)
-    pids = {s.info["pid"] for s in res[0].solutions}
-    assert len(pids) == 2 and os.getpid() in pids
+    one, two = (sweep_with_baseline(sea_cal, None, ("SEA",), "tf", [0.2, 0.4, 0.6], workers=w)[0] for w in (1, 2))
+    assert one.objectives == two.objectives
+    assert [s.spec.collocation for s in one.solutions] == [s.spec.collocation for s in two.solutions]
+    assert {s.info["pid"] for s in one.solutions} == {os.getpid()}
 
 
 def test_a_sweep_of_a_sequence_whose_last_mode_cannot_launch(bsa_cal):

@@ -142,9 +142,11 @@ def run_parallel(tasks: Sequence[tuple], workers: int = 2,
     without workers).  The processes share one tree: when one has run out of jobs, its core
     goes to the starts of another's points (`reproduce`: the q0 experiment's worker had
     11.8 s of work, BSA-tf's 9.9 s, and then waited)."""
-    from testbed.optimal.parallel import fork_map
+    from testbed.optimal.parallel import fork_map, in_this_process
 
-    return fork_map([lambda t=t: _sweeps_task(t) for t in tasks], n=max(1, workers), while_waiting=while_waiting)
+    with in_this_process() if workers <= 1 else contextlib.nullcontext():
+        return fork_map([lambda t=t: _sweeps_task(t) for t in tasks], n=max(1, workers),
+                        while_waiting=while_waiting)
 
 
 def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params=None,
@@ -286,10 +288,10 @@ def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, valu
         certified, the value `testbed solve` reports for it; the baseline (below) too.
         `progress` is told of each point as it is solved (of the sequence or the baseline).
 
-    Without `refine`, a continuation sweep on the sweep's one grid: multi-phase sequence: the
-    main process sweeps `sequence` (with progress) while a worker sweeps its last mode alone
-    (the baseline); then `repair` enforces sequence >= baseline and, along t_f, monotonicity.
-    Single mode: the two halves of the values are swept in parallel and joined by `repair`.
+    Without `refine`, a continuation sweep on the sweep's one grid (`_sweep_pair`): the
+    baseline (the last mode alone, or the prefix), then `sequence` with it embedded at every
+    point (`repair` against a prefix, and along t_f for monotonicity); the same values with
+    one worker or two.
 
     Returns
     -------
@@ -301,43 +303,40 @@ def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, valu
         base = baseline_sequence(model, sequence, kind, values)
         return certified_sweep(model, [tuple(sequence)] + ([base] if base else []), kind, values,
                                tf_max=tf_max, workers=workers, progress=progress)
-    return _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers)
+    return _sweep_pair(model, sequence, kind, values, tf_max, progress, workers)
 
 
-def _sweep_pair(model, params, sequence, kind, values, tf_max, progress, workers) -> list:
+def _sweep_pair(model, sequence, kind, values, tf_max, progress, workers) -> list:
+    """The continuation sweep of `sequence` and of its baseline: the same computation with one
+    worker or two.  The baseline first (each point's starts on both cores: `fork_map`), then
+    the sequence with the baseline's point embedded at each value (or, for a prefix, `repair`
+    against it); ``workers=1`` runs everything in this process (`in_this_process`).
+
+    Solving the two sweeps side by side on a worker each (the sequence then `repair`ed against
+    its baseline) or a single mode's two halves apart gave other values with two workers than
+    with one: SEA-only over t_f = 0.1 ... 1 s, 4.1449 against 4.1797 rad/s at 0.5 s (its lower
+    half was solved on its own horizon's grid)."""
+    from testbed.optimal.parallel import in_this_process
+
     values = list(values)
     sequence = tuple(sequence)
-    source = str(model.saved_copy())  # workers load this model instead of recompiling
     # the last mode alone is the baseline where it can launch at every value; where it cannot
     # (DEC or STG from rest: SEA->DEC's sweep stopped with "DEC cannot launch"), the prefix is,
     # embedded with the last phase at zero length (SEA->DEC came out at 4.66 rad/s at t_f = 1 s
     # against SEA's 5.88 with neither)
-    base = baseline_sequence(model, sequence, kind, values)
-    based = base is not None and base == sequence[-1:]
-    prefixed = base is not None and not based
-    if workers <= 1 and based:
-        base = sweep(model, sequence[-1:], kind, values, tf_max=tf_max)
-        main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=progress)
-        return [main, base]
-    if workers <= 1 and prefixed:
-        pre = sweep(model, sequence[:-1], kind, values, tf_max=tf_max)
-        main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
-        return [repair(model, main, pre, prefix=True), pre]
-    if workers <= 1:
-        main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
-        return [repair(model, main, None) if kind == "tf" and len(sequence) > 1 else main]
-    with ProcessPoolExecutor(max_workers=1) as pool:
-        if based or prefixed:
-            sub = sequence[-1:] if based else sequence[:-1]
-            fut = pool.submit(_sweeps_task, (source, params, [("b", sub, kind, values, None)], tf_max))
-            main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=progress)
-            base = fut.result()["b"]
-            return [repair(model, main, base, prefix=prefixed), base]
-        order = sorted(values) if kind == "tf" else sorted(values, key=abs)
-        lo, hi = order[: (len(order) + 1) // 2], order[(len(order) + 1) // 2:]
-        fut = pool.submit(_sweeps_task, (source, params, [("hi", sequence, kind, hi, None)], tf_max)) if hi else None
-        a = sweep(model, sequence, kind, lo, tf_max=tf_max, progress=progress)
-        b = fut.result()["hi"] if fut is not None else None
-    sols = {v: s for r in (a, b) if r is not None for v, s in zip(r.values, r.solutions)}
-    main = SweepResult(kind, sequence, values, [sols[v] for v in values], a.wall_time + (b.wall_time if b else 0.0))
-    return [repair(model, main, None) if kind == "tf" else main]
+    base_seq = baseline_sequence(model, sequence, kind, values)
+    n = len(values) * (2 if base_seq else 1)
+
+    def told(offset):
+        return None if progress is None else (lambda k, _total, sol: progress(offset + k, n, sol))
+
+    with in_this_process() if workers <= 1 else contextlib.nullcontext():
+        if base_seq is None:
+            main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=told(0))
+            return [repair(model, main, None) if kind == "tf" and len(sequence) > 1 else main]
+        base = sweep(model, base_seq, kind, values, tf_max=tf_max, progress=told(0))
+        if base_seq == sequence[-1:]:
+            main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=told(len(values)))
+            return [main, base]
+        main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=told(len(values)))
+        return [repair(model, main, base, prefix=True), base]
