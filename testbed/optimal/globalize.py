@@ -108,8 +108,8 @@ import numpy as np
 from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel, MotorSource
 from testbed.naming import sequence_label
-from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal, params_vector, spec_data,
-                                     split_outputs, velocity_of)
+from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal,
+                                     params_vector, spec_data, split_outputs, velocity_of)
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
