@@ -325,8 +325,8 @@ def test_a_refined_sweep_point_is_the_solve_of_that_point(sea_cal):
     from testbed.optimal.launch import solve_launch
     from testbed.studies.sweep import sweep_with_baseline
 
-    # (at 0.4 s the sweep point's refinement hops between near basins, 3.676 -> 3.690 -> 3.688 ->
-    # 3.6926, and reaches the 320-interval cap unconverged, 0.02 % from the solve's 3.6932)
+    # (on sea.tb, another config than the BSA test below; a refined sweep's point is now the solve
+    # of its problem, so the two agree wherever the solve's refinement converges)
     values = [0.2, 0.3]
     res = sweep_with_baseline(sea_cal, None, ("SEA",), "tf", values, workers=1, refine=True)[0]
     for v, sol in zip(values, res.solutions):

@@ -245,9 +245,7 @@ def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind
     if workers <= 1 or len(values) <= 1:
         from testbed.optimal.parallel import in_this_process
 
-        with contextlib.ExitStack() as stack:
-            if workers <= 1:
-                stack.enter_context(in_this_process())
+        with in_this_process() if workers <= 1 else contextlib.nullcontext():
             for i in order:
                 record(i, _solve_value(model, sequences, kind, values[i], tf_max))
     else:
