@@ -23,26 +23,20 @@ unwritable folder only means no caching.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Sequence
 
 from testbed.model import CasadiModel, load_model
-from testbed.resources import data_path
+from testbed.resources import data_path, user_cache
 
 _ROOT = Path(__file__).resolve().parent
 
 
 def cache_dir() -> Path | None:
     """Where cached models live; None when ``TESTBED_CACHE=0``."""
-    if os.environ.get("TESTBED_CACHE", "1").strip().lower() in ("0", "no", "off", "false"):
-        return None
-    if os.environ.get("TESTBED_CACHE_DIR"):
-        return Path(os.environ["TESTBED_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "testbed" / "models"
+    return user_cache("models")
 
 
 def _shipped_files() -> list[Path]:

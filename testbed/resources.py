@@ -6,6 +6,7 @@ A light module (no compiler, no sympy): the commands that only load compiled mod
 
 from __future__ import annotations
 
+import os
 from importlib import resources
 from pathlib import Path
 
@@ -27,3 +28,20 @@ def data_path(name: str = "", package: str = "testbed.configs", folder: str = "c
     except (ModuleNotFoundError, TypeError):
         pass
     return _ROOT.parent / folder / name if name else _ROOT.parent / folder
+
+
+def user_cache(kind: str) -> Path | None:
+    """The folder of this user's cache of `kind` (``models``: `testbed.model_cache`; ``native``:
+    `testbed.optimal.native`), or None when ``TESTBED_CACHE=0``.
+
+    ``TESTBED_CACHE_DIR`` moves the cache: the models are kept in it, the other kinds in a folder
+    of that name inside it.  By default: ``$XDG_CACHE_HOME/testbed/<kind>``, or
+    ``~/.cache/testbed/<kind>``.
+    """
+    if os.environ.get("TESTBED_CACHE", "1").strip().lower() in ("0", "no", "off", "false"):
+        return None
+    if os.environ.get("TESTBED_CACHE_DIR"):
+        moved = Path(os.environ["TESTBED_CACHE_DIR"])
+        return moved if kind == "models" else moved / kind
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "testbed" / kind

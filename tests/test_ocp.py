@@ -286,14 +286,16 @@ def test_mapped_build_is_the_same_nlp(bsa_cal):
 
 
 @pytest.mark.parametrize("config", ["bsa.tb", "arm2_bsa.tb"])
-def test_mapped_derivatives_are_casadis(config):
+def test_mapped_derivatives_are_casadis(config, monkeypatch):
     """The mapped build's Jacobian, Hessian and gradient, assembled from one interval's
-    (`testbed.optimal.structured`), equal CasADi's own derivatives of the same NLP at random
-    points (a reset map between phases, several springs on the arm)."""
+    (`testbed.optimal.structured`) and evaluated as native code (`testbed.optimal.native`), equal
+    CasADi's own derivatives of the same NLP at random points (a reset map between phases,
+    several springs on the arm)."""
     import casadi as ca
     import numpy as np
 
     from testbed.compiler import compile_file
+    from testbed.optimal import native
     from testbed.optimal.transcription import IPOPT_DEFAULTS
 
     model = compile_file(CONFIGS / config, params="calibrated")
@@ -301,7 +303,12 @@ def test_mapped_derivatives_are_casadis(config):
     cols = tuple(Collocation("radau", 3, n) for n in (3, 4, 5)[:len(seq)])
     spec = make_spec(seq, tf=0.5, collocation=cols)
     mx = build_ocp(model, spec, mapped=True)
-    plain = ca.nlpsol("plain", "ipopt", mx._nlp, {"ipopt": dict(IPOPT_DEFAULTS), "print_time": False})
+    if native.enabled() and not native._STATE["failure"]:
+        assert all(b.rows_fn.class_name() == "External" for b in mx._structure[0])
+    # CasADi differentiates the NLP's own graph: the one whose interval Functions are SX
+    monkeypatch.setenv("TESTBED_NATIVE", "0")
+    symbolic = build_ocp(model, spec, mapped=True)
+    plain = ca.nlpsol("plain", "ipopt", symbolic._nlp, {"ipopt": dict(IPOPT_DEFAULTS), "print_time": False})
     rng = np.random.default_rng(11)
     for _ in range(3):
         w = rng.normal(size=mx.nw) * 0.3

@@ -18,6 +18,9 @@ small: their derivatives come from CasADi's SX AD.  The values are CasADi's
 (tested against its own derivatives of the same NLP at random points), at the
 mapped build's cost: an arm's 40-interval NLP is ready for Ipopt in 0.2 s
 instead of 1.4 s, and an iteration costs about what the SX build's does.  The
+interval's three Functions (rows, Jacobian, Hessian) are evaluated as compiled
+C where a compiler is available (`mapped_block`, `testbed.optimal.native`: the
+same values, 15x faster than CasADi's virtual machine).  The
 SX build's Hessian pattern keeps a few entries that are always zero (the
 first phase's duration against some of its states); this one omits them, so
 MUMPS may pivot differently (`testbed.optimal.transcription.build_ocp`).
@@ -30,10 +33,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from testbed.optimal.native import native
+
 
 @dataclass
 class MappedBlock:
-    """One phase's mapped interval rows.
+    """One phase's mapped interval rows (`mapped_block` builds it).
 
     Attributes
     ----------
@@ -43,26 +48,38 @@ class MappedBlock:
         Decision-vector index of each local variable ``[vec(X); u; T]`` per interval.
     rows : ndarray (N, ny)
         NLP row of each output of `fn` per interval.
+    rows_fn, jac, hess : casadi.Function
+        What is evaluated: `fn`, the nonzeros of its Jacobian in ``z = [vec(X); u; T]``
+        (``(z, p)``) and of the upper triangle of the Hessian of ``mu' y`` (``(z, p, mu)``),
+        as native code where it is available (`testbed.optimal.native`).
+    jac_sparsity, hess_sparsity : casadi.Sparsity
+        The patterns of those nonzeros.
     """
 
     fn: ca.Function
     cols: np.ndarray
     rows: np.ndarray
+    rows_fn: ca.Function
+    jac: ca.Function
+    hess: ca.Function
+    jac_sparsity: ca.Sparsity
+    hess_sparsity: ca.Sparsity
 
 
-def _local(block: MappedBlock, n_params: int):
-    """The interval's outputs, Jacobian nonzeros and Hessian-of-``mu' y`` nonzeros (SX Functions)."""
-    f = block.fn
-    X, u, T = (ca.SX.sym(n, *f.size_in(i)) for i, n in enumerate(("X", "u", "T")))
+def mapped_block(fn: ca.Function, cols: np.ndarray, rows: np.ndarray, n_params: int) -> MappedBlock:
+    """A phase's block: `fn`'s derivatives taken in SX (a few dozen variables), then the three
+    Functions compiled together (`testbed.optimal.native.native`; the same values either way)."""
+    X, u, T = (ca.SX.sym(n, *fn.size_in(i)) for i, n in enumerate(("X", "u", "T")))
     p = ca.SX.sym("p", n_params)
     z = ca.vertcat(ca.vec(X), u, T)
-    y = f(X, u, T, p)
+    y = fn(X, u, T, p)
     mu = ca.SX.sym("mu", y.numel())
     J = ca.jacobian(y, z)
     H = ca.triu(ca.hessian(ca.dot(mu, y), z)[0])
-    jac = ca.Function("interval_jac", [z, p], [_nonzeros(J)])
-    hess = ca.Function("interval_hess", [z, p, mu], [_nonzeros(H)])
-    return J.sparsity(), H.sparsity(), jac, hess
+    jac = ca.Function(fn.name() + "_jac", [z, p], [_nonzeros(J)])
+    hess = ca.Function(fn.name() + "_hess", [z, p, mu], [_nonzeros(H)])
+    rows_fn, jac, hess = native([fn, jac, hess])
+    return MappedBlock(fn, cols, rows, rows_fn, jac, hess, J.sparsity(), H.sparsity())
 
 
 def _nonzeros(M: ca.SX) -> ca.SX:
@@ -70,7 +87,7 @@ def _nonzeros(M: ca.SX) -> ca.SX:
 
 
 def derivative_functions(w: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, blocks: list[MappedBlock],
-                         small_rows: np.ndarray) -> dict:
+                         small_rows: np.ndarray, g_small: ca.MX) -> dict:
     """``grad_f``, ``jac_g`` and ``hess_lag`` for Ipopt (CasADi's nlpsol options).
 
     Parameters
@@ -79,13 +96,14 @@ def derivative_functions(w: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, blocks: list[Ma
     f, g : the NLP's objective and rows (MX).
     blocks : the mapped interval blocks (their rows are NLP rows of `g`).
     small_rows : the rows of `g` outside every block, in order.
+    g_small : those rows as an expression of `w` and `p` that calls no block (so it expands to SX).
     """
     nw, ng = w.numel(), g.numel()
     n_params = p.numel() - 1  # the parameter vector, then the objective direction
     x_in, p_in = ca.MX.sym("x", nw), ca.MX.sym("p", p.numel())
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
     # the small rows and the objective: CasADi's SX AD on an expanded Function of w
-    small = ca.Function("small", [w, p], [f, g[small_rows.tolist()]]).expand()
+    small = ca.Function("small", [w, p], [f, g_small]).expand()
     ws, ps = ca.SX.sym("w", nw), ca.SX.sym("p", p.numel())
     fs, gs = small(ws, ps)
     ls, lgs = ca.SX.sym("lf"), ca.SX.sym("lg", len(small_rows))
@@ -102,7 +120,7 @@ def derivative_functions(w: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, blocks: list[Ma
                 small_hess(x_in, p_in, lam_f, lam_g[small_rows.tolist()]))]
     pv = p_in[:n_params]
     for b in blocks:
-        Jsp, Hsp, jac, hess = _local(b, n_params)
+        Jsp, Hsp, jac, hess = b.jac_sparsity, b.hess_sparsity, b.jac, b.hess
         N = b.cols.shape[0]
         Z = ca.reshape(x_in[b.cols.reshape(-1).tolist()], b.cols.shape[1], N)
         MU = ca.reshape(lam_g[b.rows.reshape(-1).tolist()], b.rows.shape[1], N)

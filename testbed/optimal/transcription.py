@@ -46,7 +46,7 @@ import numpy as np
 from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
-from testbed.optimal.structured import MappedBlock, derivative_functions
+from testbed.optimal.structured import derivative_functions, mapped_block
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, params_vector,
                                      spec_data, split_outputs, terminal_value, velocity_index)
 
@@ -438,8 +438,12 @@ class Ocp:
         direction = ca.MX.sym("direction")
         g, kinds, phases = [], [], []
 
-        def add_g(expr, kind_list, phase):
+        small = []  # the rows outside the mapped blocks (their derivatives: `derivative_functions`)
+
+        def add_g(expr, kind_list, phase, in_block=False):
             g.append(expr)
+            if not in_block:
+                small.append(expr)
             kinds.extend(kind_list)
             phases.extend([phase] * len(kind_list))
 
@@ -465,12 +469,13 @@ class Ocp:
                    for j in range(1, d + 1)]
             # the SX build's row order: at each point its collocation rows, then its path rows
             rows_k = [e for j in range(d) for e in (res[j], pathf(Xk[:, j + 1], uk, pk))]
-            interval = ca.Function(f"interval_{ph}", [Xk, uk, Tk, pk], [ca.vertcat(*rows_k)])
+            # one name for every phase: the compiled library of a mode's grid is then the same in every
+            # sequence that has it (`testbed.optimal.native` keys it by its C source)
+            interval = ca.Function("interval", [Xk, uk, Tk, pk], [ca.vertcat(*rows_k)])
             T = w[self.idx_T[ph]]
             T_all.append(T)
             X = ca.reshape(w[iX.reshape(-1).tolist()], nx, N * (d + 1))
             U = ca.reshape(w[iU.reshape(-1).tolist()], nu, N)
-            Y = interval.map(N)(X, U, T, p)
             x_start = X[:, 0]
             if x_prev_end is not None:
                 add_g(x_start - gmap(x_prev_end, p), [("eq",)] * nx, ph)
@@ -478,9 +483,11 @@ class Ocp:
                 add_g(pathf(x_start, U[:, 0], p), path_kinds, ph)
             ny = d * (nx + npath)
             rows = len(kinds) + np.arange(N * ny).reshape(N, ny)
-            add_g(ca.vec(Y), ([("eq",)] * nx + path_kinds) * (d * N), ph)
             cols = np.hstack([iX.reshape(N, -1), iU, np.full((N, 1), self.idx_T[ph])])
-            blocks.append(MappedBlock(interval, cols, rows))
+            block = mapped_block(interval, cols, rows, model.n_params)
+            blocks.append(block)
+            Y = block.rows_fn.map(N)(X, U, T, p)
+            add_g(ca.vec(Y), ([("eq",)] * nx + path_kinds) * (d * N), ph, in_block=True)
             x_prev_end = X[:, -1]
         value = terminal_value(model, spec.objective, self.vidx, x_prev_end, p)
         add_g(sum(T_all), [("tf",)], None)
@@ -492,7 +499,7 @@ class Ocp:
         in_blocks = np.zeros(self.ng, dtype=bool)
         for b in blocks:
             in_blocks[b.rows.reshape(-1)] = True
-        self._structure = (blocks, np.flatnonzero(~in_blocks))
+        self._structure = (blocks, np.flatnonzero(~in_blocks), ca.vertcat(*small))
         self._solvers = {}
 
     def prepare(self, *variants: str) -> None:
@@ -526,7 +533,9 @@ class Ocp:
             elif variant == "lbfgs":
                 ipopt.update(LBFGS_IPOPT)
             ipopt.update(self.spec.ipopt)
-            opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+            # no multipliers of the parameters: they would differentiate the native interval
+            # Functions (`testbed.optimal.native`), which only the assembled derivatives evaluate
+            opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "calc_lam_p": False}
             if self._solvers:  # the first instance's derivative functions serve every variant
                 first = next(iter(self._solvers.values()))
                 opts.update({key: first.get_function(name) for key, name in SHARED_DERIVATIVES})

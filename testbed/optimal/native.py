@@ -1,0 +1,141 @@
+"""Native code for the NLP's interval Functions: compiled C in place of CasADi's SX virtual machine.
+
+A mapped NLP (`testbed.optimal.transcription.Ocp`, `testbed.optimal.structured`) spends its
+evaluations in three small Functions per phase: one interval's collocation and path rows, their
+Jacobian and the Hessian of their weighted sum.  CasADi evaluates SX Functions with a virtual
+machine that interprets one instruction at a time; for the BSA's launch that was 21 % of an
+Ipopt iteration (1.33 ms), and the same Functions as compiled C take 1.4 % of a 1.00 ms one.
+
+`native` writes the Functions as C (`casadi.CodeGenerator`), compiles them into one shared
+library with the system's C compiler and loads them back (`casadi.external`).  The C performs
+the virtual machine's operations in its order, in IEEE double precision with no contraction into
+fused multiply-adds (``-ffp-contract=off``), so the values are the same bits (tested): Ipopt takes
+the same iterations to the same optimum whether or not a compiler is there, and the answers of
+two machines do not depend on it.
+
+The libraries are kept on disk under a hash of their C source (``native/`` beside the compiled
+models of `testbed.model_cache`, see `testbed.resources.user_cache`): a grid is compiled once
+per machine (0.2 s per phase), later commands load it in a millisecond.  With
+``TESTBED_CACHE=0`` they go to a temporary folder of the process.  Where no C compiler works
+(``CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH), or with ``TESTBED_NATIVE=0``, the
+Functions are returned as they are and CasADi's virtual machine evaluates them: the same values,
+slower.  `status` says which.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import casadi as ca
+
+from testbed.resources import user_cache
+
+#: compiler flags: optimized, position independent, no fused multiply-adds (bit-identical values)
+FLAGS = ("-O1", "-shared", "-fPIC", "-ffp-contract=off")
+
+_LOADED: dict[str, list[ca.Function]] = {}  # source hash -> the loaded Functions
+_STATE = {"compiler": None, "failure": None, "compiled": 0, "loaded": 0, "scratch": None}
+
+
+def enabled() -> bool:
+    """Native code unless ``TESTBED_NATIVE=0`` (or ``no``/``off``/``false``)."""
+    return os.environ.get("TESTBED_NATIVE", "1").strip().lower() not in ("0", "no", "off", "false")
+
+
+def status() -> str:
+    """One line: whether the interval Functions run as native code, and why not."""
+    if not enabled():
+        return "native code off (TESTBED_NATIVE=0): CasADi's virtual machine evaluates the NLP"
+    if _STATE["failure"]:
+        return f"native code unavailable ({_STATE['failure']}): CasADi's virtual machine evaluates the NLP"
+    return (f"native code: {_STATE['compiled']} libraries compiled, {_STATE['loaded']} loaded "
+            f"with {_compiler() or 'no compiler'}")
+
+
+def native(functions: Sequence[ca.Function]) -> list[ca.Function]:
+    """`functions` as compiled C (one shared library), or `functions` themselves where native
+    code is off or no C compiler works.  Each returned Function has the name, inputs and outputs
+    of its original and gives the same values; the first (an NLP's interval rows, whose derivatives
+    `testbed.optimal.structured` assembles itself) gets CasADi's finite differences as its
+    derivative only so that `casadi.nlpsol` can build its unused multiplier function
+    (``calc_lam_p`` is off: nothing evaluates them).
+
+    >>> fast = native([interval, jac, hess])      # doctest: +SKIP
+    """
+    functions = list(functions)
+    if not functions or not enabled() or _STATE["failure"]:
+        return functions
+    gen = ca.CodeGenerator("testbed_native", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    key = hashlib.sha256(" ".join(FLAGS).encode() + b"\0" + source.encode()).hexdigest()[:32]
+    if key not in _LOADED:
+        try:
+            try:
+                _LOADED[key] = _load(functions, _library(key, source))
+            except RuntimeError:  # a damaged file in the folder: compiled again once
+                (_folder() / f"{key}.so").unlink(missing_ok=True)
+                _LOADED[key] = _load(functions, _library(key, source))
+        except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+            text = str(exc).strip()
+            _STATE["failure"] = text.splitlines()[0][:200] if text else type(exc).__name__
+            return functions
+    return _LOADED[key]
+
+
+def _load(functions: list, library: Path) -> list:
+    loaded = [ca.external(f.name(), str(library), {"enable_fd": i == 0}) for i, f in enumerate(functions)]
+    _STATE["loaded"] += 1
+    return loaded
+
+
+def _compiler() -> str | None:
+    if _STATE["compiler"] is None:
+        names = [os.environ["CC"].split()[0]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+        _STATE["compiler"] = next((p for p in map(shutil.which, names) if p), "")
+    return _STATE["compiler"] or None
+
+
+def _folder() -> Path:
+    folder = user_cache("native")
+    if folder is not None:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if os.access(folder, os.W_OK):
+                return folder
+        except OSError:
+            pass
+    if _STATE["scratch"] is None:  # no cache: a folder of this process, removed at its exit
+        _STATE["scratch"] = tempfile.mkdtemp(prefix="testbed-native-")
+        owner = os.getpid()
+        atexit.register(lambda: os.getpid() == owner and shutil.rmtree(_STATE["scratch"], ignore_errors=True))
+    return Path(_STATE["scratch"])
+
+
+def _library(key: str, source: str) -> Path:
+    """The shared library of `source`: from the folder if there, else compiled into it (written
+    aside and renamed, so a concurrent reader never loads half a file)."""
+    folder = _folder()
+    library = folder / f"{key}.so"
+    if library.is_file():
+        return library
+    cc = _compiler()
+    if cc is None:
+        raise OSError("no C compiler (set CC, or install cc, gcc or clang)")
+    with tempfile.TemporaryDirectory(prefix=f".{key}-", dir=folder) as tmp:
+        c_file, built = Path(tmp) / "functions.c", Path(tmp) / "functions.so"
+        c_file.write_text(source)
+        run = subprocess.run([cc, *FLAGS, "-o", str(built), str(c_file), "-lm"], capture_output=True, text=True)
+        if run.returncode != 0 or not built.is_file():
+            raise OSError(f"{Path(cc).name} failed: {(run.stderr or run.stdout).strip()[:200]}")
+        os.replace(built, library)
+    _STATE["compiled"] += 1
+    return library
