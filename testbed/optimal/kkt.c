@@ -12,8 +12,10 @@
  *                            zero diagonal; two duals freed by one primal node would form a rank-one
  *                            block, a zero pivot), and dense nodes (a phase duration enters every
  *                            collocation row) go last;
- *   factorization (ma27bd_)  an up-looking LDL^T without pivoting (the elimination tree and the
- *                            exact column counts first, then one row of L at a time); a pivot
+ *   factorization (ma27bd_)  an up-looking LDL^T without pivoting (at the first factorization
+ *                            after an analysis the elimination tree, the exact column counts and
+ *                            the patterns of L's rows and columns; then, every time, one row of L
+ *                            at a time, arithmetic only); a pivot
  *                            below CNTL(1) * 1e-6 times its row's largest entry, zero or NaN makes
  *                            the matrix "singular" (IFLAG = -5), and Ipopt then regularizes it
  *                            (delta_c, delta_w) as it does for MA27; INFO(15) is the number of
@@ -314,7 +316,9 @@ static void permuted(ix n, ix nz, const ix *irn, const ix *icn, const ix *iperm,
     Ap[0] = 0;
 }
 
-static ix need_iw(ix n, ix nz, ix nnzl) { return H_SIZE + n + (n + 1) + nnzl + 4 * n + (n + 1) + 2 * nz + 8; }
+static ix need_iw(ix n, ix nz, ix nnzl) {
+    return H_SIZE + n + (n + 1) + nnzl + 4 * n + (n + 1) + 2 * nz + (n + 1) + nnzl + 8;
+}
 static ix need_a(ix n, ix nz, ix nnzl) { return nz + nnzl + 3 * n + 8; }
 
 /* Counts the analyses in this process: ma27bd_ finds the matrix's permuted pattern and
@@ -389,7 +393,8 @@ void ma27bd_(ix *N, ix *NZ, const ix *irn, const ix *icn, double *A, ix *la, ix 
     }
     /* integer layout */
     ix *h = iw, *P = iw + H_SIZE, *Lp = P + n, *Li = Lp + n + 1, *parent = Li + nnzl, *lnz = parent + n,
-       *flag = lnz + n, *pattern = flag + n, *Ap = pattern + n, *Ar = Ap + n + 1, *Ae = Ar + nz;
+       *flag = lnz + n, *pattern = flag + n, *Ap = pattern + n, *Ar = Ap + n + 1, *Ae = Ar + nz,
+       *Rp = Ae + nz, *Ri = Rp + n + 1;
     /* double layout: the input values stay in A[0, nz) */
     double *Lx = A + nz, *D = Lx + nnzl, *Y = D + n, *rowmax = Y + n;
     ix key = n >= 2 ? ikeep[2 * n + 1] : 0;
@@ -404,6 +409,33 @@ void ma27bd_(ix *N, ix *NZ, const ix *irn, const ix *icn, double *A, ix *la, ix 
         }
         Lp[0] = 0;
         for (ix k = 0; k < n; k++) Lp[k + 1] = Lp[k] + lnz[k];
+        /* the pattern of every row of L (Ri, in the order its entries are computed: a topological
+         * order of the elimination tree's reach) and of every column (Li): both depend on the
+         * structure only, so later factorizations do arithmetic alone */
+        ix q = 0;
+        Rp[0] = 0;
+        for (ix k = 0; k < n; k++) {
+            ix top = n;
+            flag[k] = k;
+            lnz[k] = 0;
+            for (ix p = Ap[k]; p < Ap[k + 1]; p++) {
+                ix i = Ar[p];
+                if (i < k) {
+                    ix len = 0;
+                    for (; flag[i] != k; i = parent[i]) {
+                        pattern[len++] = i;
+                        flag[i] = k;
+                    }
+                    while (len > 0) pattern[--top] = pattern[--len];
+                }
+            }
+            for (; top < n; top++) {
+                ix i = pattern[top];
+                Ri[q++] = i;
+                Li[Lp[i] + lnz[i]++] = k;
+            }
+            Rp[k + 1] = q;
+        }
         h[H_N] = n;
         h[H_NNZL] = nnzl;
         h[H_PERM] = H_SIZE;
@@ -427,32 +459,18 @@ void ma27bd_(ix *N, ix *NZ, const ix *irn, const ix *icn, double *A, ix *la, ix 
     double rel = (cntl[0] > 0 ? cntl[0] : 1e-8) * RELATIVE_PIVOT;
     ix negative = 0;
     for (ix k = 0; k < n; k++) {
-        ix top = n;
-        flag[k] = k;
-        lnz[k] = 0;
-        for (ix p = Ap[k]; p < Ap[k + 1]; p++) {
-            ix i = Ar[p];
-            Y[i] += A[Ae[p]];
-            if (i < k) {
-                ix len = 0;
-                for (; flag[i] != k; i = parent[i]) {
-                    pattern[len++] = i;
-                    flag[i] = k;
-                }
-                while (len > 0) pattern[--top] = pattern[--len];
-            }
-        }
+        lnz[k] = 0; /* column k's entries so far (rows after k add them) */
+        for (ix p = Ap[k]; p < Ap[k + 1]; p++) Y[Ar[p]] += A[Ae[p]];
         double d = Y[k];
         Y[k] = 0.0;
-        for (; top < n; top++) {
-            ix i = pattern[top];
+        for (ix q = Rp[k]; q < Rp[k + 1]; q++) {
+            ix i = Ri[q];
             double yi = Y[i];
             Y[i] = 0.0;
             ix end = Lp[i] + lnz[i];
             for (ix p = Lp[i]; p < end; p++) Y[Li[p]] -= Lx[p] * yi;
             double l = yi / D[i];
             d -= l * yi;
-            Li[end] = k;
             Lx[end] = l;
             lnz[i]++;
         }
