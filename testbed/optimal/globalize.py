@@ -61,8 +61,9 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    (4 each before), which pays for the rest.
 3. **Best of** all successful starts (run on both cores, `fork_map`; the suffix
    sequence's solve, the ladder and the rollout starts, which depend on neither,
-   are one map, so no core waits while the suffix's solve is left: the structural
-   starts follow it); each start's label, Ipopt status,
+   are one map, so no core waits while the suffix's solve is left; the suffix's, the
+   prefix's and the ladder's tasks each go on to solve the structural start they
+   yield, in the same worker, so it does not wait for the rest of the map); each start's label, Ipopt status,
    objective, iterations and time are kept in ``solution.info["starts"]``.
    `SolverError` (with every status) if none succeeded -- never a fake optimum.
 4. **Floor repair**: if the best is below the value of a structural start (a
@@ -773,20 +774,27 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
     x0 = spec_data(model, spec, p).x0
-    # the suffix sequence and the continuation ladder are independent: one core each (`fork_map`)
+    # the suffix sequence and the continuation ladder are independent: one core each (`fork_map`);
+    # each task then solves the structural start it yields (`_then_its_start`), so that start
+    # runs as soon as its source is there, not after every task of the map
     tasks = {}
     sub = suffix_spec(spec, model) if len(spec.sequence) > 1 else None
     if baseline is None and suffixes and sub is not None and launch_refusal(model, sub.sequence, sub.q0) is None:
         # its NLP is built here, before the fork: a worker's cache dies with it, so a build
         # there was repeated by every later solve of this problem in this process
         _prepare_suffixes(model, sub)
-        tasks["suffix"] = lambda: _optimize_or_none(model, sub, params=p, n_starts=n_starts, ladder=ladder)
+        tasks["suffix"] = _then_its_start(
+            lambda: _optimize_or_none(model, sub, params=p, n_starts=n_starts, ladder=ladder),
+            lambda sol: _embedded(sol, spec), ocp, p, spec)
     pre = prefix_spec(spec, model) if len(spec.sequence) > 1 else None
     if prefix is None and suffixes and pre is not None and launch_refusal(model, pre.sequence, pre.q0) is None:
         cached_ocp(model, pre).prepare("fast")
-        tasks["prefix"] = lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder)
+        tasks["prefix"] = _then_its_start(
+            lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder),
+            lambda sol: _prefixed(model, spec, p, sol), ocp, p, spec)
     if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
-        tasks["ladder"] = lambda: _ladder(model, ocp, p, spec, n_starts)
+        tasks["ladder"] = _then_its_start(lambda: _ladder(model, ocp, p, spec, n_starts),
+                                          lambda out: _continued(model, spec, p, x0, out[0])[0], ocp, p, spec)
     # the rollout starts do not depend on the suffix, the prefix or the ladder: they run beside
     # them, so no core waits while one of those is left (planned as if the structural starts
     # will come; if none does, the rollouts that takes more are solved with them below)
@@ -798,41 +806,44 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     for st in planned:
         tasks[(st.label, st.variant)] = lambda st=st: solve_start(ocp, p, spec, st)
     done = dict(zip(tasks, fork_map(list(tasks.values()))))
+    presolved = {}  # the structural starts the tasks solved, as `solve_point` takes them
+    for name in ("suffix", "prefix", "ladder"):
+        if name in done:
+            done[name], ran = done[name]
+            if ran is not None:
+                presolved[ran[0]] = ran[1]
     if _SHARED:  # solved in a helper process perhaps: shared from here
         for name, sub_spec in (("suffix", sub), ("prefix", pre)):
             if done.get(name) is not None:
                 _share(_shared_key(model, sub_spec, p, n_starts, True, ladder), done[name])
-    solved = {k: v for k, v in done.items() if isinstance(k, tuple)}
+    solved = {**presolved, **{k: v for k, v in done.items() if isinstance(k, tuple)}}
     baseline = done.get("suffix", baseline)
     prefix = done.get("prefix", prefix)
     previous, rungs = done.get("ladder", (previous, []))
     starts: list[Start] = []
     floor, floor_start = None, None
     if previous is not None:
-        if spec.tf is not None and previous.spec.tf is not None and previous.spec.tf <= spec.tf \
-                and previous.spec.q0 == spec.q0 and rest_holding(model, previous.phases[0].mode, p, x0):
-            ph = prepend_rest(previous.phases, spec.tf - previous.tf)
-            if len(ph) == len(spec.sequence):
-                starts.append(Start("continuation-tf", ph))
-                floor, floor_start = previous.objective, starts[-1]
-        else:
-            starts.append(Start("continuation", previous.phases))
+        st, value = _continued(model, spec, p, x0, previous)
+        if st is not None:
+            starts.append(st)
+            if value is not None:
+                floor, floor_start = value, st
     if baseline is not None:
-        ph = embed(baseline.phases, spec.sequence)
-        if ph is not None:
-            starts.append(Start("embedding", ph))
+        st = _embedded(baseline, spec)
+        if st is not None:
+            starts.append(st)
             if floor is None or baseline.objective > floor:
-                floor, floor_start = baseline.objective, starts[-1]
+                floor, floor_start = baseline.objective, st
     if prefix is not None:
-        ph = embed_prefix(prefix.phases, spec.sequence, reset=lambda mode, x: model.g(mode)(x, p))
-        if ph is not None:
-            starts.append(Start("prefix-embedding", ph))
+        st = _prefixed(model, spec, p, prefix)
+        if st is not None:
+            starts.append(st)
             # a floor where it is feasible here as it stands: the prefix's grid is this one's
             # (the launch phase's: `suffix_spec`/`prefix_spec`) and the reset leaves its value
             # (SEA->STG: from this start Ipopt's barrier wandered to 5.8534 below SEA's 5.8786)
-            value = ocp.attained(ph, p, spec)
+            value = ocp.attained(st.phases, p, spec)
             if value is not None and (floor is None or value > floor):
-                floor, floor_start = value, starts[-1]
+                floor, floor_start = value, st
     starts.extend(planned if starts or not planned else _rollout_plan(model, p, spec, n_starts, False, continued))
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start, solved=solved)
     sol.info["certificate"] = certify(sol, sol.info["starts"])
@@ -856,6 +867,43 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if refine:  # adds its own Ipopt runs to the effort
         sol = refine_mesh(model, sol)
     return sol
+
+
+def _continued(model: CasadiModel, spec: OcpSpec, p: np.ndarray, x0: np.ndarray,
+               previous: Solution | None) -> tuple[Start | None, float | None]:
+    """The continuation start from `previous` (a shorter t_f's solution with a rest phase
+    prepended, or another q0's solution as it is) and the floor it gives (None: none)."""
+    if previous is None:
+        return None, None
+    if spec.tf is not None and previous.spec.tf is not None and previous.spec.tf <= spec.tf \
+            and previous.spec.q0 == spec.q0 and rest_holding(model, previous.phases[0].mode, p, x0):
+        ph = prepend_rest(previous.phases, spec.tf - previous.tf)
+        return (Start("continuation-tf", ph), previous.objective) if len(ph) == len(spec.sequence) else (None, None)
+    return Start("continuation", previous.phases), None
+
+
+def _embedded(baseline: Solution | None, spec: OcpSpec) -> Start | None:
+    """The suffix's solution with the leading phases at zero length (`embed`)."""
+    ph = None if baseline is None else embed(baseline.phases, spec.sequence)
+    return None if ph is None else Start("embedding", ph)
+
+
+def _prefixed(model: CasadiModel, spec: OcpSpec, p: np.ndarray, prefix: Solution | None) -> Start | None:
+    """The prefix's solution with the last phases at zero length, in the switches' resets."""
+    ph = None if prefix is None else embed_prefix(prefix.phases, spec.sequence,
+                                                  reset=lambda mode, x: model.g(mode)(x, p))
+    return None if ph is None else Start("prefix-embedding", ph)
+
+
+def _then_its_start(produce, start_of, ocp: Ocp, p: np.ndarray, spec: OcpSpec):
+    """A task: `produce()` (the suffix's, the prefix's or the ladder's solve), then the Ipopt run
+    of the structural start it yields (``start_of(result)``, None: none) in the same worker, as
+    `solve_point` would run it later.  Returns ``(result, ((label, variant), run) or None)``."""
+    def task():
+        out = produce()
+        st = start_of(out) if out is not None and (not isinstance(out, tuple) or out[0] is not None) else None
+        return out, (None if st is None else ((st.label, st.variant), solve_start(ocp, p, spec, st)))
+    return task
 
 
 def _rollout_plan(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_starts: int, structural: bool,
