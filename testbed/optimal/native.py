@@ -27,8 +27,10 @@ from __future__ import annotations
 import atexit
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import Sequence
@@ -76,7 +78,10 @@ def native(functions: Sequence[ca.Function]) -> list[ca.Function]:
     for f in functions:
         gen.add(f)
     source = gen.dump()
-    key = hashlib.sha256(" ".join(FLAGS).encode() + b"\0" + source.encode()).hexdigest()[:32]
+    # the machine's architecture too: a cache folder shared between machines (an NFS home) keeps
+    # one library per architecture instead of replacing the other's
+    tag = f"{sys.platform} {platform.machine()} {' '.join(FLAGS)}"
+    key = hashlib.sha256(tag.encode() + b"\0" + source.encode()).hexdigest()[:32]
     if key not in _LOADED:
         try:
             try:
