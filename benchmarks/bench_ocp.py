@@ -218,6 +218,15 @@ def main():
         del os.environ["TESTBED_LINEAR_SOLVER"]
         refine._OCPS.clear()
         print(f"testbed's LDL^T against MUMPS: {mumps / both:.2f}x faster")
+        # the same, with CasADi's virtual machine evaluating the interval Functions (no native code)
+        from testbed.optimal import native
+
+        print(native.status())
+        os.environ["TESTBED_NATIVE"] = "0"
+        vm = bench_certified(compile_file(CONFIG, params=args.params), max(1, args.repeats // 2))
+        del os.environ["TESTBED_NATIVE"]
+        refine._OCPS.clear()
+        print(f"native interval Functions against CasADi's virtual machine: {vm / both:.2f}x faster")
         bench_cli(args.repeats)
         obj, it, wall, status = plain_opti(model)
         print(f"plain Opti BRK->SEA t_f = 1 s (cold, defaults): v = {obj:.4f} rad/s, {it} it, {wall:.2f} s, {status}")
