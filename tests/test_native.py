@@ -3,7 +3,6 @@ CasADi's virtual machine, the same optimum, a disk cache, and a fallback where n
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -37,41 +36,31 @@ def _blocks(model, spec):
 SPEC = dict(tf=0.6, collocation=(Collocation("radau", 3, 5), Collocation("radau", 3, 9)))
 
 
-def test_native_functions_give_the_virtual_machines_bits(bsa_cal, fresh):
-    """Each phase's rows, Jacobian and Hessian nonzeros, compiled, equal the SX Functions'
-    values exactly (no fused multiply-adds, the same operations in the same order) at seeded
-    random points, and are kept on disk under their source's hash."""
-    blocks = _blocks(bsa_cal, make_spec(("BRK", "SEA"), **SPEC))
+def test_native_functions_give_the_virtual_machines_bits(bsa_cal, fresh, monkeypatch):
+    """Each phase's rows, Jacobian and Hessian nonzeros, compiled, equal the values of the same
+    NLP built without native code (CasADi's virtual machine on its SX Functions) exactly (no
+    fused multiply-adds, the same operations in the same order) at seeded random points, and
+    are kept on disk under their source's hash."""
+    spec = make_spec(("BRK", "SEA"), **SPEC)
+    blocks = _blocks(bsa_cal, spec)
     if native._STATE["failure"]:
         pytest.skip(f"no native code here: {native.status()}")
     assert native._STATE["compiled"] == len(blocks) and len(list(fresh.glob("*.so"))) == len(blocks)
+    monkeypatch.setenv("TESTBED_NATIVE", "0")
+    plain = _blocks(bsa_cal, spec)
     rng = np.random.default_rng(5)
     p0 = bsa_cal.p0()
-    for b in blocks:
-        assert b.rows_fn.class_name() == "External" and b.fn.class_name() == "SXFunction"
+    for b, vm in zip(blocks, plain):
+        assert b.rows_fn.class_name() == "External" and vm.jac.class_name() == "SXFunction"
         X, u, T = (rng.normal(size=b.fn.size_in(i)) for i in range(3))
         z = np.concatenate([X.ravel(order="F"), u.ravel(), T.ravel()])
         mu = rng.normal(size=b.fn.size1_out(0))
         for _ in range(5):
             p = p0 * rng.uniform(0.5, 1.5, p0.size)
-            sym = _symbolic_derivatives(b, bsa_cal.n_params)
-            pairs = ((b.fn(X, u, T, p), b.rows_fn(X, u, T, p)), (sym[0](z, p), b.jac(z, p)),
-                     (sym[1](z, p, mu), b.hess(z, p, mu)))
-            for vm, compiled in pairs:
-                assert np.array_equal(np.array(vm), np.array(compiled))
-
-
-def _symbolic_derivatives(block, n_params):
-    """The block's Jacobian and Hessian Functions as SX (what `mapped_block` compiles)."""
-    fn = block.fn
-    X, u, T = (ca.SX.sym(n, *fn.size_in(i)) for i, n in enumerate(("X", "u", "T")))
-    p = ca.SX.sym("p", n_params)
-    z = ca.vertcat(ca.vec(X), u, T)
-    y = fn(X, u, T, p)
-    mu = ca.SX.sym("mu", y.numel())
-    J, H = ca.jacobian(y, z), ca.triu(ca.hessian(ca.dot(mu, y), z)[0])
-    nz = lambda M: ca.vertcat(*M.nonzeros())  # noqa: E731
-    return ca.Function("j", [z, p], [nz(J)]), ca.Function("h", [z, p, mu], [nz(H)])
+            pairs = ((vm.rows_fn(X, u, T, p), b.rows_fn(X, u, T, p)), (vm.jac(z, p), b.jac(z, p)),
+                     (vm.hess(z, p, mu), b.hess(z, p, mu)))
+            for a, c in pairs:
+                assert np.array_equal(np.array(a), np.array(c))
 
 
 def test_a_second_build_loads_what_the_first_compiled(bsa_cal, fresh, monkeypatch):

@@ -897,11 +897,12 @@ def _prefixed(model: CasadiModel, spec: OcpSpec, p: np.ndarray, prefix: Solution
 
 def _then_its_start(produce, start_of, ocp: Ocp, p: np.ndarray, spec: OcpSpec):
     """A task: `produce()` (the suffix's, the prefix's or the ladder's solve), then the Ipopt run
-    of the structural start it yields (``start_of(result)``, None: none) in the same worker, as
+    of the structural start it yields (``start_of(result)``, None: none; a failed solve yields
+    none) in the same worker, as
     `solve_point` would run it later.  Returns ``(result, ((label, variant), run) or None)``."""
     def task():
         out = produce()
-        st = start_of(out) if out is not None and (not isinstance(out, tuple) or out[0] is not None) else None
+        st = start_of(out)
         return out, (None if st is None else ((st.label, st.variant), solve_start(ocp, p, spec, st)))
     return task
 
