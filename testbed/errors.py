@@ -205,6 +205,11 @@ class RequestError(TestbedError):
     """An optimization request that cannot be posed (t_f <= 0, bounds that cannot hold)."""
 
 
+class OutputError(TestbedError):
+    """A file or folder the command was asked to write that cannot be written there (a missing
+    folder, a folder where a file was asked for, no permission): said before any work starts."""
+
+
 class SolverError(TestbedError):
     """The optimizer did not succeed; `status` is Ipopt's status string."""
 

@@ -203,3 +203,36 @@ def test_zero_detection_is_not_fooled():
     assert _is_zero((a + b - (a / b + 1) * b))
     assert not _is_zero(a - b + 1e-6 * a)
     assert not _is_zero(sp.tanh(a) - a)
+
+
+# --- outputs that cannot be written: said before any work, exit 2 ----------------------
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--csv", "{tmp}/missing/run.csv"],
+     "--csv: cannot write '{tmp}/missing/run.csv': the folder '{tmp}/missing' does not exist"),
+    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--plot", "{tmp}"],
+     "--plot: '{tmp}' is a folder; give a file name"),
+    (["sweep", "{bsa}", "--sequence", "SEA", "--tf", "0.5:1:0.5", "--csv", "{tmp}/a.txt/points.csv"],
+     "--csv: cannot write '{tmp}/a.txt/points.csv': '{tmp}/a.txt' is a file, not a folder"),
+    (["reproduce", "--out", "{tmp}/a.txt"], "--out: '{tmp}/a.txt' is a file, not a folder"),
+    (["compile", "{bsa}", "--out", "{tmp}/a.txt/model"],
+     "--out: cannot create the folder '{tmp}/a.txt/model': '{tmp}/a.txt' is a file, not a folder"),
+    (["experiment", "delay", "{bsa}", "-o", "{tmp}/no/plan.csv"],
+     "--output: cannot write '{tmp}/no/plan.csv': the folder '{tmp}/no' does not exist"),
+])
+def test_an_output_that_cannot_be_written_is_refused_before_the_work(argv, message, tmp_path, capsys, monkeypatch):
+    """It was an internal error (exit 70) after the whole solve, when the CSV was written."""
+    import testbed.optimal.launch as launch
+
+    def never(*a, **k):
+        raise AssertionError("the command ran before its outputs were checked")
+
+    monkeypatch.setattr(launch, "solve_launch", never)
+    (tmp_path / "a.txt").write_text("a file")
+    fill = {"bsa": str(CONFIGS / "bsa.tb"), "tmp": str(tmp_path)}
+    code = main([a.format(**fill) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.strip() == "error: " + message.format(**fill)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # nothing written

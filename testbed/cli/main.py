@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
-from testbed.errors import RequestError, TestbedError
+from testbed.errors import OutputError, RequestError, TestbedError
 from testbed.model import SwitchKind
 from testbed.naming import parse_sequence, sequence_label
 
@@ -305,7 +306,43 @@ def build_parser() -> argparse.ArgumentParser:
     optimal_commands.register(sub)
     identify_commands.register(sub)
     arm_commands.register(sub)
+    for command in sub.choices.values():  # what each command writes, checked before it runs
+        command.set_defaults(_outputs=[(a.dest, a.option_strings[-1], OUTPUT_METAVARS[a.metavar])
+                                       for a in command._actions if a.metavar in OUTPUT_METAVARS])
     return parser
+
+
+#: the metavars of the options that name something a command writes: a file or a folder
+OUTPUT_METAVARS = {"F": "file", "CSV": "file", "DIR": "folder"}
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Raise `OutputError` for an output a command could not write where its option says:
+    a file in a folder that does not exist or is not writable, a folder given for a file, a
+    file given for a folder.  Run before the command starts, so a long solve does not end in
+    a failed write.  A folder output may not exist yet (the commands create it)."""
+    for dest, flag, kind in getattr(args, "_outputs", []):
+        value = getattr(args, dest, None)
+        if not value:  # not asked for (or ``--gif`` without a name: next to the plot)
+            continue
+        path = Path(value)
+        if kind == "file":
+            if path.is_dir():
+                raise OutputError(f"{flag}: '{value}' is a folder; give a file name")
+            folder = path.parent
+            if not folder.is_dir():
+                what = f"'{folder}' is a file, not a folder" if folder.exists() else f"the folder '{folder}' does not exist"
+                raise OutputError(f"{flag}: cannot write '{value}': {what}")
+        else:
+            if path.exists() and not path.is_dir():
+                raise OutputError(f"{flag}: '{value}' is a file, not a folder")
+            folder = path
+            while not folder.exists() and folder != folder.parent:  # the first folder that exists
+                folder = folder.parent
+            if not folder.is_dir():
+                raise OutputError(f"{flag}: cannot create the folder '{value}': '{folder}' is a file, not a folder")
+        if not os.access(folder, os.W_OK):
+            raise OutputError(f"{flag}: cannot write '{value}': no permission to write in '{folder}'")
 
 
 #: the exit code of a command whose reader closed the pipe (128 + SIGPIPE, as a shell reports it)
@@ -321,8 +358,6 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         # the reader (e.g. `| head -1`) has what it wanted: stop quietly, and keep the
         # interpreter's final flush from complaining about the closed stdout
-        import os
-
         try:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         except (OSError, ValueError):  # pragma: no cover - stdout without a file descriptor
@@ -334,6 +369,7 @@ def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_outputs(args)
         return int(args.func(args) or 0)
     except TestbedError as exc:
         print(exc.render(), file=sys.stderr)  # a MultipleErrors renders every diagnostic
@@ -344,8 +380,6 @@ def _run(argv: list[str] | None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
-        import os
-
         if os.environ.get("TESTBED_DEBUG"):
             raise
         print(

@@ -168,12 +168,15 @@ def certificate_text(cert: dict) -> str:
     >>> certificate_text({"confidence": "high", "agree": 1, "starts": 8, "second_basin": 5.8598,
     ...                   "embeddings": ["embedding"], "agree_final_grid": 3, "basins_final_grid": 3})
     'high: 1 of 8 starts within 0.1 % of the best, 3 of 3 basins re-solved on the final grid, next basin 5.8598 rad/s, embeddings embedding'
+    >>> certificate_text({"confidence": "low", "agree": 1, "starts": 1, "second_basin": None, "embeddings": []})
+    'low: 1 of 1 starts within 0.1 % of the best, no other basin, embeddings none'
     """
-    second = f"{cert['second_basin']:.4f}" if cert["second_basin"] is not None else "none"
+    second = (f"next basin {cert['second_basin']:.4f} rad/s" if cert["second_basin"] is not None
+              else "no other basin")
     final = (f", {cert['agree_final_grid']} of {cert['basins_final_grid']} basins re-solved on the final grid"
              if "agree_final_grid" in cert else "")
     return (f"{cert['confidence']}: {cert['agree']} of {cert['starts']} starts within 0.1 % of the best{final}, "
-            f"next basin {second} rad/s, embeddings {', '.join(cert['embeddings']) or 'none'}")
+            f"{second}, embeddings {', '.join(cert['embeddings']) or 'none'}")
 
 
 def discretization_text(disc: dict) -> str:
