@@ -236,3 +236,25 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_work(argv, messa
     assert code == 2, err
     assert err.strip() == "error: " + message.format(**fill)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # nothing written
+
+
+# --- a horizon longer than a launch problem may be ---------------------------------------
+
+
+def test_a_long_horizon_is_refused_with_its_reason(capsys):
+    """t_f = 100 s took two minutes on 4000 intervals and gave 3.48 rad/s, below the 5.89 of
+    t_f = 1 s (the rule says never below: extra time can be spent at rest)."""
+    from testbed.errors import RequestError
+    from testbed.optimal.problem import MAX_HORIZON, OcpSpec
+    from testbed.optimal.throw import ThrowSpec
+
+    code = main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--tf", "100"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error: --tf = 100 s is longer than a launch problem may be (at most 10 s)")
+    code = main(["sweep", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--tf", "1:12:5"])
+    assert code == 2 and "--tf = 11 s is longer" in capsys.readouterr().err
+    for make in (lambda: OcpSpec(("SEA",), tf=MAX_HORIZON * 1.01), lambda: OcpSpec(("SEA",), tf_max=20.0),
+                 lambda: ThrowSpec((("shoulder", ("SEA",)),), tf=11.0)):
+        with pytest.raises(RequestError, match="at most 10 s"):
+            make()
+    assert OcpSpec(("SEA",), tf=MAX_HORIZON).tf == MAX_HORIZON

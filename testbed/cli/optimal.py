@@ -69,6 +69,9 @@ def _spec(args, model):
         raise RequestError(f"--tf must be positive, got {tf:g} s (a launch needs time)")
     if tf_max is not None and tf_max <= 0:
         raise RequestError(f"--tf-max must be positive, got {tf_max:g} s")
+    from testbed.optimal.problem import check_horizon
+
+    check_horizon(tf if tf is not None else tf_max, "--tf" if tf is not None else "--tf-max")
     return make_spec(args.sequence, tf=tf, tf_max=tf_max, q0=q0, direction=args.direction, model=model)
 
 
@@ -193,6 +196,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if kind == "tf" and min(values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(values):g} s")
     tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else 0.5
+    from testbed.optimal.problem import check_horizon
+
+    check_horizon(max(values), "--tf") if kind == "tf" else check_horizon(tf_max, "--tf-max")
     with progress_bar(f"sweep {kind}", quiet=args.json) as update:
         def progress(done: int, total: int, sol) -> None:
             update(done, total, f"last {sol.objective:.3f} rad/s")
@@ -235,6 +241,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
               else list(Q0_VALUES_DEG))
     if min(tf_values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(tf_values):g} s")
+    from testbed.optimal.problem import check_horizon
+
+    check_horizon(max(tf_values), "--tf")
     source = args.file or DEFAULT_CONFIG
     if args.library:
         from testbed.model_cache import compile_cached

@@ -27,14 +27,28 @@ from testbed.errors import RequestError
 from testbed.model import CasadiModel
 
 
+#: the longest horizon of a launch problem [s].  The launch itself takes about a second (the BSA's
+#: optimum at 2, 3, 5 and 10 s is its 1 s value within 0.1 %: the rest is time spent at rest), but
+#: the grid has 40 intervals per second on a uniform mesh: 10 s took 11 s to solve, 20 s 60-85 s
+#: (on 800 intervals, past the refinement's cap, so not refined), and 100 s two minutes for
+#: 3.48 rad/s against 5.89 at 1 s (its continuation ladder never reaches a short horizon)
+MAX_HORIZON = 10.0
+
+
 def check_horizon(tf: float | None, what: str = "the final time") -> float:
-    """`tf` if it is a positive finite time, else `RequestError` (one wording everywhere).
+    """`tf` if it is a positive finite time of at most `MAX_HORIZON`, else `RequestError`
+    (one wording everywhere).
 
     >>> check_horizon(0.5)
     0.5
     """
     if tf is None or not (tf > 0 and math.isfinite(tf)):
         raise RequestError(f"{what} must be positive and finite, got {tf!r} s (a launch needs time)")
+    if tf > MAX_HORIZON:
+        raise RequestError(
+            f"{what} = {tf:g} s is longer than a launch problem may be (at most {MAX_HORIZON:g} s): a launch "
+            f"takes about a second and the rest of a longer horizon is spent at rest, while the grid's "
+            f"40 intervals per second would make it a problem of minutes")
     return float(tf)
 
 

@@ -38,7 +38,7 @@ from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.parallel import fork_map
-from testbed.optimal.problem import params_vector
+from testbed.optimal.problem import check_horizon, params_vector
 from testbed.optimal.simulate import rk4_step, segments_of, simulate
 
 OBJECTIVE_FUNCTION = "throw_objective"
@@ -211,8 +211,7 @@ class ThrowSpec:
     def __post_init__(self):
         if (self.tf is None) == (self.tf_max is None):
             raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
-        if not (self.horizon > 0 and math.isfinite(self.horizon)):
-            raise RequestError(f"the final time must be positive and finite, got {self.horizon!r} s")
+        check_horizon(self.horizon, "t_f")
 
     @property
     def horizon(self) -> float:

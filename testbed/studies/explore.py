@@ -44,6 +44,7 @@ from testbed.errors import RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
+from testbed.optimal.problem import check_horizon
 from testbed.optimal.values import parse_values
 from testbed.report.incremental import IncrementalCsv, read_rows
 from testbed.report.plots import COLUMN_WIDTH, _plt
@@ -165,6 +166,7 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
             for kind, tf, q0_deg, tf_max in cases:
                 if tf is not None and tf <= 0:
                     raise RequestError(f"{path}: t_f must be positive, got {tf}")
+                check_horizon(tf if tf is not None else tf_max, f"{path}: t_f" if tf is not None else f"{path}: tf_max")
                 if seqs == "all":
                     seq_list = [c.sequence for c in admissible_sequences(model, max_phases, math.radians(q0_deg)) if not c.pruned]
                 else:
