@@ -17,7 +17,8 @@ file, line and column, every time.
 
 ``TESTBED_CACHE=0`` turns the cache off; ``TESTBED_CACHE_DIR`` moves it (default
 ``$XDG_CACHE_HOME/testbed/models`` or ``~/.cache/testbed/models``).  An
-unwritable folder only means no caching.
+unwritable folder only means no caching.  The folder keeps the models used last
+(`testbed.resources.prune_cache`: 200; a model is about 110 KB).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 from typing import Sequence
 
 from testbed.model import CasadiModel, load_model
-from testbed.resources import data_path, user_cache
+from testbed.resources import data_path, mark_used, prune_cache, user_cache
 
 _ROOT = Path(__file__).resolve().parent
 
@@ -87,7 +88,9 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
     key = model_key(path, params, hysteresis, libraries) if folder is not None else None
     if key is not None and (folder / key / "model.json").is_file():
         try:
-            return load_model(folder / key)
+            model = load_model(folder / key)
+            mark_used(folder / key)
+            return model
         except Exception:  # a damaged entry: compile afresh and replace it
             shutil.rmtree(folder / key, ignore_errors=True)
     from testbed.compiler import compile_file
@@ -95,6 +98,7 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
     model = compile_file(path, params=params, hysteresis=hysteresis, libraries=tuple(libraries))
     if key is not None:
         _store(model, folder, key)
+        prune_cache("models")
     return model
 
 

@@ -7,6 +7,8 @@ A light module (no compiler, no sympy): the commands that only load compiled mod
 from __future__ import annotations
 
 import os
+import re
+import shutil
 from importlib import resources
 from pathlib import Path
 
@@ -45,3 +47,46 @@ def user_cache(kind: str) -> Path | None:
         return moved if kind == "models" else moved / kind
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "testbed" / kind
+
+
+#: the entries a cache keeps, the most recently used: a compiled model is about 110 KB, a native
+#: library about 30 KB (a sweep or an arm's experiment adds a few dozen of either)
+CACHE_KEEP = {"models": 200, "native": 400}
+
+_ENTRY = re.compile(r"[0-9a-f]{32}(\.so)?")
+
+
+def mark_used(entry: Path) -> None:
+    """Note that a cache entry was just used (its mtime: `prune_cache` keeps the recent ones)."""
+    try:
+        os.utime(entry)
+    except OSError:
+        pass
+
+
+def prune_cache(kind: str, keep: int | None = None) -> int:
+    """Remove all but the `keep` (``CACHE_KEEP[kind]``) most recently used entries of the cache
+    `kind` (`user_cache`); other files and folders in it are left alone.  Returns how many were
+    removed.  A process that was about to load a removed entry compiles it again (a cache
+    miss), so pruning while others run is safe.
+    """
+    folder = user_cache(kind)
+    keep = CACHE_KEEP[kind] if keep is None else keep
+    if folder is None or not folder.is_dir():
+        return 0
+    entries = []
+    for entry in folder.iterdir():
+        if _ENTRY.fullmatch(entry.name):
+            try:
+                entries.append((entry.stat().st_mtime, entry))
+            except OSError:  # removed meanwhile
+                pass
+    entries.sort(reverse=True)
+    removed = 0
+    for _, entry in entries[keep:]:
+        try:
+            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+            removed += 1
+        except OSError:
+            pass
+    return removed

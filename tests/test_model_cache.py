@@ -91,3 +91,38 @@ def test_the_cache_can_be_turned_off_and_survives_a_damaged_entry(tmp_path, monk
     (entry / "model.json").write_text("{ not json")
     _same(compile_cached(cfg), compile_file(cfg))  # compiled afresh
     _same(compile_cached(cfg), compile_file(cfg))  # and stored again
+
+
+def test_the_caches_keep_their_most_recently_used_entries(tmp_path, monkeypatch):
+    """The folders were never pruned (76 native libraries after one session's runs): each
+    keeps `CACHE_KEEP` entries, the ones used last, and leaves anything else in it alone."""
+    import os
+    import time
+
+    from testbed import resources
+
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setitem(resources.CACHE_KEEP, "models", 2)
+    configs = []
+    for i, text in enumerate(["M-S-L\nL: Link(a = rigid)\n", "M-S-B-C-L\n", "M-S-C-L\n"]):
+        configs.append(tmp_path / f"c{i}.tb")
+        configs[-1].write_text(text)
+    cache = tmp_path / "cache"
+    (cache / "native").mkdir(parents=True)  # another kind's folder inside the models' one
+    keys = [model_key(c) for c in configs]
+    compile_cached(configs[0])
+    compile_cached(configs[1])
+    past = time.time() - 100
+    os.utime(cache / keys[1], (past, past))  # c1 older than c0 now ...
+    os.utime(cache / keys[0], (past - 50, past - 50))
+    compile_cached(configs[1])  # ... until a hit marks it used
+    compile_cached(configs[2])  # a third entry: the least recently used one (c0) goes
+    left = sorted(p.name for p in cache.iterdir())
+    assert left == sorted([keys[1], keys[2], "native"])
+    so = cache / "native"
+    for i in range(4):
+        (so / f"{i:032x}.so").write_bytes(b"x")
+        os.utime(so / f"{i:032x}.so", (past + i, past + i))
+    (so / "notes.txt").write_text("not an entry")
+    assert resources.prune_cache("native", keep=2) == 2
+    assert sorted(p.name for p in so.iterdir()) == [f"{2:032x}.so", f"{3:032x}.so", "notes.txt"]

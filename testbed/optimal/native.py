@@ -16,7 +16,8 @@ two machines do not depend on it.
 The libraries are kept on disk under a hash of their C source (``native/`` beside the compiled
 models of `testbed.model_cache`, see `testbed.resources.user_cache`): a grid is compiled once
 per machine (0.2 s per phase), later commands load it in a millisecond.  With
-``TESTBED_CACHE=0`` they go to a temporary folder of the process.  Where no C compiler works
+``TESTBED_CACHE=0`` they go to a temporary folder of the process.  The folder keeps the 400
+libraries used last (`testbed.resources.prune_cache`).  Where no C compiler works
 (``CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH), or with ``TESTBED_NATIVE=0``, the
 Functions are returned as they are and CasADi's virtual machine evaluates them: the same values,
 slower.  `status` says which.
@@ -37,7 +38,7 @@ from typing import Sequence
 
 import casadi as ca
 
-from testbed.resources import user_cache
+from testbed.resources import mark_used, prune_cache, user_cache
 
 #: compiler flags: optimized, position independent, no fused multiply-adds (bit-identical values)
 FLAGS = ("-O1", "-shared", "-fPIC", "-ffp-contract=off")
@@ -131,6 +132,7 @@ def _library(key: str, source: str) -> Path:
     folder = _folder()
     library = folder / f"{key}.so"
     if library.is_file():
+        mark_used(library)
         return library
     cc = _compiler()
     if cc is None:
@@ -143,4 +145,5 @@ def _library(key: str, source: str) -> Path:
             raise OSError(f"{Path(cc).name} failed: {(run.stderr or run.stdout).strip()[:200]}")
         os.replace(built, library)
     _STATE["compiled"] += 1
+    prune_cache("native")
     return library
