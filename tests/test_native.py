@@ -139,3 +139,34 @@ def test_a_damaged_library_in_the_folder_is_compiled_again(bsa_cal, fresh):
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["2", "None", "True"]
     assert all(f.read_bytes() != b"not a library" for f in fresh.glob("*.so"))
+
+
+def test_the_phases_of_an_nlp_compile_side_by_side(bsa_cal, fresh, monkeypatch):
+    """Every phase's compiler starts before the first is waited for (an arm's first throw: 7
+    libraries of 0.7 s each), and the blocks are then the same native Functions as one by one."""
+    events = []
+    real = native._Compile
+
+    class Recorded(real):
+        def __init__(self, key, source):
+            super().__init__(key, source)
+            events.append(("start", key))
+
+        def result(self):
+            events.append(("wait", self.library.stem))
+            return super().result()
+
+    monkeypatch.setattr(native, "_Compile", Recorded)
+    blocks = _blocks(bsa_cal, make_spec(("BRK", "SEA"), **SPEC))
+    if native._STATE["failure"]:
+        pytest.skip(f"no native code here: {native.status()}")
+    assert [e for e, _ in events] == ["start", "start", "wait", "wait"]
+    assert {k for _, k in events} == {f.stem for f in fresh.glob("*.so")} and len(list(fresh.glob("*.so"))) == 2
+    assert all(b.rows_fn.class_name() == "External" for b in blocks)
+    monkeypatch.setattr(native, "_LOADED", {})
+    again = _blocks(bsa_cal, make_spec(("BRK", "SEA"), **SPEC))  # loaded from the folder: nothing compiled
+    assert len(events) == 4 and native._STATE["compiled"] == 2
+    rng = np.random.default_rng(5)
+    for a, b in zip(blocks, again):
+        args = [rng.normal(size=a.rows_fn.size_in(i)) for i in range(a.rows_fn.n_in())]
+        assert np.array_equal(np.array(a.rows_fn(*args)), np.array(b.rows_fn(*args)))

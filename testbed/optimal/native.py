@@ -15,7 +15,8 @@ two machines do not depend on it.
 
 The libraries are kept on disk under a hash of their C source (``native/`` beside the compiled
 models of `testbed.model_cache`, see `testbed.resources.user_cache`): a grid is compiled once
-per machine (0.2 s per phase), later commands load it in a millisecond.  With
+per machine (0.2 s per phase; the phases of one NLP at the same time, `native_all`, each
+compiler a process of its own), later commands load it in a millisecond.  With
 ``TESTBED_CACHE=0`` they go to a temporary folder of the process.  The folder keeps the 400
 libraries used last (`testbed.resources.prune_cache`).  Where no C compiler works
 (``CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH), or with ``TESTBED_NATIVE=0``, the
@@ -72,9 +73,52 @@ def native(functions: Sequence[ca.Function]) -> list[ca.Function]:
 
     >>> fast = native([interval, jac, hess])      # doctest: +SKIP
     """
-    functions = list(functions)
-    if not functions or not enabled() or _STATE["failure"]:
-        return functions
+    return native_all([functions])[0]
+
+
+def native_all(groups: Sequence[Sequence[ca.Function]]) -> list[list[ca.Function]]:
+    """`native` of several groups of Functions (one library each), the libraries that are not in
+    the folder yet compiled at the same time: an NLP's phases, or an arm's, on both cores the
+    first time their grid is seen (the compiler runs as a process of its own).
+
+    >>> rows, jac, hess = native_all([[interval, jac, hess]])[0]      # doctest: +SKIP
+    """
+    groups = [list(g) for g in groups]
+    if not enabled() or _STATE["failure"]:
+        return groups
+    planned = [_key(g) if g else None for g in groups]
+    running: dict[str, _Compile] = {}
+    try:
+        for group, plan in zip(groups, planned):
+            if plan is not None and plan[0] not in _LOADED and plan[0] not in running \
+                    and not (_folder() / f"{plan[0]}.so").is_file():
+                running[plan[0]] = _Compile(*plan)
+        out = []
+        for group, plan in zip(groups, planned):
+            if plan is None:
+                out.append(group)
+                continue
+            key, source = plan
+            if key not in _LOADED:
+                library = running.pop(key).result() if key in running else _library(key, source)
+                try:
+                    _LOADED[key] = _load(group, library)
+                except RuntimeError:  # a damaged file in the folder: compiled again once
+                    library.unlink(missing_ok=True)
+                    _LOADED[key] = _load(group, _library(key, source))
+            out.append(_LOADED[key])
+        return out
+    except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+        text = str(exc).strip()
+        _STATE["failure"] = text.splitlines()[0][:200] if text else type(exc).__name__
+        return groups
+    finally:
+        for job in running.values():  # left by a failure: stopped, their folders removed
+            job.cancel()
+
+
+def _key(functions: list[ca.Function]) -> tuple[str, str]:
+    """The library's key and C source."""
     gen = ca.CodeGenerator("testbed_native", {"with_header": False})
     for f in functions:
         gen.add(f)
@@ -82,19 +126,7 @@ def native(functions: Sequence[ca.Function]) -> list[ca.Function]:
     # the machine's architecture too: a cache folder shared between machines (an NFS home) keeps
     # one library per architecture instead of replacing the other's
     tag = f"{sys.platform} {platform.machine()} {' '.join(FLAGS)}"
-    key = hashlib.sha256(tag.encode() + b"\0" + source.encode()).hexdigest()[:32]
-    if key not in _LOADED:
-        try:
-            try:
-                _LOADED[key] = _load(functions, _library(key, source))
-            except RuntimeError:  # a damaged file in the folder: compiled again once
-                (_folder() / f"{key}.so").unlink(missing_ok=True)
-                _LOADED[key] = _load(functions, _library(key, source))
-        except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
-            text = str(exc).strip()
-            _STATE["failure"] = text.splitlines()[0][:200] if text else type(exc).__name__
-            return functions
-    return _LOADED[key]
+    return hashlib.sha256(tag.encode() + b"\0" + source.encode()).hexdigest()[:32], source
 
 
 def _load(functions: list, library: Path) -> list:
@@ -127,23 +159,44 @@ def _folder() -> Path:
 
 
 def _library(key: str, source: str) -> Path:
-    """The shared library of `source`: from the folder if there, else compiled into it (written
-    aside and renamed, so a concurrent reader never loads half a file)."""
-    folder = _folder()
-    library = folder / f"{key}.so"
+    """The shared library of `source`: from the folder if there, else compiled into it."""
+    library = _folder() / f"{key}.so"
     if library.is_file():
         mark_used(library)
         return library
-    cc = _compiler()
-    if cc is None:
-        raise OSError("no C compiler (set CC, or install cc, gcc or clang)")
-    with tempfile.TemporaryDirectory(prefix=f".{key}-", dir=folder) as tmp:
-        c_file, built = Path(tmp) / "functions.c", Path(tmp) / "functions.so"
+    return _Compile(key, source).result()
+
+
+class _Compile:
+    """One library compiled by the C compiler as a process of its own, into a folder beside the
+    cache's and renamed into place when done (a concurrent reader never loads half a file)."""
+
+    def __init__(self, key: str, source: str):
+        cc = _compiler()
+        if cc is None:
+            raise OSError("no C compiler (set CC, or install cc, gcc or clang)")
+        self.cc, self.library = cc, _folder() / f"{key}.so"
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=self.library.parent))
+        c_file, self.built = self.tmp / "functions.c", self.tmp / "functions.so"
         c_file.write_text(source)
-        run = subprocess.run([cc, *FLAGS, "-o", str(built), str(c_file), "-lm"], capture_output=True, text=True)
-        if run.returncode != 0 or not built.is_file():
-            raise OSError(f"{Path(cc).name} failed: {(run.stderr or run.stdout).strip()[:200]}")
-        os.replace(built, library)
-    _STATE["compiled"] += 1
-    prune_cache("native")
-    return library
+        self.proc = subprocess.Popen([cc, *FLAGS, "-o", str(self.built), str(c_file), "-lm"],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def result(self) -> Path:
+        """Wait for the compiler; the library's path (`OSError` with its message if it failed)."""
+        try:
+            output, _ = self.proc.communicate()
+            if self.proc.returncode != 0 or not self.built.is_file():
+                raise OSError(f"{Path(self.cc).name} failed: {output.strip()[:200]}")
+            os.replace(self.built, self.library)
+        finally:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        _STATE["compiled"] += 1
+        prune_cache("native")
+        return self.library
+
+    def cancel(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.communicate()
+        shutil.rmtree(self.tmp, ignore_errors=True)

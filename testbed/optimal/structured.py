@@ -29,11 +29,12 @@ MUMPS may pivot differently (`testbed.optimal.transcription.build_ocp`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import casadi as ca
 import numpy as np
 
-from testbed.optimal.native import native
+from testbed.optimal.native import native_all
 
 
 @dataclass
@@ -66,20 +67,32 @@ class MappedBlock:
     hess_sparsity: ca.Sparsity
 
 
-def mapped_block(fn: ca.Function, cols: np.ndarray, rows: np.ndarray, n_params: int) -> MappedBlock:
-    """A phase's block: `fn`'s derivatives taken in SX (a few dozen variables), then the three
-    Functions compiled together (`testbed.optimal.native.native`; the same values either way)."""
-    X, u, T = (ca.SX.sym(n, *fn.size_in(i)) for i, n in enumerate(("X", "u", "T")))
-    p = ca.SX.sym("p", n_params)
-    z = ca.vertcat(ca.vec(X), u, T)
-    y = fn(X, u, T, p)
-    mu = ca.SX.sym("mu", y.numel())
-    J = ca.jacobian(y, z)
-    H = ca.triu(ca.hessian(ca.dot(mu, y), z)[0])
-    jac = ca.Function(fn.name() + "_jac", [z, p], [_nonzeros(J)])
-    hess = ca.Function(fn.name() + "_hess", [z, p, mu], [_nonzeros(H)])
-    rows_fn, jac, hess = native([fn, jac, hess])
-    return MappedBlock(fn, cols, rows, rows_fn, jac, hess, J.sparsity(), H.sparsity())
+def interval_functions(intervals: Sequence[ca.Function], n_params: int) -> list[tuple]:
+    """What each phase's block evaluates, for every phase at once: its interval Function `fn`'s
+    derivatives taken in SX (a few dozen variables), then each phase's three Functions compiled
+    together, the phases' libraries at the same time (`testbed.optimal.native.native_all`; the
+    same values either way).  Per interval ``(rows_fn, jac, hess, jac_sparsity, hess_sparsity)``."""
+    derived = []
+    for fn in intervals:
+        X, u, T = (ca.SX.sym(n, *fn.size_in(i)) for i, n in enumerate(("X", "u", "T")))
+        p = ca.SX.sym("p", n_params)
+        z = ca.vertcat(ca.vec(X), u, T)
+        y = fn(X, u, T, p)
+        mu = ca.SX.sym("mu", y.numel())
+        J = ca.jacobian(y, z)
+        H = ca.triu(ca.hessian(ca.dot(mu, y), z)[0])
+        jac = ca.Function(fn.name() + "_jac", [z, p], [_nonzeros(J)])
+        hess = ca.Function(fn.name() + "_hess", [z, p, mu], [_nonzeros(H)])
+        derived.append(([fn, jac, hess], J.sparsity(), H.sparsity()))
+    compiled = native_all([functions for functions, _, _ in derived])
+    return [(*fns, jsp, hsp) for fns, (_, jsp, hsp) in zip(compiled, derived)]
+
+
+def mapped_block(fn: ca.Function, cols: np.ndarray, rows: np.ndarray, n_params: int,
+                 functions: tuple | None = None) -> MappedBlock:
+    """A phase's block: `fn` with what it evaluates (`interval_functions`, done here unless given)."""
+    rows_fn, jac, hess, jsp, hsp = functions if functions is not None else interval_functions([fn], n_params)[0]
+    return MappedBlock(fn, cols, rows, rows_fn, jac, hess, jsp, hsp)
 
 
 def _nonzeros(M: ca.SX) -> ca.SX:

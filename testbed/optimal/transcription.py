@@ -46,7 +46,7 @@ import numpy as np
 from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
-from testbed.optimal.structured import derivative_functions, mapped_block
+from testbed.optimal.structured import derivative_functions, interval_functions, mapped_block
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, params_vector,
                                      spec_data, split_outputs, terminal_value, velocity_index)
 
@@ -455,13 +455,12 @@ class Ocp:
 
         pathf = path_fn()
         npath = len(path_kinds)
-        x_prev_end, T_all, blocks = None, [], []
-        for ph, (mode, col, iX, iU) in enumerate(layout):
+        intervals = []
+        for mode, col, _, _ in layout:
             d, N = col.degree, col.intervals
             tau, C, _ = _collocation_matrices(col.scheme, d)
             self.colloc.append(tau)
             f = _sx(model.f(mode.name))
-            gmap = _sx(model.g(mode.name))
             # one interval: collocation residuals (nx x d) and path rows at its d points
             Xk, uk = ca.SX.sym("X", nx, d + 1), ca.SX.sym("u", nu)
             Tk, pk = ca.SX.sym("T"), ca.SX.sym("p", model.n_params)
@@ -471,7 +470,14 @@ class Ocp:
             rows_k = [e for j in range(d) for e in (res[j], pathf(Xk[:, j + 1], uk, pk))]
             # one name for every phase: the compiled library of a mode's grid is then the same in every
             # sequence that has it (`testbed.optimal.native` keys it by its C source)
-            interval = ca.Function("interval", [Xk, uk, Tk, pk], [ca.vertcat(*rows_k)])
+            intervals.append(ca.Function("interval", [Xk, uk, Tk, pk], [ca.vertcat(*rows_k)]))
+        # every phase's derivatives and native code at once (the compiles run side by side)
+        evaluated = interval_functions(intervals, model.n_params)
+        x_prev_end, T_all, blocks = None, [], []
+        for ph, (mode, col, iX, iU) in enumerate(layout):
+            d, N = col.degree, col.intervals
+            gmap = _sx(model.g(mode.name))
+            interval = intervals[ph]
             T = w[self.idx_T[ph]]
             T_all.append(T)
             X = ca.reshape(w[iX.reshape(-1).tolist()], nx, N * (d + 1))
@@ -484,7 +490,7 @@ class Ocp:
             ny = d * (nx + npath)
             rows = len(kinds) + np.arange(N * ny).reshape(N, ny)
             cols = np.hstack([iX.reshape(N, -1), iU, np.full((N, 1), self.idx_T[ph])])
-            block = mapped_block(interval, cols, rows, model.n_params)
+            block = mapped_block(interval, cols, rows, model.n_params, evaluated[ph])
             blocks.append(block)
             Y = block.rows_fn.map(N)(X, U, T, p)
             add_g(ca.vec(Y), ([("eq",)] * nx + path_kinds) * (d * N), ph, in_block=True)
