@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import time
 from importlib import resources
 from pathlib import Path
 
@@ -54,6 +55,10 @@ def user_cache(kind: str) -> Path | None:
 CACHE_KEEP = {"models": 200, "native": 400}
 
 _ENTRY = re.compile(r"[0-9a-f]{32}(\.so)?")
+#: a folder an entry is written in before it is renamed into place (``.<key>-...``)
+_ASIDE = re.compile(r"\.[0-9a-f]{32}-.*")
+#: one left this long ago is a leftover of an interrupted compile or store [s]
+ASIDE_AGE = 3600.0
 
 
 def mark_used(entry: Path) -> None:
@@ -68,22 +73,25 @@ def prune_cache(kind: str, keep: int | None = None) -> int:
     """Remove all but the `keep` (``CACHE_KEEP[kind]``) most recently used entries of the cache
     `kind` (`user_cache`); other files and folders in it are left alone.  Returns how many were
     removed.  A process that was about to load a removed entry compiles it again (a cache
-    miss), so pruning while others run is safe.
+    miss), so pruning while others run is safe.  The folders entries are written in before
+    they are renamed into place go too once they are `ASIDE_AGE` old (an interrupted run's).
     """
     folder = user_cache(kind)
     keep = CACHE_KEEP[kind] if keep is None else keep
     if folder is None or not folder.is_dir():
         return 0
-    entries = []
+    entries, stale = [], []
     for entry in folder.iterdir():
-        if _ENTRY.fullmatch(entry.name):
-            try:
+        try:
+            if _ENTRY.fullmatch(entry.name):
                 entries.append((entry.stat().st_mtime, entry))
-            except OSError:  # removed meanwhile
-                pass
+            elif _ASIDE.fullmatch(entry.name) and entry.stat().st_mtime < time.time() - ASIDE_AGE:
+                stale.append((0.0, entry))
+        except OSError:  # removed meanwhile
+            pass
     entries.sort(reverse=True)
     removed = 0
-    for _, entry in entries[keep:]:
+    for _, entry in entries[keep:] + stale:
         try:
             shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
             removed += 1

@@ -124,5 +124,11 @@ def test_the_caches_keep_their_most_recently_used_entries(tmp_path, monkeypatch)
         (so / f"{i:032x}.so").write_bytes(b"x")
         os.utime(so / f"{i:032x}.so", (past + i, past + i))
     (so / "notes.txt").write_text("not an entry")
-    assert resources.prune_cache("native", keep=2) == 2
-    assert sorted(p.name for p in so.iterdir()) == [f"{2:032x}.so", f"{3:032x}.so", "notes.txt"]
+    old_aside, new_aside = so / f".{0:032x}-interrupted", so / f".{1:032x}-compiling"
+    for aside in (old_aside, new_aside):  # where a library is written before it is renamed
+        aside.mkdir()
+        (aside / "functions.c").write_text("int x;")
+    os.utime(old_aside, (past - resources.ASIDE_AGE, past - resources.ASIDE_AGE))
+    assert resources.prune_cache("native", keep=2) == 3  # two entries and the interrupted run's folder
+    assert sorted(p.name for p in so.iterdir()) == sorted([f"{2:032x}.so", f"{3:032x}.so", "notes.txt",
+                                                           new_aside.name])
