@@ -258,3 +258,48 @@ def test_a_long_horizon_is_refused_with_its_reason(capsys):
         with pytest.raises(RequestError, match="at most 10 s"):
             make()
     assert OcpSpec(("SEA",), tf=MAX_HORIZON).tf == MAX_HORIZON
+
+
+# --- Ctrl-C: one line, exit 130, no process left --------------------------------------------
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is `pid` (Linux: /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("argv", [
+    ["solve", "bsa.tb", "--sequence", "BRK,SEA", "--tf", "1", "--params", "calibrated"],  # forked helpers
+    ["sweep", "bsa.tb", "--sequence", "SEA", "--tf", "0.5:1:0.1", "--params", "calibrated"],  # a pool
+])
+def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
+    """Ctrl-C reaches the whole process group: each worker printed its traceback (the solve's
+    while writing into a folder its caller had removed), and the search ran on for seconds."""
+    import signal
+
+    argv = [str(CONFIGS / a) if a.endswith(".tb") else a for a in argv]
+    proc = subprocess.Popen([sys.executable, "-m", "testbed", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env=_env(), start_new_session=True, text=True)
+    deadline = time.time() + 120
+    while not _children(proc.pid) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)  # until the workers run: the solve is under way
+    assert proc.poll() is None, proc.stderr.read()
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err
+    assert err.strip() == "interrupted", err
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):  # nothing of the group is left running
+        os.killpg(proc.pid, 0)

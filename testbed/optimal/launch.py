@@ -9,7 +9,6 @@ an energy audit.
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor
 from typing import Sequence
 
 
@@ -18,6 +17,7 @@ from testbed.model import CasadiModel, load_model
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
 from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, launch_phase, mode_frequency, params_vector
+from testbed.optimal.parallel import worker_pool
 from testbed.optimal.transcription import Ocp, Solution
 from testbed.optimal.simulate import replay as _replay
 from testbed.optimal.simulate import verify
@@ -196,7 +196,7 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
     if len(spec.sequence) > 1 and workers > 1:
         # the suffix on the second core while this one runs the sequence's own starts
         sub = suffix_spec(spec, model)
-        with ProcessPoolExecutor(max_workers=1) as pool:
+        with worker_pool(1) as pool:
             fut = pool.submit(_optimize_task, (str(model.saved_copy()), sub,
                                                None if params is None else params_vector(model, params),
                                                n_starts))

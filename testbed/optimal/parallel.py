@@ -40,6 +40,7 @@ import multiprocessing as mp
 import os
 import pickle
 import shutil
+import signal
 import tempfile
 import threading
 from typing import Callable, Sequence, TypeVar
@@ -152,8 +153,24 @@ def _spawn(tree: _Tree, job: _Map):
     return proc
 
 
+def _die_with_parent() -> None:
+    """This helper is killed when the process that forked it ends, however it ends (Linux's
+    ``PR_SET_PDEATHSIG``), so stopping a map's caller stops the whole tree; elsewhere a no-op."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _helper(tree: _Tree, job: _Map) -> None:
     global _TREE
+    # Ctrl-C reaches every process of the terminal's group: the map's caller alone handles it
+    # (it kills its helpers and says "interrupted"); a helper interrupted too had printed its
+    # tracebacks while writing into the folder its caller had already removed
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     _TREE = tree
     try:
         _loop(tree, job, lambda i, ok, value: job.results.put((i, ok, tree.stash(value))))
@@ -191,28 +208,34 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True,
 
     helpers = [_spawn(tree, job) for _ in range(min(forced, len(tasks)))]
     failed = None
-    if while_waiting is not None and not here:
-        try:
-            while_waiting()
-        except BaseException as exc:  # noqa: BLE001 -- raised once the helpers are collected
-            failed = exc
-    if here:
-        helpers += _loop(tree, job, keep)
-    lend = here  # a process that ran tasks holds a core
-    if helpers:
-        if lend:
-            tree.idle.release()  # this core waits: lend it
-        done = 0
-        while done < len(helpers):
-            msg = job.results.get()
-            if msg is None:
-                done += 1
-            else:
-                out[msg[0]] = (msg[1], tree.unstash(msg[2]))
+    try:
+        if while_waiting is not None and not here:
+            try:
+                while_waiting()
+            except Exception as exc:  # noqa: BLE001 -- raised once the helpers are collected
+                failed = exc
+        if here:
+            helpers += _loop(tree, job, keep)
+        lend = here  # a process that ran tasks holds a core
+        if helpers:
+            if lend:
+                tree.idle.release()  # this core waits: lend it
+            done = 0
+            while done < len(helpers):
+                msg = job.results.get()
+                if msg is None:
+                    done += 1
+                else:
+                    out[msg[0]] = (msg[1], tree.unstash(msg[2]))
+            for proc in helpers:
+                proc.join()
+            if lend:
+                tree.idle.acquire()  # and take one back before running on
+    except BaseException:  # Ctrl-C in the map's caller: its helpers (and theirs, `_die_with_parent`) stop
         for proc in helpers:
+            proc.kill()
             proc.join()
-        if lend:
-            tree.idle.acquire()  # and take one back before running on
+        raise
     if failed is not None:
         raise failed
     results = []
@@ -222,6 +245,37 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True,
             raise value
         results.append(value)
     return results
+
+
+def _pool_worker(initializer, initargs) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the pool's caller's (`worker_pool`)
+    _die_with_parent()
+    if initializer is not None:
+        initializer(*initargs)
+
+
+@contextlib.contextmanager
+def worker_pool(workers: int, initializer: Callable | None = None, initargs: tuple = ()):
+    """A `concurrent.futures.ProcessPoolExecutor` for a sweep's, a search's or a study's
+    problems that stops with its caller: its workers leave Ctrl-C to the caller and die with it,
+    and an exception in the block (Ctrl-C) kills them instead of waiting for their problems
+    (interrupted, each had printed its traceback, and the search had run on for seconds).
+
+    >>> with worker_pool(2) as pool:
+    ...     sorted(pool.map(abs, [-2, 1]))
+    [1, 2]
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(workers, initializer=_pool_worker, initargs=(initializer, initargs))
+    try:
+        yield pool
+    except BaseException:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None,

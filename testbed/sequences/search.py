@@ -11,10 +11,11 @@ tolerance are ties, and ties prefer the shorter sequence.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -26,7 +27,7 @@ from testbed.naming import sequence_label
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
-from testbed.optimal.parallel import fork_map
+from testbed.optimal.parallel import fork_map, worker_pool
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.transcription import build_ocp
 
@@ -173,9 +174,6 @@ def search(
     if not todo:
         raise RequestError("no admissible mode sequence: every one is pruned (see the reasons with --json)")
     results: dict[tuple, tuple] = {}
-    pool = None
-    if workers > 1:
-        pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(str(model.saved_copy()),))
     solvable = set(todo)
 
     def job(seq):
@@ -196,7 +194,8 @@ def search(
         if progress:
             progress(len(results), len(todo), sequence_label(seq))
 
-    try:
+    with (worker_pool(workers, _init_worker, (str(model.saved_copy()),)) if workers > 1
+          else contextlib.nullcontext()) as pool:
         if pool is None:
             for seq in todo:  # shortest first: every suffix comes before its sequences
                 record(seq, _solve_one(model, *job(seq)))
@@ -212,9 +211,6 @@ def search(
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in sorted(finished, key=lambda f: todo.index(running[f])):
                     record(running.pop(fut), fut.result())
-    finally:
-        if pool is not None:
-            pool.shutdown()
     ordered = {seq: results[seq] for seq in todo}  # the enumeration's order, whatever finished first
     results.clear()
     results.update(ordered)

@@ -33,7 +33,7 @@ import json
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -44,6 +44,7 @@ from testbed.errors import RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
+from testbed.optimal.parallel import worker_pool
 from testbed.optimal.problem import check_horizon
 from testbed.optimal.values import parse_values
 from testbed.report.incremental import IncrementalCsv, read_rows
@@ -290,7 +291,7 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
             for k, point in enumerate(todo, start=1):
                 record(solve_point(point), k)
         else:
-            with ProcessPoolExecutor(workers or os.cpu_count()) as pool:
+            with worker_pool(workers or os.cpu_count()) as pool:
                 futures = [pool.submit(solve_point, p) for p in todo]
                 for k, fut in enumerate(as_completed(futures), start=1):
                     record(fut.result(), k)

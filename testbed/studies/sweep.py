@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -25,6 +24,7 @@ from testbed.model import CasadiModel, load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec, solve_launch
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
+from testbed.optimal.parallel import worker_pool
 from testbed.optimal.problem import OcpSpec, launch_refusal
 
 
@@ -252,7 +252,7 @@ def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind
         from concurrent.futures import as_completed
 
         source = str(model.saved_copy())  # workers load this model instead of recompiling
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with worker_pool(workers) as pool:
             futures = {pool.submit(_solve_value_task, (source, sequences, kind, values[i], tf_max)): i
                        for i in order}
             for fut in as_completed(futures):
