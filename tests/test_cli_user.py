@@ -303,3 +303,44 @@ def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
     time.sleep(0.5)
     with pytest.raises(ProcessLookupError):  # nothing of the group is left running
         os.killpg(proc.pid, 0)
+
+
+def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt():
+    """In the process that runs them (``--workers 1``, a notebook), CasADi had turned Ctrl-C into
+    Ipopt's NonIpopt_Exception_Thrown, and the globalization had gone on without that start
+    to another answer; in CVODES (the 1 kHz check) it had been an internal error."""
+    import dataclasses
+    import signal
+    import threading
+
+    import numpy as np
+
+    from testbed import compile_file
+    from testbed.optimal.launch import make_spec
+    from testbed.optimal.problem import Collocation
+    from testbed.optimal.simulate import Segment, simulate
+    from testbed.optimal.transcription import build_ocp
+
+    model = compile_file(CONFIGS / "bsa.tb", params="calibrated")
+    spec = dataclasses.replace(make_spec(("BRK", "SEA"), tf=1.0),
+                               collocation=(Collocation("radau", 3, 40), Collocation("radau", 3, 320)))
+    ocp = build_ocp(model, spec)
+    ocp.prepare("fast")
+
+    def interrupted(run, after):
+        timer = threading.Timer(after, lambda: os.kill(os.getpid(), signal.SIGINT))
+        timer.start()
+        try:
+            t0 = time.perf_counter()
+            with pytest.raises(KeyboardInterrupt):
+                run()
+            assert time.perf_counter() - t0 < after + 2  # stopped there, not at the run's end
+        finally:
+            timer.cancel()
+
+    interrupted(lambda: ocp.solve(raise_on_failure=False), 0.3)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    p = model.p0()
+    x0 = np.zeros(model.nx)
+    long = [Segment("SEA", 0.0, 0.5, 1.0)] * 400  # 200 s at 1 kHz of a resonant pumping command
+    interrupted(lambda: simulate(model, p, x0, long, rate=1000.0), 0.3)

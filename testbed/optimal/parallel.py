@@ -247,6 +247,42 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True,
     return results
 
 
+@contextlib.contextmanager
+def interruptible():
+    """Around a long CasADi call (an Ipopt run): Ctrl-C stops it and is raised after it.
+
+    CasADi turns the KeyboardInterrupt raised in its callbacks into its own exception, stops
+    Ipopt (``NonIpopt_Exception_Thrown``) and returns: a solve interrupted in the process that
+    runs it (``--workers 1``, a notebook) had gone on with the start counted as failed, to an
+    answer without it; an interrupted integrator (the 1 kHz check) raised a RuntimeError.  In a
+    worker, which leaves Ctrl-C to its caller, or off the main thread, nothing changes.
+
+    >>> with interruptible():
+    ...     pass
+    """
+    old = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or old in (signal.SIG_IGN, None):
+        yield
+        return
+    hit = []
+
+    def handler(signum, frame):
+        hit.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    except Exception:  # what CasADi made of it (an integrator: "the right-hand side routine failed")
+        if hit:
+            raise KeyboardInterrupt from None
+        raise
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if hit:
+        raise KeyboardInterrupt
+
+
 def _pool_worker(initializer, initargs) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the pool's caller's (`worker_pool`)
     _die_with_parent()

@@ -23,6 +23,7 @@ import numpy as np
 from testbed.model import CasadiModel
 from testbed.optimal.problem import (PhaseTrajectory, ProblemData, initial_state, spec_data, split_outputs,
                                     terminal_value, velocity_index)
+from testbed.optimal.parallel import interruptible
 from testbed.optimal.transcription import Solution, _sx
 
 #: u = law(t_local, x) for one phase of a rollout
@@ -156,6 +157,11 @@ def simulate(model: CasadiModel, p: np.ndarray, x0: np.ndarray, segments: Sequen
 
     Samples `n_out` points per segment, or (with `rate`, in Hz) at least one
     every ``1 / rate`` seconds."""
+    with interruptible():  # Ctrl-C in CVODES: a KeyboardInterrupt, not its "rhs failed"
+        return _simulate(model, p, x0, segments, n_out, rate)
+
+
+def _simulate(model, p, x0, segments, n_out, rate) -> SimResult:
     x = np.asarray(x0, dtype=float).copy()
     ts, xs, ms = [0.0], [x.copy()], []
     mode = None

@@ -47,6 +47,7 @@ from testbed.errors import RequestError, solver_error
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
 from testbed.optimal.structured import derivative_functions, interval_functions, mapped_block
+from testbed.optimal.parallel import interruptible
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, params_vector,
                                      spec_data, split_outputs, terminal_value, velocity_index)
 
@@ -674,7 +675,8 @@ class Ocp:
         direction = spec.objective_direction
         t0 = time.perf_counter()
         solver = self._solver(variant)
-        res = solver(x0=w0, p=np.append(pv, direction), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        with interruptible():
+            res = solver(x0=w0, p=np.append(pv, direction), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         wall = time.perf_counter() - t0
         stats = solver.stats()
         status = stats.get("return_status", "unknown")

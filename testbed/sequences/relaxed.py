@@ -41,6 +41,7 @@ from testbed.model import BodyInfo, CasadiModel, MotorSource
 from testbed.naming import sequence_id
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
+from testbed.optimal.parallel import interruptible
 from testbed.optimal.problem import ProblemData, check_horizon, launch_refusal, problem_data, split_outputs
 from testbed.optimal.transcription import pin_linear_solver_threads
 
@@ -254,7 +255,8 @@ def _solve_relaxed(rp: RelaxedProblem, rho: tuple[float, ...]) -> tuple[np.ndarr
     """A few starts for the unpenalized relaxation, then the penalty continuation
     (a failed stage keeps the previous weights)."""
     def run(w_init, r):
-        res = rp.solver(x0=w_init, lbx=rp.lbw, ubx=rp.ubw, lbg=rp.lbg, ubg=rp.ubg, p=r)
+        with interruptible():
+            res = rp.solver(x0=w_init, lbx=rp.lbw, ubx=rp.ubw, lbg=rp.lbg, ubg=rp.ubg, p=r)
         st = rp.solver.stats()
         ok = st["success"] or st["return_status"] == "Solved_To_Acceptable_Level"
         return ok, st["return_status"], np.array(res["x"]).ravel()
