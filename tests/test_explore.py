@@ -121,3 +121,19 @@ def test_study_plot_is_labelled(tmp_path):
     assert captured["x"] == "S.K [N*m/rad]" and captured["title"] == "study s"
     assert captured["labels"] == ["BSA (bsa.tb), $t_f$ = 0.5 s", "SEA (sea.tb), $t_f$ = 0.5 s"]
     assert len(captured["markers"]) == 2  # configurations differ by marker, not only by colour
+
+
+@pytest.mark.parametrize("body, message", [
+    ("sequences: {A: [[BRK, SAE]]}\n", "sequences.A: no mode named 'SAE' (did you mean 'SEA'?)"),
+    ('parameters: {S.K: "5:1:1"}\n', "parameters.S.K: range '5:1:1' needs START <= STOP and STEP > 0"),
+    ("experiments: [{tf: [0.5, true]}]\n", "experiments.tf: give a list of numbers"),
+])
+def test_a_bad_study_names_its_file_and_key(tmp_path, body, message):
+    """A mistyped mode said neither the file nor where in it; a range said 'study:'."""
+    from testbed.errors import TestbedError
+
+    study = tmp_path / "s.yaml"
+    study.write_text(f"name: s\nconfigs: {{A: {CONFIGS / 'bsa.tb'}}}\n" + body)
+    with pytest.raises(TestbedError) as err:
+        load_study(study)
+    assert str(err.value).startswith(f"{study}: {message}")

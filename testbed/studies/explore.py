@@ -95,15 +95,16 @@ class Study:
     config_files: dict = field(default_factory=dict, compare=False)  # config name -> its .tb file name
 
 
-def _grid(spec, name: str) -> list[float]:
-    """A YAML grid: a number, a list of numbers, or ``"start:stop:step"`` (stop included), SI values."""
+def _grid(spec, name: str, where: str = "study") -> list[float]:
+    """A YAML grid: a number, a list of numbers, or ``"start:stop:step"`` (stop included), SI
+    values; errors name `where` (the study's file) and the key."""
     if isinstance(spec, str):
-        return parse_values(spec, f"study: {name}", "number")
+        return parse_values(spec, f"{where}: {name}", "number")
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         return [float(spec)]
     if isinstance(spec, list) and spec and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
         return [float(v) for v in spec]
-    raise RequestError(f"study: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
+    raise RequestError(f"{where}: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
 
 
 def load_study(path: str | Path, output: str | Path | None = None, libraries: Iterable[str | Path] = ()) -> Study:
@@ -138,7 +139,7 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
     grid_spec = data.get("parameters") or {}
     if not isinstance(grid_spec, dict):
         raise RequestError(f"{path}: 'parameters' must map parameter names (e.g. S.K) to values")
-    grid = {str(k): _grid(v, f"parameters.{k}") for k, v in grid_spec.items()}
+    grid = {str(k): _grid(v, f"parameters.{k}", str(path)) for k, v in grid_spec.items()}
     experiments = data.get("experiments") or [{"tf": [1.0]}]
     if not isinstance(experiments, list):
         raise RequestError(f"{path}: 'experiments' must be a list")
@@ -160,10 +161,10 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
             if not isinstance(exp, dict) or not ({"tf", "q0_deg"} & set(exp)):
                 raise RequestError(f"{path}: each experiment needs tf: [...] or q0_deg: [...], got {exp!r}")
             if "tf" in exp:
-                cases = [("tf", tf, 0.0, None) for tf in _grid(exp["tf"], "experiments.tf")]
+                cases = [("tf", tf, 0.0, None) for tf in _grid(exp["tf"], "experiments.tf", str(path))]
             else:
                 tf_max = float(exp.get("tf_max", 0.5))
-                cases = [("q0", None, q, tf_max) for q in _grid(exp["q0_deg"], "experiments.q0_deg")]
+                cases = [("q0", None, q, tf_max) for q in _grid(exp["q0_deg"], "experiments.q0_deg", str(path))]
             for kind, tf, q0_deg, tf_max in cases:
                 if tf is not None and tf <= 0:
                     raise RequestError(f"{path}: t_f must be positive, got {tf}")
@@ -174,7 +175,10 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
                     seq_list = [tuple(s) for s in seqs]
                 for seq in seq_list:
                     for s in seq:
-                        model.mode(s)  # raises UnknownModeError with the valid names
+                        try:
+                            model.mode(s)  # raises UnknownModeError with the valid names
+                        except TestbedError as exc:
+                            raise type(exc)(f"{path}: sequences.{cname}: {exc.message}") from None
                     for values in itertools.product(*grid.values()) if grid else [()]:
                         overrides = tuple(zip(grid.keys(), values))
                         points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq),
