@@ -34,7 +34,7 @@ def main() -> None:
 
     # 2. experiment 1 at t_f = 1 s: load the spring braked, then release (BRK -> SEA);
     #    solve_launch also solves SEA-only first and never returns less than it
-    spec = make_spec(("BRK", "SEA"), tf=1.0)
+    spec = make_spec(("BRK", "SEA"), tf=1.0, model=model)  # the grid `testbed solve` uses
     sol = solve_launch(model, spec, replay=True)
     print(f"BRK->SEA, t_f = 1 s: q_dot(t_f) = {sol.final_velocity:.3f} rad/s, "
           f"brake released at {sol.switch_times[0]:.3f} s "
@@ -50,7 +50,7 @@ def main() -> None:
     plot_solution(model, sol, out / "bsa_tf1.png")
 
     # 4. experiment 2 at q0 = 30 deg: free t_f <= 0.5 s, STG -> SEA, fall direction
-    sol2 = solve_launch(model, make_spec(("STG", "SEA"), tf_max=0.5, q0=math.radians(30)))
+    sol2 = solve_launch(model, make_spec(("STG", "SEA"), tf_max=0.5, q0=math.radians(30), model=model))
     print(f"STG->SEA from q0 = 30 deg: q_dot(t_f) = {sol2.final_velocity:.3f} rad/s at t_f = {sol2.tf:.3f} s, "
           f"switch at {sol2.switch_times[0]:.3f} s")
     plot_solution(model, sol2, out / "bsa_q0_30.png")
