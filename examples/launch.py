@@ -35,7 +35,10 @@ def main() -> None:
     # 2. experiment 1 at t_f = 1 s: load the spring braked, then release (BRK -> SEA);
     #    solve_launch also solves SEA-only first and never returns less than it
     spec = make_spec(("BRK", "SEA"), tf=1.0, model=model)  # the grid `testbed solve` uses
-    sol = solve_launch(model, spec, replay=True)
+    # the open-loop replays: with Bouc-Wen spring hysteresis (the same file compiled with it)
+    # and with the switch delays left uncompensated
+    hysteretic = compile_file(ROOT / "configs" / "bsa.tb", params=args.params, hysteresis=True)
+    sol = solve_launch(model, spec, replay=True, hysteresis_model=hysteretic)
     print(f"BRK->SEA, t_f = 1 s: q_dot(t_f) = {sol.final_velocity:.3f} rad/s, "
           f"brake released at {sol.switch_times[0]:.3f} s "
           f"(SEA-only: {sol.info['baseline']['objective']:.3f} rad/s)")
