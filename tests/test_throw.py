@@ -263,3 +263,28 @@ def test_screening_rules_allow_the_grid_but_not_a_real_drop():
     rows[1]["bsa"] = 1.74  # below SEA only at the same t_f: never allowed, whatever the slack
     checks = consistency(rows, [], monotone_tol=1.0)
     assert not [c for c in checks if c["rule"] == "BSA arm >= SEA only at t_f = 0.50 s"][0]["ok"]
+
+
+def test_the_gif_draws_each_frame_on_one_background(tmp_path):
+    """One frame every 20 ms of the throw, the arm where the sampled trajectory has it, on axes
+    drawn once (matplotlib's FuncAnimation had redrawn the figure twice per frame at 300 dpi:
+    11 s for a 0.6 s throw)."""
+    from PIL import Image
+
+    from testbed.report.arm_plots import sample_throw, write_gif
+
+    model = arm()
+    res = solve_throw(model, ThrowSpec(SEA, tf=0.3, intervals=6), n_starts=1, refine=False)
+    path = write_gif(model, res, tmp_path / "t.gif", fps=50)
+    s = sample_throw(model, res)
+    with Image.open(path) as im:
+        assert im.size == (480, 480) and im.info["loop"] == 0 and im.info["duration"] == 20
+        frames = []
+        for i in range(im.n_frames):
+            im.seek(i)
+            frames.append(np.asarray(im.convert("RGB"), dtype=int))
+    every = list(range(0, len(s["t"]), 20))
+    assert len(frames) == len(every) + (every[-1] != len(s["t"]) - 1)  # the last sample too, once
+    corner = [f[:40, :40] for f in frames]  # outside the axes: the same in every frame
+    assert all(np.array_equal(c, corner[0]) for c in corner)
+    assert not np.array_equal(frames[0], frames[-1])  # the arm moved and the tip left its path

@@ -114,34 +114,44 @@ def plot_strobe(model: CasadiModel, result: ThrowResult, path: str | Path, every
     return Path(path)
 
 
-def write_gif(model: CasadiModel, result: ThrowResult, path: str | Path, fps: int = 50) -> Path:
-    """An animated GIF of the throw (Pillow), one frame every 1/fps seconds."""
+def write_gif(model: CasadiModel, result: ThrowResult, path: str | Path, fps: int = 50, dpi: int = 120) -> Path:
+    """An animated GIF of the throw, one frame every 1/fps seconds, 4 inches square at `dpi`.
+
+    The axes, grid and ticks are drawn once and each frame draws only the arm, the tip's path
+    and the label onto a copy of them (Agg), written by Pillow: matplotlib's `FuncAnimation`
+    redrew the whole figure twice per frame at the figures' 300 dpi (11 s for 31 frames of a
+    0.6 s throw; 0.5 s so)."""
     plt = _plt()
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from PIL import Image
 
     s = sample_throw(model, result)
     t, pts = s["t"], s["points"]
     step = max(int(round(1.0 / fps / (t[1] - t[0]))), 1) if len(t) > 1 else 1
-    frames = list(range(0, len(t), step)) + [len(t) - 1]
+    frames = list(range(0, len(t), step))
+    frames += [len(t) - 1] if frames[-1] != len(t) - 1 else []  # the last sample once
     reach = float(np.abs(pts).max()) * 1.1
-    fig, ax = plt.subplots(figsize=(4, 4))
+    fig, ax = plt.subplots(figsize=(4, 4), dpi=dpi)
     ax.set_xlim(-reach, reach)
     ax.set_ylim(-reach, reach)
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
-    (arm_line,) = ax.plot([], [], "k-o", lw=2)
-    (tip_line,) = ax.plot([], [], "r-", lw=1)
-    label = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=8, va="top")
-
-    def draw(k):
+    (arm_line,) = ax.plot([], [], "k-o", lw=2, animated=True)
+    (tip_line,) = ax.plot([], [], "r-", lw=1, animated=True)
+    label = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=8, va="top", animated=True)
+    canvas = fig.canvas
+    canvas.draw()  # everything but the animated artists
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in frames:
+        canvas.restore_region(background)
         arm_line.set_data(pts[k, :, 0], pts[k, :, 1])
         tip_line.set_data(pts[:k + 1, -1, 0], pts[:k + 1, -1, 1])
         label.set_text(f"t = {t[k]:.3f} s  {' | '.join(s['joint_modes'][k])}")
-        return arm_line, tip_line, label
-
-    anim = FuncAnimation(fig, draw, frames=frames, blit=True)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
+        for artist in (tip_line, arm_line, label):
+            ax.draw_artist(artist)
+        images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy()))
     plt.close(fig)
+    images[0].save(str(path), save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
     return Path(path)
 
 
