@@ -209,17 +209,15 @@ def test_zero_detection_is_not_fooled():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--csv", "{tmp}/missing/run.csv"],
-     "--csv: cannot write '{tmp}/missing/run.csv': the folder '{tmp}/missing' does not exist"),
+    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--csv", "{tmp}/a.txt/run.csv"],
+     "--csv: cannot write '{tmp}/a.txt/run.csv': '{tmp}/a.txt' is a file, not a folder"),
     (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--plot", "{tmp}"],
      "--plot: '{tmp}' is a folder; give a file name"),
-    (["sweep", "{bsa}", "--sequence", "SEA", "--tf", "0.5:1:0.5", "--csv", "{tmp}/a.txt/points.csv"],
-     "--csv: cannot write '{tmp}/a.txt/points.csv': '{tmp}/a.txt' is a file, not a folder"),
+    (["sweep", "{bsa}", "--sequence", "SEA", "--tf", "0.5:1:0.5", "--csv", "{tmp}/a.txt/new/points.csv"],
+     "--csv: cannot write '{tmp}/a.txt/new/points.csv': '{tmp}/a.txt' is a file, not a folder"),
     (["reproduce", "--out", "{tmp}/a.txt"], "--out: '{tmp}/a.txt' is a file, not a folder"),
     (["compile", "{bsa}", "--out", "{tmp}/a.txt/model"],
-     "--out: cannot create the folder '{tmp}/a.txt/model': '{tmp}/a.txt' is a file, not a folder"),
-    (["experiment", "delay", "{bsa}", "-o", "{tmp}/no/plan.csv"],
-     "--output: cannot write '{tmp}/no/plan.csv': the folder '{tmp}/no' does not exist"),
+     "--out: cannot write '{tmp}/a.txt/model': '{tmp}/a.txt' is a file, not a folder"),
 ])
 def test_an_output_that_cannot_be_written_is_refused_before_the_work(argv, message, tmp_path, capsys, monkeypatch):
     """It was an internal error (exit 70) after the whole solve, when the CSV was written."""
@@ -236,6 +234,14 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_work(argv, messa
     assert code == 2, err
     assert err.strip() == "error: " + message.format(**fill)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # nothing written
+
+
+def test_the_folders_of_a_file_output_are_created(tmp_path, capsys):
+    """As `sweep --csv` and `explore` did: `solve --csv new/run.csv`, `experiment -o ...` too
+    (they had stopped with an internal error after the work)."""
+    plan = tmp_path / "new" / "deeper" / "plan.csv"
+    assert main(["experiment", "delay", str(CONFIGS / "bsa.tb"), "-o", str(plan)]) == 0, capsys.readouterr().err
+    assert plan.stat().st_size > 0
 
 
 # --- a horizon longer than a launch problem may be ---------------------------------------

@@ -317,32 +317,30 @@ OUTPUT_METAVARS = {"F": "file", "CSV": "file", "DIR": "folder"}
 
 
 def check_outputs(args: argparse.Namespace) -> None:
-    """Raise `OutputError` for an output a command could not write where its option says:
-    a file in a folder that does not exist or is not writable, a folder given for a file, a
-    file given for a folder.  Run before the command starts, so a long solve does not end in
-    a failed write.  A folder output may not exist yet (the commands create it)."""
+    """Before the command runs, so that a long solve does not end in a failed write: raise
+    `OutputError` for an output that cannot be written where its option says (a folder given
+    for a file, a file given for a folder, a file on the way, no permission), and create the
+    missing folders of a file output (as ``sweep --csv`` and ``explore`` always did; a folder
+    output, ``-o DIR``, is created by its command)."""
     for dest, flag, kind in getattr(args, "_outputs", []):
         value = getattr(args, dest, None)
         if not value:  # not asked for (or ``--gif`` without a name: next to the plot)
             continue
         path = Path(value)
-        if kind == "file":
-            if path.is_dir():
-                raise OutputError(f"{flag}: '{value}' is a folder; give a file name")
-            folder = path.parent
-            if not folder.is_dir():
-                what = f"'{folder}' is a file, not a folder" if folder.exists() else f"the folder '{folder}' does not exist"
-                raise OutputError(f"{flag}: cannot write '{value}': {what}")
-        else:
-            if path.exists() and not path.is_dir():
-                raise OutputError(f"{flag}: '{value}' is a file, not a folder")
-            folder = path
-            while not folder.exists() and folder != folder.parent:  # the first folder that exists
-                folder = folder.parent
-            if not folder.is_dir():
-                raise OutputError(f"{flag}: cannot create the folder '{value}': '{folder}' is a file, not a folder")
-        if not os.access(folder, os.W_OK):
-            raise OutputError(f"{flag}: cannot write '{value}': no permission to write in '{folder}'")
+        if kind == "file" and path.is_dir():
+            raise OutputError(f"{flag}: '{value}' is a folder; give a file name")
+        if kind == "folder" and path.exists() and not path.is_dir():
+            raise OutputError(f"{flag}: '{value}' is a file, not a folder")
+        folder = path.parent if kind == "file" else path
+        existing = folder
+        while not existing.exists() and existing != existing.parent:  # the first part that exists
+            existing = existing.parent
+        if not existing.is_dir():
+            raise OutputError(f"{flag}: cannot write '{value}': '{existing}' is a file, not a folder")
+        if not os.access(existing, os.W_OK):
+            raise OutputError(f"{flag}: cannot write '{value}': no permission to write in '{existing}'")
+        if kind == "file" and not folder.is_dir():
+            folder.mkdir(parents=True, exist_ok=True)
 
 
 #: the exit code of a command whose reader closed the pipe (128 + SIGPIPE, as a shell reports it)
