@@ -122,6 +122,11 @@ def test_bad_log_through_the_cli_exits_2_without_traceback(tmp_path, capsys):
     f2 = _write(tmp_path / "ok.csv", _log())
     assert main(["compare", str(CONFIGS / "bsa.tb"), "--data", str(f2), "--columns", "x=q"]) == 2
     assert "'x' is not a command or channel" in capsys.readouterr().err
+    # a measured channel mapped to a column the log lacks (it was dropped from the comparison)
+    assert main(["compare", str(CONFIGS / "bsa.tb"), "--data", str(f2), "--columns", "q=link"]) == 2
+    assert "no column 'link' for q" in capsys.readouterr().err
+    assert main(["identify", str(CONFIGS / "bsa.tb"), "--data", str(f2), "--fit", "L.L", "--max-iterations", "0"]) == 2
+    assert "--max-iterations must be at least 1, got 0" in capsys.readouterr().err  # was scipy's ValueError
 
 
 # --- schedule, replay and sensitivities ----------------------------------------------

@@ -221,7 +221,7 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
         source = mapping.get(name, name)
         fname, override = _split_header(source)
         if fname not in table or (name not in mapping and fname in claimed):
-            if not required:
+            if not required and (name not in mapping or fname in table):  # mapped by name: it must be there
                 return None
             what = ("time" if name == "t" else "the motor command" if name == control
                     else f"switch {name[4:]}'s command" if name.startswith("cmd_") else name)

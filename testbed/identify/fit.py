@@ -297,6 +297,8 @@ def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.nd
     names = list(names)
     if not names:
         raise RequestError("nothing to fit: give parameters, e.g. --fit L.L,L.tau_C")
+    if max_iterations < 1:
+        raise RequestError(f"--max-iterations must be at least 1, got {max_iterations}")
     for n in names:
         if n not in model.param_names:
             raise UnknownParameterError(f"--fit: the model has no parameter {n!r}{suggest(n, model.param_names)}")
