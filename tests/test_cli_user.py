@@ -350,3 +350,40 @@ def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt():
     x0 = np.zeros(model.nx)
     long = [Segment("SEA", 0.0, 0.5, 1.0)] * 400  # 200 s at 1 kHz of a resonant pumping command
     interrupted(lambda: simulate(model, p, x0, long, rate=1000.0), 0.3)
+
+
+# --- counts and rates in range; searches of a size that can finish -----------------------
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["solve", "{bsa}", "--sequence", "SEA", "--starts", "-1"], "argument --starts: must be at least 0, got -1"),
+    (["sweep", "{bsa}", "--sequence", "SEA", "--tf", "0.5:1:0.5", "--workers", "0"],
+     "argument --workers: must be at least 1, got 0"),
+    (["experiment", "hysteresis", "{bsa}", "-o", "p.csv", "--speed", "0"], "argument --speed: must be positive, got 0"),
+    (["experiment", "delay", "{bsa}", "-o", "p.csv", "--rate", "nan"], "argument --rate: must be positive, got nan"),
+    (["experiment", "hysteresis", "{bsa}", "-o", "p.csv", "--cycles", "0"], "argument --cycles: must be at least 1"),
+    (["compare", "{bsa}", "--data", "run.csv", "--rate", "-5"], "argument --rate: must be positive, got -5"),
+    (["throw", "{arm}", "--sequence", "shoulder=SEA", "elbow=SEA", "--starts", "0"],
+     "argument --starts: must be at least 1, got 0"),
+    (["identify", "{bsa}", "--data", "run.csv", "--fit", "L.L", "--max-iterations", "x"],
+     "argument --max-iterations: expected a whole number, got 'x'"),
+])
+def test_counts_and_rates_out_of_range_are_usage_errors(argv, message, capsys, tmp_path, monkeypatch):
+    """--speed 0 and --rate 0 were internal errors (a division by zero); --starts -1, --workers 0
+    and --cycles 0 ran with a value nobody asked for."""
+    monkeypatch.chdir(tmp_path)
+    fill = {"bsa": str(CONFIGS / "bsa.tb"), "arm": str(CONFIGS / "arm2_bsa.tb")}
+    with pytest.raises(SystemExit) as stop:
+        main([a.format(**fill) for a in argv])
+    assert stop.value.code == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_search_too_large_to_finish_is_refused_with_its_size(capsys):
+    """search --max-phases 9 had run for hours (28,501 sequences) without a word."""
+    code = main(["search", str(CONFIGS / "bsa.tb"), "--tf", "1", "--max-phases", "9"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--max-phases 9 means 28501 sequences to solve" in err and "use --max-phases 6" in err
+    code = main(["throw", str(CONFIGS / "arm2_bsa.tb"), "--search", "--tf", "0.6", "--max-phases", "3"])
+    assert code == 2 and "2143 combinations" in capsys.readouterr().err

@@ -125,8 +125,9 @@ def test_bad_log_through_the_cli_exits_2_without_traceback(tmp_path, capsys):
     # a measured channel mapped to a column the log lacks (it was dropped from the comparison)
     assert main(["compare", str(CONFIGS / "bsa.tb"), "--data", str(f2), "--columns", "q=link"]) == 2
     assert "no column 'link' for q" in capsys.readouterr().err
-    assert main(["identify", str(CONFIGS / "bsa.tb"), "--data", str(f2), "--fit", "L.L", "--max-iterations", "0"]) == 2
-    assert "--max-iterations must be at least 1, got 0" in capsys.readouterr().err  # was scipy's ValueError
+    with pytest.raises(SystemExit) as stop:  # was scipy's ValueError, an internal error
+        main(["identify", str(CONFIGS / "bsa.tb"), "--data", str(f2), "--fit", "L.L", "--max-iterations", "0"])
+    assert stop.value.code == 2 and "--max-iterations: must be at least 1, got 0" in capsys.readouterr().err
 
 
 # --- schedule, replay and sensitivities ----------------------------------------------
@@ -391,6 +392,8 @@ def test_fit_rejects_bad_requests(cal):
         fit(cal, [run], ["L.LL"])
     with pytest.raises(RequestError, match="hysteresis"):
         fit(cal, [run], ["S.alpha"])
+    with pytest.raises(RequestError, match="--max-iterations must be at least 1, got 0"):
+        fit(cal, [run], ["L.L"], max_iterations=0)
 
 
 def test_fitted_parameter_set_is_accepted_by_params(cal, tmp_path):

@@ -11,6 +11,7 @@ import math
 import sys
 from pathlib import Path
 
+from testbed.cli.options import count
 from testbed.cli.optimal import parse_value, parse_values
 from testbed.errors import RequestError
 from testbed.naming import sequence_label
@@ -175,8 +176,8 @@ def register(subparsers) -> None:
                    help="tip_speed (default), joint_speed:JOINT, or direction:DX,DY (tip speed along a direction)")
     t.add_argument("--pose", nargs="+", metavar="JOINT=ANGLE", help="rest pose, e.g. shoulder=20deg (default 0)")
     t.add_argument("--params", default="calibrated", metavar="NAME", help="parameter set (default calibrated)")
-    t.add_argument("--starts", type=int, default=3, help="rollout starts per event order (default 3)")
-    t.add_argument("--intervals", type=int, default=10,
+    t.add_argument("--starts", type=count(1), default=3, help="rollout starts per event order (default 3)")
+    t.add_argument("--intervals", type=count(1), default=10,
                    help="collocation intervals per phase of the screening grid (default 10; the best order is "
                         "then mesh-refined)")
     t.add_argument("--no-refine", action="store_true",
@@ -187,7 +188,7 @@ def register(subparsers) -> None:
                    help="write an animated GIF (with --experiment: next to the figures)")
     t.add_argument("--search", action="store_true",
                    help="enumerate every joint's mode sequences (pruned) and rank them (fixed --tf)")
-    t.add_argument("--max-phases", type=int, default=2, help="with --search: longest sequence per joint (default 2)")
+    t.add_argument("--max-phases", type=count(1), default=2, help="with --search: longest sequence per joint (default 2)")
     t.add_argument("--modes", help="with --search: only these modes, e.g. BRK,SEA")
     t.add_argument("--experiment", action="store_true",
                    help="sweep t_f = 0.3 ... 1.0 s for configs/arm2_bsa.tb and arm2_sea.tb, check, tabulate")

@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from testbed.cli.options import count, positive
 from testbed.errors import RequestError
 
 _BOUC_WEN = ("alpha", "beta", "gamma")
@@ -144,7 +145,7 @@ def register(subparsers) -> None:
                       help="run log (CSV with t, the commands and measured channels, or .mat); repeatable")
     data.add_argument("--columns", metavar="MAP", help="map model names to the log's columns, "
                                                       "e.g. q=link_angle,tau_s_S=torque (a [unit] may follow)")
-    data.add_argument("--rate", type=float, default=CONTROLLER_RATE,
+    data.add_argument("--rate", type=positive, default=CONTROLLER_RATE,
                       help=f"rate the commands were sent at [Hz] (default {CONTROLLER_RATE:g}); "
                            f"a log sampled more than 5 %% away from it is refused, never resampled")
     data.add_argument("--hysteresis", action="store_true", help="replay on the model with Bouc-Wen hysteresis")
@@ -161,7 +162,7 @@ def register(subparsers) -> None:
     i.add_argument("--fit", required=True, metavar="LIST",
                    help="parameters to fit, e.g. L.L,L.tau_C,L.d,S.alpha,B.delay_engage,C.delay_engage")
     i.add_argument("-o", "--output", metavar="F", help="write the fitted parameter set (YAML for --params)")
-    i.add_argument("--max-iterations", type=int, default=100, help="residual evaluations per round (default 100)")
+    i.add_argument("--max-iterations", type=count(1), default=100, help="residual evaluations per round (default 100)")
     i.set_defaults(func=_cmd_identify)
 
     e = subparsers.add_parser("experiment", help="1 kHz command plans for the paper's identification tests")
@@ -169,7 +170,7 @@ def register(subparsers) -> None:
     e.add_argument("file", help="configuration file (.tb)")
     e.add_argument("--params", default="paper", metavar="NAME", help="parameter set the plan is computed with: paper (default), calibrated, or a YAML file")
     e.add_argument("-o", "--output", required=True, metavar="F", help="write the plan as CSV")
-    e.add_argument("--speed", type=float, default=1.0, help="hysteresis: motor speed [rad/s] (default 1.0)")
-    e.add_argument("--cycles", type=int, default=10, help="hysteresis: loading cycles (default 10)")
-    e.add_argument("--rate", type=float, default=CONTROLLER_RATE, help="command rate [Hz] (default 1000)")
+    e.add_argument("--speed", type=positive, default=1.0, help="hysteresis: motor speed [rad/s] (default 1.0)")
+    e.add_argument("--cycles", type=count(1), default=10, help="hysteresis: loading cycles (default 10)")
+    e.add_argument("--rate", type=positive, default=CONTROLLER_RATE, help="command rate [Hz] (default 1000)")
     e.set_defaults(func=_cmd_experiment)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
+from testbed.cli.options import count, positive
 from testbed.errors import OutputError, RequestError, TestbedError
 from testbed.model import SwitchKind
 from testbed.naming import parse_sequence, sequence_label
@@ -281,13 +282,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")
-    s.add_argument("--tf", type=float, help="fixed final time [s] (default 1.0 unless --q0 is given)")
+    s.add_argument("--tf", type=positive, help="fixed final time [s] (default 1.0 unless --q0 is given)")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (then t_f is free up to --tf-max)")
-    s.add_argument("--tf-max", type=float, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
-    s.add_argument("--max-phases", type=int, default=3, help="longest sequence to try (default 3)")
+    s.add_argument("--tf-max", type=positive, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
+    s.add_argument("--max-phases", type=count(1), default=3, help="longest sequence to try (default 3)")
     s.add_argument("--params", default="paper", metavar="NAME",
                    help="parameter set: paper (default), calibrated, or a YAML file")
-    s.add_argument("--workers", type=int, default=optimal_commands.DEFAULT_WORKERS, help=optimal_commands.WORKERS_HELP)
+    s.add_argument("--workers", type=count(1), default=optimal_commands.DEFAULT_WORKERS, help=optimal_commands.WORKERS_HELP)
     s.add_argument("--method", choices=("enumerate", "relaxed"), default="enumerate",
                    help="enumerate every sequence (default) or the relaxed method (no enumeration)")
     s.add_argument("--json", action="store_true", help="print the ranking as JSON")
@@ -297,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("study", help="study YAML (see README)")
     e.add_argument("-o", "--output", "--out", dest="output", metavar="CSV",
                    help="result table (CSV; the plot goes beside it as .png); default: the YAML's name as .csv")
-    e.add_argument("--workers", type=int, default=optimal_commands.DEFAULT_WORKERS,
+    e.add_argument("--workers", type=count(1), default=optimal_commands.DEFAULT_WORKERS,
                    help=optimal_commands.WORKERS_HELP + "; ignored with --scheduler")
     e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     e.add_argument("--quiet", action="store_true", help="no progress bar")

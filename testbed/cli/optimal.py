@@ -17,6 +17,7 @@ import math
 import sys
 from pathlib import Path
 
+from testbed.cli.options import count
 from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
@@ -277,7 +278,7 @@ def register(subparsers) -> None:
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (bare numbers are rad)")
     s.add_argument("--direction", type=int, choices=(1, -1), help="+1/-1: direction of the maximized link speed (default: the way the link falls from "
                         "--q0; +1 from q0 = 0)")
-    s.add_argument("--starts", type=int, default=12,
+    s.add_argument("--starts", type=count(0), default=12,
                    help="at most this many rollout starts per problem (default 12; the report counts the starts "
                         "actually tried: fewer when the feedback laws give fewer distinct ones, plus the embedding "
                         "of the suffix solution)")
@@ -298,7 +299,7 @@ def register(subparsers) -> None:
     w.add_argument("--tf-max", help="free final time bound for --q0 sweeps (s, default 0.5)")
     w.add_argument("--plot", metavar="F", help="write a PNG plot of v(t_f) over the sweep")
     w.add_argument("--csv", metavar="F", help="write each point to this CSV as soon as it is solved")
-    w.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
+    w.add_argument("--workers", type=count(1), default=DEFAULT_WORKERS, help=WORKERS_HELP)
     w.add_argument("--no-refine", action="store_true",
                    help="a quick continuation sweep on one grid, unrefined (its optima up to ~1 %% low); "
                         "by default every point is the certified `solve` of its problem")
@@ -311,5 +312,5 @@ def register(subparsers) -> None:
                    help="write exp1_stat.png, exp2_stat.png, energy.png, reproduce.json to DIR")
     r.add_argument("--tf", help="final times of experiment 1 (s), START:STOP:STEP or a list (default 0.1:1.0:0.1)")
     r.add_argument("--q0", help="initial angles of experiment 2, e.g. 10:50:10deg (default) or 30deg")
-    r.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=WORKERS_HELP)
+    r.add_argument("--workers", type=count(1), default=DEFAULT_WORKERS, help=WORKERS_HELP)
     r.set_defaults(func=_cmd_reproduce)

@@ -88,6 +88,11 @@ def _suffix_of(short: Combo, long: Combo) -> bool:
     return short != long and all(tuple(b[-len(a):]) == tuple(a) for (_, a), (_, b) in zip(short, long))
 
 
+#: the most combinations one arm search solves (each over every order of its joints' events):
+#: two BSA joints give 12 in BRK,SEA up to 2 phases, 168 in every mode up to 2, 2,143 up to 3
+MAX_COMBINATIONS = 200
+
+
 def search_arm(model: CasadiModel, tf: float, max_phases: int = 2, modes: Sequence[str] | None = None,
                objective: Objective = Objective(), params=None, n_starts: int = 2, intervals: int = 8,
                tolerance: float = 2e-3, progress: Callable[[int, int, str], None] | None = None) -> ArmSearchResult:
@@ -104,6 +109,11 @@ def search_arm(model: CasadiModel, tf: float, max_phases: int = 2, modes: Sequen
     todo = sorted((c for c in cands if c.pruned is None), key=lambda c: sum(len(s) for _, s in c.sequences))
     if not todo:
         raise RequestError("no admissible combination of per-joint sequences: every one is pruned")
+    if len(todo) > MAX_COMBINATIONS:
+        raise RequestError(
+            f"--max-phases {max_phases} with modes {', '.join(modes) if modes else 'all'} means {len(todo)} "
+            f"combinations of per-joint sequences to solve, each over its event orders; at most "
+            f"{MAX_COMBINATIONS} are searched: lower --max-phases or name fewer --modes")
     results: dict[Combo, ThrowResult | None] = {}
     rows, cache = [], {}
     for k, cand in enumerate(todo):

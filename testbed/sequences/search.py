@@ -87,6 +87,11 @@ class SearchResult:
                 f"{gain:+.3f} rad/s ({pct:+.1f} %)")
 
 
+
+#: the most sequences one search solves: the BSA's 4 modes give 966 with 6 phases (a quarter
+#: of an hour), 3025 with 7; with 9 phases (28,501) a search had run for hours with no sign of it
+MAX_SEQUENCES = 1000
+
 def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -> list[Candidate]:
     """Every sequence up to `max_phases` modes, none repeated back to back, pruned with reasons.
 
@@ -173,6 +178,13 @@ def search(
     todo = [c.sequence for c in cands if c.pruned is None]
     if not todo:
         raise RequestError("no admissible mode sequence: every one is pruned (see the reasons with --json)")
+    if len(todo) > MAX_SEQUENCES:
+        fewer = max(n for n in range(1, max_phases) if sum(c.pruned is None for c in cands if len(c.sequence) <= n)
+                    <= MAX_SEQUENCES) if max_phases > 1 else 1
+        raise RequestError(
+            f"--max-phases {max_phases} means {len(todo)} sequences to solve (about a second each on both "
+            f"cores); at most {MAX_SEQUENCES} are searched: use --max-phases {fewer}, or --method relaxed, "
+            f"whose cost does not grow with the number of sequences")
     results: dict[tuple, tuple] = {}
     solvable = set(todo)
 
