@@ -49,3 +49,14 @@ def test_study_grids_read_ranges_through_the_same_parser():
         _grid("30:5:5", "parameters.S.K")  # a reversed range was silently empty before
     with pytest.raises(RequestError, match="list of numbers"):
         _grid([True], "x")
+
+
+def test_a_range_may_carry_its_unit_on_each_part():
+    """`--q0 10deg:30deg:10deg` was refused (only `10:30:10deg` was read)."""
+    import math
+
+    assert [round(math.degrees(v), 9) for v in parse_values("10deg:30deg:10deg", "--q0", "angle")] == [10.0, 20.0, 30.0]
+    assert parse_values("0.5s:1s:100ms", "--tf", "time") == pytest.approx([0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
+    assert parse_values("10:30:10deg", "--q0", "angle") == parse_values("10deg:30deg:10deg", "--q0", "angle")
+    with pytest.raises(RequestError, match="give it on each"):
+        parse_values("10deg:30:10deg", "--q0", "angle")  # on some but not all: ambiguous

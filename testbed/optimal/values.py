@@ -73,17 +73,23 @@ def parse_values(text: str, what: str, kind: str) -> list[float]:
     [0.1, 0.2, 0.3]
     >>> [round(math.degrees(v), 9) for v in parse_values("10, 20deg", "q0", "angle")]
     [10.0, 20.0]
+    >>> [round(math.degrees(v), 9) for v in parse_values("10deg:30deg:10deg", "q0", "angle")]
+    [10.0, 20.0, 30.0]
     >>> parse_values("5:1:1", "S.K", "number")
     Traceback (most recent call last):
     testbed.errors.RequestError: S.K: range '5:1:1' needs START <= STOP and STEP > 0
     """
     text = str(text).strip()
     m = re.fullmatch(rf"({_NUM})\s*:\s*({_NUM})\s*:\s*({_NUM})\s*([a-z]*)", text)
-    if not m and ":" in text:
-        raise RequestError(f"{what}: cannot read {text!r}; a range is START:STOP:STEP, e.g. 0.1:1.0:0.1")
-    if m:
-        unit = m.group(4)
-        a, b, st = (parse_value(m.group(i) + unit, what, kind) for i in (1, 2, 3))
+    each = re.fullmatch(rf"({_NUM})\s*([a-z]+)\s*:\s*({_NUM})\s*([a-z]+)\s*:\s*({_NUM})\s*([a-z]+)", text)
+    if not m and ":" in text and not each:
+        raise RequestError(f"{what}: cannot read {text!r}; a range is START:STOP:STEP, e.g. 0.1:1.0:0.1 "
+                           f"(a unit after the step applies to all three, or give it on each)")
+    if m or each:
+        # a unit once after the step, or on each of the three (which may differ: 0.5s:1s:100ms)
+        parts = [m.group(i) + m.group(4) for i in (1, 2, 3)] if m else \
+            [each.group(i) + each.group(i + 1) for i in (1, 3, 5)]
+        a, b, st = (parse_value(x, what, kind) for x in parts)
         if st <= 0 or b < a:
             raise RequestError(f"{what}: range {text!r} needs START <= STOP and STEP > 0")
         return inclusive_range(a, b, st, what)
