@@ -10,6 +10,7 @@ save_model/load_model); worker processes load, they do not recompile.
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 from dataclasses import dataclass, field
 from enum import Enum
@@ -18,7 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from testbed.errors import RequestError, UnknownModeError, UnknownParameterError, suggest
+from testbed.errors import InvalidValueError, RequestError, UnknownModeError, UnknownParameterError, suggest
 
 #: version of the model.json layout; `load_model` refuses any other
 FORMAT_VERSION = 1
@@ -62,6 +63,23 @@ class Parameter:
     value: float  # SI magnitude in the chosen parameter set
     unit: str  # SI unit string, e.g. "N*m/rad"
     doc: str = ""
+    min: float | None = None  # the library's admissible range: value >= min ...
+    min_exclusive: float | None = None  # ... and value > min_exclusive (an inertia, a stiffness)
+
+    def refusal(self, value: float) -> str | None:
+        """Why `value` is not admissible for this parameter (None if it is), as the compiler
+        checks a parameter set's values.
+
+        >>> Parameter("S.K", 5.0, "N*m/rad", min_exclusive=0.0).refusal(-5.0)
+        'S.K = -5 N*m/rad: must be > 0 N*m/rad'
+        """
+        if not math.isfinite(value):
+            return f"{self.name} = {value}: must be finite"
+        if self.min is not None and value < self.min:
+            return f"{self.name} = {value:g} {self.unit}: must be >= {self.min:g} {self.unit}"
+        if self.min_exclusive is not None and value <= self.min_exclusive:
+            return f"{self.name} = {value:g} {self.unit}: must be > {self.min_exclusive:g} {self.unit}"
+        return None
 
 
 @dataclass(frozen=True)
@@ -167,6 +185,9 @@ class CasadiModel:
                     f"model has no parameter {key!r}{suggest(key, index)}"
                 )
             values[index[key]] = float(val)
+            refusal = self.parameters[index[key]].refusal(float(val))
+            if refusal:  # a negative inertia or stiffness had been solved as given, a NaN failed in Ipopt
+                raise InvalidValueError(refusal)
         return values
 
     def param_index(self, name: str) -> int:
@@ -201,7 +222,8 @@ class CasadiModel:
             "states": self.state_names,
             "controls": self.control_names,
             "parameters": [
-                {"name": p.name, "value": p.value, "unit": p.unit, "doc": p.doc}
+                {"name": p.name, "value": p.value, "unit": p.unit, "doc": p.doc,
+                 **{k: getattr(p, k) for k in ("min", "min_exclusive") if getattr(p, k) is not None}}
                 for p in self.parameters
             ],
             "bodies": [
@@ -331,7 +353,8 @@ def _from_description(d: dict, folder: Path) -> CasadiModel:
         motor_source=MotorSource(d["motor_source"]),
         state_names=list(d["states"]),
         control_names=list(d["controls"]),
-        parameters=[Parameter(p["name"], float(p["value"]), p["unit"], p.get("doc", "")) for p in d["parameters"]],
+        parameters=[Parameter(p["name"], float(p["value"]), p["unit"], p.get("doc", ""), p.get("min"),
+                              p.get("min_exclusive")) for p in d["parameters"]],
         bodies=[BodyInfo(b["name"], b["coordinate"], tuple(b["parts"]), float(b["inertia"]), b["inertia_expr"])
                 for b in d["bodies"]],
         springs=[SpringInfo(s["name"], s["input_body"], s["output_body"], s["phi_max"], s["tau_max"])

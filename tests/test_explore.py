@@ -137,3 +137,13 @@ def test_a_bad_study_names_its_file_and_key(tmp_path, body, message):
     with pytest.raises(TestbedError) as err:
         load_study(study)
     assert str(err.value).startswith(f"{study}: {message}")
+
+
+def test_a_grid_value_the_library_does_not_admit_is_refused_before_any_solve(tmp_path):
+    """S.K from 0 had been solved as a spring without stiffness (0 rad/s rows)."""
+    from testbed.errors import InvalidValueError
+
+    study = tmp_path / "s.yaml"
+    study.write_text(f"name: s\nconfigs: {{A: {CONFIGS / 'bsa.tb'}}}\nparameters: {{S.K: '0:10:5'}}\n")
+    with pytest.raises(InvalidValueError, match=r"parameters.S.K: S.K = 0 N\*m/rad: must be > 0 N\*m/rad"):
+        load_study(study)

@@ -145,3 +145,27 @@ def test_saved_copy_is_written_once_per_process():
     first = model.saved_copy()
     assert model.saved_copy() == first and (Path(first) / "model.json").is_file()
     assert load_model(first).to_json() == model.to_json()
+
+
+def test_parameter_overrides_are_checked_as_a_parameter_set_is():
+    """`solve_launch(model, spec, params={"S.K": -5})` had solved a negative spring (2.05 rad/s)
+    and L.L = -1 a negative inertia; a NaN had reached Ipopt. The compiler refuses them in a
+    parameter set; overrides by name (the API, explore's grids) now too, from the saved model."""
+    import math
+
+    import pytest
+
+    from testbed import compile_text, load_model
+    from testbed.errors import InvalidValueError
+
+    model = compile_text("M-S-B-C-L", params="calibrated")
+    for override, message in (({"S.K": -5.0}, "S.K = -5 N*m/rad: must be > 0 N*m/rad"),
+                              ({"L.L": -1.0}, "L.L = -1 kg*m^2: must be >= 0 kg*m^2"),
+                              ({"S.K": math.nan}, "S.K = nan: must be finite")):
+        with pytest.raises(InvalidValueError) as err:
+            model.p0(**override)
+        assert str(err.value) == message
+    assert model.p0(**{"S.K": 7.0})[model.param_index("S.K")] == 7.0
+    loaded = load_model(model.saved_copy())  # the range travels with the saved model (workers load it)
+    with pytest.raises(InvalidValueError):
+        loaded.p0(**{"S.K": 0.0})

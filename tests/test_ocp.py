@@ -73,8 +73,14 @@ def test_bound_that_cannot_hold_is_a_request_error(sea_cal):
     spec = dataclasses.replace(ocp.spec, q0=math.radians(50))
     with pytest.raises(RequestError, match="theta"):
         ocp.solve(sea_cal.p0(**{"M.theta_max": 0.5}), spec=spec)
+    from testbed.errors import InvalidValueError
+
+    with pytest.raises(InvalidValueError, match="M.u_max = -1 rad/s: must be > 0 rad/s"):
+        sea_cal.p0(**{"M.u_max": -1.0})  # an override by name is checked as a parameter set is
+    pv = sea_cal.p0()
+    pv[sea_cal.param_index("M.u_max")] = -1.0  # a raw vector: the bounds' own check
     with pytest.raises(RequestError, match="negative"):
-        ocp.solve(sea_cal.p0(**{"M.u_max": -1.0}))
+        ocp.solve(pv)
 
 
 def test_ipopt_failure_is_reported_with_status(sea_cal):

@@ -333,7 +333,7 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
                 if key in arm_args:
                     value = _arm_value(arm_args[key], unit, f"{name}.{inst}.{arg}", src)
                     used_args.add(key)
-                arm_params.append(Parameter(f"{name}.{inst}.{arg}", value, unit, doc))
+                arm_params.append(Parameter(f"{name}.{inst}.{arg}", value, unit, doc, min=0.0))
             module_masses.append((f"{name}.{inst}.mass", f"{name}.{inst}.offset"))
         key = (name, link_inst, "length")
         length = arm_lib.link_length
@@ -343,7 +343,8 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
         if length <= 0:
             raise UnknownParameterError(f"{name}.{link_inst}.length must be > 0", decl.pos, src)
         arm_params.append(Parameter(f"{name}.{link_inst}.length", length, "m",
-                                    f"length of link {name}.{link_inst}: joint axis to the next axis or the tip"))
+                                    f"length of link {name}.{link_inst}: joint axis to the next axis or the tip",
+                                    min_exclusive=0.0))
         joints.append(Joint(name, prev, bodies, mech, link_body.gravities, f"{name}.{link_inst}.length",
                             tuple(module_masses), decl.pos))
         prev = name
@@ -367,7 +368,7 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
         if not isinstance(opt.value, ast.Word) or opt.value.text not in allowed:
             raise UnknownParameterError(f"option {key} is one of {', '.join(allowed)}", opt.value.pos, src)
         words[key] = opt.value.text
-    arm_params.append(Parameter("arm.payload", payload, "kg", "point mass at the tip of the last link"))
+    arm_params.append(Parameter("arm.payload", payload, "kg", "point mass at the tip of the last link", min=0.0))
     return Arm(config.path, src, tuple(joints), tuple(params + arm_params + model_params), words["gravity"],
                words["kinetic"], sources.pop(), parameter_set.name if parameter_set else "paper")
 

@@ -441,9 +441,11 @@ def _parameters(assembly: Assembly) -> list[Parameter]:
     parameters = []
     for inst in assembly.instances:
         for pname, spec in inst.type.parameters.items():
-            parameters.append(Parameter(f"{inst.name}.{pname}", inst.values[pname], spec.unit, spec.doc))
+            parameters.append(Parameter(f"{inst.name}.{pname}", inst.values[pname], spec.unit, spec.doc,
+                                        spec.min, spec.min_exclusive))
     for pname, spec in assembly.library.model_parameters.items():
-        parameters.append(Parameter(f"model.{pname}", assembly.model_values[pname], spec.unit, spec.doc))
+        parameters.append(Parameter(f"model.{pname}", assembly.model_values[pname], spec.unit, spec.doc,
+                                    spec.min, spec.min_exclusive))
     return parameters
 
 

@@ -40,7 +40,7 @@ from typing import Callable, Iterable
 
 import yaml
 
-from testbed.errors import RequestError, SolverError, TestbedError, suggest
+from testbed.errors import InvalidValueError, RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
@@ -155,6 +155,10 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
         for pname in grid:
             if pname not in model.param_names:
                 raise RequestError(f"{path}: config {cname} has no parameter {pname!r}{suggest(pname, model.param_names)}")
+            for value in grid[pname]:  # a value the library does not admit (S.K = 0), before any solve
+                refusal = model.parameters[model.param_index(pname)].refusal(value)
+                if refusal:
+                    raise InvalidValueError(f"{path}: parameters.{pname}: {refusal}")
             units.setdefault(pname, model.parameters[model.param_names.index(pname)].unit)
         seqs = seq_spec.get(cname, "all") if isinstance(seq_spec, dict) else seq_spec
         for exp in experiments:
