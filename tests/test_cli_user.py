@@ -387,3 +387,21 @@ def test_a_search_too_large_to_finish_is_refused_with_its_size(capsys):
     assert code == 2 and "--max-phases 9 means 28501 sequences to solve" in err and "use --max-phases 6" in err
     code = main(["throw", str(CONFIGS / "arm2_bsa.tb"), "--search", "--tf", "0.6", "--max-phases", "3"])
     assert code == 2 and "2143 combinations" in capsys.readouterr().err
+
+
+def test_compiling_into_a_folder_again_leaves_one_model_there(tmp_path, capsys):
+    """`compile sea.tb -o DIR` over an earlier `compile bsa.tb -o DIR --c` had left the BSA's
+    f_BRK.casadi, ... and its model.so beside the SEA's model.json; the user's own files stay."""
+    from testbed import load_model
+
+    out = tmp_path / "build"
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "-o", str(out)]) == 0
+    (out / "model.so").write_bytes(b"an earlier --c")  # as that run's --c would have left it (in its manifest)
+    (out / "notes.txt").write_text("mine")
+    assert (out / "f_BRK.casadi").is_file()
+    assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out)]) == 0
+    capsys.readouterr()
+    left = sorted(p.name for p in out.iterdir())
+    assert "f_BRK.casadi" not in left and "model.so" not in left and "notes.txt" in left
+    assert load_model(out).mode_names == ["SEA"]
+    assert not any(n.endswith(".casadi") and n[:-7] not in load_model(out).functions for n in left)

@@ -120,7 +120,7 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         print(f"wrote {write_urdf(model, args.urdf)} (the arm's link side)", file=sys.stderr)
     if args.output:
         out = Path(args.output)
-        written = _safe_save(model, compiled, out, force=args.force)
+        written = _safe_save(model, compiled, out, force=args.force, c_code=args.c)
         if not args.json:
             print(f"wrote {len(written)} files to {out}/ (model.json, {len(model.functions)} CasADi functions)", file=sys.stderr)
         if args.c:
@@ -138,8 +138,10 @@ def _cmd_compile(args: argparse.Namespace) -> int:
 _MANIFEST = ".testbed-manifest"
 
 
-def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
-    """Write into `out`, refusing to overwrite files testbed did not write (unless force)."""
+def _safe_save(model, compiled, out: Path, force: bool, c_code: bool = False) -> list[Path]:
+    """Write into `out`, refusing to overwrite files testbed did not write (unless force), and
+    remove the files an earlier compile wrote there that this one does not (another model's
+    ``f_BRK.casadi``, or its ``model.so`` when `c_code` is off): the folder holds one model."""
     manifest = out / _MANIFEST
     ours = set(manifest.read_text().split()) if manifest.exists() else set()
     names = ["model.json", "model.tex", "model.c", "model.h", "model.so"] + [f"{n}.casadi" for n in model.functions]
@@ -154,6 +156,10 @@ def _safe_save(model, compiled, out: Path, force: bool) -> list[Path]:
     written = model.save(out)
     (out / "model.tex").write_text(compiled.mechanics.latex())
     written.append(out / "model.tex")
+    keep = {p.name for p in written} | ({"model.c", "model.h", "model.so"} if c_code else set())
+    for stale in sorted(ours - keep):  # an earlier compile's, by the manifest: never a user's file
+        if "/" not in stale and (out / stale).is_file():
+            (out / stale).unlink()
     manifest.write_text("\n".join(sorted({p.name for p in written} | {"model.c", "model.h", "model.so"})) + "\n")
     return written
 
