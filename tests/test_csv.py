@@ -117,3 +117,21 @@ def test_header_says_a_collapsed_phase_and_how_the_optimum_was_certified(launch,
     collapsed.durations = [2e-4, sol.tf - 2e-4]
     seq = next(c for c in _read(write_csv(model, collapsed, tmp_path / "b.csv"))[0] if c.startswith("sequence:"))
     assert seq == "sequence: BRK->SEA (BRK collapsed: same as SEA)"
+
+
+def test_the_held_command_integrates_to_the_optimal_motor_angle(launch):
+    """Each sample's u is the optimal command's mean over its period, so a controller holding it
+    for 1 ms drives a velocity-source motor through the optimal theta at every sample (u
+    sampled at t_k had held each edge up to a period late: the replayed launch missed its
+    optimum by up to 0.27 %); the switch commands change on the sample nearest their time."""
+    from testbed.report.writers import trajectory_table
+
+    model, sol = launch
+    cols = trajectory_table(model, sol)
+    t, u, theta = cols["t"], cols["u"], cols["theta"]
+    assert np.abs(u).max() <= model.p0()[model.param_index("M.u_max")] + 1e-12  # a mean of admissible values
+    np.testing.assert_allclose(theta[0] + np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))]), theta,
+                               atol=1e-9)
+    release = sol.switch_times[0] - 0.022  # BRK -> SEA: the brake's release, commanded its delay early
+    k = int(np.flatnonzero(np.diff(cols["cmd_B"]) != 0)[0]) + 1
+    assert abs(t[k] - release) <= 0.5e-3 + 1e-12

@@ -291,7 +291,10 @@ def test_compare_on_testbeds_own_csv_export(cal, tmp_path):
     from testbed.report.writers import write_mat
 
     mat = compare(cal, read_run(write_mat(cal, sol, tmp_path / "launch.mat"), cal))  # the .mat export too
-    assert mat.rms["q"] == pytest.approx(cmp.rms["q"], rel=1e-6)
+    # the same up to the CSV's 10 digits (the replay now follows the plan 5x closer, so the
+    # rounding is a larger share of its small RMS than the 1e-6 this had)
+    assert mat.rms["q"] == pytest.approx(cmp.rms["q"], rel=1e-5)
+    assert cmp.rms["q"] < 3e-4 and abs(cmp.final_speed["difference"]) < 1e-3 * abs(sol.final_velocity)
     # the uncompensated replay (solve --replay) with different engage and release delays:
     # the brake releases 10 ms after the optimal switch, the clutch engages 30 ms after it,
     # so for 20 ms both are released (DEC)

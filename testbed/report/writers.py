@@ -24,8 +24,11 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     Columns (units in `column_units`): ``t``, ``mode`` (phase mode name),
     ``cmd_<switch>`` (1 engaged, 0 released; engage edges moved earlier by the
     switch's ``delay_engage``, release edges by its ``delay_release``, so that
-    the switch changes state at the optimal switching time), the states,
-    ``phi_<s>``, the controls, ``tau_s_<s>``, ``lambda_<switch>`` (the
+    the switch changes state at the optimal switching time; each edge on the
+    sample nearest to it), the states, ``phi_<s>``, the controls (each sample
+    holds the mean of the optimal command over its period [t_k, t_k + 1/rate):
+    held at `rate` by the controller, a velocity command then integrates to the
+    optimal motor angle at every sample), ``tau_s_<s>``, ``lambda_<switch>`` (the
     constraint torque of that switch's row of C_p; NaN where the switch is not
     engaged, or engaged without a row of its own: a row implied by the others,
     or a brake holding the velocity-source motor), ``E_kin``, ``E_pot``
@@ -41,7 +44,8 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     for sw in model.switches:
         cols[f"cmd_{sw.name}"] = _command(sol, t, [sw.name in e for e in engaged],
                                           float(val[sw.delay_engage]) if sw.delay_engage else 0.0,
-                                          float(val[sw.delay_release]) if sw.delay_release else 0.0)
+                                          float(val[sw.delay_release]) if sw.delay_release else 0.0,
+                                          1.0 / rate)
     for i, name in enumerate(model.state_names):
         cols[name] = X[:, i]
     out = model.functions["outputs"].map(n)
@@ -49,8 +53,9 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     phi, tau = np.array(phi).reshape(-1, n), np.array(tau).reshape(-1, n)
     for s, spring in enumerate(model.springs):
         cols[f"phi_{spring.name}"] = phi[s]
+    held = _held(sol, t, 1.0 / rate)
     for j, name in enumerate(model.control_names):
-        cols[name] = U[:, j]
+        cols[name] = held[:, j]
     for s, spring in enumerate(model.springs):
         cols[f"tau_s_{spring.name}"] = tau[s]
     lam = {sw.name: np.full(n, np.nan) for sw in model.switches}
@@ -203,9 +208,41 @@ def _version() -> str:
         return "unknown"
 
 
-def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, delay_release: float) -> np.ndarray:
+def _held(sol: Solution, t: np.ndarray, dt: float) -> np.ndarray:
+    """The mean of the solution's piecewise-constant controls over each [t_k, t_k + dt)
+    (clipped to t_f; the value itself at t_f), exactly: from the integral of the controls over
+    the collocation intervals.  Sampled at t_k instead, a command's edge between two samples
+    was held up to one period late: replayed at 1 kHz, BRK->SEA at t_f = 1 s ended 0.05 %
+    below its optimum and STG->SEA from 30 deg 0.27 % above it (the charge went on longer)."""
+    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
+    edges = [np.array([sol.tf])]
+    for ph, T in enumerate(sol.durations):
+        if T > 0:
+            h = sol.intervals[ph][3]
+            edges.append(starts[ph] + h * np.arange(sol.intervals[ph][2].shape[0]))
+    edges = np.unique(np.clip(np.concatenate(edges), 0.0, sol.tf))
+    if len(edges) < 2:
+        return sol.sample(t)[1]
+    values = sol.sample(0.5 * (edges[:-1] + edges[1:]))[1]  # each piece's value, at its middle
+    area = np.vstack([np.zeros((1, values.shape[1])), np.cumsum(np.diff(edges)[:, None] * values, axis=0)])
+
+    def integral(x):
+        i = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(values) - 1)
+        return area[i] + (x - edges[i])[:, None] * values[i]
+
+    end = np.minimum(t + dt, sol.tf)
+    span = end - t
+    out = sol.sample(t)[1]
+    inside = span > 1e-12
+    out[inside] = (integral(end[inside]) - integral(t[inside])) / span[inside, None]
+    return out
+
+
+def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, delay_release: float,
+             dt: float = 0.0) -> np.ndarray:
     """One switch's 0/1 command at times t: every change of its state between phases
-    (zero-length phases skipped) is commanded the direction's delay earlier."""
+    (zero-length phases skipped) is commanded the direction's delay earlier, on the sample
+    nearest to that time (samples `dt` apart; the first at or after it was up to a period late)."""
     starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
     kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
     state = on[kept[0]]
@@ -215,7 +252,7 @@ def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, 
             edges.append((starts[b] - (delay_engage if on[b] else delay_release), on[b]))
     cmd = np.full(len(t), 1 if state else 0)
     for te, new in sorted(edges):
-        cmd[t >= te - 1e-12] = 1 if new else 0
+        cmd[t >= te - 0.5 * dt - 1e-12] = 1 if new else 0
     return cmd
 
 
