@@ -68,18 +68,33 @@ class Parameter:
 
     def refusal(self, value: float) -> str | None:
         """Why `value` is not admissible for this parameter (None if it is), as the compiler
-        checks a parameter set's values.
+        checks a parameter set's values (`range_refusal`).
 
         >>> Parameter("S.K", 5.0, "N*m/rad", min_exclusive=0.0).refusal(-5.0)
         'S.K = -5 N*m/rad: must be > 0 N*m/rad'
         """
-        if not math.isfinite(value):
-            return f"{self.name} = {value}: must be finite"
-        if self.min is not None and value < self.min:
-            return f"{self.name} = {value:g} {self.unit}: must be >= {self.min:g} {self.unit}"
-        if self.min_exclusive is not None and value <= self.min_exclusive:
-            return f"{self.name} = {value:g} {self.unit}: must be > {self.min_exclusive:g} {self.unit}"
-        return None
+        why = range_refusal(value, self.unit, self.min, self.min_exclusive)
+        if why is None:
+            return None
+        return f"{self.name} = {value}: {why}" if not math.isfinite(value) else \
+            f"{self.name} = {value:g} {self.unit}: {why}"
+
+
+def range_refusal(value: float, unit: str, min: float | None = None, min_exclusive: float | None = None) -> str | None:
+    """``must be finite`` / ``must be >= MIN UNIT`` / ``must be > MIN UNIT`` for a value out of a
+    library parameter's admissible range, None inside it (the compiler's check of a parameter
+    set and `Parameter.refusal` of an override say the same).
+
+    >>> range_refusal(-1.0, "kg*m^2", min=0.0)
+    'must be >= 0 kg*m^2'
+    """
+    if not math.isfinite(value):
+        return "must be finite"
+    if min is not None and value < min:
+        return f"must be >= {min:g} {unit}"
+    if min_exclusive is not None and value <= min_exclusive:
+        return f"must be > {min_exclusive:g} {unit}"
+    return None
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import yaml
 from testbed.resources import data_path  # noqa: F401 -- re-exported
 from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
-from testbed.model import MotorSource, SwitchKind
+from testbed.model import MotorSource, SwitchKind, range_refusal
 
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
 MODULE_KEYS = {"letter", "doc", "ports", "parameters", "shafts", "springs", "dampers", "switches", "actuator", "role",
@@ -43,14 +43,11 @@ class ParamSpec:
     min_exclusive: float | None = None
 
     def check(self, value: float, where: str) -> str | None:
-        """Return a message if `value` is not admissible, else None."""
-        if not math.isfinite(value):
-            return f"{where} must be finite, got {value}"
-        if self.min is not None and value < self.min:
-            return f"{where} must be >= {self.min:g} {self.unit}, got {value:g}"
-        if self.min_exclusive is not None and value <= self.min_exclusive:
-            return f"{where} must be > {self.min_exclusive:g} {self.unit}, got {value:g}"
-        return None
+        """Return a message if `value` is not admissible, else None (`range_refusal`)."""
+        why = range_refusal(value, self.unit, self.min, self.min_exclusive)
+        if why is None:
+            return None
+        return f"{where} {why}, got {value}" if not math.isfinite(value) else f"{where} {why}, got {value:g}"
 
 
 @dataclass(frozen=True)
