@@ -31,6 +31,12 @@ its core sat idle (0.8 s of a 2.7 s certified BRK->SEA solve).  Now a process
 that waits for its helpers lends its core to the tree, and a nested map about
 to run a task with more left over forks a helper onto a lent core (`_Tree`).
 Which process runs a task never changes its result.
+
+Ctrl-C is the top-level caller's: every helper ignores SIGINT and dies with the process that
+forked it (``PR_SET_PDEATHSIG``), and the caller kills its helpers when it is interrupted, so
+the command says "interrupted" once and leaves no process behind; `worker_pool` does the same
+for the process pools of sweeps, searches and studies, and `interruptible` makes Ctrl-C inside
+an Ipopt run or an integrator a KeyboardInterrupt in the process that runs it.
 """
 
 from __future__ import annotations
