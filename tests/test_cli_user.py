@@ -381,12 +381,26 @@ def test_counts_and_rates_out_of_range_are_usage_errors(argv, message, capsys, t
 
 
 def test_a_search_too_large_to_finish_is_refused_with_its_size(capsys):
-    """search --max-phases 9 had run for hours (28,501 sequences) without a word."""
+    """search --max-phases 9 had run for hours (28,501 sequences) without a word.  The count
+    said is the enumeration's; the suggested --max-phases is the longest within the limit."""
+    import re
+
+    from testbed import compile_file
+    from testbed.sequences.arm_search import MAX_COMBINATIONS, arm_candidates
+    from testbed.sequences.search import MAX_SEQUENCES, admissible_sequences
+
+    bsa = compile_file(CONFIGS / "bsa.tb")
+    solvable = [sum(c.pruned is None for c in admissible_sequences(bsa, n, 0.0)) for n in range(1, 10)]
     code = main(["search", str(CONFIGS / "bsa.tb"), "--tf", "1", "--max-phases", "9"])
     err = capsys.readouterr().err
-    assert code == 2 and "--max-phases 9 means 28501 sequences to solve" in err and "use --max-phases 6" in err
+    said = re.search(r"--max-phases 9 means (\d+) sequences to solve.*use --max-phases (\d+)", err)
+    assert code == 2 and said and int(said[1]) == solvable[8] > MAX_SEQUENCES
+    k = int(said[2])
+    assert solvable[k - 1] <= MAX_SEQUENCES < solvable[k]
+    arm = compile_file(CONFIGS / "arm2_bsa.tb", params="calibrated")
+    combos = sum(c.pruned is None for c in arm_candidates(arm, 3, None))
     code = main(["throw", str(CONFIGS / "arm2_bsa.tb"), "--search", "--tf", "0.6", "--max-phases", "3"])
-    assert code == 2 and "2143 combinations" in capsys.readouterr().err
+    assert code == 2 and f"{combos} combinations" in capsys.readouterr().err and combos > MAX_COMBINATIONS
 
 
 def test_compiling_into_a_folder_again_leaves_one_model_there(tmp_path, capsys):

@@ -179,8 +179,8 @@ def search(
     if not todo:
         raise RequestError("no admissible mode sequence: every one is pruned (see the reasons with --json)")
     if len(todo) > MAX_SEQUENCES:
-        fewer = max(n for n in range(1, max_phases) if sum(c.pruned is None for c in cands if len(c.sequence) <= n)
-                    <= MAX_SEQUENCES) if max_phases > 1 else 1
+        fewer = max((n for n in range(1, max_phases)
+                     if sum(c.pruned is None and len(c.sequence) <= n for c in cands) <= MAX_SEQUENCES), default=1)
         raise RequestError(
             f"--max-phases {max_phases} means {len(todo)} sequences to solve (about a second each on both "
             f"cores); at most {MAX_SEQUENCES} are searched: use --max-phases {fewer}, or --method relaxed, "
