@@ -244,6 +244,48 @@ def test_the_folders_of_a_file_output_are_created(tmp_path, capsys):
     assert plan.stat().st_size > 0
 
 
+def test_the_folders_made_for_a_failed_command_go_again(tmp_path, capsys):
+    """`solve missing.tb --csv new/run.csv` refused the file but had left `new/` behind (and a
+    sequence that cannot launch too): only a command that succeeds keeps what it made."""
+    for argv in (["solve", str(tmp_path / "missing.tb"), "--sequence", "SEA", "--csv", str(tmp_path / "new/a/run.csv")],
+                 ["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA,BRK", "--plot", str(tmp_path / "new/b.png")]):
+        assert main(argv) == 2
+        assert list(tmp_path.iterdir()) == [], argv
+    (tmp_path / "kept").mkdir()  # a folder that was there stays, even empty
+    assert main(["solve", str(tmp_path / "missing.tb"), "--sequence", "SEA", "--csv", str(tmp_path / "kept/x/run.csv")]) == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and list((tmp_path / "kept").iterdir()) == []
+    capsys.readouterr()
+
+
+def test_a_file_system_refusal_is_an_error_not_a_bug(tmp_path, capsys, monkeypatch):
+    """`compile bsa.tb -o /proc/x` (a folder the system cannot make) was an internal error
+    (exit 70); a full disk while writing is the same kind of failure.  An OSError that names no
+    file stays a bug."""
+    code = main(["compile", str(CONFIGS / "bsa.tb"), "-o", "/proc/testbed-model"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip() == "error: cannot write or read '/proc/testbed-model': No such file or directory"
+    import errno
+
+    import testbed.report.writers as writers
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "run.csv"))
+
+    monkeypatch.setattr(writers, "write_csv", full)
+    code = main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--tf", "0.3", "--no-refine",
+                 "--csv", str(tmp_path / "run.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip().endswith(f"error: cannot write or read '{tmp_path / 'run.csv'}': No space left on device"), err
+
+    def nameless(*a, **k):
+        raise OSError("no file")
+
+    monkeypatch.setattr(writers, "write_csv", nameless)
+    code = main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--tf", "0.3", "--no-refine",
+                 "--csv", str(tmp_path / "run.csv")])
+    assert code == 70 and "internal error: OSError: no file" in capsys.readouterr().err
+
+
 # --- a horizon longer than a launch problem may be ---------------------------------------
 
 

@@ -13,6 +13,7 @@ plots or Dask at start-up (the only reason for function-level imports here).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -323,12 +324,14 @@ def build_parser() -> argparse.ArgumentParser:
 OUTPUT_METAVARS = {"F": "file", "CSV": "file", "DIR": "folder"}
 
 
-def check_outputs(args: argparse.Namespace) -> None:
+def check_outputs(args: argparse.Namespace) -> list[Path]:
     """Before the command runs, so that a long solve does not end in a failed write: raise
     `OutputError` for an output that cannot be written where its option says (a folder given
     for a file, a file given for a folder, a file on the way, no permission), and create the
     missing folders of a file output (as ``sweep --csv`` and ``explore`` always did; a folder
-    output, ``-o DIR``, is created by its command)."""
+    output, ``-o DIR``, is created by its command).  Returns the folders it created, outermost
+    first (`_run` removes those left empty by a command that failed)."""
+    missing: list[Path] = []
     for dest, flag, kind in getattr(args, "_outputs", []):
         value = getattr(args, dest, None)
         if not value:  # not asked for (or ``--gif`` without a name: next to the plot)
@@ -347,7 +350,20 @@ def check_outputs(args: argparse.Namespace) -> None:
         if not os.access(existing, os.W_OK):
             raise OutputError(f"{flag}: cannot write '{value}': no permission to write in '{existing}'")
         if kind == "file" and not folder.is_dir():
-            folder.mkdir(parents=True, exist_ok=True)
+            missing.append(folder)
+    created: list[Path] = []
+    for folder in missing:  # every output checked first: nothing is made for a refused command
+        new = [a for a in (folder, *folder.parents) if not a.exists()]
+        folder.mkdir(parents=True, exist_ok=True)
+        created.extend(reversed(new))
+    return created
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove `folders` (outermost first) where they are still empty, innermost first."""
+    for folder in reversed(folders):
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # only an empty folder goes
 
 
 #: the exit code of a command whose reader closed the pipe (128 + SIGPIPE, as a shell reports it)
@@ -368,31 +384,45 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError):  # pragma: no cover - stdout without a file descriptor
             pass
         return EXIT_CLOSED_PIPE
+    except Exception as exc:
+        if os.environ.get("TESTBED_DEBUG"):
+            raise
+        return _bug(exc)
 
 
 def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    created: list[Path] = []
+    code = 70
     try:
-        check_outputs(args)
-        return int(args.func(args) or 0)
+        created = check_outputs(args)
+        code = int(args.func(args) or 0)
     except TestbedError as exc:
         print(exc.render(), file=sys.stderr)  # a MultipleErrors renders every diagnostic
-        return exc.exit_code
-    except BrokenPipeError:
-        raise
+        code = exc.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # a bug of testbed's: say so in one line, never a traceback
-        if os.environ.get("TESTBED_DEBUG"):
-            raise
-        print(
-            f"internal error: {type(exc).__name__}: {exc}\n"
-            "this is a bug in testbed; run again with TESTBED_DEBUG=1 for the traceback and report it",
-            file=sys.stderr,
-        )
-        return 70
+        code = 130
+    except OSError as exc:
+        if isinstance(exc, BrokenPipeError) or exc.filename is None or os.environ.get("TESTBED_DEBUG"):
+            raise  # the closed pipe is `main`'s; an error about no file is a bug of testbed's
+        # a file or folder the system refused (a full disk, a read-only or special file system)
+        error = OutputError(f"cannot write or read '{exc.filename}': {exc.strerror or exc}")
+        print(error.render(), file=sys.stderr)
+        code = error.exit_code
+    finally:
+        if code != 0:  # the folders made for the outputs of a command that failed go again
+            _remove_empty(created)
+    return code
+
+
+def _bug(exc: BaseException) -> int:
+    """A bug of testbed's: said in one line, never a traceback (unless ``TESTBED_DEBUG``)."""
+    print(f"internal error: {type(exc).__name__}: {exc}\n"
+          "this is a bug in testbed; run again with TESTBED_DEBUG=1 for the traceback and report it",
+          file=sys.stderr)
+    return 70
 
 
 if __name__ == "__main__":  # pragma: no cover

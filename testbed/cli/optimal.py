@@ -22,7 +22,7 @@ from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar
-from testbed.report.writers import certificate_text, discretization_text
+from testbed.report.writers import certificate_text, discretization_text, plural
 from testbed.naming import parse_sequence, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
@@ -102,7 +102,7 @@ def _report(sol) -> str:
                      f"{rp['delayed']:.4f} (loss {rp['delay_loss']:+.4f}) rad/s")
     starts = sol.info.get("starts", [])
     eff = sol.info.get("effort")
-    lines.append(f"  effort               {len(starts)} starts, {sol.info.get('iterations_total', sol.iterations)} "
+    lines.append(f"  effort               {plural(len(starts), 'start')}, {sol.info.get('iterations_total', sol.iterations)} "
                  f"Ipopt iterations, {sol.info.get('wall_time_total', sol.wall_time):.2f} s in Ipopt"
                  + (f" (whole solve: {eff['ipopt_runs']} Ipopt runs, {eff['iterations']} iterations)" if eff else ""))
     scr = sol.info.get("screening")

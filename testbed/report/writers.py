@@ -167,6 +167,15 @@ def _certification_lines(sol: Solution) -> list[str]:
         [f"grid: estimated discretization {discretization_text(disc)}"] if disc else [])
 
 
+def plural(n: int, word: str) -> str:
+    """``1 start``, ``2 starts``.
+
+    >>> plural(1, "start"), plural(0, "run")
+    ('1 start', '0 runs')
+    """
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def certificate_text(cert: dict) -> str:
     """One line for a solution's certificate (``info["certificate"]``, `testbed.optimal.globalize`).
 
@@ -174,13 +183,13 @@ def certificate_text(cert: dict) -> str:
     ...                   "embeddings": ["embedding"], "agree_final_grid": 3, "basins_final_grid": 3})
     'high: 1 of 8 starts within 0.1 % of the best, 3 of 3 basins re-solved on the final grid, next basin 5.8598 rad/s, embeddings embedding'
     >>> certificate_text({"confidence": "low", "agree": 1, "starts": 1, "second_basin": None, "embeddings": []})
-    'low: 1 of 1 starts within 0.1 % of the best, no other basin, embeddings none'
+    'low: 1 of 1 start within 0.1 % of the best, no other basin, embeddings none'
     """
     second = (f"next basin {cert['second_basin']:.4f} rad/s" if cert["second_basin"] is not None
               else "no other basin")
-    final = (f", {cert['agree_final_grid']} of {cert['basins_final_grid']} basins re-solved on the final grid"
+    final = (f", {cert['agree_final_grid']} of {plural(cert['basins_final_grid'], 'basin')} re-solved on the final grid"
              if "agree_final_grid" in cert else "")
-    return (f"{cert['confidence']}: {cert['agree']} of {cert['starts']} starts within 0.1 % of the best{final}, "
+    return (f"{cert['confidence']}: {cert['agree']} of {plural(cert['starts'], 'start')} within 0.1 % of the best{final}, "
             f"{second}, embeddings {', '.join(cert['embeddings']) or 'none'}")
 
 
