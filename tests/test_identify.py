@@ -73,6 +73,22 @@ def test_column_mapping_and_unit_conversion(cal, tmp_path):
     np.testing.assert_allclose(run.measured["tau_s_S"], 0.005)
 
 
+def test_columns_are_mapped_once_and_a_claimed_column_is_said(cal, tmp_path):
+    """`--columns q=link,q=mot` had kept the last silently; `--columns q=u` took the command's
+    column and said "no column 'u' for the motor command (did you mean 'u'?)"; repeated
+    `--fit` and `--columns` flags replaced each other (the fit left the first one out unsaid)."""
+    from testbed.cli.main import build_parser
+
+    f = _write(tmp_path / "run.csv", _log(extra=",mot"))
+    with pytest.raises(DataError, match=r"--columns: q is mapped twice \(q=link and q=mot\)"):
+        read_run(f, cal, columns="q=link,q=mot")
+    with pytest.raises(DataError, match="column 'u' is mapped to q by --columns, so the motor command has no column"):
+        read_run(f, cal, columns="q=u")
+    args = build_parser().parse_args(["identify", "x.tb", "--data", str(f), "--fit", "L.L", "--fit", "L.d,S.alpha",
+                                      "--columns", "q=q", "--columns", "theta=mot"])
+    assert args.fit == "L.L,L.d,S.alpha" and args.columns == "q=q,theta=mot"
+
+
 def test_reads_mat(cal, tmp_path):
     from scipy.io import savemat
 

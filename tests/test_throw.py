@@ -185,6 +185,19 @@ def test_throw_cli_reports_bad_requests_with_exit_code_2(capsys):
     assert main(["throw", str(ROOT / "configs" / "bsa.tb"), "--sequence", "a=SEA"]) == 2
     assert "single joint" in capsys.readouterr().err
     assert main(["throw"]) == 2
+    capsys.readouterr()
+    # the flag once per joint: the second had replaced the first ("joint shoulder needs a mode sequence")
+    from testbed.cli.main import build_parser
+
+    args = build_parser().parse_args(["throw", arm_file, "--sequence", "shoulder=BRK,SEA", "--sequence", "elbow=SEA",
+                                      "--pose", "shoulder=10deg", "--pose", "elbow=5deg"])
+    assert parse_sequences(arm(), args.sequence) == {"shoulder": ("BRK", "SEA"), "elbow": ("SEA",)}
+    assert args.pose == ["shoulder=10deg", "elbow=5deg"]
+    assert main(["throw", arm_file, "--sequence", "shoulder=BRK,SEA", "--sequence", "shoulder=SEA"]) == 2
+    assert "joint shoulder is given twice (BRK,SEA and SEA)" in capsys.readouterr().err
+    assert main(["throw", arm_file, "--sequence", "shoulder=BRK,SEA", "elbow=SEA", "--pose", "shoulder=1deg",
+                 "--pose", "shoulder=2deg"]) == 2
+    assert "--pose: joint shoulder is given twice" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -46,6 +46,8 @@ def _pose(items) -> dict[str, float]:
         joint, eq, angle = item.partition("=")
         if not eq:
             raise RequestError(f"--pose {item!r}: write JOINT=ANGLE, e.g. shoulder=20deg")
+        if joint.strip() in pose:
+            raise RequestError(f"--pose: joint {joint.strip()} is given twice; give each joint one angle")
         pose[joint.strip()] = parse_value(angle, f"--pose {joint}", "angle")
     return pose
 
@@ -168,13 +170,14 @@ def register(subparsers) -> None:
     """Add ``throw`` to the `testbed` parser."""
     t = subparsers.add_parser("throw", help="optimal throw of an arm (per-joint sequences, event orders enumerated)")
     t.add_argument("file", nargs="?", help="arm configuration (.tb with joint lines)")
-    t.add_argument("--sequence", nargs="+", metavar="JOINT=MODES",
-                   help="each joint's modes, e.g. --sequence shoulder=BRK,SEA elbow=BRK,SEA")
+    t.add_argument("--sequence", nargs="+", action="extend", metavar="JOINT=MODES",
+                   help="each joint's modes, e.g. --sequence shoulder=BRK,SEA elbow=BRK,SEA (or the flag once per joint)")
     t.add_argument("--tf", help="fixed final time [s] (default 1.0); with --experiment: START:STOP:STEP")
     t.add_argument("--tf-max", help="free final time up to this [s]")
     t.add_argument("--objective", default="tip_speed",
                    help="tip_speed (default), joint_speed:JOINT, or direction:DX,DY (tip speed along a direction)")
-    t.add_argument("--pose", nargs="+", metavar="JOINT=ANGLE", help="rest pose, e.g. shoulder=20deg (default 0)")
+    t.add_argument("--pose", nargs="+", action="extend", metavar="JOINT=ANGLE",
+                   help="rest pose, e.g. shoulder=20deg (default 0)")
     t.add_argument("--params", default="calibrated", metavar="NAME", help="parameter set (default calibrated)")
     t.add_argument("--starts", type=count(1), default=3, help="rollout starts per event order (default 3)")
     t.add_argument("--intervals", type=count(1), default=10,

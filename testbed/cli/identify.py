@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from testbed.cli.options import count, positive
+from testbed.cli.options import CommaList, count, positive
 from testbed.errors import RequestError
 
 _BOUC_WEN = ("alpha", "beta", "gamma")
@@ -143,8 +143,9 @@ def register(subparsers) -> None:
     data = argparse.ArgumentParser(add_help=False)
     data.add_argument("--data", action="append", required=True, metavar="RUN",
                       help="run log (CSV with t, the commands and measured channels, or .mat); repeatable")
-    data.add_argument("--columns", metavar="MAP", help="map model names to the log's columns, "
-                                                      "e.g. q=link_angle,tau_s_S=torque (a [unit] may follow)")
+    data.add_argument("--columns", metavar="MAP", action=CommaList,
+                      help="map model names to the log's columns, e.g. q=link_angle,tau_s_S=torque (a [unit] may "
+                           "follow); repeatable")
     data.add_argument("--rate", type=positive, default=CONTROLLER_RATE,
                       help=f"rate the commands were sent at [Hz] (default {CONTROLLER_RATE:g}); "
                            f"a log sampled more than 5 %% away from it is refused, never resampled")
@@ -159,8 +160,8 @@ def register(subparsers) -> None:
 
     i = subparsers.add_parser("identify", parents=[common, data],
                               help="fit parameters to measured runs (nonlinear least squares)")
-    i.add_argument("--fit", required=True, metavar="LIST",
-                   help="parameters to fit, e.g. L.L,L.tau_C,L.d,S.alpha,B.delay_engage,C.delay_engage")
+    i.add_argument("--fit", required=True, metavar="LIST", action=CommaList,
+                   help="parameters to fit, e.g. L.L,L.tau_C,L.d,S.alpha,B.delay_engage,C.delay_engage; repeatable")
     i.add_argument("-o", "--output", metavar="F", help="write the fitted parameter set (YAML for --params)")
     i.add_argument("--max-iterations", type=count(1), default=100, help="residual evaluations per round (default 100)")
     i.set_defaults(func=_cmd_identify)

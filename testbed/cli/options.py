@@ -39,3 +39,18 @@ def positive(text: str) -> float:
     if not (value > 0 and value < float("inf")):
         raise argparse.ArgumentTypeError(f"must be positive, got {text}")
     return value
+
+
+class CommaList(argparse.Action):
+    """A comma-separated list that a repeated flag extends: ``--fit L.L --fit S.K`` is
+    ``--fit L.L,S.K`` (the second had replaced the first, and the fit left L.L out unsaid).
+
+    >>> p = argparse.ArgumentParser()
+    >>> _ = p.add_argument("--fit", action=CommaList)
+    >>> p.parse_args(["--fit", "L.L", "--fit", "S.K,S.alpha"]).fit
+    'L.L,S.K,S.alpha'
+    """
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        before = getattr(namespace, self.dest, None)
+        setattr(namespace, self.dest, values if not before else f"{before},{values}")

@@ -101,6 +101,9 @@ def parse_columns(text: str | None) -> dict[str, str]:
         key, value = (s.strip() for s in item.split("=", 1))
         if not key or not value:
             raise DataError(f"--columns: {item.strip()!r} needs a name on both sides of '='")
+        if key in out:
+            raise DataError(f"--columns: {key} is mapped twice ({key}={out[key]} and {key}={value}); "
+                            f"map each name to one column")
         out[key] = value
     return out
 
@@ -225,6 +228,10 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
                 return None
             what = ("time" if name == "t" else "the motor command" if name == control
                     else f"switch {name[4:]}'s command" if name.startswith("cmd_") else name)
+            if fname in table:  # there, but --columns gives it to another name
+                other = next(k for k, v in mapping.items() if _split_header(v)[0] == fname)
+                raise DataError(f"{path}: column {fname!r} is mapped to {other} by --columns, so {what} has no "
+                                f"column; map one with --columns {name}=COLUMN")
             raise DataError(
                 f"{path}: no column {fname!r} for {what}{suggest(fname, table)}; columns: {', '.join(table)}; "
                 f"map one with --columns {name}=COLUMN"

@@ -108,6 +108,10 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
             joint, eq, seq = item.partition("=")
             if not eq or not seq:
                 raise RequestError(f"--sequence {item!r}: write JOINT=MODE,MODE (e.g. {next(iter(modes))}=BRK,SEA)")
+            joint = joint.strip()
+            if joint in given:
+                raise RequestError(f"--sequence: joint {joint} is given twice ({','.join(given[joint])} and "
+                                   f"{seq.strip()}); give each joint one sequence")
             given[joint.strip()] = tuple(m.strip() for m in seq.split(",") if m.strip())
     out = {}
     for joint, seq in given.items():
