@@ -172,6 +172,20 @@ def test_consistency_full_sweeps(params):
     assert all(rep.checks.values()), rep.checks
 
 
+def test_reproduce_away_from_the_papers_points_tabulates_the_nearest(capsys):
+    """`reproduce --tf 0.5 --q0 10deg` (neither t_f = 1 s nor q0 = 30 deg) was an internal error
+    (an empty table); its table has the requested points, without the paper's values."""
+    code, out, err = _cli(["reproduce", "--tf", "0.3", "--q0", "10deg", "--workers", "1"], capsys)
+    assert code == 0, err
+    rows = {line.split("  ")[0].strip(): line.split()[-2:] for line in out.splitlines()
+            if line.startswith(("tf=", "q0="))}
+    assert list(rows) == ["tf=0.3 BSA [rad/s]", "tf=0.3 SEA [rad/s]", "q0=10deg BSA [rad/s]", "q0=10deg SEA [rad/s]",
+                          "q0=10deg switch [s]", "q0=10deg BRK→SEA [rad/s]"], out
+    assert all(paper == "-" for paper, _ in rows.values())
+    assert float(rows["tf=0.3 BSA [rad/s]"][1]) >= float(rows["tf=0.3 SEA [rad/s]"][1]) - 1e-3
+    assert "VIOLATED" not in out
+
+
 # --- the CLI ------------------------------------------------------------------------
 
 

@@ -161,16 +161,27 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
         i = int(np.argmin(np.abs(np.array(r.values) - v)))
         return r.solutions[i]
 
+    # the paper's points (t_f = 1 s, q0 = 30 deg) with its values; asked for other points, the
+    # requested point nearest to the paper's, without a paper value (the table had been empty)
     table = []
-    if any(abs(v - 1.0) < 1e-9 for v in tf_values):
-        table += [("tf=1 BSA [rad/s]", PAPER["tf=1 BSA [rad/s]"], at(tf_b, 1.0).objective),
-                  ("tf=1 SEA [rad/s]", PAPER["tf=1 SEA [rad/s]"], at(tf_s, 1.0).objective)]
-    if any(abs(v - 30.0) < 1e-9 for v in q0_deg):
-        s30 = at(q_b, math.radians(30))
-        table += [("q0=30deg BSA [rad/s]", PAPER["q0=30deg BSA [rad/s]"], s30.objective),
-                  ("q0=30deg SEA [rad/s]", PAPER["q0=30deg SEA [rad/s]"], at(q_s, math.radians(30)).objective),
-                  ("q0=30deg switch [s]", PAPER["q0=30deg switch [s]"], s30.durations[0]),
-                  ("q0=30deg BRK→SEA [rad/s]", float("nan"), at(q_brk, math.radians(30)).objective)]
+    tf_row = min(tf_values, key=lambda v: abs(v - 1.0))
+    paper_tf = abs(tf_row - 1.0) < 1e-9
+    tf_name = "tf=1" if paper_tf else f"tf={tf_row:g}"
+    for actuator, sweep in (("BSA", tf_b), ("SEA", tf_s)):
+        table.append((f"{tf_name} {actuator} [rad/s]", PAPER[f"tf=1 {actuator} [rad/s]"] if paper_tf else float("nan"),
+                      at(sweep, tf_row).objective))
+    q_row = min(q0_deg, key=lambda v: abs(v - 30.0))
+    paper_q = abs(q_row - 30.0) < 1e-9
+    q_name = "q0=30deg" if paper_q else f"q0={q_row:g}deg"
+    s_q = at(q_b, math.radians(q_row))
+
+    def paper(key):
+        return PAPER[key] if paper_q else float("nan")
+
+    table += [(f"{q_name} BSA [rad/s]", paper("q0=30deg BSA [rad/s]"), s_q.objective),
+              (f"{q_name} SEA [rad/s]", paper("q0=30deg SEA [rad/s]"), at(q_s, math.radians(q_row)).objective),
+              (f"{q_name} switch [s]", paper("q0=30deg switch [s]"), s_q.durations[0]),
+              (f"{q_name} BRK→SEA [rad/s]", float("nan"), at(q_brk, math.radians(q_row)).objective)]
     if "msl_tf" in res:
         table += [("tf=1 M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_tf"].objectives[0]),
                   ("q0=30deg M-S-L (sea.tb) [rad/s]", float("nan"), res["msl_q0"].objectives[0])]
