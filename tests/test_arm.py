@@ -270,6 +270,8 @@ def test_gravity_none_and_sea_joints():
     ("joint a: M-S-B-C-L\njoint a: M-S-L on a\n", AssemblyError, 2, 7, "declared twice"),
     ("joint a: M-S-B-C-L\njoint b: M-S-B-C-L on a\nb.M: Motor(source = torque)\n", MechanicsError, 1, 1, "mix"),
     ("joint a: M-S-B-C-L\njoint b: M-S-L on a\njoint c: M-S-L on a\n", AssemblyError, 3, 19, "both mounted on a"),
+    ("joint a: M-S-B-C-L\na.L: Link(length = 0.4 m, length = 0.5 m)\n", TestbedError, 2, 27,
+     "a.L.length is given twice in this declaration (first at bad.tb:2:11)"),
 ])
 def test_arm_diagnostics(text, cls, line, col, words):
     with pytest.raises(cls) as info:

@@ -8,7 +8,7 @@ import pytest
 from testbed.compiler.assembly import assemble
 from testbed.compiler.library import load_library, load_parameter_set
 from testbed.compiler.parser import parse
-from testbed.errors import (AssemblyError, MultipleErrors, PortMismatchError, TestbedError, UnitError,
+from testbed.errors import (AssemblyError, InvalidValueError, MultipleErrors, PortMismatchError, TestbedError, UnitError,
                             UnknownModuleError, UnknownParameterError, UnknownPortError)
 
 LIB = load_library()
@@ -107,6 +107,10 @@ def test_mode_lines_name_switch_sets():
         ("M-S-B-C-L\nmode X = B\nmode Y = B", AssemblyError, (3, 6), "same switches as mode X"),
         ("M-S-B-C-L\nmode X = B\nmode X = C", AssemblyError, (3, 6), "named twice"),
         ("M-S-B-C-L\nconnect C.b -> L.b", PortMismatchError, (2, 1), "joined twice"),
+        # the later value had silently won (S.K = 6 N*m/rad)
+        ("M-S-L\nS: Spring(K = 5 N*m/rad, K = 6 N*m/rad)", InvalidValueError, (2, 26),
+         "S.K is given twice in this declaration (first at a.tb:2:11)"),
+        ("M-S-L\nL: Link(a = rigid, a = free)", InvalidValueError, (2, 20), "L.a is given twice"),
     ],
 )
 def test_each_diagnostic_has_its_class_and_position(text, cls, pos, fragment):

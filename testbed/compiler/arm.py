@@ -52,6 +52,7 @@ from testbed.compiler.mechanics import Mechanics, derive
 from testbed.compiler.units import to_si
 from testbed.errors import (
     AssemblyError,
+    InvalidValueError,
     LibraryError,
     MechanicsError,
     MultipleErrors,
@@ -212,6 +213,12 @@ def split(config: ast.Config, library: Library) -> tuple[list[tuple[ast.JointDec
         kept = []
         for arg in decl.arguments:
             if arg.name.text in ARM_ARGUMENTS and arg.name.text not in own:
+                if (joint, inst, arg.name.text) in arm_arguments:  # the later one had silently won
+                    first = arm_arguments[(joint, inst, arg.name.text)]
+                    errors.append(InvalidValueError(f"{decl.name.text}.{arg.name.text} is given twice in this "
+                                                    f"declaration (first at {first.name.pos}); give it once",
+                                                    arg.name.pos, src))
+                    continue
                 arm_arguments[(joint, inst, arg.name.text)] = arg
             else:
                 kept.append(arg)

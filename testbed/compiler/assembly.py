@@ -251,8 +251,14 @@ def _apply_arguments(name: str, mtype: ModuleType, arguments, values: dict[str, 
                      diags: Diagnostics) -> dict[str, str]:
     """Check a declaration's arguments; write parameter values into `values`, return the variants."""
     variants: dict[str, str] = {}
+    seen: dict[str, ast.Assign] = {}
     for arg in arguments:
         key = arg.name.text
+        if key in seen:  # the later one had silently won
+            diags.add(InvalidValueError, f"{name}.{key} is given twice in this declaration (first at "
+                      f"{seen[key].name.pos}); give it once", arg.name.pos)
+            continue
+        seen[key] = arg
         if key in mtype.variants:
             variant = mtype.variants[key]
             if not isinstance(arg.value, ast.Word) or arg.value.text not in variant.options:
