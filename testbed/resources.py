@@ -98,3 +98,41 @@ def prune_cache(kind: str, keep: int | None = None) -> int:
         except OSError:
             pass
     return removed
+
+
+def read_yaml(text: str, path: str):
+    """YAML `text` (of the file `path`) as Python data, with a key given twice in one mapping
+    refused (plain YAML keeps the last silently: a parameter set with ``K:`` twice gave the
+    second value).  Raises ValueError with ``path:line:column: what`` for a syntax error or a
+    repeated key.
+
+    >>> read_yaml("a: 1\\nb: [2, 3]\\n", "x.yaml")
+    {'a': 1, 'b': [2, 3]}
+    >>> read_yaml("a: 1\\nb:\\n  c: 2\\n  c: 3\\n", "x.yaml")
+    Traceback (most recent call last):
+    ValueError: x.yaml:4:3: key 'c' is given twice (first on line 3)
+    """
+    import yaml  # here: the light paths that import this module never read YAML
+
+    class Loader(yaml.SafeLoader):
+        """The safe loader, refusing a repeated key."""
+
+    def mapping(loader, node):
+        first: dict = {}
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                key = loader.construct_object(key_node)
+                if key in first:
+                    mark = key_node.start_mark
+                    raise ValueError(f"{path}:{mark.line + 1}:{mark.column + 1}: key {key!r} is given twice "
+                                     f"(first on line {first[key] + 1})")
+                first[key] = key_node.start_mark.line
+        yield from yaml.SafeLoader.construct_yaml_map(loader, node)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    try:
+        return yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else path
+        raise ValueError(f"{where}: invalid YAML: {getattr(exc, 'problem', None) or exc}") from None

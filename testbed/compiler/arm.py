@@ -40,7 +40,6 @@ import casadi as ca
 import networkx as nx
 import numpy as np
 import sympy as sp
-import yaml
 
 from testbed.compiler import planar
 from testbed.compiler import syntax as ast
@@ -63,6 +62,7 @@ from testbed.errors import (
     suggest,
 )
 from testbed.model import BodyInfo, CasadiModel, ModeInfo, MotorSource, Parameter, SpringInfo, SwitchInfo
+from testbed.resources import read_yaml
 
 #: arguments of a joint's module instances that belong to the arm, not to the module
 ARM_ARGUMENTS = ("mass", "offset", "length")
@@ -93,10 +93,10 @@ def load_arm_library(path: str | Path | None = None) -> ArmLibrary:
     """
     p = Path(path) if path is not None else data_path("arm.yaml")
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        data = read_yaml(p.read_text(encoding="utf-8"), str(p))
         masses = {str(k): float(v) for k, v in data["module_mass"].items()}
         return ArmLibrary(masses, float(data["module_offset"]), float(data["link_length"]), float(data["payload"]))
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+    except (OSError, KeyError, TypeError, ValueError) as exc:
         raise LibraryError(f"cannot read the arm library {str(p)!r}: {exc}") from None
 
 

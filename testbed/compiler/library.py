@@ -1,7 +1,7 @@
 """The module library: YAML module types -> typed, validated `ModuleType`s.
 
 The library is data: a new module type (a damper, a second spring, ...) needs
-only a YAML entry.  Files are read with ``yaml.safe_load``; problems are
+only a YAML entry.  Files are read with `testbed.resources.read_yaml`; problems are
 `LibraryError`s naming the file, the module and the key.
 """
 
@@ -15,9 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-import yaml
 
-from testbed.resources import data_path  # noqa: F401 -- re-exported
+from testbed.resources import data_path, read_yaml  # noqa: F401 -- data_path re-exported
 from testbed.errors import LibraryError, UnitError, suggest
 from testbed.compiler.units import parse_quantity
 from testbed.model import MotorSource, SwitchKind, range_refusal
@@ -166,12 +165,12 @@ def _fail(path: str, msg: str) -> LibraryError:
     return LibraryError(f"{path}: {msg}")
 
 
-def _check_keys(path: str, where: str, data: Any, allowed: set[str]) -> dict:
+def _check_keys(path: str, where: str, data: Any, allowed: set[str], hint: str = "") -> dict:
     if not isinstance(data, dict):
-        raise _fail(path, f"{where} must be a mapping, got {type(data).__name__}")
+        raise _fail(path, f"{where} must be a mapping, got {type(data).__name__}{hint}")
     for key in data:
         if key not in allowed:
-            raise _fail(path, f"{where}: unknown key {key!r}{suggest(str(key), allowed)}")
+            raise _fail(path, f"{where}: unknown key {key!r}{suggest(str(key), allowed)}{hint}")
     return data
 
 
@@ -413,11 +412,9 @@ def parse_library(text: str, path: str = "<library>") -> Library:
 
 def _yaml(text: str, path: str) -> Any:
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else path
-        raise LibraryError(f"{where}: invalid YAML: {getattr(exc, 'problem', exc)}") from None
+        return read_yaml(text, path)
+    except ValueError as exc:  # a syntax error or a key given twice, at its line and column
+        raise LibraryError(str(exc)) from None
 
 
 def _parse_library(text: str, path: str) -> Library:
@@ -531,10 +528,16 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
                 f"unknown parameter set {name_or_path!r}{suggest(name_or_path, sets)}; available: {', '.join(sets)}"
             )
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise LibraryError(f"cannot read parameter set {str(path)!r}: {exc}") from None
-    _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"})
+    data = _yaml(text, str(path))
+    if data is None:  # an empty file (or comments only) had been the library's values, unsaid
+        raise LibraryError(f"{path}: the parameter set is empty; write its values under `modules:`, e.g. "
+                           f"`modules: {{Spring: {{K: 20 N*m/rad}}}}`")
+    _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"},
+                hint="; a parameter set has the keys name, doc, model and modules, with the values per module "
+                     "type under modules, e.g. `modules: {Spring: {K: 20 N*m/rad}}`")
     values: dict[tuple[str, str], float] = {}
     sections = dict(_mapping(str(path), "modules", data.get("modules")))
     if data.get("model"):

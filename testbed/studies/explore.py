@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
-import yaml
 
 from testbed.errors import InvalidValueError, RequestError, SolverError, TestbedError, suggest
 from testbed.model import load_model
@@ -52,6 +51,7 @@ from testbed.report.plots import COLUMN_WIDTH, _plt
 from testbed.report.progress import progress_bar
 from testbed.sequences.search import admissible_sequences
 from testbed.naming import sequence_id
+from testbed.resources import read_yaml
 
 COLUMNS = [
     "key", "config", "params", "parameters", "experiment", "tf", "q0_deg", "tf_max", "sequence",
@@ -113,9 +113,13 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
 
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise RequestError(f"cannot read study {str(path)!r}: {exc}") from None
+    try:
+        data = read_yaml(text, str(path))
+    except ValueError as exc:  # a syntax error or a key given twice, at its line and column
+        raise RequestError(str(exc)) from None
     if not isinstance(data, dict):
         raise RequestError(f"{path}: a study is a mapping (name, configs, parameters, experiments, sequences)")
     for key in data:
