@@ -199,14 +199,23 @@ class CasadiModel:
                 raise UnknownParameterError(
                     f"model has no parameter {key!r}{suggest(key, index)}"
                 )
-            values[index[key]] = float(val)
-            refusal = self.parameters[index[key]].refusal(float(val))
+            try:
+                val = float(val)
+            except (TypeError, ValueError):
+                raise InvalidValueError(f"{key} must be a number (in {self.parameters[index[key]].unit or 'SI units'}), "
+                                        f"got {val!r}") from None
+            values[index[key]] = val
+            refusal = self.parameters[index[key]].refusal(val)
             if refusal:  # a negative inertia or stiffness had been solved as given, a NaN failed in Ipopt
                 raise InvalidValueError(refusal)
         return values
 
     def param_index(self, name: str) -> int:
-        return self.param_names.index(name)
+        """Position of the parameter `name` in ``p`` (`UnknownParameterError` if there is none)."""
+        try:
+            return self.param_names.index(name)
+        except ValueError:
+            raise UnknownParameterError(f"model has no parameter {name!r}{suggest(name, self.param_names)}") from None
 
     def mode(self, name: str) -> ModeInfo:
         for m in self.modes:

@@ -197,6 +197,28 @@ def _cli(argv, capsys):
     return code, out.out, out.err
 
 
+def test_python_api_misuse_is_said_as_the_cli_says_it(bsa_cal):
+    """From Python: a sequence as one string was read letter by letter ("no mode named 'B'"),
+    an empty one was an IndexError, q0 = NaN was accepted (and failed in Ipopt), t_f = "1" was a
+    TypeError, and a bad parameter name or value a bare ValueError."""
+    from testbed.errors import InvalidValueError, RequestError, UnknownParameterError
+    from testbed.optimal.launch import make_spec
+
+    assert make_spec("BRK,SEA", tf=1.0, model=bsa_cal).sequence == ("BRK", "SEA")
+    assert OcpSpec("BRK→SEA", tf=1.0).sequence == ("BRK", "SEA")
+    for kwargs, message in (({"sequence": (), "tf": 1.0}, "the mode sequence is empty"),
+                            ({"sequence": "", "tf": 1.0}, "the mode sequence is empty"),
+                            ({"sequence": ("SEA",), "tf": "1"}, "t_f must be a number of seconds, got '1'"),
+                            ({"sequence": ("SEA",), "tf": 1.0, "q0": float("nan")}, "q0 must be a finite angle"),
+                            ({"sequence": ("SEA",), "tf": 1.0, "q0": "30deg"}, "q0 must be a finite angle")):
+        with pytest.raises(RequestError, match=message):
+            make_spec(model=bsa_cal, **kwargs)
+    with pytest.raises(UnknownParameterError, match=r"no parameter 'S\.Kk' \(did you mean 'S\.K'\?\)"):
+        bsa_cal.param_index("S.Kk")
+    with pytest.raises(InvalidValueError, match=r"S\.K must be a number \(in N\*m/rad\), got 'stiff'"):
+        bsa_cal.p0(**{"S.K": "stiff"})
+
+
 def test_cli_rejects_zero_tf(capsys):
     code, _, err = _cli(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,SEA", "--tf", "0"], capsys)
     assert code != 0 and "--tf must be positive" in err and "Traceback" not in err

@@ -12,8 +12,9 @@ import math
 from typing import Sequence
 
 
-from testbed.errors import SolverError
+from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
+from testbed.naming import parse_sequence
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
 from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, launch_phase, mode_frequency, params_vector
@@ -128,6 +129,9 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     >>> make_spec(("BRK", "SEA"), tf=1.0, model=bsa).collocation == make_spec(("BRK", "SEA"), tf=1.0).collocation
     True
     """
+    sequence = parse_sequence(sequence) if isinstance(sequence, str) else tuple(sequence)  # "BRK,SEA" too
+    if not sequence:
+        raise RequestError("the mode sequence is empty")
     if tf is not None:
         check_horizon(tf, "t_f")
     H = check_horizon(horizon if horizon is not None else (tf if tf is not None else tf_max), "t_f (or t_f max)")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
@@ -25,6 +26,7 @@ import numpy as np
 
 from testbed.errors import RequestError
 from testbed.model import CasadiModel
+from testbed.naming import parse_sequence
 
 
 #: the longest horizon of a launch problem [s].  The launch itself takes about a second (the BSA's
@@ -42,6 +44,8 @@ def check_horizon(tf: float | None, what: str = "the final time") -> float:
     >>> check_horizon(0.5)
     0.5
     """
+    if isinstance(tf, (str, bytes)) or (tf is not None and not isinstance(tf, numbers.Real)):
+        raise RequestError(f"{what} must be a number of seconds, got {tf!r}")
     if tf is None or not (tf > 0 and math.isfinite(tf)):
         raise RequestError(f"{what} must be positive and finite, got {tf!r} s (a launch needs time)")
     if tf > MAX_HORIZON:
@@ -156,9 +160,14 @@ class OcpSpec:
     screen_degree: int | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "sequence", tuple(self.sequence))
+        # "BRK,SEA" (or BRK->SEA, BRK→SEA) as the command line takes it; a plain string had been
+        # read letter by letter ("no mode named 'B'")
+        seq = parse_sequence(self.sequence) if isinstance(self.sequence, str) else tuple(self.sequence)
+        object.__setattr__(self, "sequence", seq)
         if not self.sequence:
             raise RequestError("the mode sequence is empty")
+        if isinstance(self.q0, (str, bytes)) or not isinstance(self.q0, numbers.Real) or not math.isfinite(self.q0):
+            raise RequestError(f"q0 must be a finite angle in rad, got {self.q0!r}")
         if (self.tf is None) == (self.tf_max is None):
             raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
         check_horizon(self.tf if self.tf is not None else self.tf_max)
