@@ -83,6 +83,12 @@ def plan(model: CasadiModel, kind: str, p: np.ndarray | None = None, rate: float
 
         raise RequestError(f"unknown experiment {kind!r}{suggest(kind, EXPERIMENTS)}; choose {', '.join(EXPERIMENTS)}")
     _velocity_motor(model, kind)
+    if model.options.get("arm"):  # the plans drive one motor and read one link: they had mixed the joints
+        joints = ", ".join(j["name"] if isinstance(j, dict) and "name" in j else str(j)
+                           for j in model.options["arm"].get("joints", [])) or "several"
+        raise RequestError(f"experiment {kind}: the plans are for a single-joint testbed (one motor, one link); "
+                           f"{model.name} is an arm (joints {joints}): write the joint's chain as its own .tb "
+                           f"(e.g. `M-S-B-C-L`) and plan the experiment on it")
     p = model.p0() if p is None else np.asarray(p, dtype=float)
     brake, clutch = _switches(model)
     umax = p[model.param_index(model.limits["u"])] if "u" in model.limits else math.inf
