@@ -514,12 +514,12 @@ def test_other_configurations_replay_and_fit(config):
     assert res.estimate[0] == pytest.approx(0.08, rel=1e-4) and res.identifiable == [True]
 
 
-def test_experiment_plans_are_refused_for_an_arm(capsys):
+def test_experiment_plans_are_refused_for_an_arm(capsys, tmp_path):
     """On an arm the delay plan drove the shoulder's motor, raised the elbow's link and
     commanded both joints' switches (columns shoulder.u, cmd_elbow.B, ...): a plan for no testbed."""
     from testbed.cli import main
 
-    assert main(["experiment", "delay", str(CONFIGS / "arm2_bsa.tb"), "-o", "never.csv"]) == 2
+    assert main(["experiment", "delay", str(CONFIGS / "arm2_bsa.tb"), "-o", str(tmp_path / "plans/never.csv")]) == 2
     err = capsys.readouterr().err
     assert "the plans are for a single-joint testbed" in err and "joints shoulder, elbow" in err
-    assert not (CONFIGS / "never.csv").exists()
+    assert list(tmp_path.iterdir()) == []
