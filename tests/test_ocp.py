@@ -401,3 +401,17 @@ def test_a_refined_sweep_point_is_the_solve_of_that_point_on_one_worker_or_two(b
         assert point.objective == pytest.approx(alone.objective, rel=1e-9)
         assert point.info["discretization"]["grid"] == alone.info["discretization"]["grid"]
         assert res[0].objectives[1] >= point.objective
+
+
+@pytest.mark.parametrize("config, missing", [("sea.tb", "BRK, STG"), ("two_springs.tb", "BRK, STG")])
+def test_reproduce_on_a_configuration_without_the_bsas_modes_says_so(config, missing, capsys):
+    """`reproduce --file configs/sea.tb` stopped at "no mode named 'BRK'" without saying why a mode
+    was wanted (the experiments compare BRK->SEA and STG->SEA with SEA)."""
+    code, _, err = _cli(["reproduce", "--file", str(CONFIGS / config)], capsys)
+    assert code == 2 and f"has no mode {missing}" in err and "reproduce runs the paper's experiments on a BSA" in err
+
+
+def test_a_single_joints_mode_given_to_an_arm_says_how_an_arms_modes_are_named(capsys):
+    code, _, err = _cli(["solve", str(CONFIGS / "arm2_bsa.tb"), "--sequence", "BRK,SEA"], capsys)
+    assert code == 2 and "an arm's modes name every joint's mode, shoulder|elbow (e.g. BRK|SEA)" in err
+    assert "`testbed throw` takes a sequence per joint" in err

@@ -29,6 +29,7 @@ from typing import Sequence
 
 import numpy as np
 
+from testbed.errors import RequestError
 from testbed.resources import data_path
 from testbed.model import CasadiModel
 from testbed.naming import sequence_label
@@ -125,6 +126,13 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     """
     t0 = time.perf_counter()
     model = model_from_source(source, params)
+    missing = [m for m in ("BRK", "STG", "SEA") if m not in model.mode_names]
+    if missing:  # the experiments are the BSA's: BRK->SEA and STG->SEA against SEA
+        raise RequestError(f"reproduce runs the paper's experiments on a BSA (BRK→SEA and STG→SEA against SEA): "
+                           f"{getattr(model, 'name', source)} has no mode {', '.join(missing)} (its modes: "
+                           f"{', '.join(model.mode_names)}); give a configuration with those modes (a brake and a clutch "
+                           f"with the default mode names, e.g. M-S-B-C-L), or use `testbed sweep` for other "
+                           f"sequences")
     saved = str(model.saved_copy())  # workers load this model instead of recompiling
     q0 = [math.radians(v) for v in q0_deg]
     tf_values = list(tf_values)
