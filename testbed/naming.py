@@ -51,3 +51,12 @@ def parse_sequence(text: str) -> tuple[str, ...]:
     ('DEC', 'B_C', 'SEA')
     """
     return tuple(part for part in _SPLIT.split(str(text).strip()) if part)
+
+
+def plural(n: int, word: str) -> str:
+    """``1 start``, ``2 starts``.
+
+    >>> plural(1, "start"), plural(0, "run")
+    ('1 start', '0 runs')
+    """
+    return f"{n} {word}" + ("" if n == 1 else "s")

@@ -24,7 +24,7 @@ from testbed.cli import identify as identify_commands, optimal as optimal_comman
 from testbed.cli.options import count, positive
 from testbed.errors import OutputError, RequestError, TestbedError
 from testbed.model import SwitchKind
-from testbed.naming import parse_sequence, sequence_label
+from testbed.naming import parse_sequence, plural, sequence_label
 
 
 def _matrix_text(rows) -> str:
@@ -202,7 +202,9 @@ def _cmd_search(args: argparse.Namespace) -> int:
         for line in _comparisons(result, [r for r in refs if r in (paper, ("SEA",))], paper):
             print(line)
         if result.pruned:
-            print(f"pruned {len(result.pruned)} sequences, e.g. {sequence_label(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
+            n = len(result.pruned)
+            print(f"pruned {plural(n, 'sequence')}, {'e.g. ' if n > 1 else ''}"
+                  f"{sequence_label(result.pruned[0].sequence)}: {result.pruned[0].pruned}")
     return 0 if result.best.objective is not None else 3
 
 

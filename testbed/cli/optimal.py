@@ -22,8 +22,8 @@ from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar
-from testbed.report.writers import certificate_text, discretization_text, plural
-from testbed.naming import parse_sequence, sequence_id, sequence_label
+from testbed.report.writers import certificate_text, discretization_text
+from testbed.naming import parse_sequence, plural, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
 DEFAULT_WORKERS = 2

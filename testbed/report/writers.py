@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from testbed.model import CasadiModel, MotorSource, SwitchKind
-from testbed.naming import sequence_id
+from testbed.naming import plural, sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
 
 __all__ = ["trajectory_table", "constraint_rows", "column_units", "csv_header", "write_csv", "write_mat",
@@ -165,15 +165,6 @@ def _certification_lines(sol: Solution) -> list[str]:
     cert, disc = sol.info.get("certificate"), sol.info.get("discretization")
     return ([f"certificate: confidence {certificate_text(cert)}"] if cert else []) + (
         [f"grid: estimated discretization {discretization_text(disc)}"] if disc else [])
-
-
-def plural(n: int, word: str) -> str:
-    """``1 start``, ``2 starts``.
-
-    >>> plural(1, "start"), plural(0, "run")
-    ('1 start', '0 runs')
-    """
-    return f"{n} {word}" + ("" if n == 1 else "s")
 
 
 def certificate_text(cert: dict) -> str:
