@@ -111,6 +111,8 @@ def test_mode_lines_name_switch_sets():
         ("M-S-L\nS: Spring(K = 5 N*m/rad, K = 6 N*m/rad)", InvalidValueError, (2, 26),
          "S.K is given twice in this declaration (first at a.tb:2:11)"),
         ("M-S-L\nL: Link(a = rigid, a = free)", InvalidValueError, (2, 20), "L.a is given twice"),
+        ("M-S-B-C-L\noption eps = 0.005 rad/s\noption eps = 0.01 rad/s", InvalidValueError, (3, 8),
+         "option eps is given twice (first at a.tb:2:8)"),
     ],
 )
 def test_each_diagnostic_has_its_class_and_position(text, cls, pos, fragment):

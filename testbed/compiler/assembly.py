@@ -444,8 +444,14 @@ def _mode_names(config: ast.Config, instances: list[Instance], by_name: dict[str
 def _model_values(config: ast.Config, library: Library, set_values: dict, diags: Diagnostics) -> dict[str, float]:
     """The model-wide parameters (``option g = 9.81 m/s^2``) over the parameter set's values."""
     model_values = {p: set_values.get(("model", p), spec.value) for p, spec in library.model_parameters.items()}
+    given: dict[str, ast.Assign] = {}
     for opt in config.options:
         key = opt.name.text
+        if key in given:  # the later one had silently won
+            diags.add(InvalidValueError, f"option {key} is given twice (first at {given[key].name.pos}); give it once",
+                      opt.name.pos)
+            continue
+        given[key] = opt
         if key not in library.model_parameters:
             diags.add(UnknownParameterError, f"unknown option {key!r}{suggest(key, library.model_parameters)}; options: {', '.join(library.model_parameters)}", opt.name.pos)
             continue
