@@ -353,7 +353,7 @@ def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
         os.killpg(proc.pid, 0)
 
 
-def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt():
+def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt(capsys):
     """In the process that runs them (``--workers 1``, a notebook), CasADi had turned Ctrl-C into
     Ipopt's NonIpopt_Exception_Thrown, and the globalization had gone on without that start
     to another answer; in CVODES (the 1 kHz check) it had been an internal error."""
@@ -386,8 +386,12 @@ def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt():
         finally:
             timer.cancel()
 
+    stderr = sys.stderr
     interrupted(lambda: ocp.solve(raise_on_failure=False), 0.3)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler and sys.stderr is stderr  # restored
+    # CasADi's own line about the interrupt it caught ('WARNING("KeyboardInterruptException")')
+    # had come before testbed's "interrupted"
+    assert "KeyboardInterruptException" not in capsys.readouterr().err
     p = model.p0()
     x0 = np.zeros(model.nx)
     long = [Segment("SEA", 0.0, 0.5, 1.0)] * 400  # 200 s at 1 kHz of a resonant pumping command

@@ -47,6 +47,7 @@ import os
 import pickle
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 from typing import Callable, Sequence, TypeVar
@@ -277,6 +278,8 @@ def interruptible():
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, handler)
+    stderr = sys.stderr
+    sys.stderr = quiet = _WithoutInterruptWarning(stderr)
     try:
         yield
     except Exception:  # what CasADi made of it (an integrator: "the right-hand side routine failed")
@@ -285,8 +288,39 @@ def interruptible():
         raise
     finally:
         signal.signal(signal.SIGINT, old)
+        sys.stderr = stderr
+        quiet.release()
     if hit:
         raise KeyboardInterrupt
+
+
+class _WithoutInterruptWarning:
+    """`sys.stderr` during an `interruptible` call: CasADi writes its own line about the
+    KeyboardInterrupt it caught (``CasADi - <time> WARNING("KeyboardInterruptException")
+    [ipopt_nlp.cpp]``, in many pieces) before testbed says ``interrupted``; that line is
+    dropped, every other line passes on whole (a partial line at the end when released)."""
+
+    MARK = "KeyboardInterruptException"
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.pending = ""
+
+    def write(self, text: str) -> int:
+        self.pending += text
+        *lines, self.pending = self.pending.split("\n")
+        for line in lines:
+            if self.MARK not in line:
+                self.stream.write(line + "\n")
+        return len(text)
+
+    def release(self) -> None:
+        if self.pending and self.MARK not in self.pending:
+            self.stream.write(self.pending)
+        self.pending = ""
+
+    def __getattr__(self, name):  # flush, fileno, encoding, ...: the stream's
+        return getattr(self.stream, name)
 
 
 def _pool_worker(initializer, initargs) -> None:
