@@ -263,6 +263,34 @@ def test_consistency_rules_on_single_solves_of_other_configs():
     assert stg.objective >= sea.objective * (1 - 1e-3)
 
 
+def test_a_phase_held_at_zero_length_leaves_the_suffix_problem(bsa_cal):
+    """`Ocp.solve(zero_phases=...)`: BRK->SEA with BRK held at zero length is SEA-only on the
+    same grid (the track the mesh refinement keeps beside a sequence's best)."""
+    from testbed.optimal.problem import Collocation, OcpSpec
+    from testbed.optimal.refine import cached_ocp
+
+    grid = Collocation("radau", 3, 30)
+    sea = optimize(bsa_cal, OcpSpec(("SEA",), tf=0.5, collocation=grid), n_starts=4)
+    two = cached_ocp(bsa_cal, OcpSpec(("BRK", "SEA"), tf=0.5, collocation=(Collocation("radau", 3, 10), grid)))
+    held = two.solve(guess=embed(sea.phases, ("BRK", "SEA")), variant="warm", zero_phases=(0,))
+    assert held.durations[0] == 0.0 and held.objective == pytest.approx(sea.objective, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_a_refined_sequence_is_not_below_its_refined_suffix():
+    """The clutched SEA (a torque-source motor whose velocity bound needs a fine grid: its
+    refinement stops unconverged at the cap): DEC->SEA refined alone ended at 5.8583 rad/s,
+    below SEA refined (5.8960); the refinement now re-solves the suffix's own problem beside
+    the best on every grid."""
+    from testbed import compile_file
+
+    model = compile_file(CONFIGS / "clutched_sea.tb", params="calibrated")
+    seq = solve_launch(model, make_spec(("DEC", "SEA"), tf=1.0, model=model), check=False)
+    sea = solve_launch(model, make_spec(("SEA",), tf=1.0, model=model), check=False)
+    assert seq.objective >= sea.objective * (1 - 1e-4), (seq.objective, sea.objective)
+    assert any("suffix_embedding" in r for r in seq.info["discretization"]["rounds"])
+
+
 def test_final_grid_agreement_raises_the_confidence():
     from testbed.optimal.refine import _certify_on_final_grid
     from testbed.optimal.transcription import Solution

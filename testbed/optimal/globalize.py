@@ -846,6 +846,9 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
                 floor, floor_start = value, st
     starts.extend(planned if starts or not planned else _rollout_plan(model, p, spec, n_starts, False, continued))
     sol = solve_point(ocp, p, spec, starts, floor=floor, floor_start=floor_start, solved=solved)
+    if baseline is not None:  # the refinement keeps it beside the best (`testbed.optimal.refine`)
+        embedded = _embedded(baseline, spec)
+        sol.suffix_start = None if embedded is None else Start("suffix-embedding", embedded.phases, "warm")
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
     if rungs:

@@ -37,6 +37,13 @@ ICLOCS do, h-refines where the error is largest:
    warm beside the best (one short run each, never a cold start on a fine
    grid), so the final grid is certified against them.  The re-solves of one
    grid are independent and run on both cores (`testbed.optimal.parallel`).
+5. The suffix goes along too.  A multi-phase solution carries its suffix sequence's solution
+   embedded (`Solution.suffix_start`: SEA-only's for BRK->SEA, leading phases at zero length);
+   every refinement re-solves it warm with those phases held at zero length (the suffix's own
+   problem on this grid), and it is the new solution where it is better.  Refined alone, a
+   sequence could end below its suffix refined: the clutched SEA's DEC->SEA, whose torque-source
+   motor needs a fine grid for its velocity bound, 5.8583 rad/s on 10+320 intervals against
+   SEA's 5.8960 (now 5.8976, DEC collapsed).  One short run per grid.
 
 The record is ``solution.info["discretization"]``: the final grid (intervals
 per phase), the estimated discretization error (the relative objective change
@@ -128,6 +135,12 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     backoff = 0.0
     runs = [0]
     tracked: list = []  # the near basins on the current grid (Solutions), best first
+    # the suffix sequence's solution embedded (leading phases at zero length), re-solved beside the
+    # best on every grid: a multi-phase optimum refined alone could end below its suffix refined
+    # (the clutched SEA's DEC->SEA: 5.8583 rad/s on 10+320 intervals against SEA's 5.8960)
+    suffix = sol.suffix_start
+    # its leading phases stay at zero length: the track is the suffix's own problem on each grid
+    lead = () if suffix is None else tuple(range(next((i for i, ph in enumerate(suffix.phases) if ph.duration > 0), 0)))
     for rnd in range(max_rounds):
         if _converged(check, changes, tol_objective, tol_simulation, tol_path):
             break
@@ -140,12 +153,16 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         # the best warm, with the near basins: on the first refinement the starts that reached
         # them (cold: a coarse grid merges basins), later their refined solutions (warm); both cores
         guesses = [current, *(sol.alternatives if rnd == 0 else tracked)]
-        results, first_check = _resolve_all(model, spec, guesses, backoff, sol.params, runs)
+        results, first_check = _resolve_all(model, spec, guesses + ([suffix] if suffix is not None else []),
+                                            backoff, sol.params, runs, zero={len(guesses): lead})
+        suffix = results.pop() if suffix is not None else None  # its solution on this grid: the next guess
+        suffix_value = None if suffix is None else suffix.objective
         found = [r for r in results if r is not None]
-        if not found:
+        if not found and suffix is None:
             rounds.append({"grid": _grid(spec), "status": "failed"})
             break
-        nxt = max(found, key=lambda r: r.objective)  # the first of equals: the warm best
+        # the first of equals: the warm best; the suffix's only where it is better
+        nxt = max(found + ([suffix] if suffix is not None else []), key=lambda r: r.objective)
         if nxt is not results[0]:
             rounds.append({"grid": _grid(spec), "basin_switch": nxt.objective,
                            "from": None if results[0] is None else results[0].objective})
@@ -156,12 +173,16 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         changes.append(change)
         nxt.info = {**current.info, **{k: v for k, v in nxt.info.items() if k not in current.info}}
         nxt.alternatives = []
+        nxt.suffix_start = None
+        if nxt is suffix:  # the suffix's basin is the best now: it goes on as the best
+            suffix = None
         current = nxt
         check = first_check if nxt is results[0] and first_check is not None else verify(model, current)
         rounds.append({"grid": _grid(spec), "objective": current.objective, "change": change,
                        "mismatch": check["mismatch"], "path_violation": check["path_violation"],
                        "backoff": backoff, "iterations": current.iterations, "basins": len(found),
-                       "basin_values": sorted((r.objective for r in found), reverse=True)})
+                       "basin_values": sorted((r.objective for r in found), reverse=True),
+                       **({"suffix_embedding": suffix_value} if suffix_value is not None else {})})
     certified = _converged(check, changes, tol_objective, tol_simulation, tol_path)
     if "effort" in current.info:  # the whole solve's Ipopt effort, refinement included
         current.info["effort"] = {"ipopt_runs": current.info["effort"]["ipopt_runs"] + runs[0],
@@ -228,18 +249,19 @@ def _grid(spec: OcpSpec) -> list[int]:
 
 
 def _resolve_all(model: CasadiModel, spec: OcpSpec, guesses, backoff: float, params,
-                 runs: list) -> tuple[list[Solution | None], dict | None]:
+                 runs: list, zero: dict | None = None) -> tuple[list[Solution | None], dict | None]:
     """`_resolve` of each guess, in order, spread over the cores (`fork_map`); the NLP is
     built here first so the workers inherit it.  The first guess (the current best, warm:
     usually the next best too) is also simulated (`verify`) in its task, beside the other
-    guesses' re-solves (0.1 s a round that ran after them); returns the solutions and that check."""
+    guesses' re-solves (0.1 s a round that ran after them); returns the solutions and that check.
+    `zero`: by guess index, the phases its re-solve holds at zero length."""
     ocp = cached_ocp(model, spec)
     # the variants tried first, built before the fork (once); a fallback is built where it is needed
     ocp.prepare(*dict.fromkeys(WARM_VARIANTS[0] if isinstance(g, Solution) else getattr(g, "variant", "fast")
                                for g in guesses))
 
     def task(i, g):
-        sol, n = _resolve(model, spec, g, backoff, params)
+        sol, n = _resolve(model, spec, g, backoff, params, (zero or {}).get(i, ()))
         return sol, n, (verify(model, sol) if i == 0 and sol is not None else None)
 
     out = fork_map([lambda i=i, g=g: task(i, g) for i, g in enumerate(guesses)])
@@ -275,7 +297,8 @@ WARM_VARIANTS = ("warm", "fast")
 NEAR = 0.02
 
 
-def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -> tuple[Solution | None, int]:
+def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params,
+             zero: tuple = ()) -> tuple[Solution | None, int]:
     """Re-solve on the new grid from `guess` (a solution: warm; phases: a start),
     path bounds tightened by `backoff` (relative).  A warm re-solve must stay
     within `DROP` of the guess's value (else it wandered off: None).  Returns the
@@ -289,7 +312,7 @@ def _resolve(model: CasadiModel, spec: OcpSpec, guess, backoff: float, params) -
         cold, guess = (guess.variant,), guess.phases
     n = 0
     for variant in WARM_VARIANTS if warm else cold:
-        nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant)
+        nxt = ocp.solve(tight, guess=guess, spec=spec, raise_on_failure=False, variant=variant, zero_phases=zero)
         n += 1
         if nxt.success and nxt.objective >= floor:
             nxt.params = params  # report against the stated bounds

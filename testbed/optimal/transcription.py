@@ -202,6 +202,9 @@ class Solution:
     intervals: list = field(repr=False, default_factory=list)  # per phase: (tau, X (N,d+1,nx), U (N,nu), h)
     info: dict = field(default_factory=dict)  # globalization record, simulation check, ...
     alternatives: list = field(repr=False, default_factory=list)  # starts of near basins (refine re-solves them)
+    #: the suffix sequence's solution with the leading phases at zero length (a `globalize.Start`):
+    #: the mesh refinement re-solves it on every grid, so the refined value is not below the suffix's
+    suffix_start: object = field(repr=False, default=None)
     #: a stiff problem's optimum on its screening grid, which this one was lifted from
     #: (`testbed.optimal.globalize.optimize`); None otherwise
     screened: "Solution | None" = field(repr=False, default=None)
@@ -628,7 +631,7 @@ class Ocp:
     def solve(self, params: np.ndarray | Mapping[str, float] | None = None,
               guess: "Solution | Sequence[PhaseTrajectory] | np.ndarray | None" = None,
               spec: OcpSpec | None = None, raise_on_failure: bool = True,
-              variant: str = "fast", floor: float | None = None) -> Solution:
+              variant: str = "fast", floor: float | None = None, zero_phases: Sequence[int] = ()) -> Solution:
         """Solve once from `guess` (a Solution, phase trajectories or a raw vector).
 
         Parameters
@@ -645,6 +648,8 @@ class Ocp:
             Ipopt option set (see `_solver`).
         floor : float, optional
             Require ``direction * v(t_f) >= floor`` (a value known attainable).
+        zero_phases : sequence of int
+            Phases held at zero length (the suffix sequence's problem on this grid).
 
         Examples
         --------
@@ -659,6 +664,8 @@ class Ocp:
         lbx, ubx, lbg, ubg = self._bounds(data, spec)
         if floor is not None:
             lbg[self._g_kind.index(("floor",))] = floor
+        for ph in zero_phases:
+            ubx[self.idx_T[ph]] = 0.0
         if guess is None:
             n = len(self.modes)
             guess = [PhaseTrajectory(m.name, spec.horizon / n, np.array([0.0]), x0[None],
