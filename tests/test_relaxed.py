@@ -79,3 +79,19 @@ def test_fastest_spring_reflects_a_torque_motor_rotor_through_its_gear():
     v = dict(zip(vel.param_names, vel.p0()))
     J_l = v["S.S_o"] + v["S.T_i"] + v["S.T_o"] + v["L.L"]
     assert _fastest_spring(vel, vel.p0()) == pytest.approx(np.sqrt(v["S.K"] / J_l), rel=1e-12)
+
+
+def test_the_relaxed_solve_prints_no_ipopt_banner():
+    """Ipopt's banner went to stdout before `search --method relaxed --json`'s JSON (the only
+    Ipopt instance without ``sb``): a process of its own, where it would be the first."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import testbed; from testbed.sequences.relaxed import relaxed_sequence; "
+            "m = testbed.compile_text('M-S-B-C-L', params='calibrated'); "
+            "relaxed_sequence(m, tf=0.3, intervals=4, rho=(0.0,), max_phases=1, resolve=False)")
+    env = {k: v for k, v in os.environ.items() if k != "TESTBED_DEBUG"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "Ipopt" not in out.stdout and out.stdout.strip() == "", out.stdout

@@ -189,7 +189,8 @@ def relaxed_problem(model: CasadiModel, data: ProblemData, tf: float | None = No
     pin_linear_solver_threads()
     solver = ca.nlpsol(
         "relaxed", "ipopt", nlp,
-        {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 3000, "ipopt.tol": 1e-6,
+        # sb: no Ipopt banner (on stdout, it had come before `search --method relaxed --json`'s JSON)
+        {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": 3000, "ipopt.tol": 1e-6,
          "ipopt.mumps_scaling": 0, "ipopt.mumps_permuting_scaling": 0},
     )
     umax = data.u_max
