@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -211,12 +212,20 @@ def _syntax_error(exc: lark.UnexpectedInput, text: str, path: str) -> ConfigSynt
         msg = f"unexpected character {char!r}"
         if exc.allowed:
             msg += f"; expected {_expected(exc.allowed)}"
+        word = re.search(r"=\s*(inf|infinity|nan)\s+[^=,()]*$", row[:column - 1], re.IGNORECASE)
+        if word:  # read as a word, then the unit as the next argument's name
+            msg += f" ({word.group(1)!r} is not a number: give a finite value, e.g. `5 N*m/rad`)"
     elif isinstance(exc, lark.UnexpectedEOF):
         msg = f"unexpected end of file; expected {_expected(exc.expected)}"
     elif isinstance(exc, lark.UnexpectedToken):
         tok = exc.token
         shown = "end of line" if tok.type == "_NL" else ("end of file" if tok.type == "$END" else repr(str(tok)))
         msg = f"unexpected {shown}; expected {_expected(exc.accepts or exc.expected)}"
+        row = text.split("\n")[line - 1] if line <= text.count("\n") + 1 else ""
+        before = row[:column - 1]
+        name = re.search(r"=[^=,()]*\s([A-Za-z_][A-Za-z0-9_]*)\s*$", before)
+        if str(tok) == "=" and name and before.count("(") > before.count(")"):
+            msg += f" (is a ',' missing before {name.group(1)!r}?)"  # `K = 5 N*m/rad d = 0.1 ...`
         if tok.type == "$END":
             lines = text.rstrip("\n").split("\n")
             pos = SourcePosition(path, len(lines), len(lines[-1]) + 1)
