@@ -86,3 +86,13 @@ def test_pinocchio_equals_the_link_side_dynamics(text, tmp_path):
         g_pin = pin.computeGeneralizedGravity(robot, data, q)
         np.testing.assert_allclose(g_pin, g, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(pin.nonLinearEffects(robot, data, q, v) - g_pin, c, rtol=1e-10, atol=1e-10)
+
+
+def test_urdf_of_a_single_joint_is_refused_before_its_description(capsys):
+    """It had printed the whole model description, then the error."""
+    from conftest import CONFIGS
+    from testbed.cli import main
+
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--urdf", "never.urdf"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and "single joint, not an arm; --urdf needs `joint` lines" in out.err

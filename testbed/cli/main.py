@@ -109,6 +109,8 @@ def _cmd_compile(args: argparse.Namespace) -> int:
     compiled = compile_file_full(args.file, params=args.params, hysteresis=args.hysteresis,
                                  libraries=tuple(args.library))
     model = compiled.model
+    if args.urdf and "arm" not in model.options:  # refused before the description is printed
+        raise RequestError(f"{args.file} is a single joint, not an arm; --urdf needs `joint` lines")
     if args.json:
         sys.stdout.write(model.to_json())
     elif not args.latex:
