@@ -224,11 +224,11 @@ class CasadiModel:
         arm = self.options.get("arm") or {}
         sep = arm.get("mode_separator", "|")
         if arm and sep not in str(name):  # a single joint's mode name given to an arm
-            joints = sep.join(j["name"] for j in arm.get("joints", []))
+            joints = sep.join(j["name"] for j in arm["joints"])
             raise UnknownModeError(
                 f"no mode named {name!r}: an arm's modes name every joint's mode, {joints} (e.g. "
-                f"{sep.join(['BRK'] + ['SEA'] * (len(arm.get('joints', [])) - 1))}); valid modes: "
-                f"{', '.join(self.mode_names)}; `testbed throw` takes a sequence per joint")
+                f"{self.mode_names[-1]}); valid modes: {', '.join(self.mode_names)}; `testbed throw` takes a "
+                f"sequence per joint")
         raise UnknownModeError(
             f"no mode named {name!r}{suggest(name, self.mode_names)}; "
             f"valid modes: {', '.join(self.mode_names)}"

@@ -135,7 +135,7 @@ def test_parameter_sets_change_only_what_they_name():
         ("modules: [Spring]", "modules must be a mapping"),
         ("modules: {Spring: [K]}", "Spring must be a mapping"),
         ("colour: red", "unknown key 'colour'"),
-        ("modules: {Spring: {K: [", "set.yaml:1:24: invalid YAML"),
+        ("modules: {Spring: {K: [", f"set.yaml:1:{len('modules: {Spring: {K: [') + 1}: invalid YAML"),  # at its end
         # plain YAML kept the last of a repeated key, and an empty file was the library's values
         ("modules:\n  Spring:\n    K: 5 N*m/rad\n    K: 6 N*m/rad\n", "set.yaml:4:5: key 'K' is given twice (first on line 3)"),
         ("# nothing yet\n", "the parameter set is empty"),

@@ -413,5 +413,5 @@ def test_reproduce_on_a_configuration_without_the_bsas_modes_says_so(config, mis
 
 def test_a_single_joints_mode_given_to_an_arm_says_how_an_arms_modes_are_named(capsys):
     code, _, err = _cli(["solve", str(CONFIGS / "arm2_bsa.tb"), "--sequence", "BRK,SEA"], capsys)
-    assert code == 2 and "an arm's modes name every joint's mode, shoulder|elbow (e.g. BRK|SEA)" in err
+    assert code == 2 and "an arm's modes name every joint's mode, shoulder|elbow (e.g. BRK|BRK)" in err
     assert "`testbed throw` takes a sequence per joint" in err

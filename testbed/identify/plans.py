@@ -84,8 +84,7 @@ def plan(model: CasadiModel, kind: str, p: np.ndarray | None = None, rate: float
         raise RequestError(f"unknown experiment {kind!r}{suggest(kind, EXPERIMENTS)}; choose {', '.join(EXPERIMENTS)}")
     _velocity_motor(model, kind)
     if model.options.get("arm"):  # the plans drive one motor and read one link: they had mixed the joints
-        joints = ", ".join(j["name"] if isinstance(j, dict) and "name" in j else str(j)
-                           for j in model.options["arm"].get("joints", [])) or "several"
+        joints = ", ".join(j["name"] for j in model.options["arm"]["joints"])
         raise RequestError(f"experiment {kind}: the plans are for a single-joint testbed (one motor, one link); "
                            f"{model.name} is an arm (joints {joints}): write the joint's chain as its own .tb "
                            f"(e.g. `M-S-B-C-L`) and plan the experiment on it")

@@ -112,7 +112,7 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
             if joint in given:
                 raise RequestError(f"--sequence: joint {joint} is given twice ({','.join(given[joint])} and "
                                    f"{seq.strip()}); give each joint one sequence")
-            given[joint.strip()] = tuple(m.strip() for m in seq.split(",") if m.strip())
+            given[joint] = tuple(m.strip() for m in seq.split(",") if m.strip())
     out = {}
     for joint, seq in given.items():
         if joint not in modes:
