@@ -60,3 +60,16 @@ def plural(n: int, word: str) -> str:
     ('1 start', '0 runs')
     """
     return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def repeat_refusal(sequence) -> str | None:
+    """Why `sequence` names a mode twice in a row (None if it does not): nothing switches
+    between the two, so they are one phase (the search never enumerates such a sequence; solved,
+    it was the single mode's problem on another grid, within its tolerance).
+
+    >>> repeat_refusal(("BRK", "SEA")) is None, repeat_refusal(("SEA", "SEA"))
+    (True, 'SEA twice in a row is one SEA phase (nothing switches between them); give it once')
+    """
+    repeat = next((a for a, b in zip(sequence, list(sequence)[1:]) if a == b), None)
+    return None if repeat is None else (f"{repeat} twice in a row is one {repeat} phase (nothing switches "
+                                        f"between them); give it once")

@@ -415,3 +415,23 @@ def test_a_single_joints_mode_given_to_an_arm_says_how_an_arms_modes_are_named(c
     code, _, err = _cli(["solve", str(CONFIGS / "arm2_bsa.tb"), "--sequence", "BRK,SEA"], capsys)
     assert code == 2 and "an arm's modes name every joint's mode, shoulder|elbow (e.g. BRK|BRK)" in err
     assert "`testbed throw` takes a sequence per joint" in err
+
+
+def test_a_mode_twice_in_a_row_is_refused_with_its_reason(capsys, tmp_path):
+    """`solve --sequence SEA,SEA` solved SEA on another grid (4.1794 against SEA's 4.1817 rad/s
+    at t_f = 0.5 s, reported as collapsed); the search never enumerates such a sequence."""
+    from testbed.optimal.throw import parse_sequences
+    from testbed.studies.explore import load_study
+    from testbed import compile_file
+
+    code, _, err = _cli(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,BRK,SEA", "--tf", "0.5"], capsys)
+    assert code == 2 and "BRK→BRK→SEA: BRK twice in a row is one BRK phase" in err
+    with pytest.raises(RequestError, match="SEA twice in a row"):
+        make_spec("SEA,SEA", tf=0.5)
+    with pytest.raises(RequestError, match="joint shoulder: BRK twice in a row"):
+        parse_sequences(compile_file(CONFIGS / "arm2_bsa.tb"), ["shoulder=BRK,BRK,SEA", "elbow=SEA"])
+    study = tmp_path / "s.yaml"
+    study.write_text(f"configs:\n  BSA: {CONFIGS / 'bsa.tb'}\nexperiments:\n  - tf: [0.5]\n"
+                     "sequences:\n  BSA: [[STG, STG, SEA]]\n")
+    with pytest.raises(RequestError, match=r"s\.yaml: sequences\.BSA: STG→STG→SEA: STG twice in a row"):
+        load_study(study)

@@ -14,7 +14,7 @@ from typing import Sequence
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
-from testbed.naming import parse_sequence
+from testbed.naming import parse_sequence, repeat_refusal, sequence_label
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
 from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, launch_phase, mode_frequency, params_vector
@@ -132,6 +132,8 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     sequence = parse_sequence(sequence) if isinstance(sequence, str) else tuple(sequence)  # "BRK,SEA" too
     if not sequence:
         raise RequestError("the mode sequence is empty")
+    if repeat_refusal(sequence):
+        raise RequestError(f"{sequence_label(sequence)}: {repeat_refusal(sequence)}")
     if tf is not None:
         check_horizon(tf, "t_f")
     H = check_horizon(horizon if horizon is not None else (tf if tf is not None else tf_max), "t_f (or t_f max)")

@@ -31,7 +31,7 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
 from testbed.model import CasadiModel
-from testbed.naming import sequence_id
+from testbed.naming import repeat_refusal, sequence_id
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
 from testbed.optimal.refine import cached_ocp
@@ -119,6 +119,8 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
             raise RequestError(f"no joint named {joint!r}{suggest(joint, modes)}; joints: {', '.join(modes)}")
         if not seq:
             raise RequestError(f"joint {joint}: the mode sequence is empty")
+        if repeat_refusal(seq):
+            raise RequestError(f"joint {joint}: {repeat_refusal(seq)}")
         for m in seq:
             if m not in modes[joint]:
                 raise UnknownModeError(f"joint {joint} has no mode {m!r}{suggest(m, modes[joint])}; its modes: "

@@ -50,7 +50,7 @@ from testbed.report.incremental import IncrementalCsv, read_rows
 from testbed.report.plots import COLUMN_WIDTH, _plt
 from testbed.report.progress import progress_bar
 from testbed.sequences.search import admissible_sequences
-from testbed.naming import sequence_id
+from testbed.naming import repeat_refusal, sequence_id, sequence_label
 from testbed.resources import read_yaml
 
 COLUMNS = [
@@ -182,6 +182,8 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
                 else:
                     seq_list = [tuple(s) for s in seqs]
                 for seq in seq_list:
+                    if repeat_refusal(seq):
+                        raise RequestError(f"{path}: sequences.{cname}: {sequence_label(seq)}: {repeat_refusal(seq)}")
                     for s in seq:
                         try:
                             model.mode(s)  # raises UnknownModeError with the valid names
