@@ -57,7 +57,9 @@ def test_two_springs_shaft_mode_counts_only_where_the_motor_can_reach_it(seed):
 
 
 def _sequences(model, n):
-    return [s for k in range(1, n + 1) for s in itertools.product(model.mode_names, repeat=k)]
+    """Every sequence of up to `n` phases with no mode twice in a row (a repeat is refused)."""
+    return [s for k in range(1, n + 1) for s in itertools.product(model.mode_names, repeat=k)
+            if all(a != b for a, b in zip(s, s[1:]))]
 
 
 def _moved(plain, launch):
