@@ -132,8 +132,9 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     sequence = parse_sequence(sequence) if isinstance(sequence, str) else tuple(sequence)  # "BRK,SEA" too
     if not sequence:
         raise RequestError("the mode sequence is empty")
-    if repeat_refusal(sequence):
-        raise RequestError(f"{sequence_label(sequence)}: {repeat_refusal(sequence)}")
+    repeat = repeat_refusal(sequence)
+    if repeat:
+        raise RequestError(f"{sequence_label(sequence)}: {repeat}")
     if tf is not None:
         check_horizon(tf, "t_f")
     H = check_horizon(horizon if horizon is not None else (tf if tf is not None else tf_max), "t_f (or t_f max)")

@@ -139,8 +139,8 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     # best on every grid: a multi-phase optimum refined alone could end below its suffix refined
     # (the clutched SEA's DEC->SEA: 5.8583 rad/s on 10+320 intervals against SEA's 5.8960)
     suffix = sol.suffix_start
-    # its leading phases stay at zero length: the track is the suffix's own problem on each grid
-    lead = () if suffix is None else tuple(range(next((i for i, ph in enumerate(suffix.phases) if ph.duration > 0), 0)))
+    # the phases before the suffix stay at zero length: the track is the suffix's own problem on each grid
+    lead = () if suffix is None else tuple(range(len(sol.sequence) - len(sol.info["baseline"]["sequence"])))
     for rnd in range(max_rounds):
         if _converged(check, changes, tol_objective, tol_simulation, tol_path):
             break

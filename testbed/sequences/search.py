@@ -23,7 +23,7 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
-from testbed.naming import sequence_label
+from testbed.naming import repeat_refusal, sequence_label
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
@@ -106,7 +106,7 @@ def admissible_sequences(model: CasadiModel, max_phases: int, q0: float = 0.0) -
     out: list[Candidate] = []
     for n in range(1, max_phases + 1):
         for seq in itertools.product(model.mode_names, repeat=n):
-            if any(a == b for a, b in zip(seq, seq[1:])):
+            if repeat_refusal(seq):  # one phase, not two
                 continue
             out.append(Candidate(seq, prune_reason(model, seq, q0)))
     return out
