@@ -60,3 +60,16 @@ def test_a_range_may_carry_its_unit_on_each_part():
     assert parse_values("10:30:10deg", "--q0", "angle") == parse_values("10deg:30deg:10deg", "--q0", "angle")
     with pytest.raises(RequestError, match="give it on each"):
         parse_values("10deg:30:10deg", "--q0", "angle")  # on some but not all: ambiguous
+
+
+def test_a_list_that_gives_a_point_twice_is_refused():
+    """`sweep --tf 0.3,0.3` solved (and tabulated) the same point twice; `500ms, 0.5s` too."""
+    with pytest.raises(RequestError, match=r"--tf: '0.3' is given twice \(values 1 and 2 of '0.3,0.3'\)"):
+        parse_values("0.3,0.3", "--tf", "time")
+    with pytest.raises(RequestError, match="'0.5s' is the same value as '500ms'"):
+        parse_values("500ms, 0.2s, 0.5s", "--tf", "time")
+    with pytest.raises(RequestError, match=r"'30deg' is the same value as '30'"):
+        parse_values("30, 30deg", "--q0", "angle")  # a unit at the end applies to the items without one
+    with pytest.raises(RequestError, match=r"study: parameters.S.K: '5.0' is the same value as '5'"):
+        _grid([5, 10, 5.0], "parameters.S.K")
+    assert parse_values("0.3, 0.30001", "--tf", "time") == [0.3, 0.30001]  # near is not the same

@@ -14,7 +14,7 @@ import re
 
 from testbed.errors import RequestError
 
-__all__ = ["parse_value", "parse_values", "inclusive_range"]
+__all__ = ["parse_value", "parse_values", "inclusive_range", "once"]
 
 #: unit suffix -> SI factor
 _UNITS = {"": 1.0, "rad": 1.0, "deg": math.pi / 180, "s": 1.0, "ms": 1e-3}
@@ -78,6 +78,9 @@ def parse_values(text: str, what: str, kind: str) -> list[float]:
     >>> parse_values("5:1:1", "S.K", "number")
     Traceback (most recent call last):
     testbed.errors.RequestError: S.K: range '5:1:1' needs START <= STOP and STEP > 0
+    >>> parse_values("500ms, 0.5s", "--tf", "time")
+    Traceback (most recent call last):
+    testbed.errors.RequestError: --tf: '0.5s' is the same value as '500ms' (values 1 and 2 of '500ms, 0.5s'); give each point once
     """
     text = str(text).strip()
     m = re.fullmatch(rf"({_NUM})\s*:\s*({_NUM})\s*:\s*({_NUM})\s*([a-z]*)", text)
@@ -98,5 +101,23 @@ def parse_values(text: str, what: str, kind: str) -> list[float]:
     items = [x for x in text[: len(text) - len(suffix)].split(",") if x.strip()]
     if not items:
         raise RequestError(f"{what}: no values in {text!r}")
-    return [parse_value(x.strip() + suffix if not re.search(r"[a-z]$", x.strip()) else x, what, kind)
-            for x in items]
+    values = [parse_value(x.strip() + suffix if not re.search(r"[a-z]$", x.strip()) else x, what, kind)
+              for x in items]
+    once(values, [x.strip() for x in items[:-1]] + [items[-1].strip() + suffix], what, repr(text))
+    return values
+
+
+def once(values: list[float], written: list[str], what: str, source: str) -> None:
+    """Refuse a list that gives one point twice (``--tf 0.3,0.3``, ``500ms, 0.5s``): it would be
+    solved and tabulated twice.  `written`: each value as the user wrote it, for the message.
+
+    >>> once([0.1, 0.2, 0.1], ["0.1", "0.2", "0.1"], "--tf", "'0.1,0.2,0.1'")
+    Traceback (most recent call last):
+    testbed.errors.RequestError: --tf: '0.1' is given twice (values 1 and 3 of '0.1,0.2,0.1'); give each point once
+    """
+    for i, v in enumerate(values):
+        j = next((j for j in range(i) if math.isclose(values[j], v, rel_tol=1e-9, abs_tol=1e-12)), None)
+        if j is not None:
+            a, b = written[j], written[i]
+            same = f"{a!r} is given twice" if a == b else f"{b!r} is the same value as {a!r}"
+            raise RequestError(f"{what}: {same} (values {j + 1} and {i + 1} of {source}); give each point once")

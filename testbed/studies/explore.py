@@ -45,7 +45,7 @@ from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.parallel import worker_pool
 from testbed.optimal.problem import check_horizon
-from testbed.optimal.values import parse_values
+from testbed.optimal.values import once, parse_values
 from testbed.report.incremental import IncrementalCsv, read_rows
 from testbed.report.plots import COLUMN_WIDTH, _plt
 from testbed.report.progress import progress_bar
@@ -103,7 +103,9 @@ def _grid(spec, name: str, where: str = "study") -> list[float]:
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         return [float(spec)]
     if isinstance(spec, list) and spec and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
-        return [float(v) for v in spec]
+        values = [float(v) for v in spec]
+        once(values, [str(v) for v in spec], f"{where}: {name}", str(spec))
+        return values
     raise RequestError(f"{where}: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
 
 
