@@ -147,3 +147,54 @@ def test_a_grid_value_the_library_does_not_admit_is_refused_before_any_solve(tmp
     study.write_text(f"name: s\nconfigs: {{A: {CONFIGS / 'bsa.tb'}}}\nparameters: {{S.K: '0:10:5'}}\n")
     with pytest.raises(InvalidValueError, match=r"parameters.S.K: S.K = 0 N\*m/rad: must be > 0 N\*m/rad"):
         load_study(study)
+
+
+@pytest.mark.parametrize("body, message", [
+    ("experiments: [{q0_deg: [30], tf_max: abc}]\n", "experiments.tf_max: cannot read 'abc'"),
+    ("experiments: [{q0_deg: [30], tf_max: [0.3, 0.4]}]\n", "experiments.tf_max: give one positive number"),
+    ("experiments: [{tf: [0.3], q0_deg: [30]}]\n", "experiments: an experiment has tf (fixed final times"),
+    ("experiments: [{tf: [0.3], tf_max: 0.5}]\n", "not both; tf_max is in one with tf"),
+    ("experiments: [{tf: [0.3], tf_mx: 1}]\n", "experiments: unknown key 'tf_mx' (did you mean 'tf_max'?)"),
+    ("experiments: [{q0_deg: [.nan]}]\n", "experiments.q0_deg: nan is not a finite number"),
+    ("max_phases: two\n", "max_phases: give a whole number of at least 1"),
+    ("max_phases: 0\n", "max_phases: give a whole number of at least 1"),
+    ('sequences: "SEA"\n', "sequences: give a list of sequences"),
+    ("sequences: {B: [[SEA]]}\n", "sequences: 'B' is not one of the configs (A)"),
+    ("sequences: {A: [[SEA, 3]]}\n", "sequences.A: ['SEA', 3] is not a sequence of modes"),
+])
+def test_a_study_entry_that_was_ignored_or_a_bug_is_refused(tmp_path, body, message):
+    """These had been internal errors (tf_max: abc, max_phases: two), silently ignored (q0_deg beside
+    tf, a mistyped experiment key or config name), solved as an error row (q0_deg NaN) or a message
+    about a flag nobody gave (max_phases: 0 said --max-phases)."""
+    from testbed.errors import TestbedError
+
+    study = tmp_path / "s.yaml"
+    study.write_text(f"name: s\nconfigs: {{A: {CONFIGS / 'sea.tb'}}}\n" + body)
+    with pytest.raises(TestbedError) as err:
+        load_study(study)
+    assert str(err.value).startswith(f"{study}: ") and message in str(err.value)
+
+
+def test_a_sequence_may_be_written_as_on_the_command_line(tmp_path):
+    """`sequences: {A: [SEA]}` had been read letter by letter ('no mode named S')."""
+    study = tmp_path / "s.yaml"
+    study.write_text(f"name: s\nconfigs: {{A: {CONFIGS / 'bsa.tb'}}}\nsequences: {{A: [SEA, 'BRK,SEA', [STG, SEA]]}}\n")
+    assert [p.sequence for p in load_study(study).points] == [("SEA",), ("BRK", "SEA"), ("STG", "SEA")]
+
+
+@pytest.mark.parametrize("name, message", [
+    ("res.png", "the result table is a CSV file; give a name ending in .csv"),
+    ("s.yaml", "the result table is a CSV file"),
+    ("user.csv", "exists and is not a result table of a study"),
+])
+def test_the_table_never_overwrites_another_file(tmp_path, name, message, capsys):
+    """`explore s.yaml -o res.png` wrote the table and then the plot into res.png (exit 0; the
+    rerun was an internal error), `-o s.yaml` replaced the study with its table, and any CSV
+    the user had was overwritten."""
+    study = tmp_path / "s.yaml"
+    study.write_text(f"name: s\nconfigs: {{A: {CONFIGS / 'sea.tb'}}}\n")
+    (tmp_path / "user.csv").write_text("a,b\n1,2\n")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert main(["explore", str(study), "-o", str(tmp_path / name), "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before

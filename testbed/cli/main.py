@@ -259,7 +259,7 @@ def _cmd_explore(args: argparse.Namespace) -> int:
     from testbed.studies.explore import load_study, plot_study, run_study
 
     study = load_study(args.study, output=args.output, libraries=tuple(args.library))
-    print(f"study {study.name}: {len(study.points)} OCPs -> {study.output}", file=sys.stderr)
+    print(f"study {study.name}: {plural(len(study.points), 'OCP')} -> {study.output}", file=sys.stderr)
     table = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
     plot = plot_study(table, study.swept, study.output.with_suffix(".png"), units=study.units,
                       config_files=study.config_files, title=f"study {study.name}: best sequence per point")

@@ -99,6 +99,8 @@ def parse_values(text: str, what: str, kind: str) -> list[float]:
     unit = re.search(r"[a-z]+$", text)
     suffix = unit.group(0) if unit else ""
     items = [x for x in text[: len(text) - len(suffix)].split(",") if x.strip()]
+    if not items and suffix:  # a word, not a unit after numbers
+        raise RequestError(f"{what}: cannot read {text!r}; write e.g. {_EXAMPLE[kind]}")
     if not items:
         raise RequestError(f"{what}: no values in {text!r}")
     values = [parse_value(x.strip() + suffix if not re.search(r"[a-z]$", x.strip()) else x, what, kind)

@@ -26,6 +26,7 @@ finish; a rerun skips points whose key is already in the table (resume).
 
 from __future__ import annotations
 
+import csv
 import functools
 import hashlib
 import itertools
@@ -50,7 +51,7 @@ from testbed.report.incremental import IncrementalCsv, read_rows
 from testbed.report.plots import COLUMN_WIDTH, _plt
 from testbed.report.progress import progress_bar
 from testbed.sequences.search import admissible_sequences
-from testbed.naming import repeat_refusal, sequence_id, sequence_label
+from testbed.naming import parse_sequence, repeat_refusal, sequence_id, sequence_label
 from testbed.resources import read_yaml
 
 COLUMNS = [
@@ -101,12 +102,58 @@ def _grid(spec, name: str, where: str = "study") -> list[float]:
     if isinstance(spec, str):
         return parse_values(spec, f"{where}: {name}", "number")
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
-        return [float(spec)]
+        spec = [spec]
     if isinstance(spec, list) and spec and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
         values = [float(v) for v in spec]
+        bad = next((v for v in values if not math.isfinite(v)), None)
+        if bad is not None:
+            raise RequestError(f"{where}: {name}: {bad} is not a finite number")
         once(values, [str(v) for v in spec], f"{where}: {name}", str(spec))
         return values
     raise RequestError(f"{where}: {name}: give a list of numbers or 'start:stop:step', got {spec!r}")
+
+
+#: the keys of one experiment: fixed final times from rest, or initial angles with a free final time
+EXPERIMENT_KEYS = {"tf", "q0_deg", "tf_max"}
+
+
+def _experiment(exp, where: str) -> list[tuple]:
+    """One entry of ``experiments``: its cases ``(kind, tf, q0_deg, tf_max)``."""
+    if not isinstance(exp, dict) or not ({"tf", "q0_deg"} & set(exp)):
+        raise RequestError(f"{where}: each experiment needs tf: [...] or q0_deg: [...], got {exp!r}")
+    for key in exp:
+        if key not in EXPERIMENT_KEYS:
+            raise RequestError(f"{where}: experiments: unknown key {key!r}{suggest(str(key), EXPERIMENT_KEYS)}")
+    if "tf" in exp and ("q0_deg" in exp or "tf_max" in exp):
+        other = "q0_deg" if "q0_deg" in exp else "tf_max"
+        raise RequestError(f"{where}: experiments: an experiment has tf (fixed final times, from q0 = 0) or "
+                           f"q0_deg (a free final time up to tf_max), not both; {other} is in one with tf")
+    if "tf" in exp:
+        return [("tf", tf, 0.0, None) for tf in _grid(exp["tf"], "experiments.tf", where)]
+    tf_max = _grid(exp.get("tf_max", 0.5), "experiments.tf_max", where)
+    if len(tf_max) != 1 or tf_max[0] <= 0:
+        raise RequestError(f"{where}: experiments.tf_max: give one positive number (s), got {exp['tf_max']!r}")
+    return [("q0", None, q, tf_max[0]) for q in _grid(exp["q0_deg"], "experiments.q0_deg", where)]
+
+
+def _sequences(spec, key: str, where: str):
+    """A config's entry of ``sequences``: ``all``, or a list of sequences (lists of modes, or text
+    as on the command line, ``BRK,SEA``); a bare ``SEA`` had been read letter by letter."""
+    if spec == "all":
+        return spec
+    if not isinstance(spec, list) or not spec:
+        raise RequestError(f"{where}: {key}: give a list of sequences, e.g. [[BRK, SEA], [SEA]] "
+                           f"or ['BRK,SEA', SEA], or all; got {spec!r}")
+    out = []
+    for item in spec:
+        seq = (parse_sequence(item) if isinstance(item, str)
+               else tuple(str(m) for m in item) if isinstance(item, list) and all(isinstance(m, str) for m in item)
+               else None)
+        if not seq:
+            raise RequestError(f"{where}: {key}: {item!r} is not a sequence of modes, e.g. [BRK, SEA] "
+                               f"or 'BRK,SEA'")
+        out.append(seq)
+    return out
 
 
 def load_study(path: str | Path, output: str | Path | None = None, libraries: Iterable[str | Path] = ()) -> Study:
@@ -150,7 +197,15 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
     if not isinstance(experiments, list):
         raise RequestError(f"{path}: 'experiments' must be a list")
     seq_spec = data.get("sequences") or {}
-    max_phases = int(data.get("max_phases", 2))
+    if isinstance(seq_spec, dict):
+        for name in seq_spec:
+            if str(name) not in sources:
+                raise RequestError(f"{path}: sequences: {name!r} is not one of the configs "
+                                   f"({', '.join(sources)}){suggest(str(name), list(sources))}")
+    max_phases = data.get("max_phases", 2)
+    if isinstance(max_phases, bool) or not isinstance(max_phases, int) or max_phases < 1:
+        raise RequestError(f"{path}: max_phases: give a whole number of at least 1 (the longest sequence a "
+                           f"config's 'all' tries), got {max_phases!r}")
     libraries = tuple(str(Path(f).resolve()) for f in libraries)
     digest = hashlib.sha1(b"".join(Path(f).read_bytes() for f in libraries if Path(f).is_file())).hexdigest()[:16] \
         if libraries else ""
@@ -166,15 +221,10 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
                 if refusal:
                     raise InvalidValueError(f"{path}: parameters.{pname}: {refusal}")
             units.setdefault(pname, model.parameters[model.param_names.index(pname)].unit)
-        seqs = seq_spec.get(cname, "all") if isinstance(seq_spec, dict) else seq_spec
+        seqs = (_sequences(seq_spec.get(cname, "all"), f"sequences.{cname}", str(path)) if isinstance(seq_spec, dict)
+                else _sequences(seq_spec, "sequences", str(path)))
         for exp in experiments:
-            if not isinstance(exp, dict) or not ({"tf", "q0_deg"} & set(exp)):
-                raise RequestError(f"{path}: each experiment needs tf: [...] or q0_deg: [...], got {exp!r}")
-            if "tf" in exp:
-                cases = [("tf", tf, 0.0, None) for tf in _grid(exp["tf"], "experiments.tf", str(path))]
-            else:
-                tf_max = float(exp.get("tf_max", 0.5))
-                cases = [("q0", None, q, tf_max) for q in _grid(exp["q0_deg"], "experiments.q0_deg", str(path))]
+            cases = _experiment(exp, str(path))
             for kind, tf, q0_deg, tf_max in cases:
                 if tf is not None and tf <= 0:
                     raise RequestError(f"{path}: t_f must be positive, got {tf}")
@@ -182,7 +232,7 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
                 if seqs == "all":
                     seq_list = [c.sequence for c in admissible_sequences(model, max_phases, math.radians(q0_deg)) if not c.pruned]
                 else:
-                    seq_list = [tuple(s) for s in seqs]
+                    seq_list = seqs
                 for seq in seq_list:
                     if repeat_refusal(seq):
                         raise RequestError(f"{path}: sequences.{cname}: {sequence_label(seq)}: {repeat_refusal(seq)}")
@@ -198,7 +248,29 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
     out = Path(output) if output else path.with_suffix(".csv")
     if data.get("output") and not output:
         out = path.parent / str(data["output"])
+    _check_table(out, path, "-o" if output else ("output" if data.get("output") else "the table"))
     return Study(str(data.get("name", path.stem)), tuple(points), out, tuple(grid), units, files)
+
+
+def _check_table(out: Path, study: Path, named_by: str) -> None:
+    """The result table must be a CSV file other than the study's, and a file already there must be
+    a table of a study (a rerun resumes it): ``-o res.png`` had written the table and then the plot
+    to one file, ``-o study.yaml`` had replaced the study with its table."""
+    where = f"{study}: {named_by} '{out}'"
+    if out.suffix.lower() != ".csv":
+        raise RequestError(f"{where}: the result table is a CSV file; give a name ending in .csv "
+                           f"(the plot goes beside it as .png)")
+    if out.exists() and study.exists() and out.resolve() == study.resolve():
+        raise RequestError(f"{where} is the study file itself; give the table another name")
+    if out.is_file() and out.stat().st_size > 0:
+        try:
+            with out.open(newline="", encoding="utf-8") as fh:
+                header = next(csv.reader(fh), [])
+        except (UnicodeDecodeError, csv.Error):
+            header = []
+        if header != COLUMNS:
+            raise RequestError(f"{where} exists and is not a result table of a study (a rerun adds to its "
+                               f"own table); move it away or give another -o")
 
 
 @functools.lru_cache(maxsize=16)
