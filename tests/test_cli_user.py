@@ -218,6 +218,17 @@ def test_zero_detection_is_not_fooled():
     (["reproduce", "--out", "{tmp}/a.txt"], "--out: '{tmp}/a.txt' is a file, not a folder"),
     (["compile", "{bsa}", "--out", "{tmp}/a.txt/model"],
      "--out: cannot write '{tmp}/a.txt/model': '{tmp}/a.txt' is a file, not a folder"),
+    # a figure in a type matplotlib cannot write was an internal error after the whole solve
+    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--plot", "{tmp}/out.txt"],
+     "--plot: '{tmp}/out.txt' is not a file type a figure is written as; give a name ending in .png, .pdf, .svg "
+     "(or .svgz, .eps, .ps, .jpg, .jpeg, .tif, .tiff, .webp, .pgf)"),
+    (["sweep", "{bsa}", "--sequence", "SEA", "--tf", "0.5", "--plot", "{tmp}/noext"],
+     "--plot: '{tmp}/noext' is not a file type a figure is written as; give a name ending in .png, .pdf, .svg "
+     "(or .svgz, .eps, .ps, .jpg, .jpeg, .tif, .tiff, .webp, .pgf)"),
+    # /proc looks writable to root (os.access): only trying tells
+    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--plot", "/proc/testbed-x.png"],
+     "--plot: cannot write '/proc/testbed-x.png': the system refuses a new file in '/proc' (No such file or directory)"),
+    (["solve", "{bsa}", "--sequence", "SEA", "--tf", "1", "--csv", ""], "--csv: give a file name"),
 ])
 def test_an_output_that_cannot_be_written_is_refused_before_the_work(argv, message, tmp_path, capsys, monkeypatch):
     """It was an internal error (exit 70) after the whole solve, when the CSV was written."""
@@ -279,6 +290,15 @@ def test_a_file_system_refusal_is_an_error_not_a_bug(tmp_path, capsys, monkeypat
 
     def nameless(*a, **k):
         raise OSError("no file")
+
+    def disk_full(*a, **k):  # what a write to a full disk raises: no file named
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(writers, "write_csv", disk_full)
+    code = main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--tf", "0.3", "--no-refine",
+                 "--csv", str(tmp_path / "run.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip().endswith("error: cannot write the command's output: No space left on device"), err
 
     monkeypatch.setattr(writers, "write_csv", nameless)
     code = main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--tf", "0.3", "--no-refine",
@@ -348,9 +368,11 @@ def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130, err
     assert err.strip() == "interrupted", err
-    time.sleep(0.5)
+    gone = time.time() + 10  # on a loaded machine a worker may take a moment to exit
     with pytest.raises(ProcessLookupError):  # nothing of the group is left running
-        os.killpg(proc.pid, 0)
+        while time.time() < gone:
+            os.killpg(proc.pid, 0)
+            time.sleep(0.1)
 
 
 def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt(capsys):
@@ -465,3 +487,79 @@ def test_compiling_into_a_folder_again_leaves_one_model_there(tmp_path, capsys):
     assert "f_BRK.casadi" not in left and "model.so" not in left and "notes.txt" in left
     assert load_model(out).mode_names == ["SEA"]
     assert not any(n.endswith(".casadi") and n[:-7] not in load_model(out).functions for n in left)
+
+
+# --- options: checked as the command line is read, the same in every command ------------
+
+
+@pytest.mark.parametrize("argv, message", [
+    # an option's own check inside argparse had been an internal error (exit 70)
+    (["solve", "{bsa}", "--sequence", "", "--tf", "0.3"], "--sequence: give modes, e.g. BRK,SEA (or BRK->SEA)"),
+    (["sweep", "{bsa}", "--sequence", ",,", "--tf", "0.3"], "--sequence: give modes, e.g. BRK,SEA (or BRK->SEA)"),
+    # an empty --tf had meant the paper's whole experiment
+    (["reproduce", "--tf", ""], "--tf: no values in ''"),
+    # --tf-max had been ignored in a --tf sweep
+    (["sweep", "{bsa}", "--sequence", "SEA", "--tf", "0.3", "--tf-max", "0.2"],
+     "--tf-max bounds the free final time of a --q0 sweep; a --tf sweep fixes each t_f"),
+    # nothing to try had been "no start converged ...; " with no reason, exit 3
+    (["solve", "{bsa}", "--sequence", "SEA", "--q0", "30deg", "--starts", "0"],
+     "no start was tried for {bsa} SEA (t_f <= 0.5 s, q0 = 30 deg): with 0 rollout starts (--starts 0)"),
+])
+def test_an_option_that_cannot_be_read_or_is_ignored_is_refused(argv, message, capsys):
+    fill = {"bsa": str(CONFIGS / "bsa.tb")}
+    code = main([a.format(**fill) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.strip().startswith("error: " + message.format(**fill)), err
+
+
+def test_q0_means_a_free_final_time_in_every_command(monkeypatch):
+    """`solve --q0 0deg` had solved a fixed t_f = 1 s (5.8786 rad/s) where `search --q0 0deg` and the
+    q0 = 0 point of a --q0 sweep solve a free t_f <= 0.5 s (4.1817): README says free with --q0."""
+    import testbed.optimal.launch as launch
+    import testbed.sequences.search as search
+
+    seen = {}
+
+    def solve(model, spec, **kw):
+        seen["solve"] = (spec.tf, spec.tf_max)
+        raise KeyboardInterrupt
+
+    def searched(model, tf=None, q0=0.0, tf_max=None, **kw):
+        seen["search"] = (tf, tf_max)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(launch, "solve_launch", solve)
+    monkeypatch.setattr(search, "search", searched)
+    assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--q0", "0deg"]) == 130
+    assert main(["search", str(CONFIGS / "bsa.tb"), "--q0", "0deg"]) == 130
+    assert seen == {"solve": (None, 0.5), "search": (None, 0.5)}
+    assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA"]) == 130
+    assert seen["solve"] == (1.0, None)  # without --q0: from rest, t_f = 1 s
+
+
+def test_search_reads_times_with_units_as_solve_does(monkeypatch):
+    """`search --tf 500ms` was refused ('expected a number') while solve and sweep take it."""
+    import testbed.sequences.search as search
+
+    seen = {}
+
+    def searched(model, tf=None, q0=0.0, tf_max=None, **kw):
+        seen.update(tf=tf, tf_max=tf_max)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(search, "search", searched)
+    assert main(["search", str(CONFIGS / "bsa.tb"), "--tf", "500ms", "--tf-max", "0.4s"]) == 130
+    assert seen == {"tf": 0.5, "tf_max": 0.4}
+
+
+def test_json_stays_json_with_ipopts_log(tmp_path):
+    """`solve --json --verbose` printed Ipopt's log before the JSON on stdout; it goes to stderr."""
+    import json
+
+    out = subprocess.run([sys.executable, "-m", "testbed", "solve", str(CONFIGS / "sea.tb"), "--sequence", "SEA",
+                          "--tf", "0.2", "--no-refine", "--json", "--verbose"],
+                         capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["sequence"] == ["SEA"]
+    assert "This is Ipopt version" in out.stderr

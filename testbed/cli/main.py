@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
-from testbed.cli.options import count, positive
+from testbed.cli.options import count, duration
 from testbed.errors import OutputError, RequestError, TestbedError
 from testbed.model import SwitchKind
 from testbed.naming import parse_sequence, plural, sequence_label
@@ -174,8 +176,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
     model = compile_cached(args.file, params=args.params, libraries=tuple(args.library))
     from testbed.cli.optimal import parse_value
 
-    q0 = parse_value(args.q0, "--q0") if args.q0 else 0.0
-    tf = None if args.q0 and args.tf is None else (args.tf if args.tf is not None else 1.0)
+    q0 = parse_value(args.q0, "--q0") if args.q0 is not None else 0.0
+    tf = None if args.q0 is not None and args.tf is None else (args.tf if args.tf is not None else 1.0)
     refs = [r for r in (("BRK", "SEA"), ("STG", "SEA"), ("SEA",)) if all(m in model.mode_names for m in r)]
     paper = ("STG", "SEA") if q0 else ("BRK", "SEA")
 
@@ -293,9 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_compile)
     s = sub.add_parser("search", help="find the best mode sequence by enumeration")
     s.add_argument("file", help="configuration file (.tb)")
-    s.add_argument("--tf", type=positive, help="fixed final time [s] (default 1.0 unless --q0 is given)")
+    s.add_argument("--tf", type=duration, help="fixed final time [s] (default 1.0 unless --q0 is given)")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (then t_f is free up to --tf-max)")
-    s.add_argument("--tf-max", type=positive, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
+    s.add_argument("--tf-max", type=duration, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
     s.add_argument("--max-phases", type=count(1), default=3, help="longest sequence to try (default 3)")
     s.add_argument("--params", default="paper", metavar="NAME",
                    help="parameter set: paper (default), calibrated, or a YAML file")
@@ -319,13 +321,35 @@ def build_parser() -> argparse.ArgumentParser:
     identify_commands.register(sub)
     arm_commands.register(sub)
     for command in sub.choices.values():  # what each command writes, checked before it runs
-        command.set_defaults(_outputs=[(a.dest, a.option_strings[-1], OUTPUT_METAVARS[a.metavar])
+        command.set_defaults(_outputs=[(a.dest, a.option_strings[-1], OUTPUT_METAVARS[a.metavar], a.const)
                                        for a in command._actions if a.metavar in OUTPUT_METAVARS])
     return parser
 
 
 #: the metavars of the options that name something a command writes: a file or a folder
 OUTPUT_METAVARS = {"F": "file", "CSV": "file", "DIR": "folder"}
+#: the file types a figure option writes (matplotlib's, without importing it), by option
+FIGURE_SUFFIXES = {"plot": (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff",
+                            ".webp", ".pgf"),
+                   "gif": (".gif",)}
+
+
+def _writable(path: Path, folder: Path) -> str | None:
+    """Why the system would refuse to write `path` (in the existing `folder`), or None.  Tried, not
+    asked: ``os.access`` says yes to root anywhere, also in /proc.  An existing file is opened for
+    appending (nothing is written); a new one is tried as a hidden file in its folder, removed again."""
+    try:
+        if path.exists():
+            if path.is_file():
+                with path.open("ab"):
+                    pass
+            return None  # a device (/dev/null) or a pipe: written as it is
+        fd, probe = tempfile.mkstemp(prefix=".testbed-check-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
 
 
 def check_outputs(args: argparse.Namespace) -> list[Path]:
@@ -336,10 +360,12 @@ def check_outputs(args: argparse.Namespace) -> list[Path]:
     output, ``-o DIR``, is created by its command).  Returns the folders it created, outermost
     first (`_run` removes those left empty by a command that failed)."""
     missing: list[Path] = []
-    for dest, flag, kind in getattr(args, "_outputs", []):
+    for dest, flag, kind, const in getattr(args, "_outputs", []):
         value = getattr(args, dest, None)
-        if not value:  # not asked for (or ``--gif`` without a name: next to the plot)
+        if value is None or value == const == "":  # not asked for (or ``--gif`` without a name: next to the plot)
             continue
+        if not str(value).strip():  # ``--csv ''`` had written nothing, without a word
+            raise OutputError(f"{flag}: give a {kind} name")
         path = Path(value)
         if kind == "file" and path.is_dir():
             raise OutputError(f"{flag}: '{value}' is a folder; give a file name")
@@ -353,6 +379,16 @@ def check_outputs(args: argparse.Namespace) -> list[Path]:
             raise OutputError(f"{flag}: cannot write '{value}': '{existing}' is a file, not a folder")
         if not os.access(existing, os.W_OK):
             raise OutputError(f"{flag}: cannot write '{value}': no permission to write in '{existing}'")
+        target = path if folder.is_dir() else existing
+        refusal = _writable(target, existing) if kind == "file" else None
+        if refusal:
+            raise OutputError(f"{flag}: cannot write '{value}': " + (refusal if target.exists() and target == path
+                              else f"the system refuses a new file in '{existing}' ({refusal})"))
+        figure = FIGURE_SUFFIXES.get(dest)
+        if figure and path.suffix.lower() not in figure:
+            raise OutputError(f"{flag}: '{value}' is not a file type a figure is written as; give a name ending in "
+                              + (f"{', '.join(figure[:3])} (or {', '.join(figure[3:])})" if len(figure) > 1
+                                 else figure[0]))
         if kind == "file" and not folder.is_dir():
             missing.append(folder)
     created: list[Path] = []
@@ -396,10 +432,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(argv: list[str] | None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     created: list[Path] = []
     code = 70
     try:
+        # inside: an option's own check (``--sequence ''``) raises a TestbedError, which argparse passes on
+        args = parser.parse_args(argv)
         created = check_outputs(args)
         code = int(args.func(args) or 0)
     except TestbedError as exc:
@@ -409,16 +446,22 @@ def _run(argv: list[str] | None) -> int:
         print("interrupted", file=sys.stderr)
         code = 130
     except OSError as exc:
-        if isinstance(exc, BrokenPipeError) or exc.filename is None or os.environ.get("TESTBED_DEBUG"):
-            raise  # the closed pipe is `main`'s; an error about no file is a bug of testbed's
+        refused = exc.filename is not None or exc.errno in SYSTEM_REFUSALS
+        if isinstance(exc, BrokenPipeError) or not refused or os.environ.get("TESTBED_DEBUG"):
+            raise  # the closed pipe is `main`'s; any other error about no file is a bug of testbed's
         # a file or folder the system refused (a full disk, a read-only or special file system)
-        error = OutputError(f"cannot write or read '{exc.filename}': {exc.strerror or exc}")
+        error = OutputError(f"cannot write or read '{exc.filename}': {exc.strerror or exc}" if exc.filename
+                            else f"cannot write the command's output: {exc.strerror or exc}")
         print(error.render(), file=sys.stderr)
         code = error.exit_code
     finally:
         if code != 0:  # the folders made for the outputs of a command that failed go again
             _remove_empty(created)
     return code
+
+
+#: errors of the system rather than of testbed, also where Python names no file (a write to a full disk)
+SYSTEM_REFUSALS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS}
 
 
 def _bug(exc: BaseException) -> int:

@@ -12,6 +12,7 @@ Handlers import their stages on first use (start-up time of the CLI).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -61,9 +62,9 @@ def _spec(args, model):
     q0 = parse_value(args.q0, "--q0") if args.q0 is not None else 0.0
     if args.tf is not None and args.tf_max is not None:
         raise RequestError("give --tf (fixed final time) or --tf-max (free final time), not both")
-    if args.tf is None and args.tf_max is None:
-        args.tf = "1.0" if q0 == 0 else None
-        args.tf_max = None if q0 == 0 else "0.5"
+    if args.tf is None and args.tf_max is None:  # --q0 given: free t_f, as in search and a --q0 sweep
+        args.tf = "1.0" if args.q0 is None else None
+        args.tf_max = None if args.q0 is None else "0.5"
     tf = parse_value(args.tf, "--tf", "time") if args.tf is not None else None
     tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max is not None else None
     if tf is not None and tf <= 0:
@@ -137,8 +138,11 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
         hysteresis_model = compile_cached(args.file, params=args.params, hysteresis=True,
                                           libraries=tuple(args.library))
-    sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model,
-                       refine=not args.no_refine)
+    # with --json, stdout is the JSON alone: Ipopt's log (--verbose) goes to stderr (also the workers')
+    log = contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext()
+    with log:
+        sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model,
+                           refine=not args.no_refine)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
             writer(model, sol, flag)
@@ -196,7 +200,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     values = parse_values(args.tf, "--tf", "time") if kind == "tf" else parse_values(args.q0, "--q0", "angle")
     if kind == "tf" and min(values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(values):g} s")
-    tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max else 0.5
+    if kind == "tf" and args.tf_max is not None:  # it had been ignored without a word
+        raise RequestError("--tf-max bounds the free final time of a --q0 sweep; a --tf sweep fixes each t_f")
+    tf_max = parse_value(args.tf_max, "--tf-max", "time") if args.tf_max is not None else 0.5
     from testbed.optimal.problem import check_horizon
 
     check_horizon(max(values), "--tf") if kind == "tf" else check_horizon(tf_max, "--tf-max")
@@ -237,8 +243,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from testbed.studies.paper import DEFAULT_CONFIG, Q0_VALUES_DEG, TF_VALUES, reproduce
 
-    tf_values = parse_values(args.tf, "--tf", "time") if args.tf else list(TF_VALUES)
-    q0_deg = ([math.degrees(v) for v in parse_values(args.q0, "--q0", "angle")] if args.q0
+    # an empty --tf '' is refused as in sweep (it had meant the whole default experiment)
+    tf_values = parse_values(args.tf, "--tf", "time") if args.tf is not None else list(TF_VALUES)
+    q0_deg = ([math.degrees(v) for v in parse_values(args.q0, "--q0", "angle")] if args.q0 is not None
               else list(Q0_VALUES_DEG))
     if min(tf_values) <= 0:
         raise RequestError(f"--tf: every final time must be positive, got {min(tf_values):g} s")

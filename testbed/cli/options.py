@@ -41,6 +41,24 @@ def positive(text: str) -> float:
     return value
 
 
+def duration(text: str) -> float:
+    """A positive time in s, with a unit as ``--tf`` of ``solve`` takes it (``500ms``, ``0.5s``, ``0.5``).
+
+    >>> duration("500ms")
+    0.5
+    """
+    from testbed.errors import TestbedError
+    from testbed.optimal.values import parse_value
+
+    try:
+        value = parse_value(text, "", "time")
+    except TestbedError:
+        raise argparse.ArgumentTypeError(f"expected a time such as 1.0, 1.0s or 500ms, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
 class CommaList(argparse.Action):
     """A comma-separated list that a repeated flag extends: ``--fit L.L --fit S.K`` is
     ``--fit L.L,S.K`` (the second had replaced the first, and the fit left L.L out unsaid).

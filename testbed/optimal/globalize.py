@@ -491,6 +491,10 @@ def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
     if best is None:
         # friction smoothing: solve with eps x 10, then re-solve at the true eps
         best = _smoothed(ocp, p, spec, starts, record)
+    if best is None and not record:  # nothing to try: not a failure of Ipopt's
+        raise RequestError(f"no start was tried for {ocp.model.name} {sequence_label(spec.sequence)} ({_fmt(spec)}): "
+                           "with 0 rollout starts (--starts 0) only the structural ones remain (continuation in "
+                           "t_f, suffix and prefix embeddings), and this problem has none; give at least 1")
     if best is None:
         statuses = ", ".join(f"{r['start']}: {r['status']}" for r in record)
         kinds = [r["status"] for r in record]
