@@ -523,3 +523,15 @@ def test_experiment_plans_are_refused_for_an_arm(capsys, tmp_path):
     err = capsys.readouterr().err
     assert "the plans are for a single-joint testbed" in err and "joints shoulder, elbow" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_arms_run_is_refused_not_scrambled(tmp_path):
+    """`compare arm2_bsa.tb --data run.csv` read the first joint's command only and replayed its
+    samples split between the two joints (exit 0, errors as large as the signal)."""
+    from testbed.cli import main as cli
+
+    run = tmp_path / "run.csv"
+    run.write_text("t [s],shoulder.u [rad/s],elbow.u [rad/s]\n0,0,0\n0.001,0,0\n0.002,0,0\n")
+    for command in (["compare", str(CONFIGS / "arm2_bsa.tb"), "--data", str(run)],
+                    ["identify", str(CONFIGS / "arm2_bsa.tb"), "--data", str(run), "--fit", "elbow.L.L"]):
+        assert cli(command) == 2

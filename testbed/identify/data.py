@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.errors import DataError, suggest
+from testbed.errors import DataError, RequestError, suggest
 from testbed.model import CasadiModel, MotorSource
 
 __all__ = ["Run", "parse_columns", "channels_of", "read_run", "write_run", "CONTROLLER_RATE"]
@@ -206,6 +206,10 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
     (1000.0, 0.192)
     """
     path = Path(path)
+    if model.options.get("arm"):  # one command column is read and replayed: an arm's run had been scrambled
+        joints = ", ".join(j["name"] for j in model.options["arm"]["joints"])
+        raise RequestError(f"{path}: compare and identify replay a single-joint testbed (one motor command); "
+                           f"{model.name} is an arm (joints {joints}), whose runs they cannot replay yet")
     mapping = parse_columns(columns) if isinstance(columns, str) or columns is None else dict(columns)
     mat = path.suffix.lower() == ".mat"
     table, notes = _read_mat(path) if mat else _read_table(path)
