@@ -563,3 +563,21 @@ def test_json_stays_json_with_ipopts_log(tmp_path):
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["sequence"] == ["SEA"]
     assert "This is Ipopt version" in out.stderr
+
+
+def test_an_output_is_never_the_commands_input(tmp_path, capsys):
+    """`identify my.tb ... -o my.tb` replaced the configuration with a parameter set, `compare
+    --data run.csv -o run.csv` the measured log with the simulated one, `experiment ... -o my.tb`
+    the configuration with a plan; each exited 0."""
+    config = tmp_path / "my.tb"
+    config.write_text((CONFIGS / "bsa.tb").read_text())
+    run = tmp_path / "run.csv"
+    run.write_text("t [s],u [rad/s],cmd_B,cmd_C,q [rad]\n0,0,0,1,0\n0.001,0,0,1,0\n0.002,0,0,1,0\n")
+    before = {p: p.read_bytes() for p in (config, run)}
+    for argv, what in ((["identify", str(config), "--data", str(run), "--fit", "L.L", "-o", str(config)], "FILE"),
+                       (["compare", str(config), "--data", str(run), "-o", str(run)], f"--data {run}"),
+                       (["experiment", "delay", str(config), "-o", str(config)], "FILE")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"is the command's input ({what}); give the output another name" in err, err
+    assert {p: p.read_bytes() for p in (config, run)} == before

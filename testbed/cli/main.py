@@ -360,12 +360,16 @@ def check_outputs(args: argparse.Namespace) -> list[Path]:
     output, ``-o DIR``, is created by its command).  Returns the folders it created, outermost
     first (`_run` removes those left empty by a command that failed)."""
     missing: list[Path] = []
+    inputs = _inputs(args)
     for dest, flag, kind, const in getattr(args, "_outputs", []):
         value = getattr(args, dest, None)
         if value is None or value == const == "":  # not asked for (or ``--gif`` without a name: next to the plot)
             continue
         if not str(value).strip():  # ``--csv ''`` had written nothing, without a word
             raise OutputError(f"{flag}: give a {kind} name")
+        same = next((what for what, f in inputs if _same_file(f, Path(value))), None)
+        if same:  # `identify bsa.tb ... -o bsa.tb` had replaced the configuration with a parameter set
+            raise OutputError(f"{flag}: '{value}' is the command's input ({same}); give the output another name")
         path = Path(value)
         if kind == "file" and path.is_dir():
             raise OutputError(f"{flag}: '{value}' is a folder; give a file name")
@@ -397,6 +401,28 @@ def check_outputs(args: argparse.Namespace) -> list[Path]:
         folder.mkdir(parents=True, exist_ok=True)
         created.extend(reversed(new))
     return created
+
+
+#: the options that name a file a command reads, by their dest (lists: repeatable)
+INPUT_DESTS = {"file": "FILE", "study": "STUDY", "data": "--data", "params": "--params", "library": "--library"}
+
+
+def _inputs(args: argparse.Namespace) -> list[tuple[str, Path]]:
+    """The files the command reads, as (what, path): an output must not be one of them."""
+    out = []
+    for dest, what in INPUT_DESTS.items():
+        value = getattr(args, dest, None)
+        for v in (value if isinstance(value, list) else [value]):
+            if isinstance(v, str) and v.strip():
+                out.append((f"{what} {v}" if what.startswith("--") else what, Path(v)))
+    return out
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 def _remove_empty(folders: list[Path]) -> None:
