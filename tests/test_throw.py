@@ -301,3 +301,24 @@ def test_the_gif_draws_each_frame_on_one_background(tmp_path):
     corner = [f[:40, :40] for f in frames]  # outside the axes: the same in every frame
     assert all(np.array_equal(c, corner[0]) for c in corner)
     assert not np.array_equal(frames[0], frames[-1])  # the arm moved and the tip left its path
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--experiment", "{arm}", "--sequence", "shoulder=SEA", "elbow=SEA", "--pose", "shoulder=20deg"],
+     "throw --experiment (the t_f sweep of configs/arm2_bsa.tb and arm2_sea.tb) does not use FILE, --sequence, --pose"),
+    (["--experiment", "--gif", "a.gif"], "throw --experiment writes each GIF next to its figure"),
+    (["{arm}", "--sequence", "shoulder=SEA", "elbow=SEA", "-o", "out", "--max-phases", "3"],
+     "a single throw (without --search or --experiment) does not use --max-phases, -o"),
+    (["--search", "{arm}", "--sequence", "shoulder=SEA", "elbow=SEA", "--plot", "s.png", "--no-refine"],
+     "throw --search does not use --sequence, --plot, --no-refine"),
+])
+def test_throw_refuses_options_its_way_of_running_ignores(argv, message, capsys, tmp_path, monkeypatch):
+    """`throw --experiment myarm.tb --sequence ...` had solved the shipped arms, and `throw ... -o out`
+    or `--search ... --plot` had written nothing, each with exit 0."""
+    from testbed.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    arm = str(ROOT / "configs" / "arm2_bsa.tb")
+    assert main(["throw", *[a.format(arm=arm) for a in argv]]) == 2
+    assert capsys.readouterr().err.strip().startswith("error: " + message)
+    assert list(tmp_path.iterdir()) == []

@@ -78,7 +78,35 @@ def _summary(res) -> str:
     return "\n".join(lines)
 
 
+#: the options each way of running ``throw`` reads (the others had been accepted and ignored)
+USED = {
+    "experiment": {"tf", "params", "starts", "intervals", "no_refine", "gif", "out", "json"},
+    "search": {"file", "tf", "params", "starts", "intervals", "max_phases", "modes", "objective", "json"},
+    "throw": {"file", "sequence", "tf", "tf_max", "objective", "pose", "params", "starts", "intervals", "no_refine",
+              "plot", "gif", "json"},
+}
+#: how each option is written, and its value when it is not given
+OPTIONS = {"file": ("FILE", None), "sequence": ("--sequence", None), "tf_max": ("--tf-max", None),
+           "objective": ("--objective", "tip_speed"), "pose": ("--pose", None), "plot": ("--plot", None),
+           "gif": ("--gif", None), "max_phases": ("--max-phases", 2), "modes": ("--modes", None),
+           "out": ("-o", None), "no_refine": ("--no-refine", False)}
+
+
+def _refuse_unused(args: argparse.Namespace, way: str) -> None:
+    """A RequestError for an option `way` does not read (``throw --experiment myarm.tb --sequence
+    ...`` had solved the shipped arms and said nothing of the file or the sequence)."""
+    given = [flag for dest, (flag, default) in OPTIONS.items()
+             if dest not in USED[way] and getattr(args, dest, default) != default]
+    if given:
+        what = {"experiment": "throw --experiment (the t_f sweep of configs/arm2_bsa.tb and arm2_sea.tb)",
+                "search": "throw --search", "throw": "a single throw (without --search or --experiment)"}[way]
+        raise RequestError(f"{what} does not use {', '.join(given)}; leave {'them' if len(given) > 1 else 'it'} out")
+    if way == "experiment" and args.gif:
+        raise RequestError("throw --experiment writes each GIF next to its figure: give --gif without a name")
+
+
 def _cmd_throw(args: argparse.Namespace) -> int:
+    _refuse_unused(args, "experiment" if args.experiment else "search" if args.search else "throw")
     if args.experiment:
         from testbed.studies.throw import run_experiment, table
 
