@@ -135,3 +135,19 @@ def test_the_held_command_integrates_to_the_optimal_motor_angle(launch):
     release = sol.switch_times[0] - 0.022  # BRK -> SEA: the brake's release, commanded its delay early
     k = int(np.flatnonzero(np.diff(cols["cmd_B"]) != 0)[0]) + 1
     assert abs(t[k] - release) <= 0.5e-3 + 1e-12
+
+
+def test_the_table_ends_at_t_f_when_the_durations_sum_just_below_it(launch):
+    """Ipopt holds sum(T_p) = t_f within its tolerance: SEA at t_f = 0.5 s summed to 0.49999999964 s
+    and the CSV ended at 0.499 s (501 rows), its last q_dot 4.2243 against the 4.2379 printed."""
+    import copy
+
+    from testbed.report.writers import trajectory_table
+
+    model, sol = launch
+    short = copy.copy(sol)
+    short.durations = [d * (1 - 1.2e-9) for d in sol.durations]
+    assert short.tf < 0.3
+    table = trajectory_table(model, short)
+    assert len(table["t"]) == 301 and table["t"][-1] == pytest.approx(0.3)
+    assert table["q_dot"][-1] == pytest.approx(sol.final_velocity, rel=1e-6)

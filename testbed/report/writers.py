@@ -34,7 +34,9 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     or a brake holding the velocity-source motor), ``E_kin``, ``E_pot``
     (spring plus gravity).
     """
-    n = int(math.floor(sol.tf * rate + 1e-9)) + 1
+    # a sample within a millionth of a period of t_f is the final one: the phase durations sum to t_f
+    # only within Ipopt's tolerance (0.49999999964 s for 0.5 s had dropped the sample at t_f)
+    n = int(math.floor(sol.tf * rate + 1e-6)) + 1
     t = np.arange(n) / rate
     X, U, P = sol.sample(t)
     p = sol.params
