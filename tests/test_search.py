@@ -7,7 +7,7 @@ from testbed.optimal.launch import make_spec, solve_launch
 from testbed.sequences.search import Ranked, admissible_sequences, rank, search
 from testbed.sequences.relaxed import relaxed_sequence, segmentations
 
-from conftest import compiled
+from conftest import CONFIGS, compiled
 
 
 def test_admissible_sequences_prune_with_reasons():
@@ -108,3 +108,17 @@ def test_search_finds_at_least_stg_sea_for_the_raised_link():
     assert best_value >= solo.objective * (1 - 1e-3)
     # sequences ending in a decoupled mode are not pruned here: gravity moves a free link
     assert result.row(("DEC",)) is not None and result.row(("DEC",)).objective > 0
+
+
+def test_a_leader_whose_leading_phase_collapsed_is_ranked_with_its_suffix_refined():
+    """The clutched SEA at t_f = 0.3 s: DEC->SEA (DEC collapsed) refined to 2.8086 was named the best,
+    "+6.6 % vs SEA 2.634*" -- SEA's value of the search grid, which the torque-source motor needs
+    refined (README); the same trajectory refined ties, and the shorter sequence is named."""
+    from testbed.compiler import compile_file
+
+    model = compile_file(CONFIGS / "clutched_sea.tb", params="calibrated")
+    result = search(model, tf=0.3, max_phases=2, workers=1)
+    sea, dec_sea = result.row(("SEA",)), result.row(("DEC", "SEA"))
+    assert dec_sea.collapsed and sea.refined and dec_sea.refined
+    assert result.best.sequence == ("SEA",) and sea.rank == dec_sea.rank
+    assert sea.objective == pytest.approx(dec_sea.objective, rel=2e-3)

@@ -29,7 +29,7 @@ from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
 from testbed.optimal.parallel import fork_map, worker_pool
 from testbed.optimal.refine import refine as refine_mesh
-from testbed.optimal.transcription import build_ocp
+from testbed.optimal.transcription import COLLAPSED, build_ocp
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,11 @@ class Ranked:
     @property
     def label(self) -> str:
         return sequence_label(self.sequence)
+
+    @property
+    def collapsed(self) -> bool:
+        """A phase shrank below `COLLAPSED`: the row's trajectory is a shorter sequence's."""
+        return len(self.durations) > 1 and any(d < COLLAPSED for d in self.durations)
 
 
 @dataclass
@@ -344,6 +349,14 @@ def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3, tol
     # independent refinements: on both cores (`fork_map`)
     for (seq, (_, _, wall)), (fine, dt) in zip(leaders, fork_map([lambda s=r[0]: timed(s) for _, r in leaders])):
         results[seq] = (fine, fine.status, wall + dt)
+    # a refined leader whose leading phases collapsed is its suffix's trajectory: that row is refined
+    # too, or the ranking compares a refined value with its own grid's (the clutched SEA at t_f = 0.3 s:
+    # "best DEC->SEA 2.809 (DEC collapsed) vs SEA 2.634*: +6.6 %")
+    same = [(seq, results[seq]) for seq in dict.fromkeys(
+                tuple(results[s][0].effective_sequence) for s, _ in leaders if results[s][0].collapsed)
+            if seq in results and results[seq][0] is not None and "discretization" not in results[seq][0].info]
+    for (seq, (_, _, wall)), (fine, dt) in zip(same, fork_map([lambda s=r[0]: timed(s) for _, r in same])):
+        results[seq] = (fine, fine.status, wall + dt)
 
 
 def _rest_phase(mode: str, last):
@@ -388,7 +401,7 @@ def format_table(result: SearchResult, limit: int | None = None) -> str:
         if marked and r.objective is not None:
             v += " " if r.refined else "*"
         dur = ", ".join(f"{d:.3f}" for d in r.durations)
-        tie = " (tie)" if r.tie_with else ""
+        tie = " (tie)" if r.tie_with else (" (collapsed)" if r.collapsed else "")
         lines.append(f"{r.rank:>4}  {r.label:<18} {v:>14}  {dur:<26} {r.status + tie:<22} {r.wall_time:>8.2f}")
     if limit is not None and len(result.rows) > limit:
         lines.append(f"  ... {len(result.rows) - limit} more (--json for all)")
