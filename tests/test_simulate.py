@@ -185,3 +185,22 @@ def test_compiled_hysteresis_matches_reference():
     for mode in r.mode_names:
         x, u = rng.normal(size=r.nx) * 0.3, rng.normal()
         np.testing.assert_allclose(np.array(m.f(mode)(x, u, pm)).ravel(), np.array(r.f(mode)(x, u, pr)).ravel(), rtol=1e-9, atol=1e-9)
+
+
+def test_replay_says_when_late_switches_break_a_path_bound(models):
+    """BRK->SEA at t_f = 0.5 s replayed with uncompensated delays reached 5.8895 rad/s against its
+    5.712 optimum, a 'loss' of -0.178 rad/s: the late clutch charged the spring to |phi| 0.33 > 0.3.
+    The replay says how far the delayed run breaks the bound (an independent check here)."""
+    from testbed.optimal.problem import spec_data
+    from testbed.optimal.simulate import path_excess, simulate
+
+    m = models[("bsa", "calibrated")]
+    sol = optimize(m, make_spec(("BRK", "SEA"), tf=0.5), n_starts=4)
+    out = replay(m, sol)
+    sim = simulate(m, sol.params, np.zeros(m.nx), delayed_segments(m, sol, sol.params), rate=1000.0)
+    phi = np.array([float(m.functions["outputs"](x, 0.0, sol.params)[0]) for x in sim.x])
+    bound = spec_data(m, sol.spec, sol.params).springs[0].phi_raw
+    assert out["delayed_path_violation"] == pytest.approx(np.abs(phi).max() / bound - 1, rel=1e-6)
+    if out["delay_loss"] < 0:  # faster with late switches only by breaking the bound
+        assert out["delayed_path_violation"] > 1e-3 and "phi" in out["delayed_path_worst"]
+    assert path_excess(spec_data(m, sol.spec, sol.params), sim.x)[0] == out["delayed_path_violation"]

@@ -100,7 +100,10 @@ def _report(sol) -> str:
     if rp:
         lines.append(f"  replay               hysteresis {rp.get('hysteresis', float('nan')):.4f} "
                      f"(loss {rp.get('hysteresis_loss', float('nan')):+.4f}), uncompensated delays "
-                     f"{rp['delayed']:.4f} (loss {rp['delay_loss']:+.4f}) rad/s")
+                     f"{rp['delayed']:.4f} (loss {rp['delay_loss']:+.4f}) rad/s"
+                     + (f"; with the delays the path bounds are exceeded by {100 * rp['delayed_path_violation']:.1f} % "
+                        f"({rp['delayed_path_worst']}), so that speed is not attainable"
+                        if rp.get("delayed_path_violation", 0.0) > 1e-3 else ""))
     starts = sol.info.get("starts", [])
     eff = sol.info.get("effort")
     lines.append(f"  effort               {plural(len(starts), 'start')}, {sol.info.get('iterations_total', sol.iterations)} "

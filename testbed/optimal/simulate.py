@@ -358,9 +358,15 @@ def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel
         out["hysteresis"] = v
         out["hysteresis_loss"] = nominal - v
     if len(solution.phases) > 1 and model.switches:
-        v = d * float(simulate(model, solution.params, x0, delayed_segments(model, solution, solution.params)).x_final[vidx])
+        sim = simulate(model, solution.params, x0, delayed_segments(model, solution, solution.params), rate=1000.0)
+        v = d * float(sim.x_final[vidx])
         out["delayed"] = v
         out["delay_loss"] = nominal - v
+        # late switches can charge the spring past its bound: a "gain" from that is not one
+        # (BRK->SEA at t_f = 0.5 s: 5.8895 against 5.712 rad/s, |phi| 0.3316 for a bound of 0.3)
+        excess, worst = path_excess(spec_data(model, solution.spec, solution.params), sim.x)
+        out["delayed_path_violation"] = excess
+        out["delayed_path_worst"] = worst
     else:
         out["delayed"] = nominal
         out["delay_loss"] = 0.0
