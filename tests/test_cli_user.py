@@ -581,3 +581,9 @@ def test_an_output_is_never_the_commands_input(tmp_path, capsys):
         err = capsys.readouterr().err
         assert f"is the command's input ({what}); give the output another name" in err, err
     assert {p: p.read_bytes() for p in (config, run)} == before
+
+
+def test_the_relaxed_search_refuses_workers_it_would_not_use(capsys):
+    """`search --method relaxed --workers 2` ran the relaxed NLP in one process, the flag unsaid."""
+    assert main(["search", str(CONFIGS / "bsa.tb"), "--method", "relaxed", "--workers", "2"]) == 2
+    assert "--workers is for the enumeration" in capsys.readouterr().err

@@ -182,7 +182,11 @@ def _cmd_search(args: argparse.Namespace) -> int:
     paper = ("STG", "SEA") if q0 else ("BRK", "SEA")
 
     if args.method == "relaxed":
+        if args.workers is not None:  # it had been accepted and ignored
+            raise RequestError("search --method relaxed solves one relaxed NLP and its roundings in this process; "
+                               "--workers is for the enumeration")
         return _relaxed(model, tf, q0, args)
+    args.workers = args.workers if args.workers is not None else optimal_commands.DEFAULT_WORKERS
     from testbed.report.progress import progress_bar
 
     with progress_bar("search", quiet=args.json) as progress:
@@ -249,7 +253,8 @@ def _relaxed(model, tf, q0, args) -> int:
             "wall_time": res.wall_time,
         }, indent=2))
     else:
-        print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status})")
+        print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status}; "
+              "it ranks the roundings, it is not a bound)")
         for key, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
             print(f"  rounded {sequence_label(parse_sequence(key)):<20} re-solved exactly: {value:.4f} rad/s")
         print(f"best {sequence_label(res.sequence)} {res.objective:.4f} rad/s, phase durations "
@@ -301,7 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-phases", type=count(1), default=3, help="longest sequence to try (default 3)")
     s.add_argument("--params", default="paper", metavar="NAME",
                    help="parameter set: paper (default), calibrated, or a YAML file")
-    s.add_argument("--workers", type=count(1), default=optimal_commands.DEFAULT_WORKERS, help=optimal_commands.WORKERS_HELP)
+    s.add_argument("--workers", type=count(1), default=None,
+                   help=optimal_commands.WORKERS_HELP + "; for the enumeration (the relaxed method solves one NLP)")
     s.add_argument("--method", choices=("enumerate", "relaxed"), default="enumerate",
                    help="enumerate every sequence (default) or the relaxed method (no enumeration)")
     s.add_argument("--json", action="store_true", help="print the ranking as JSON")
