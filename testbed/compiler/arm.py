@@ -328,6 +328,7 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
         if link_inst is None:
             raise AssemblyError(f"joint {name}: its link body ({link_body.inertia_expr}) has no mass and centre of "
                                 "mass (a Link module's L_m, L_cm), so the arm cannot place it", decl.pos, src)
+        _check_link_inertia(name, link_body, bodies, raw, link_inst, sub, library, parameter_set, src)
         module_masses = []
         for inst in raw.positions or {}:
             mtype = _instance_type(raw, inst, sub, library)
@@ -366,6 +367,15 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
                              "`source`", joints[0].pos, src)
     words = {"gravity": "plane", "kinetic": "full"}
     payload = arm_lib.payload
+    given: dict[str, ast.Assign] = {}
+    twice = []
+    for opt in arm_opts:  # the later one had silently won
+        if opt.name.text in given:
+            twice.append(InvalidValueError(f"option {opt.name.text} is given twice (first at "
+                                           f"{given[opt.name.text].name.pos}); give it once", opt.name.pos, src))
+        given.setdefault(opt.name.text, opt)
+    if twice:
+        _raise_all(twice)
     for opt in arm_opts:
         key = opt.name.text
         if key == "payload":
@@ -378,6 +388,37 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
     arm_params.append(Parameter("arm.payload", payload, "kg", "point mass at the tip of the last link", min=0.0))
     return Arm(config.path, src, tuple(joints), tuple(params + arm_params + model_params), words["gravity"],
                words["kinetic"], sources.pop(), parameter_set.name if parameter_set else "paper")
+
+
+def _check_link_inertia(joint: str, link_body, bodies: Bodies, raw: Bodies, link_inst: str, sub: ast.Config,
+                        library: Library, parameter_set: ParameterSet | None, src: str) -> None:
+    """The link's inertia about its centre of mass, ``L - L_m L_cm^2``, must be >= 0 (else M(xi) is indefinite).
+
+    Checked on the values the model holds: the library's, the parameter set's and the file's.
+    """
+    values = {p.name: p.value for p in bodies.parameters}
+    J = sum(values[part] for part in link_body.parts)
+    mc2 = sum(values[m] * values[c] ** 2 for m, c in link_body.gravities)
+    if J - mc2 >= -1e-9 * max(abs(J), mc2):
+        return
+    written = {(d.name.text, a.name.text) for d in sub.instances for a in d.arguments}
+    in_set = parameter_set.values if parameter_set else {}
+
+    def shown(full: str, unit: str) -> str:
+        inst, param = full.split(".")[1:]
+        origin = "" if (inst, param) in written else (
+            f" (parameter set {parameter_set.name})" if (_instance_type(raw, inst, sub, library), param) in in_set
+            else " (library default)")
+        return f"{full} = {values[full]:g} {unit}{origin}"
+
+    parts = ", ".join(shown(x, "kg*m^2") for x in link_body.parts)
+    masses = ", ".join(f"{shown(m, 'kg')}, {shown(c, 'm')}" for m, c in link_body.gravities)
+    pos = (raw.positions or {}).get(link_inst) or sub.chains[0].pos
+    raise InvalidValueError(
+        f"joint {joint}: link {joint}.{link_inst} has a negative inertia about its centre of mass, "
+        f"{J:g} - {mc2:g} = {J - mc2:g} kg*m^2 ({parts}; {masses}): its inertia about the joint axis must be "
+        f">= L_m*L_cm^2 = {mc2:g} kg*m^2; raise {link_body.parts[0] if link_body.parts else 'L'} or lower "
+        f"{' or '.join(x for mc in link_body.gravities for x in mc)}", pos, src)
 
 
 def _instance_type(bodies: Bodies, inst: str, sub: ast.Config, library: Library) -> str:

@@ -166,6 +166,17 @@ def _resolve_names(config: ast.Config, library: Library, diags: Diagnostics) -> 
         for el in chain.elements:
             if el.text in declared:
                 decl = declared[el.text]
+                letter_type = library.by_letter(el.text)
+                if letter_type is not None and decl.type.text != letter_type.name:
+                    # `M-S-B-C-L` + `B: Spring()` had silently made the brake a second spring
+                    diags.add(
+                        PortMismatchError,
+                        f"letter mismatch: the chain letter {el.text} means {letter_type.name}, "
+                        f"but {el.text} is declared as {decl.type.text} at {decl.pos}; declare it as "
+                        f"`{el.text}: {letter_type.name}(...)`, or write {library.modules[decl.type.text].letter} "
+                        f"for a {decl.type.text} in the chain",
+                        el.pos,
+                    )
                 note(el.text, el.pos, decl.type.text)
                 names.append((el.text, el))
                 continue
@@ -418,7 +429,14 @@ def _mode_names(config: ast.Config, instances: list[Instance], by_name: dict[str
     seen_set: dict[frozenset, str] = {}
     for md in config.modes:
         bad = False
+        listed: dict[str, SourcePosition] = {}
         for sw in md.switches:
+            if sw.text in listed:  # `B + B` had silently meant `B`
+                diags.add(AssemblyError, f"mode {md.name.text}: switch {sw.text} is listed twice (first at "
+                          f"{listed[sw.text]}); list each engaged switch once", sw.pos)
+                bad = True
+                continue
+            listed[sw.text] = sw.pos
             if sw.text not in by_name:
                 diags.add(UnknownModuleError, f"mode {md.name.text}: no instance {sw.text!r}{suggest(sw.text, switch_instances)}; switches: {', '.join(switch_instances) or 'none'}", sw.pos)
                 bad = True

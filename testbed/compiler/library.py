@@ -8,6 +8,7 @@ only a YAML entry.  Files are read with `testbed.resources.read_yaml`; problems 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import math
 import re
@@ -18,7 +19,7 @@ from typing import Any, Sequence
 
 from testbed.resources import data_path, read_yaml  # noqa: F401 -- data_path re-exported
 from testbed.errors import LibraryError, UnitError, suggest
-from testbed.compiler.units import parse_quantity
+from testbed.compiler.units import parse_quantity, to_si
 from testbed.model import MotorSource, SwitchKind, range_refusal
 
 PORT_RE = re.compile(r"^([a-z])\^([fm])$")
@@ -174,11 +175,17 @@ def _check_keys(path: str, where: str, data: Any, allowed: set[str], hint: str =
     return data
 
 
+_NUMBER_RE = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+_NM = re.compile(r"(?<![A-Za-z_])Nm(?![A-Za-z_])")
+
+
 def _param(path: str, where: str, name: str, data: Any) -> ParamSpec:
     _check_keys(path, where, data, PARAM_KEYS)
     if "value" not in data:
         raise _fail(path, f"{where}: missing 'value'")
     value = data["value"]
+    if isinstance(value, str) and _NUMBER_RE.fullmatch(value.strip()):
+        value = float(value)  # YAML 1.1 reads `1e-3` (no dot in the mantissa) as a string
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _fail(path, f"{where}: value must be a number, got {value!r}")
     unit = str(data.get("unit", "dimensionless"))
@@ -186,8 +193,132 @@ def _param(path: str, where: str, name: str, data: Any) -> ParamSpec:
     problem = spec.check(spec.value, where)
     if problem:
         raise _fail(path, problem)
-    # the unit string itself is checked by pint when a value is converted to it
+    # the unit string is read by `_si` once the parameter's uses are known
     return spec
+
+
+# --- library values in SI ------------------------------------------------------------
+
+#: what a parameter is used as, by the library key that refers to it: (its SI unit, what that is)
+USES = {
+    "part": ("kg*m^2", "an inertia"),
+    "coulomb": ("N*m", "a torque"),
+    "viscous": ("N*m*s/rad", "a torque per angular velocity"),
+    "mass": ("kg", "a mass"),
+    "com": ("m", "a length"),
+    "gear": ("dimensionless", "a ratio"),
+    "stiffness": ("N*m/rad", "a torque per angle"),
+    "deflection_limit": ("rad", "an angle"),
+    "torque_limit": ("N*m", "a torque"),
+    "damping": ("N*m*s/rad", "a torque per angular velocity"),
+    "delay": ("s", "a time"),
+    "angle_limit": ("rad", "an angle"),
+    "velocity_limit": ("rad/s", "an angular velocity"),
+    "acceleration": ("m/s^2", "an acceleration"),
+}
+#: the model's own parameters and what each is used as
+MODEL_USES = {"g": ("acceleration", "gravity"), "eps": ("velocity_limit", "the friction smoothing eps")}
+#: SI units as the library writes them, each of its own dimension (and power of the angle): a
+#: value in one of these is SI already, and two different ones never convert (no pint needed)
+SI_UNITS = ("kg*m^2", "N*m/rad", "N*m*s/rad", "N*m", "s", "kg", "m", "rad", "rad/s", "rad/s^2", "m/s", "m/s^2", "N",
+            "1/s", "dimensionless")
+
+
+def _uses(definition: ModuleDef) -> list[tuple[str, str, str]]:
+    """``(parameter, use, where)`` of every parameter reference in a resolved module."""
+    out = []
+    for shaft in definition.shafts:
+        out += [(part, "part", f"a part of shaft {shaft.name}") for part in shaft.parts]
+        if shaft.friction:
+            for key, ref in zip(("coulomb", "viscous"), shaft.friction):
+                if ref:
+                    out.append((ref, key, f"the {key} friction of shaft {shaft.name}"))
+        if shaft.gravity:
+            out += [(shaft.gravity[0], "mass", f"the gravity mass of shaft {shaft.name}"),
+                    (shaft.gravity[1], "com", f"the centre of mass distance of shaft {shaft.name}")]
+        if shaft.gear:
+            out.append((shaft.gear, "gear", f"the gear ratio of shaft {shaft.name}"))
+    for sp in definition.springs:
+        out.append((sp.stiffness, "stiffness", "a spring stiffness"))
+        if sp.deflection_limit:
+            out.append((sp.deflection_limit, "deflection_limit", "a spring's deflection_limit"))
+        if sp.torque_limit:
+            out.append((sp.torque_limit, "torque_limit", "a spring's torque_limit"))
+    out += [(dp.damping, "damping", "a damper's damping") for dp in definition.dampers]
+    for sw in definition.switches:
+        out += [(ref, "delay", f"the {sw.kind.value} {key}") for key, ref in
+                (("delay_engage", sw.delay_engage), ("delay_release", sw.delay_release)) if ref]
+    act = definition.actuator
+    if act is not None:
+        out += [(ref, key, f"the actuator's {key}") for key, ref in
+                (("angle_limit", act.angle_limit), ("velocity_limit", act.velocity_limit),
+                 ("torque_limit", act.torque_limit)) if ref]
+    return out
+
+
+def _si(path: str, where: str, spec: ParamSpec, uses: Sequence[tuple[str, str]]) -> ParamSpec:
+    """`spec` with its value (and bounds) in SI, checked against what it is used as.
+
+    `uses` are ``(use, where)`` pairs (`USES` keys).  A unit of the wrong dimension for a
+    use is a `LibraryError` naming the file and the parameter; a unit that is SI already is
+    kept as written; another one is converted to the SI unit of its use (or of its
+    dimension).  A unit pint cannot read is kept: it is refused where a value is converted
+    to it.
+    """
+    unit = spec.unit.strip() or "dimensionless"
+    wanted = [(USES[use][0], USES[use][1], text) for use, text in uses]
+    if unit in SI_UNITS:  # the shipped library: no pint
+        for target, what, text in wanted:
+            if unit != target:
+                raise _wrong_unit(path, where, spec, target, what, text)
+        return spec
+    from testbed.compiler.units import registry
+
+    if _NM.search(unit):  # pint reads Nm as a number-metre
+        raise _fail(path, f"{where}: unit {spec.unit!r}: 'Nm' is not newton-metre; did you mean "
+                          f"{_NM.sub('N*m', unit)}?")
+    try:
+        registry().Unit(unit)
+    except Exception:  # pint raises several unrelated classes for bad units
+        return spec
+    for target, what, text in wanted:
+        try:
+            to_si(1.0, unit, target, where)
+        except (UnitError, LibraryError):
+            raise _wrong_unit(path, where, spec, target, what, text) from None
+    target = wanted[0][0] if wanted else _si_unit(unit)
+    try:
+        if target is None or to_si(1.0, unit, target, where) == 1.0:
+            return spec
+    except (UnitError, LibraryError):
+        return spec
+
+    def conv(x):
+        return x if isinstance(x, bool) or not isinstance(x, (int, float)) else to_si(float(x), unit, target, where)
+
+    return ParamSpec(spec.name, conv(spec.value), target, spec.doc, conv(spec.min), conv(spec.min_exclusive))
+
+
+def _si_unit(unit: str) -> str | None:
+    """The SI unit of `unit`'s dimension: one of `SI_UNITS`, else pint's base units (None if neither reads)."""
+    for candidate in SI_UNITS:
+        try:
+            to_si(1.0, unit, candidate, "")
+            return candidate
+        except (UnitError, LibraryError):
+            continue
+    try:
+        from testbed.compiler.units import registry
+
+        base = registry().Quantity(1.0, unit).to_base_units().units
+        return f"{base:~C}".replace("**", "^")
+    except Exception:
+        return None
+
+
+def _wrong_unit(path: str, where: str, spec: ParamSpec, target: str, what: str, use: str) -> LibraryError:
+    return _fail(path, f"{where}: unit {spec.unit!r} is not {what}, but {spec.name} is {use}, which needs one: "
+                       f"give it in {target} (or another unit of that dimension)")
 
 
 def _module_def(name: str, spec: dict, params: dict[str, ParamSpec], where: str) -> ModuleDef:
@@ -428,7 +559,9 @@ def _library_from_data(data: Any, path: str, origin: dict[str, str] | None = Non
     model_params = {}
     model = _check_keys(path, "model", data.get("model") or {}, {"parameters"})
     for name, pdata in _mapping(path, "model.parameters", model.get("parameters")).items():
-        model_params[str(name)] = _param(path, f"model.parameters.{name}", str(name), pdata)
+        spec = _param(path, f"model.parameters.{name}", str(name), pdata)
+        use = MODEL_USES.get(str(name))
+        model_params[str(name)] = _si(path, f"model.parameters.{name}", spec, [use] if use else ())
     for needed in ("g", "eps"):
         if needed not in model_params:
             raise _fail(path, f"model.parameters must define {needed!r}")
@@ -476,22 +609,32 @@ def _library_from_data(data: Any, path: str, origin: dict[str, str] | None = Non
         raw = {k: copy.deepcopy(v) for k, v in mdata.items() if k not in ("variants", "parameters", "letter", "doc")}
         mtype = ModuleType(mname, letter, str(mdata.get("doc", "")), tuple(ports), params, variants, raw)
         # every combination of variants must give a valid module
-        _check_all_variants(path, mtype)
-        modules[mname] = mtype
+        uses: dict[str, list[tuple[str, str]]] = {}
+        for definition in _check_all_variants(path, mtype):
+            for pname, use, text in _uses(definition):
+                if (use, text) not in uses.setdefault(pname, []):
+                    uses[pname].append((use, text))
+        # the model holds SI values, whatever unit the library writes
+        si = {pname: _si(path, f"{where}.parameters.{pname}", spec, uses.get(pname, ()))
+              for pname, spec in params.items()}
+        modules[mname] = dataclasses.replace(mtype, parameters=si) if si != params else mtype
     return Library(base_path, modules, model_params)
 
 
-def _check_all_variants(path: str, mtype: ModuleType) -> None:
+def _check_all_variants(path: str, mtype: ModuleType) -> list[ModuleDef]:
+    """The module resolved with every combination of its variants (each must be valid)."""
     import itertools
 
     names = list(mtype.variants)
+    out = []
     for combo in itertools.product(*(list(mtype.variants[n].options) for n in names)):
         try:
-            mtype.resolve(dict(zip(names, combo)))
+            out.append(mtype.resolve(dict(zip(names, combo))))
         except LibraryError as exc:
             raise _fail(path, f"{exc.message}" + (f" (variants {dict(zip(names, combo))})" if names else "")) from None
         except (TypeError, AttributeError, ValueError) as exc:
             raise _fail(path, f"module {mtype.name}: malformed definition ({exc})") from None
+    return out
 
 
 @dataclass(frozen=True)

@@ -93,6 +93,7 @@ class Bodies:
     source: str = ""
     positions: dict = None  # instance name -> SourcePosition
     dampers: tuple[Damper, ...] = ()
+    mode_positions: dict = None  # a mode name the file gives -> its position in the file
 
 
 def _full(inst: Instance, param: str | None) -> str | None:
@@ -161,6 +162,7 @@ def lump(assembly: Assembly) -> Bodies:
         source=assembly.source,
         positions={i.name: i.pos for i in assembly.instances},
         dampers=tuple(dampers),
+        mode_positions={m.name: m.pos for m in assembly.mode_names},
     )
 
 
@@ -410,6 +412,18 @@ def _check_links(assembly: Assembly, bodies: list[Body], springs: list[Spring], 
             AssemblyError,
             "no link: the configuration needs an L (Link) whose velocity the launch maximizes, e.g. `M-S-L`",
             assembly.instances[-1].pos,
+        )
+        return links
+    link_insts = [by_name[i] for li in links for i in dict.fromkeys(i for i, _ in bodies[li].shafts)
+                  if by_name[i].definition.role == "link"]
+    if len(link_insts) > 1:  # the launch maximizes one link's velocity: it had silently been the last one's
+        first, second = link_insts[0], link_insts[1]
+        diags.add(
+            AssemblyError,
+            f"two links: {first.name} (at {first.pos}) and {second.name}; a chain has exactly one link, whose "
+            f"velocity the launch maximizes: remove one, or put each in a joint of its own "
+            f"(`joint NAME: M-S-L`, an arm)",
+            second.pos,
         )
         return links
     reach = nx.Graph()

@@ -479,5 +479,14 @@ def _mode_names(bodies: Bodies, roles: dict[frozenset, ModeRole]) -> dict[frozen
             result[engaged] = "_".join(order) if order else "FREE"
     if len(set(result.values())) != len(result):  # a user name equal to a switch-derived name
         dup = sorted({v for v in result.values() if list(result.values()).count(v) > 1})
-        raise MechanicsError(f"mode name(s) {', '.join(dup)} used for two different switch sets; rename them")
+        positions = bodies.mode_positions or {}
+        diags = Diagnostics(bodies.source)
+        for name in dup:
+            theirs = [e for e, n in result.items() if n == name and e not in user]
+            engaged = " + ".join(s.name for s in bodies.switches if s.name in theirs[0]) if theirs else ""
+            diags.add(MechanicsError,
+                      f"mode name {name} is taken: it is also testbed's name for the mode that engages "
+                      f"{engaged or 'no switch'} (named after its switches); give this mode another name, or name "
+                      f"that one too (`mode X = {engaged or 'none'}`)", positions.get(name))
+        diags.check()
     return result

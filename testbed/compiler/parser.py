@@ -168,6 +168,7 @@ def parse(text: str, path: str = "<string>") -> ast.Config:
 
     Raises `ConfigSyntaxError` with the file, line and column of the problem.
     """
+    text = text.removeprefix("\ufeff")  # a UTF-8 byte-order mark (editors on Windows write one)
     try:
         tree = _parser().parse(text if text.endswith("\n") else text + "\n")
     except lark.UnexpectedInput as exc:
@@ -188,7 +189,7 @@ def parse(text: str, path: str = "<string>") -> ast.Config:
 def read_source(path: str | Path) -> str:
     """The text of a .tb file; an unreadable file is a `ConfigSyntaxError`."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8-sig")  # without a byte-order mark, if it has one
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigSyntaxError(f"cannot read {str(path)!r}: {exc}") from None
 
