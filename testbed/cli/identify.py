@@ -38,6 +38,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from testbed.identify.compare import compare
     from testbed.identify.replay import Replayer
 
+    if args.output:
+        from testbed.identify.data import check_run_output
+
+        check_run_output(args.output)  # before the work: -o x.mat had written CSV text
+        if len(args.data) > 1:
+            raise RequestError("-o writes one simulated run: give one --data file")
     model, _ = _compile(args, args.hysteresis)
     runs = _runs(args, model)
     replayer = Replayer(model)
@@ -84,12 +90,16 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     if args.output:
         lines = [f"testbed identify {args.file} --params {args.params} --fit {args.fit}",
                  "data: " + ", ".join(args.data)]
-        lines += [f"{n} = {e:.6g} +- {se:.2g} {units[n]}" + ("" if ok else f"  NOT IDENTIFIABLE: {why}")
+        frozen = set(res.frozen_names)
+        lines += [(f"{n} = {e:.6g} {units[n]}  NOT FITTED: {why}" if n in frozen else
+                   f"{n} = {e:.6g} +- {se:.2g} {units[n]}" + ("" if ok else f"  NOT IDENTIFIABLE: {why}"))
                   for n, e, se, ok, why in zip(res.names, res.estimate, res.std_error, res.identifiable, res.reasons)]
         written = write_parameter_set(model, res.p, args.output, source, args.file, name=Path(args.output).stem,
                                       doc=f"identified from {', '.join(Path(d).name for d in args.data)} "
                                           f"starting from '{args.params}'",
-                                      fitted=names, comments=lines)
+                                      fitted=names, comments=lines,
+                                      notes={n: "start value, not identified: the data do not depend on it"
+                                             for n in frozen})
     if args.plot:
         from testbed.identify.plot import plot_comparisons
 
@@ -106,19 +116,37 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         print(res.format(units))
         if written:
             print(f"wrote {written} (use it with --params {written})")
-    flagged = [n for n, ok in zip(res.names, res.identifiable) if not ok]
+    flagged = [n for n, ok in zip(res.names, res.identifiable) if not ok and n not in res.frozen_names]
+    if res.frozen_names and not args.json:
+        print(f"warning: the data do not depend on {', '.join(res.frozen_names)}: not fitted, kept at the start "
+              f"value from '{args.params}'", file=sys.stderr)
     if flagged and not args.json:
         print(f"warning: the data cannot identify {', '.join(flagged)}; their values are not confident estimates",
               file=sys.stderr)
     return 0 if res.status and not res.status.startswith("not converged") else 3
 
 
-def _cmd_experiment(args: argparse.Namespace) -> int:
-    from testbed.identify.data import write_run
-    from testbed.identify.plans import plan
+#: the defaults of the experiment options that only some kinds use (None on the command line: not given)
+_EXPERIMENT_DEFAULTS = {"speed": 1.0, "cycles": 10}
 
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from testbed.identify.data import check_run_output, write_run
+    from testbed.identify.plans import OPTIONS_USED_BY, RATE_RANGE, plan
+
+    check_run_output(args.output)
+    for name, default in _EXPERIMENT_DEFAULTS.items():  # `experiment delay --speed 3` had ignored the flag
+        kinds = OPTIONS_USED_BY[name]
+        if getattr(args, name) is not None and args.kind not in kinds:
+            raise RequestError(f"--{name} is for the {' and '.join(kinds)} experiment"
+                               f"{'s' if len(kinds) > 1 else ''} only; the {args.kind} experiment does not use it")
+    if not (RATE_RANGE[0] <= args.rate <= RATE_RANGE[1]):  # before compiling: --rate 1e6 had run for minutes
+        raise RequestError(f"--rate {args.rate:g}: a plan's command rate must be between {RATE_RANGE[0]:g} Hz and "
+                           f"{RATE_RANGE[1]:g} Hz (the testbed's controller sends at 1000 Hz)")
+    options = {n: _EXPERIMENT_DEFAULTS[n] if getattr(args, n) is None else getattr(args, n)
+               for n in _EXPERIMENT_DEFAULTS}
     model, _ = _compile(args, False)
-    pl = plan(model, args.kind, speed=args.speed, cycles=args.cycles, rate=args.rate)
+    pl = plan(model, args.kind, rate=args.rate, **options)
     x0 = ", ".join(f"{n} = {v:.6g}" for n, v in zip(model.state_names, pl.x0) if v)
     comments = [f"testbed experiment {args.kind} {args.file} (--params {args.params}), "
                 f"{pl.run.n} samples at {pl.run.rate:g} Hz, {pl.run.duration:.3f} s",
@@ -155,7 +183,7 @@ def register(subparsers) -> None:
 
     c = subparsers.add_parser("compare", parents=[common, data],
                               help="replay a measured run's commands on the model and compare")
-    c.add_argument("-o", "--output", metavar="F", help="write the simulated run as CSV")
+    c.add_argument("-o", "--output", metavar="F", help="write the simulated run as CSV (or .mat)")
     c.set_defaults(func=_cmd_compare)
 
     i = subparsers.add_parser("identify", parents=[common, data],
@@ -170,8 +198,11 @@ def register(subparsers) -> None:
     e.add_argument("kind", choices=EXPERIMENTS, help="delay (clutch drop/catch, brake ramp), hysteresis, friction")
     e.add_argument("file", help="configuration file (.tb)")
     e.add_argument("--params", default="paper", metavar="NAME", help="parameter set the plan is computed with: paper (default), calibrated, or a YAML file")
-    e.add_argument("-o", "--output", required=True, metavar="F", help="write the plan as CSV")
-    e.add_argument("--speed", type=positive, default=1.0, help="hysteresis: motor speed [rad/s] (default 1.0)")
-    e.add_argument("--cycles", type=count(1), default=10, help="hysteresis: loading cycles (default 10)")
-    e.add_argument("--rate", type=positive, default=CONTROLLER_RATE, help="command rate [Hz] (default 1000)")
+    e.add_argument("-o", "--output", required=True, metavar="F", help="write the plan as CSV (or .mat)")
+    e.add_argument("--speed", type=positive, default=None,
+                   help=f"hysteresis only: motor speed [rad/s] (default {_EXPERIMENT_DEFAULTS['speed']:g})")
+    e.add_argument("--cycles", type=count(1), default=None,
+                   help=f"hysteresis only: loading cycles (default {_EXPERIMENT_DEFAULTS['cycles']})")
+    e.add_argument("--rate", type=positive, default=CONTROLLER_RATE,
+                   help="command rate [Hz] (default 1000; 100 Hz to 100 kHz)")
     e.set_defaults(func=_cmd_experiment)

@@ -25,7 +25,7 @@ import numpy as np
 from testbed.errors import DataError, RequestError, suggest
 from testbed.model import CasadiModel, MotorSource
 
-__all__ = ["Run", "parse_columns", "channels_of", "read_run", "write_run", "CONTROLLER_RATE"]
+__all__ = ["Run", "parse_columns", "channels_of", "read_run", "write_run", "check_run_output", "CONTROLLER_RATE"]
 
 #: the rate at which the hardware's controller sends commands (paper Sec. III-B, EtherCAT)
 CONTROLLER_RATE = 1000.0
@@ -104,6 +104,11 @@ def parse_columns(text: str | None) -> dict[str, str]:
         if key in out:
             raise DataError(f"--columns: {key} is mapped twice ({key}={out[key]} and {key}={value}); "
                             f"map each name to one column")
+        column = _split_header(value)[0]
+        other = next((k for k, v in out.items() if _split_header(v)[0] == column), None)
+        if other is not None:  # `cmd_B=brake,cmd_C=brake` had read one column for both switches, unsaid
+            raise DataError(f"--columns: column {column!r} is mapped to both {other} and {key}; "
+                            f"map each file column to one name")
         out[key] = value
     return out
 
@@ -133,6 +138,13 @@ def _read_table(path: Path) -> tuple[dict[str, tuple[str | None, list[str], list
         raise DataError(f"{path}: no header row and no data")
     rows = list(csv.reader(body))
     header = rows[0]
+    if len(header) == 1:  # `no column 't' for time; columns: t [s];mode;cmd_B;...` had left the reader to guess
+        for delim, what in ((";", "';'"), ("\t", "a tab")):
+            if header[0].count(delim) >= 1:
+                raise DataError(f"{path}:{numbers[0]}: the file seems to use {what} as its delimiter (header "
+                                f"{body[0][:60]!r}{'...' if len(body[0]) > 60 else ''}); testbed reads comma-separated "
+                                f"logs: export with ',' between fields"
+                                + (" and '.' as the decimal mark" if delim == ";" else ""))
     table: dict[str, tuple[str | None, list[str], list[int]]] = {}
     for j, cell in enumerate(header):
         name, unit = _split_header(cell)
@@ -184,7 +196,8 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
     model : the model whose command and channel names the log is matched to.
     columns : {model name: file column} or the ``--columns`` text.
     rate : the commands' own rate [Hz]; a log sampled more than 5 % away from
-        it is refused (nothing is resampled).  None: take the log's rate.
+        it is refused (nothing is resampled).  None: any rate.  ``Run.rate`` is
+        the log's own (measured) rate.
     require_measured : refuse a log without any measured channel (a plan has none).
 
     Raises
@@ -258,7 +271,16 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
         return values
 
     t = column("t", "s", True)
-    lines_t = table[_split_header(mapping.get("t", "t"))[0]][2]
+    tname = _split_header(mapping.get("t", "t"))[0]
+    lines_t = table[tname][2]
+    if mat:  # a CSV row holds every column; a .mat file's vectors may differ in length
+        used = [control] + [f"cmd_{s.name}" for s in model.switches] + list(known)
+        sources = [_split_header(mapping.get(n, n))[0] if n in mapping or n not in claimed else None for n in used]
+        odd = [f"{f!r} has {len(table[f][1])}" for f in dict.fromkeys(sources)
+               if f in table and len(table[f][1]) != len(t)]
+        if odd:
+            raise DataError(f"{path}: the vectors differ in length: {tname!r} has {len(t)} samples, "
+                            f"{', '.join(odd)}; every variable needs one value per time stamp")
     dt = np.diff(t)
     bad = np.where(dt <= 0)[0]
     if len(bad):
@@ -294,7 +316,10 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
     if require_measured and not measured:
         raise DataError(f"{path}: no measured channel; a run log needs at least one of {', '.join(known)} "
                         f"(columns: {', '.join(table)}; map one with --columns q=COLUMN)")
-    return Run(str(path), t, u, commands, measured, fs if rate is None else float(rate), notes)
+    # the log's own rate (`compare --rate 1010` on a 1 kHz log had said "at 1010 Hz"); `rate` where
+    # the two agree but for the round-off of the time stamps (float32 ones too)
+    measured_rate = float(rate) if rate is not None and abs(fs / rate - 1) < 1e-4 else fs
+    return Run(str(path), t, u, commands, measured, measured_rate, notes)
 
 
 def _bad(path: Path, line: int, mat: bool, name: str, cell) -> float:
@@ -316,9 +341,33 @@ def _factor(unit: str, target: str, what: str) -> float:
                         f"[{target}]") from None
 
 
+#: the file types a run is written as (`write_run`) and read back from (`read_run`)
+RUN_SUFFIXES = (".csv", ".mat")
+
+
+def check_run_output(path: str | Path, flag: str = "-o") -> Path:
+    """`path` if a run can be written there as a file `read_run` reads back: a name ending in
+    .csv or .mat (or an existing device or pipe, written as CSV).  ``-o x.mat`` had written
+    CSV text under a .mat name, which testbed could not read; ``-o x.txt`` is refused too.
+
+    >>> check_run_output("plan.csv").name, check_run_output("plan.MAT").name
+    ('plan.csv', 'plan.MAT')
+    >>> check_run_output("plan.txt")
+    Traceback (most recent call last):
+    testbed.errors.RequestError: -o plan.txt: a run is written as CSV (.csv) or MATLAB (.mat); give a name ending in .csv or .mat
+    """
+    path = Path(path)
+    if path.suffix.lower() in RUN_SUFFIXES or (path.exists() and not path.is_file() and not path.is_dir()):
+        return path
+    raise RequestError(f"{flag} {path}: a run is written as CSV (.csv) or MATLAB (.mat); "
+                       f"give a name ending in .csv or .mat")
+
+
 def write_run(run: Run, model: CasadiModel, path: str | Path, comments: list[str] | None = None) -> Path:
     """Write a run (commands and measured channels) as CSV with ``[unit]`` headers
-    and ``#`` comment lines, readable by `read_run` and by ``pandas.read_csv(comment="#")``.
+    and ``#`` comment lines, readable by `read_run` and by ``pandas.read_csv(comment="#")``;
+    as a MATLAB file (one column vector per name, SI units, the comments and units as
+    ``header`` and ``units``) if `path` ends in .mat.  Lines end in LF.
 
     Examples
     --------
@@ -329,10 +378,22 @@ def write_run(run: Run, model: CasadiModel, path: str | Path, comments: list[str
     >>> f = write_run(run, m, os.path.join(tempfile.mkdtemp(), "r.csv"), comments=["made by hand"])
     >>> f.read_text().splitlines()[:2]
     ['# made by hand', 't [s],u [rad/s],cmd_B,cmd_C,q [rad]']
+    >>> float(read_run(write_run(run, m, f.with_suffix(".mat")), m).measured["q"][2])
+    0.002
     """
-    path = Path(path)
+    path = check_run_output(path, "write_run:")
     units = channels_of(model)
     control = model.control_names[0]
+    if path.suffix.lower() == ".mat":
+        from scipy.io import savemat
+
+        data = {"t": np.asarray(run.t, dtype=float), control: np.asarray(run.u, dtype=float)}
+        data.update({f"cmd_{s}": np.asarray(c, dtype=float) for s, c in run.commands.items()})
+        data.update({k: np.asarray(v, dtype=float) for k, v in run.measured.items()})
+        data["units"] = {"t": "s", control: control_unit(model), **{k: units[k] for k in run.measured}}
+        data["header"] = np.array(list(comments or []) or [""], dtype=object)
+        savemat(str(path), data, oned_as="column")
+        return path
     names = ["t [s]", f"{control} [{control_unit(model)}]"] + [f"cmd_{s}" for s in run.commands]
     names += [f"{k} [{units[k]}]" for k in run.measured]
     cols = [run.t, run.u] + list(run.commands.values()) + list(run.measured.values())
@@ -340,7 +401,7 @@ def write_run(run: Run, model: CasadiModel, path: str | Path, comments: list[str
     with path.open("w", newline="") as fh:
         for line in comments or []:
             fh.write(f"# {line}\n")
-        w = csv.writer(fh)
+        w = csv.writer(fh, lineterminator="\n")  # as the comment lines (the csv default is CRLF)
         w.writerow(names)
         for k in range(run.n):
             w.writerow([int(c[k]) if j in ints else repr(float(c[k])) for j, c in enumerate(cols)])

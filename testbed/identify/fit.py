@@ -26,7 +26,9 @@ Jacobian with scipy's finite differences.
 A parameter the data cannot see -- a Jacobian column that is (nearly) zero, a
 direction of (nearly) singular ``JᵀJ``, or a standard error larger than half
 the estimate -- is flagged ``identifiable = False`` with the reason, and its
-standard error is reported as infinite rather than as a confident number.
+standard error is reported as infinite rather than as a confident number.  One
+with a zero column is not fitted at all: it keeps its start value (``frozen``)
+and the others are fitted without it.
 """
 
 from __future__ import annotations
@@ -74,13 +76,19 @@ class FitResult:
     rms: list[dict[str, float]]  # per run, per channel, at the optimum
     status: str
     singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    frozen: list[bool] = field(default_factory=list)  # kept at the start value: the data do not depend on it
+
+    @property
+    def frozen_names(self) -> list[str]:
+        """The parameters kept at their start value (the data do not depend on them)."""
+        return [n for n, f in zip(self.names, self.frozen) if f]
 
     def to_dict(self) -> dict:
         return {
             "status": self.status,
             "parameters": [
                 {"name": n, "start": float(s), "estimate": float(e), "std_error": float(se),
-                 "identifiable": ok, "reason": why}
+                 "identifiable": ok, "reason": why, "fitted": n not in self.frozen_names}
                 for n, s, e, se, ok, why in zip(self.names, self.start, self.estimate, self.std_error,
                                                self.identifiable, self.reasons)
             ],
@@ -292,8 +300,6 @@ def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.nd
     >>> res = fit(model, [run], ["L.L", "L.tau_C"])   # doctest: +SKIP
     >>> res.estimate, res.std_error, res.identifiable  # doctest: +SKIP
     """
-    from scipy.optimize import least_squares
-
     names = list(names)
     if not names:
         raise RequestError("nothing to fit: give parameters, e.g. --fit L.L,L.tau_C")
@@ -310,16 +316,84 @@ def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.nd
                            f"(compile_file(..., hysteresis=True) or --hysteresis)")
     p0 = model.p0() if p0 is None else np.asarray(p0, dtype=float)
     replayer = replayer or Replayer(model)
-    prob = _Problem(model, runs, names, p0, replayer)
     b = bounds or {}
+    # a parameter the data do not depend on is not fitted: the optimizer had moved such a
+    # column freely (B.delay_engage 0.022 -> 5.2 s on a run with no brake engagement) and
+    # `-o` wrote the value.  Frozen at the start, and any that turns out so at the optimum
+    # is frozen too and the others fitted again.
+    frozen = set(_unseen(model, runs, names, p0, b, replayer))
+    start = time.perf_counter()
+    while True:
+        live = [n for n in names if n not in frozen]
+        core = _fit_live(model, runs, live, p0, b, jacobian, reweight, max_iterations, replayer) if live else None
+        newly = [n for n, why in zip(live, core.reasons) if why == _ZERO] if core else []
+        if not newly:
+            break
+        frozen.update(newly)
+    return _with_frozen(model, runs, names, frozen, p0, core, replayer, time.perf_counter() - start)
+
+
+_ZERO = "the data do not depend on it (zero sensitivity)"
+#: the reason given for a parameter that was not fitted
+FROZEN_REASON = _ZERO + "; kept at its start value, not fitted"
+
+
+def _scale(model: CasadiModel, names: Sequence[str], values: np.ndarray) -> np.ndarray:
+    delay_names = {d for sw in model.switches for d in (sw.delay_engage, sw.delay_release) if d}
+    return np.array([0.01 if n in delay_names else max(abs(v), 1e-3) for n, v in zip(names, values)])
+
+
+def _unseen(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.ndarray,
+            bounds: dict[str, tuple[float, float]], replayer: Replayer) -> list[str]:
+    """The names whose Jacobian column is (relatively) zero at the start."""
+    prob = _Problem(model, runs, names, p0, replayer)
+    theta = prob.theta0(p0)
+    lo = np.array([bounds.get(n, (-math.inf, math.inf))[0] for n in names])
+    hi = np.array([bounds.get(n, (-math.inf, math.inf))[1] for n in names])
+    J = prob.jacobian(np.clip(theta, lo, hi))
+    norms = np.linalg.norm(J * _scale(model, names, theta), axis=0)
+    top = float(norms.max()) if len(norms) else 0.0
+    return [n for n, v in zip(names, norms) if v <= 1e-8 * max(top, 1e-300)]
+
+
+def _with_frozen(model: CasadiModel, runs: Sequence[Run], names: list[str], frozen: set[str], p0: np.ndarray,
+                 core: FitResult | None, replayer: Replayer, wall: float) -> FitResult:
+    """`core` (the fit of the names not frozen) as a result over all `names`."""
+    idx = [model.param_index(n) for n in names]
+    k = len(names)
+    est, se = p0[idx].copy(), np.full(k, np.inf)
+    corr = np.full((k, k), np.nan)
+    ok, why = [False] * k, [FROZEN_REASON] * k
+    live = [j for j, n in enumerate(names) if n not in frozen]
+    if core is not None:
+        for a, j in enumerate(live):
+            est[j], se[j], ok[j], why[j] = core.estimate[a], core.std_error[a], core.identifiable[a], core.reasons[a]
+            for b_, jb in enumerate(live):
+                corr[j, jb] = core.correlation[a, b_]
+        return FitResult(names, p0[idx].copy(), est, se, corr, ok, why, core.p, core.cost, core.iterations,
+                         core.evaluations, wall, core.sigma, core.rms, core.status,
+                         core.singular_values, [n in frozen for n in names])
+    prob = _Problem(model, runs, names, p0, replayer)
+    theta = prob.theta0(p0)
+    r = prob.residual(theta)
+    return FitResult(names, p0[idx].copy(), est, se, corr, ok, why, p0.copy(), 0.5 * float(r @ r), 0, prob.nfev,
+                     wall, prob.sigma, prob.rms(theta),
+                     "nothing fitted: the data do not depend on " + ", ".join(names), np.zeros(0), [True] * k)
+
+
+def _fit_live(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.ndarray,
+              b: dict[str, tuple[float, float]], jacobian: str, reweight: bool, max_iterations: int,
+              replayer: Replayer) -> FitResult:
+    from scipy.optimize import least_squares
+
+    prob = _Problem(model, runs, names, p0, replayer)
     lo_p = np.array([b.get(n, (-math.inf, math.inf))[0] for n in names])
     hi_p = np.array([b.get(n, (-math.inf, math.inf))[1] for n in names])
     for body in model.bodies:
         for j, n in enumerate(names):
             if n in body.parts:
                 lo_p[j] = max(lo_p[j], 1e-7)
-    delay_names = {d for sw in model.switches for d in (sw.delay_engage, sw.delay_release) if d}
-    scale_p = np.array([0.01 if n in delay_names else max(abs(v), 1e-3) for n, v in zip(names, p0[prob.idx])])
+    scale_p = _scale(model, names, p0[prob.idx])
     start = time.perf_counter()
     jac = prob.jacobian if jacobian == "casadi" else "2-point"
 
@@ -367,7 +441,7 @@ def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, 
     for j in range(n):
         if norms[j] <= 1e-8 * max(top, 1e-300):
             ok[j] = False
-            why[j] = "the data do not depend on it (zero sensitivity)"
+            why[j] = _ZERO
     live = [j for j in range(n) if ok[j]]
     sv = np.zeros(0)
     if live:
@@ -403,9 +477,12 @@ def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, 
 
 def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, source_text: str,
                         source_path: str = "<string>", name: str | None = None, doc: str = "",
-                        fitted: Sequence[str] = (), library: str | None = None, comments: Sequence[str] = ()) -> Path:
+                        fitted: Sequence[str] = (), library: str | None = None, comments: Sequence[str] = (),
+                        notes: dict[str, str] | None = None) -> Path:
     """Write `p` as a parameter-set YAML that ``--params FILE`` accepts: every
     parameter whose value differs from the library's default, by module type.
+    `notes` ({parameter: text}) end that parameter's line as a ``#`` comment (e.g.
+    that a value was kept at its start, not identified).
 
     Raises
     ------
@@ -434,6 +511,7 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     types, in_file = _file_values(source_text, source_path, library)
     sections: dict[str, dict[str, str]] = {}
     owner: dict[tuple[str, str], tuple[str, float]] = {}
+    line_notes: dict[tuple[str, str], str] = {}
     for par, value in zip(model.parameters, p):
         inst, pname = par.name.split(".", 1)
         if inst == "model":
@@ -458,6 +536,8 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
             raise RequestError(f"cannot write {par.name} = {value:g} and {owner[key][0]} = {owner[key][1]:g} into "
                                f"one parameter set: it holds one value per module type ({tname}.{pname})")
         owner[key] = (par.name, value)
+        if notes and par.name in notes:
+            line_notes[key] = notes[par.name]
         unit = par.unit if par.unit not in ("", "1", "dimensionless") else ""
         sections.setdefault(tname, {})[pname] = f"{value!r} {unit}".strip()
     data = {"name": name or Path(path).stem, "doc": doc or "identified by testbed identify"}
@@ -466,6 +546,31 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     if "model" in sections:
         data["model"] = sections["model"]
     path = Path(path)
-    text = "".join(f"# {c}\n" for c in comments) + yaml.safe_dump(data, sort_keys=False)
+    text = "".join(f"# {c}\n" for c in comments) + _annotate(yaml.safe_dump(data, sort_keys=False), line_notes)
     path.write_text(text)
     return path
+
+
+def _annotate(text: str, notes: dict[tuple[str, str], str]) -> str:
+    """End the line of (module type, parameter) in a dumped parameter set with ``# note``.
+
+    >>> print(_annotate("modules:\\n  Brake:\\n    delay_engage: 0.022 s\\n", {("Brake", "delay_engage"): "kept"}))
+    modules:
+      Brake:
+        delay_engage: 0.022 s  # kept
+    <BLANKLINE>
+    """
+    if not notes:
+        return text
+    out, top, section = [], None, None
+    for line in text.splitlines():
+        indent = len(line) - len(line.lstrip(" "))
+        key = line.strip().split(":", 1)[0]
+        if indent == 0:
+            top, section = key, ("model" if key == "model" else None)
+        elif indent == 2 and top == "modules":
+            section = key
+        elif section is not None and (section, key) in notes and indent == (2 if top == "model" else 4):
+            line = f"{line}  # {notes[(section, key)]}"
+        out.append(line)
+    return "\n".join(out) + "\n"

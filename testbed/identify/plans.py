@@ -31,6 +31,12 @@ from testbed.model import CasadiModel, MotorSource, SwitchKind
 __all__ = ["Plan", "plan", "EXPERIMENTS"]
 
 EXPERIMENTS = ("delay", "hysteresis", "friction")
+#: the options of `plan` (and of ``testbed experiment``) beyond the rate, by the experiments that use them
+OPTIONS_USED_BY = {"speed": ("hysteresis",), "cycles": ("hysteresis",), "amplitude": ("friction",),
+                   "speeds": ("friction",)}
+#: command rates a plan is made at [Hz]: its timings (a 0.1 s release, delays of 20 ms) need 100 Hz;
+#: 1 MHz had run for minutes (the delay plan's probe replay) for a rate no controller sends at
+RATE_RANGE = (100.0, 100e3)
 
 
 @dataclass
@@ -80,8 +86,10 @@ def plan(model: CasadiModel, kind: str, p: np.ndarray | None = None, rate: float
     (1000.0, 2.32, 1, 1.0)
     """
     if kind not in EXPERIMENTS:
-
         raise RequestError(f"unknown experiment {kind!r}{suggest(kind, EXPERIMENTS)}; choose {', '.join(EXPERIMENTS)}")
+    if not (RATE_RANGE[0] <= rate <= RATE_RANGE[1]):  # also NaN
+        raise RequestError(f"--rate {rate:g} Hz: a plan's command rate must be between {RATE_RANGE[0]:g} Hz and "
+                           f"{RATE_RANGE[1]:g} Hz (the testbed's controller sends at 1000 Hz)")
     _velocity_motor(model, kind)
     if model.options.get("arm"):  # the plans drive one motor and read one link: they had mixed the joints
         joints = ", ".join(j["name"] for j in model.options["arm"]["joints"])

@@ -16,7 +16,10 @@ parameter, by forward sensitivities of one CasADi graph (``mapaccum`` over the
 grid, ``Function.conditional`` over the modes) without re-tracing.
 
 Two events of one run in the same sample interval are applied together at
-the first one's instant (an error of less than one sample in the second).
+the first one's instant (an error of less than one sample in the second);
+events within `SIMULTANEOUS` of a sample period of each other are one instant
+and one that close to a sample time is on it, so that the schedule does not
+depend on the round-off of the time stamps (a shifted time origin, float32).
 """
 
 from __future__ import annotations
@@ -67,6 +70,42 @@ def _mode_index(model: CasadiModel) -> dict[frozenset, int]:
     return {frozenset(m.engaged): i for i, m in enumerate(model.modes)}
 
 
+#: effective event times closer than this fraction of the sample period are one instant
+SIMULTANEOUS = 1e-3
+
+
+def _simultaneous(raw: list[tuple], t: np.ndarray) -> list[tuple]:
+    """`raw` events sorted by effective time, with times that agree to within
+    `SIMULTANEOUS` of the sample period made equal (to the first one's), and a
+    time that close to a sample time put on it.
+
+    A clutch engage commanded 23 ms and a brake release 22 ms before one instant
+    must act together whatever the time origin: by the round-off of ``t[k] + delay``
+    (time stamps shifted by 5 s, float32 ones) they had fallen either in one
+    sample interval or in two, and in two the link was caught in BRK for a sample.
+    1e-3 of the period (1 us at 1 kHz) is far below what a log resolves and above
+    the round-off of float64 and float32 time stamps of the first seconds.
+    """
+    raw = sorted(raw, key=lambda e: e[0])
+    if len(t) < 2 or not raw:
+        return raw
+    tol = SIMULTANEOUS * float(np.median(np.diff(t)))
+    out: list[tuple] = []
+    anchor = None
+    for te, *rest in raw:
+        if anchor is not None and te - anchor <= tol:
+            te = anchor
+        else:
+            j = int(np.searchsorted(t, te))
+            if j < len(t) and t[j] - te <= tol:
+                te = float(t[j])
+            elif j > 0 and te - t[j - 1] <= tol:
+                te = float(t[j - 1])
+            anchor = te
+        out.append((te, *rest))
+    return sorted(out, key=lambda e: (e[0], e[1]))  # one instant: in switch order, whatever the round-off
+
+
 def schedule(model: CasadiModel, run: Run, p: np.ndarray) -> Schedule:
     """Mode schedule of `run` on `model` with the delays in `p`.
 
@@ -100,7 +139,7 @@ def schedule(model: CasadiModel, run: Run, p: np.ndarray) -> Schedule:
             pname = sw.delay_engage if on else sw.delay_release
             d = float(val[pname]) if pname else 0.0
             raw.append((float(t[k]) + d, sw.name, on, float(t[k]), pname))
-    raw.sort(key=lambda e: e[0])
+    raw = _simultaneous(raw, t)
     mode_old = np.empty(n - 1, dtype=int)
     mode_new = np.empty(n - 1, dtype=int)
     frac = np.ones(n - 1)
