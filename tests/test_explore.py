@@ -184,7 +184,7 @@ def test_a_sequence_may_be_written_as_on_the_command_line(tmp_path):
 
 @pytest.mark.parametrize("name, message", [
     ("res.png", "the result table is a CSV file; give a name ending in .csv"),
-    ("s.yaml", "the result table is a CSV file"),
+    ("s.yaml", "is the command's input (STUDY); give the output another name"),
     ("user.csv", "exists and is not a result table of a study"),
 ])
 def test_the_table_never_overwrites_another_file(tmp_path, name, message, capsys):
