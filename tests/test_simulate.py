@@ -204,3 +204,31 @@ def test_replay_says_when_late_switches_break_a_path_bound(models):
     if out["delay_loss"] < 0:  # faster with late switches only by breaking the bound
         assert out["delayed_path_violation"] > 1e-3 and "phi" in out["delayed_path_worst"]
     assert path_excess(spec_data(m, sol.spec, sol.params), sim.x)[0] == out["delayed_path_violation"]
+
+
+def test_the_state_error_is_not_the_impact_at_a_switch(solutions, models):
+    """STG->SEA from 30 deg reported max_state_error 1.918 (the clutch's jump in psi_dot: the
+    simulation's sample at the switch is before the impact, the collocation's after it) where
+    the trajectories agree to about 2e-3.  Compared off the switch instants, by hand here."""
+    from testbed.optimal.simulate import segments_of, simulate, verify
+
+    m = models[("bsa", "calibrated")]
+    sol = solutions["STG,SEA"]
+    check = verify(m, sol)
+    sim = simulate(m, sol.params, np.array(sol.phases[0].x[0]), segments_of(sol), rate=1000.0)
+    X, _, P = sol.sample(sim.t)
+    off_switch = np.abs(sim.t[:, None] - np.array(sol.switch_times)[None, :]).min(axis=1) > 1e-9
+    by_hand = np.abs(X - sim.x)[off_switch].max()
+    assert check["max_state_error"] == pytest.approx(by_hand, rel=1e-6)
+    assert check["max_state_error"] < 0.05
+
+
+def test_the_replay_starts_where_the_spec_does(models):
+    """`solve_launch(m, OcpSpec(..., x0=...), replay=True)` replayed from q0 (nominal 2.7187 rad/s
+    against the solution's 1.2980): a perturbed replay of another problem."""
+    from testbed.optimal.problem import OcpSpec
+
+    m = models[("bsa", "calibrated")]
+    sol = optimize(m, OcpSpec(("SEA",), tf=0.3, x0=(0.3, 0.0, 0.3, 0.0, 0.0)), n_starts=2)
+    out = replay(m, sol)
+    assert out["nominal"] == pytest.approx(sol.objective, rel=1e-3)

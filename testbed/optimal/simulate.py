@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from testbed.model import CasadiModel
-from testbed.optimal.problem import (PhaseTrajectory, ProblemData, initial_state, spec_data, split_outputs,
+from testbed.optimal.problem import (PhaseTrajectory, ProblemData, spec_data, split_outputs,
                                     terminal_value, velocity_index)
 from testbed.optimal.parallel import interruptible
 from testbed.optimal.transcription import Solution, _sx
@@ -207,6 +207,10 @@ def verify(model: CasadiModel, solution: Solution, rate: float = 1000.0) -> dict
     v_col = float(solution.final_velocity)
     X, _, P = solution.sample(sim.t)
     dev = np.max(np.abs(X - sim.x), axis=1) if len(sim.t) else np.zeros(0)
+    # at a switch instant the simulation's sample is the state before the impact and the
+    # collocation's the state after it: not an error (STG->SEA from 30 deg had reported 1.918,
+    # the clutch's jump in psi_dot, where the trajectories agree to 0.0017)
+    dev[np.array([m != solution.sequence[ph] for m, ph in zip(sim.modes, P)], dtype=bool)] = 0.0
     per_phase = [float(dev[P == ph].max(initial=0.0)) for ph in range(len(solution.durations))]
     excess, worst = path_excess(data, sim.x)
     local = _local_errors(model, solution, data, rate, per_phase)
@@ -343,7 +347,7 @@ def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel
     delay replay runs.  The simulator never compiles: it reads models."""
     d = solution.spec.objective_direction
     vidx = velocity_index(model, solution.spec.body)
-    x0 = initial_state(model, solution.spec.q0)
+    x0 = spec_data(model, solution.spec, solution.params).x0  # the spec's x0 where it gives one, as `verify`
     segs = segments_of(solution)
     nominal = d * float(simulate(model, solution.params, x0, segs).x_final[vidx])
     out = {"nominal": nominal}
