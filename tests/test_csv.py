@@ -151,3 +151,41 @@ def test_the_table_ends_at_t_f_when_the_durations_sum_just_below_it(launch):
     table = trajectory_table(model, short)
     assert len(table["t"]) == 301 and table["t"][-1] == pytest.approx(0.3)
     assert table["q_dot"][-1] == pytest.approx(sol.final_velocity, rel=1e-6)
+
+
+def test_a_command_before_t0_and_api_overrides_are_in_the_header(launch, tmp_path):
+    """A first phase shorter than a switch's delay (DEC 17.7 ms before SEA, the clutch engaging
+    23 ms after its command) had its edge silently held from t = 0; parameters overridden through
+    the API (S.K = 25) were not in the file, whose header named only the set."""
+    import copy
+
+    from testbed.report.writers import early_commands, write_csv
+
+    model, sol = launch
+    import dataclasses
+
+    dec = copy.copy(sol)
+    dec.spec = dataclasses.replace(sol.spec, sequence=("DEC", "SEA"))
+    dec.durations = [0.0177, sol.tf - 0.0177]
+    delay = float(sol.params[model.param_index("C.delay_engage")])
+    assert early_commands(model, dec) == [("C", True, pytest.approx(0.0177 - delay))]
+    assert early_commands(model, sol) == []  # BRK->SEA: the brake's release is commanded after t = 0
+    changed = copy.copy(sol)
+    changed.params = sol.params.copy()
+    changed.params[model.param_index("S.K")] = 25.0
+    comments, _, _ = _read(write_csv(model, changed, tmp_path / "k.csv"))
+    assert "parameters changed from the set: S.K = 25 N*m/rad" in comments
+    comments, _, _ = _read(write_csv(model, dec, tmp_path / "d.csv"))
+    assert any(c.startswith("WARNING: cmd_C must engage at -0.0053 s, before the run starts") for c in comments)
+
+
+def test_the_mat_file_is_written_where_it_is_named(launch, tmp_path):
+    """scipy had written `run.mat` for `run` (returning `run`) and `outdir.mat` for a folder."""
+    from testbed.errors import OutputError
+    from testbed.report.writers import write_mat
+
+    model, sol = launch
+    assert write_mat(model, sol, tmp_path / "run").is_file()
+    with pytest.raises(OutputError, match="is a folder"):
+        write_mat(model, sol, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]

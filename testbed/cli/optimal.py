@@ -149,6 +149,11 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):
         if flag:
             writer(model, sol, flag)
+    if args.csv or args.mat:  # a command the table cannot hold (it is in the file's header too)
+        from testbed.report.writers import early_command_notes
+
+        for note in early_command_notes(model, sol):
+            print(f"warning: {note}", file=sys.stderr)
     if args.json:
         json.dump(summary(sol), sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")

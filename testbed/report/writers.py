@@ -11,6 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
+from testbed.errors import OutputError
 from testbed.model import CasadiModel, MotorSource, SwitchKind
 from testbed.naming import plural, sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
@@ -157,9 +158,50 @@ def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[
         f"t_f: {sol.tf:.6g} s; phase durations [s]: {', '.join(f'{d:.6g}' for d in sol.durations)}",
         f"switch times [s]: {', '.join(f'{t:.6g}' for t in sol.switch_times) or 'none'}",
         f"switch delays: {delays}; cmd_<switch> edges are moved earlier by the delay of their direction",
+        *[f"WARNING: {text}" for text in early_command_notes(model, sol)],
+        *([f"parameters changed from the set: {changed}"] if (changed := changed_parameters_text(model, sol)) else []),
         "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
         "read with pandas.read_csv(path, comment='#'); units in [brackets]",
     ]
+
+
+def early_commands(model: CasadiModel, sol: Solution) -> list[tuple[str, bool, float]]:
+    """The switch command edges that would have to be sent before t = 0: ``(switch, engage,
+    time)`` for a first phase shorter than the delay of the switch it changes (a DEC phase of
+    17.7 ms before SEA, whose clutch engages 23 ms after its command).  The table holds such
+    a command from t = 0, so the switch acts that much late."""
+    val = dict(zip(model.param_names, sol.params))
+    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
+    kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
+    out = []
+    for sw in model.switches:
+        on = [sw.name in set(model.mode(m).engaged) for m in sol.sequence]
+        for a, b in zip(kept[:-1], kept[1:]):
+            if on[b] != on[a]:
+                name = sw.delay_engage if on[b] else sw.delay_release
+                t = starts[b] - (float(val[name]) if name else 0.0)
+                if t < -1e-9:
+                    out.append((sw.name, on[b], float(t)))
+    return out
+
+
+def early_command_notes(model: CasadiModel, sol: Solution) -> list[str]:
+    """`early_commands` said for a reader of the table."""
+    return [f"cmd_{sw} must {'engage' if on else 'release'} at {t:.4f} s, before the run starts; the table holds it "
+            f"from t = 0, so {sw} acts {-t * 1e3:.1f} ms late: send it {-t * 1e3:.1f} ms before starting"
+            for sw, on, t in early_commands(model, sol)]
+
+
+def changed_parameters(model: CasadiModel, sol: Solution) -> dict[str, float]:
+    """The parameters the solve used that differ from the model's own (its set's): overrides of the API."""
+    p0 = model.p0()
+    return {n: float(v) for n, v, v0 in zip(model.param_names, sol.params, p0)
+            if not (v == v0 or (math.isnan(v) and math.isnan(v0)))}
+
+
+def changed_parameters_text(model: CasadiModel, sol: Solution) -> str:
+    units = {p.name: p.unit for p in model.parameters}
+    return ", ".join(f"{n} = {v:g} {units.get(n, '')}".rstrip() for n, v in changed_parameters(model, sol).items())
 
 
 def _certification_lines(sol: Solution) -> list[str]:
@@ -284,9 +326,12 @@ def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
 
 
 def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
-    """The same trajectory as a MATLAB .mat file (column vectors plus metadata)."""
+    """The same trajectory as a MATLAB .mat file (column vectors plus metadata), at `path` as
+    given (scipy would add ``.mat`` to another name, and return nothing of it)."""
     from scipy.io import savemat
 
+    if Path(path).is_dir():
+        raise OutputError(f"'{path}' is a folder; give a file name")
     cols = trajectory_table(model, sol, rate)
     modes = list(sol.sequence)
     data = {k: (np.array([modes.index(m) + 1 for m in v], dtype=float)[:, None] if k == "mode"
@@ -297,7 +342,7 @@ def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
     data["durations"] = np.array(sol.durations, dtype=float)
     data["switch_times"] = np.array(sol.switch_times, dtype=float)
     data["final_velocity"] = float(sol.final_velocity)
-    savemat(str(path), data, oned_as="column")
+    savemat(str(path), data, oned_as="column", appendmat=False)
     return Path(path)
 
 
