@@ -54,7 +54,7 @@ class Comparison:
         if "difference" in fs:
             lines.append(f"  final link speed    measured {fs['measured']:+.4f}, simulated {fs['simulated']:+.4f}, "
                          f"difference {fs['difference']:+.4f} rad/s" + (f" ({fs['source']})" if fs.get("source") else ""))
-        lines.append(f"  best time shift     {1e3 * self.time_shift:+.1f} ms (simulated minus measured)")
+        lines.append(f"  best time shift     {round(1e3 * self.time_shift, 1) + 0.0:+.1f} ms (simulated minus measured)")
         for e in self.replay.schedule.events:
             lines.append(f"  switch {e.switch} {'engages' if e.engage else 'releases'} at {e.time:.4f} s "
                          f"(commanded at {e.command_time:.4f} s)")
