@@ -477,8 +477,8 @@ def test_compiling_into_a_folder_again_leaves_one_model_there(tmp_path, capsys):
     from testbed import load_model
 
     out = tmp_path / "build"
-    assert main(["compile", str(CONFIGS / "bsa.tb"), "-o", str(out)]) == 0
-    (out / "model.so").write_bytes(b"an earlier --c")  # as that run's --c would have left it (in its manifest)
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "-o", str(out), "--c"]) == 0
+    (out / "model.so").write_bytes(b"an earlier --c")  # as that run's --c leaves it (in its manifest)
     (out / "notes.txt").write_text("mine")
     assert (out / "f_BRK.casadi").is_file()
     assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out)]) == 0
@@ -587,3 +587,15 @@ def test_the_relaxed_search_refuses_workers_it_would_not_use(capsys):
     """`search --method relaxed --workers 2` ran the relaxed NLP in one process, the flag unsaid."""
     assert main(["search", str(CONFIGS / "bsa.tb"), "--method", "relaxed", "--workers", "2"]) == 2
     assert "--workers is for the enumeration" in capsys.readouterr().err
+
+
+def test_a_users_model_c_beside_a_compile_without_c_is_theirs(tmp_path, capsys):
+    """The manifest had listed model.c, model.h and model.so after a compile without --c, so a later
+    compile took a model.c the user had put there for its own and removed it."""
+    out = tmp_path / "build"
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "-o", str(out)]) == 0
+    assert "model.c" not in (out / ".testbed-manifest").read_text().split()
+    (out / "model.c").write_text("/* mine */")
+    assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out)]) == 0
+    assert (out / "model.c").read_text() == "/* mine */"
+    assert "(model.json, model.tex, " in capsys.readouterr().err

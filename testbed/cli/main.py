@@ -127,7 +127,9 @@ def _cmd_compile(args: argparse.Namespace) -> int:
         out = Path(args.output)
         written = _safe_save(model, compiled, out, force=args.force, c_code=args.c)
         if not args.json:
-            print(f"wrote {len(written)} files to {out}/ (model.json, {len(model.functions)} CasADi functions)", file=sys.stderr)
+            n_casadi = sum(p.suffix == ".casadi" for p in written)
+            print(f"wrote {len(written)} files to {out}/ (model.json, model.tex, {n_casadi} CasADi functions)",
+                  file=sys.stderr)
         if args.c:
             from testbed.compiler.codegen import generate_c
 
@@ -149,7 +151,8 @@ def _safe_save(model, compiled, out: Path, force: bool, c_code: bool = False) ->
     ``f_BRK.casadi``, or its ``model.so`` when `c_code` is off): the folder holds one model."""
     manifest = out / _MANIFEST
     ours = set(manifest.read_text().split()) if manifest.exists() else set()
-    names = ["model.json", "model.tex", "model.c", "model.h", "model.so"] + [f"{n}.casadi" for n in model.functions]
+    names = (["model.json", "model.tex"] + (["model.c", "model.h", "model.so"] if c_code else [])
+             + [f"{n}.casadi" for n in model.functions])
     if out.exists() and not out.is_dir():
         raise RequestError(f"-o {out}: exists and is not a directory")
     clash = [n for n in names if (out / n).exists() and n not in ours]
@@ -165,7 +168,9 @@ def _safe_save(model, compiled, out: Path, force: bool, c_code: bool = False) ->
     for stale in sorted(ours - keep):  # an earlier compile's, by the manifest: never a user's file
         if "/" not in stale and (out / stale).is_file():
             (out / stale).unlink()
-    manifest.write_text("\n".join(sorted({p.name for p in written} | {"model.c", "model.h", "model.so"})) + "\n")
+    # the C files only where --c writes them next: a model.c of the user's is never taken for testbed's
+    manifest.write_text("\n".join(sorted({p.name for p in written} | ({"model.c", "model.h", "model.so"} if c_code
+                                                                    else set()))) + "\n")
     return written
 
 
