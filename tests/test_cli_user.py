@@ -599,3 +599,14 @@ def test_a_users_model_c_beside_a_compile_without_c_is_theirs(tmp_path, capsys):
     assert main(["compile", str(CONFIGS / "sea.tb"), "-o", str(out)]) == 0
     assert (out / "model.c").read_text() == "/* mine */"
     assert "(model.json, model.tex, " in capsys.readouterr().err
+
+
+def test_a_sweeps_json_says_the_unit_of_its_values(capsys):
+    """`sweep --q0 ... --json` gave the angles in radians with no unit (its CSV has q0_deg)."""
+    import json
+
+    assert main(["sweep", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--q0", "30deg", "--tf-max", "0.3",
+                 "--no-refine", "--json", "--workers", "1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["kind"] == "q0" and out["unit"] == "rad"
+    assert out["results"][0]["values"] == pytest.approx([0.5235987756])

@@ -233,7 +233,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                    xscale=1.0 if kind == "tf" else 180 / math.pi,
                    ylabel=r"$\dot q(t_f)$ [rad/s]" if kind == "tf" else "speed in the falling direction [rad/s]")
     if args.json:
-        json.dump({"kind": kind, "results": [{"sequence": list(r.sequence), "values": r.values,
+        json.dump({"kind": kind, "unit": "s" if kind == "tf" else "rad",  # of "values" (SI, as the CSV's tf)
+                   "results": [{"sequence": list(r.sequence), "values": r.values,
                                               "objectives": r.objectives,
                                               "durations": [s.durations for s in r.solutions],
                                               "status": [s.status for s in r.solutions]} for r in results]},
