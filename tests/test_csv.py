@@ -189,3 +189,19 @@ def test_the_mat_file_is_written_where_it_is_named(launch, tmp_path):
     with pytest.raises(OutputError, match="is a folder"):
         write_mat(model, sol, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_the_writers_make_missing_folders_and_refuse_a_bad_rate(launch, tmp_path):
+    """From Python, write_csv/write_json into a missing folder were FileNotFoundErrors (the command
+    line makes the folders), a folder a raw IsADirectoryError, rate=0 a ZeroDivisionError."""
+    from testbed.errors import OutputError, RequestError
+    from testbed.report.writers import write_csv, write_json
+
+    model, sol = launch
+    assert write_csv(model, sol, tmp_path / "new" / "a.csv").is_file()
+    assert write_json(sol, tmp_path / "new2" / "a.json").is_file()
+    with pytest.raises(OutputError, match="is a folder"):
+        write_csv(model, sol, tmp_path)
+    for rate in (0, -5, float("nan"), "1000"):
+        with pytest.raises(RequestError, match="sampling rate must be a positive number"):
+            write_csv(model, sol, tmp_path / "r.csv", rate=rate)

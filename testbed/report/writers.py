@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from testbed.errors import OutputError
+from testbed.errors import OutputError, RequestError
 from testbed.model import CasadiModel, MotorSource, SwitchKind
 from testbed.naming import plural, sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
@@ -35,6 +35,8 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     or a brake holding the velocity-source motor), ``E_kin``, ``E_pot``
     (spring plus gravity).
     """
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (0 < rate < math.inf):
+        raise RequestError(f"rate: the table's sampling rate must be a positive number of Hz, got {rate!r}")
     # a sample within a millionth of a period of t_f is the final one: the phase durations sum to t_f
     # only within Ipopt's tolerance (0.49999999964 s for 0.5 s had dropped the sample at t_f)
     n = int(math.floor(sol.tf * rate + 1e-6)) + 1
@@ -303,7 +305,7 @@ def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, 
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
     """Write `trajectory_table` as CSV: ``#`` comment lines, a header ``name [unit]``, one sample per line."""
     cols = trajectory_table(model, sol, rate)
-    path = Path(path)
+    path = _output(path)
     names = list(cols)
     units = column_units(model, names)
 
@@ -330,8 +332,7 @@ def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
     given (scipy would add ``.mat`` to another name, and return nothing of it)."""
     from scipy.io import savemat
 
-    if Path(path).is_dir():
-        raise OutputError(f"'{path}' is a folder; give a file name")
+    path = _output(path)
     cols = trajectory_table(model, sol, rate)
     modes = list(sol.sequence)
     data = {k: (np.array([modes.index(m) + 1 for m in v], dtype=float)[:, None] if k == "mode"
@@ -381,5 +382,15 @@ def summary(sol: Solution) -> dict:
 
 
 def write_json(sol: Solution, path: str | Path) -> Path:
-    Path(path).write_text(json.dumps(summary(sol), indent=2, default=float) + "\n")
-    return Path(path)
+    path = _output(path)
+    path.write_text(json.dumps(summary(sol), indent=2, default=float) + "\n")
+    return path
+
+
+def _output(path: str | Path) -> Path:
+    """A file to write: not a folder; its missing folders are made (as the command line does)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"'{path}' is a folder; give a file name")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
