@@ -1,5 +1,5 @@
 import sys
 
-from testbed.cli import main
+from testbed.cli import entry
 
-sys.exit(main())
+sys.exit(entry())

@@ -445,6 +445,8 @@ def _remove_empty(folders: list[Path]) -> None:
 
 #: the exit code of a command whose reader closed the pipe (128 + SIGPIPE, as a shell reports it)
 EXIT_CLOSED_PIPE = 141
+#: the exit code after Ctrl-C (128 + SIGINT)
+EXIT_INTERRUPTED = 130
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -481,7 +483,7 @@ def _run(argv: list[str] | None) -> int:
         code = exc.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        code = 130
+        code = EXIT_INTERRUPTED
     except OSError as exc:
         refused = exc.filename is not None or exc.errno in SYSTEM_REFUSALS
         if isinstance(exc, BrokenPipeError) or not refused or os.environ.get("TESTBED_DEBUG"):
