@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -11,6 +12,32 @@ import numpy as np
 
 from testbed.errors import RequestError
 from testbed.model import CasadiModel
+
+
+def c_names(model: CasadiModel) -> dict[str, str]:
+    """The C symbol of each of the model's Functions, by its key in ``model.functions``.
+
+    A key may hold characters no C identifier has (an arm's mode ``BRK|SEA``: ``f_BRK|SEA``);
+    the symbol is the Function's own name (``f_BRK_SEA``), which CasADi keeps a valid
+    identifier and writes into model.c.  The ``.casadi`` files keep the keys.
+
+    >>> import testbed
+    >>> model = testbed.compile_text("joint a: M-S-L\\njoint b: M-S-L on a\\na.L: Link(a = rigid)\\nb.L: Link(a = rigid)")
+    >>> c_names(model)["f_SEA|SEA"]
+    'f_SEA_SEA'
+    """
+    names = {key: fn.name() for key, fn in model.functions.items()}
+    seen: dict[str, str] = {}
+    for key, name in sorted(names.items()):
+        if not _C_IDENTIFIER.fullmatch(name):
+            raise RequestError(f"C code: function {key!r} is named {name!r}, not a C identifier")
+        if name in seen:
+            raise RequestError(f"C code: functions {seen[name]!r} and {key!r} would both be the C function {name!r}")
+        seen[name] = key
+    return names
+
+
+_C_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
 
 def generate_c(model: CasadiModel, directory: str | Path, compile: bool = True, check_points: int = 20,
@@ -28,9 +55,10 @@ def generate_c(model: CasadiModel, directory: str | Path, compile: bool = True, 
     """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
+    names = c_names(model)
     gen = ca.CodeGenerator("model.c", {"with_header": True})
     for name in sorted(model.functions):
-        gen.add(model.functions[name])
+        gen.add(model.functions[name])  # CasADi writes each under its Function's name, `names[name]`
     gen.generate(str(out) + "/")
     result = {"c": out / "model.c", "so": None, "max_abs_diff": None}
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -46,7 +74,7 @@ def generate_c(model: CasadiModel, directory: str | Path, compile: bool = True, 
     worst = 0.0
     p0 = model.p0()
     for name, fn in sorted(model.functions.items()):
-        compiled = ca.external(name, str(so))
+        compiled = ca.external(names[name], str(so))  # the symbol in model.so, not the model's key
         for _ in range(check_points):
             args = []
             for i in range(fn.n_in()):

@@ -46,6 +46,11 @@ def _bands(ax, t, modes: list, row: int, colour_of) -> None:
             start = k
 
 
+def objective_unit(objective) -> str:
+    """The unit of a throw's objective: a joint's speed in rad/s, the tip's in m/s."""
+    return "rad/s" if objective.kind == "joint_speed" else "m/s"
+
+
 def plot_strobe(model: CasadiModel, result: ThrowResult, path: str | Path, every: float = 0.02) -> Path:
     """The stroboscopic figure of one throw (poses every `every` seconds)."""
     plt = _plt()
@@ -67,7 +72,7 @@ def plot_strobe(model: CasadiModel, result: ThrowResult, path: str | Path, every
     for k in range(0, len(t), step):
         ax_arm.plot(pts[k, :, 0], pts[k, :, 1], "-o", color=cmap(k / max(len(t) - 1, 1)), lw=1.2, ms=2.5, alpha=0.8)
     ax_arm.plot(pts[:, -1, 0], pts[:, -1, 1], "r-", lw=1.0, label="tip path")
-    ax_arm.plot(pts[-1, :, 0], pts[-1, :, 1], "k-o", lw=2.0, ms=3, label=f"t_f = {t[-1]:.2f} s")
+    ax_arm.plot(pts[-1, :, 0], pts[-1, :, 1], "k-o", lw=2.0, ms=3, label=rf"$t_f$ = {t[-1]:.2f} s")
     v_end = s["tip_velocity"][-1]
     scale = 0.05
     ax_arm.arrow(pts[-1, -1, 0], pts[-1, -1, 1], scale * v_end[0], scale * v_end[1], width=0.004, color="r")
@@ -106,8 +111,8 @@ def plot_strobe(model: CasadiModel, result: ThrowResult, path: str | Path, every
     ax_v.legend(fontsize=7)
     handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.6) for c in seen.values()]
     ax_modes[0].legend(handles, list(seen), fontsize=7, ncol=len(seen), loc="upper left", bbox_to_anchor=(0, 1.9))
-    fig.suptitle(f"{Path(result.model_name).name}: {result.spec.objective.describe()} {result.objective:.3f} at t_f; "
-                 f"{result.release_order()}", fontsize=9)
+    fig.suptitle(f"{Path(result.model_name).name}: {result.spec.objective.describe()} {result.objective:.3f} "
+                 rf"{objective_unit(result.spec.objective)} at $t_f$; {result.release_order()}", fontsize=9)
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
     plt.close(fig)
@@ -135,6 +140,9 @@ def write_gif(model: CasadiModel, result: ThrowResult, path: str | Path, fps: in
     ax.set_ylim(-reach, reach)
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.97)  # room for the axis labels
     (arm_line,) = ax.plot([], [], "k-o", lw=2, animated=True)
     (tip_line,) = ax.plot([], [], "r-", lw=1, animated=True)
     label = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=8, va="top", animated=True)
@@ -156,18 +164,38 @@ def write_gif(model: CasadiModel, result: ThrowResult, path: str | Path, fps: in
 
 
 def plot_throw_sweep(rows: Sequence[dict], series: Sequence[tuple[str, str]], path: str | Path,
-                     ylabel: str = "tip speed at t_f [m/s]") -> Path:
-    """Objective over t_f, one line per (column, label) of `series`."""
+                     title: str = "", ylabel: str = r"tip speed at $t_f$ [m/s]") -> Path:
+    """Objective over t_f, one line per (column, label) of `series`; `title` says which values
+    they are (`testbed.studies.throw.sweep_series`: certified or screening).
+
+    A certified column (``<series>_certified``) whose point did not converge
+    (``<series>_converged`` false) has that point drawn hollow, and the legend says so.
+    """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    tf = [r["tf"] for r in rows]
+    tf = np.array([r["tf"] for r in rows], dtype=float)
+    hollow = False
     for (key, label), style in zip(series, ("o-", "s--", "^-.", "d:")):
-        ax.plot(tf, [r.get(key, np.nan) for r in rows], style, label=label)
+        y = np.array([_value(r.get(key)) for r in rows], dtype=float)
+        (line,) = ax.plot(tf, y, style, label=label)
+        base = key[: -len("_certified")] if key.endswith("_certified") else None
+        bad = np.array([base is not None and r.get(f"{base}_converged") is False for r in rows], dtype=bool)
+        if bad.any():
+            hollow = True
+            ax.plot(tf[bad], y[bad], style[0], ls="none", color=line.get_color(), mfc="white", zorder=3)
+    if hollow:
+        ax.plot([], [], "o", ls="none", color="0.3", mfc="white", label="hollow: not converged")
     ax.set_xlabel(r"$t_f$ [s]")
     ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def _value(v) -> float:
+    return np.nan if v is None else float(v)

@@ -88,6 +88,27 @@ def command_edges(model: CasadiModel, cols: dict) -> dict:
     return out
 
 
+#: the deflection of each spring: colour and line style (in print, the style tells them apart)
+SPRING_STYLES = [("k", "-"), ("#d95f02", "--"), ("#7570b3", "-."), ("#1b9e77", ":")]
+#: characters of a title line that fit one column at the title's font size
+TITLE_CHARS = 52
+
+
+def solution_title(sol: Solution) -> str:
+    r"""``<file> <sequence label>: q̇(t_f) = ...``, on two lines when one would not fit a column.
+
+    >>> from types import SimpleNamespace
+    >>> print(solution_title(SimpleNamespace(model_name="configs/bsa.tb", label="BRK→SEA", final_velocity=2.0)))
+    bsa.tb BRK→SEA: $\dot q(t_f)$ = +2.000 rad/s
+    """
+    head = f"{Path(sol.model_name).name} {sol.label}"
+    value = rf"$\dot q(t_f)$ = {sol.final_velocity:+.3f} rad/s"
+    # `$\dot q(t_f)$` prints as about 6 characters
+    if len(head) + len(value) - 8 > TITLE_CHARS:
+        return f"{head}\n{value}"
+    return f"{head}: {value}"
+
+
 def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
     """Paper-style figure, one column wide: θ and q; φ; θ̇ and q̇; energies.
 
@@ -99,7 +120,11 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
     cols = trajectory_table(model, sol, 1000.0)
     edges = command_edges(model, cols)
     t = cols["t"]
-    fig, axes = plt.subplots(4, 1, figsize=(COLUMN_WIDTH, 5.6), sharex=True)
+    # constrained layout: room for the aligned y-labels, the wrapped title and the legend of
+    # marks above the axes (tight_layout with a fixed top margin had clipped the labels of wide
+    # tick labels, cut a long title at both ends and let a second legend row touch the axes)
+    fig, axes = plt.subplots(4, 1, figsize=(COLUMN_WIDTH, 5.6), sharex=True, layout="constrained")
+    fig.get_layout_engine().set(w_pad=0.02, h_pad=0.02, hspace=0.0)
     th = model.state_names[0]
     q = model.state_names[model.link_angle_index]
     qd = model.state_names[model.link_velocity_index]
@@ -108,8 +133,9 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
     axes[0].plot(t, cols[th], "r", label=r"$\theta$")
     axes[0].plot(t, cols[q], "b", label=r"$q$")
     axes[0].set_ylabel("angle [rad]")
-    for s in model.springs:
-        axes[1].plot(t, cols[f"phi_{s.name}"], "k", label=rf"$\phi_{{{s.name}}}$")
+    for k, s in enumerate(model.springs):  # one style per spring: the legend tells them apart
+        colour, ls = SPRING_STYLES[k % len(SPRING_STYLES)]
+        axes[1].plot(t, cols[f"phi_{s.name}"], color=colour, ls=ls, label=rf"$\phi_{{{s.name}}}$")
     axes[1].set_ylabel(r"deflection $\phi$ [rad]")
     u = cols[model.control_names[0]] if model.motor_source == MotorSource.VELOCITY else cols.get(f"{th}_dot", t * 0)
     axes[2].step(t, u, "r", where="post", label=r"$\dot\theta$")
@@ -128,13 +154,16 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
         curves = {}
         for k, v in zip(lab, h):
             (marks if k.endswith(" phase") or k.startswith(("cmd ", "switch")) else curves)[k] = v
-        ax.legend(curves.values(), curves.keys(), loc="best", handlelength=1.5, borderaxespad=0.3, framealpha=0.8)
-    fig.suptitle(f"{Path(sol.model_name).name} {sol.label}: "
-                 rf"$\dot q(t_f)$ = {sol.final_velocity:+.3f} rad/s", fontsize=FONT_SIZE + 0.5, y=0.995)
-    fig.legend(marks.values(), marks.keys(), loc="upper center", bbox_to_anchor=(0.5, 0.975), ncol=min(len(marks), 4),
-               frameon=False, handlelength=1.5, columnspacing=1.0)
+        ax.add_artist(ax.legend(curves.values(), curves.keys(), loc="best", handlelength=1.5, borderaxespad=0.3,
+                                framealpha=0.8))
+    fig.suptitle(solution_title(sol), fontsize=FONT_SIZE + 0.5)
+    if marks:
+        # above the top axes, as that axes' legend: the layout makes room for it below the title
+        # (a figure legend "outside" is not stacked with the title: they overlapped)
+        axes[0].legend(marks.values(), marks.keys(), loc="lower center", bbox_to_anchor=(0.5, 1.0),
+                       ncol=min(len(marks), 3), frameon=False, handlelength=1.5, columnspacing=1.0,
+                       borderaxespad=0.2)
     fig.align_ylabels(axes)
-    fig.tight_layout(pad=0.3, h_pad=0.4, rect=(0, 0, 1, 0.95))
     fig.savefig(str(path))
     plt.close(fig)
     return Path(path)

@@ -235,6 +235,7 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
     # the figures at once, one process each (0.33 s of savefig apiece; two processes for three
     # figures drew them in two rounds, 0.9 s)
     files = fork_map(plots, n=len(plots) if fork_workers() > 1 else 1)
-    (out / "reproduce.json").write_text(json.dumps(rep.to_dict(), indent=2, default=float) + "\n")
     files.append(out / "reproduce.json")
+    rep.files = files  # before the JSON is written: it lists the figures (and itself)
+    (out / "reproduce.json").write_text(json.dumps(rep.to_dict(), indent=2, default=float) + "\n")
     return files

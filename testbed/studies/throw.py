@@ -180,27 +180,76 @@ def consistency(rows: Sequence[dict], series: Sequence[str], tol: float = TOLERA
     return checks
 
 
+#: the mark of a certified value whose mesh refinement did not converge (footnoted under the table)
+NOT_CONVERGED = "~"
+
+
 def table(study: ThrowStudy) -> str:
-    """The experiment's table as text."""
+    """The experiment's table as text: the screening values, then (if certified) the certified
+    ones, marked `NOT_CONVERGED` where their refinement did not converge, and the gain of the
+    BSA arm over SEA only, of the certified values when there are some.
+
+    >>> rows = [{"tf": 0.3, "bsa": 1.79, "bsa_sea_only": 1.41, "gain_percent": 26.4, "bsa_certified": 1.794,
+    ...          "bsa_sea_only_certified": 1.419, "bsa_converged": True, "bsa_sea_only_converged": False}]
+    >>> text = table(ThrowStudy(rows, {}, []))
+    >>> text.splitlines()[2].split()[:5]
+    ['0.30', '1.790', '1.410', '1.7940', '1.4190~']
+    >>> "gain (certified)" in text.splitlines()[0], text.count("~ not converged")
+    (True, 1)
+    """
     has_sea = any("sea" in r for r in study.rows)
     cert = any("bsa_certified" in r for r in study.rows)
-    head = f"{'t_f [s]':>7}  {'BSA arm':>8}  {'SEA only':>8}  {'gain':>6}" + (f"  {'SEA arm':>8}" if has_sea else "") \
-        + (f"  {'certified: BSA':>14}  {'SEA only':>8}" + (f"  {'SEA arm':>8}" if has_sea else "") if cert else "") \
-        + "  event order / release" + (" (certified; gain of the certified values)" if cert else "")
+    names = ["bsa", "bsa_sea_only"] + (["sea"] if has_sea else [])
+    screened = {"bsa": "BSA arm", "bsa_sea_only": "SEA only", "sea": "SEA arm"}
+    if cert:
+        heads = [("t_f [s]", 7), ("screening: BSA arm", 18), ("SEA only", 8)] + ([("SEA arm", 8)] if has_sea else []) \
+            + [("certified: BSA arm", 18), ("SEA only", 9)] + ([("SEA arm", 9)] if has_sea else []) \
+            + [("gain (certified)", 16)]
+        tail = "event order / release (certified)"
+    else:
+        heads = [("t_f [s]", 7)] + [(screened[s], 8) for s in names[:2]] + [("gain", 6)] \
+            + ([("SEA arm", 8)] if has_sea else [])
+        tail = "event order / release"
+    head = "  ".join(f"{h:>{w}}" for h, w in heads) + "  " + tail
     lines = [head, "-" * len(head)]
+    unconverged = []
     for r in study.rows:
-        line = (f"{r['tf']:7.2f}  {r.get('bsa', math.nan):8.3f}  {r.get('bsa_sea_only', math.nan):8.3f}  "
-                f"{r.get('gain_percent', math.nan):5.1f}%")
-        if has_sea:
-            line += f"  {r.get('sea', math.nan):8.3f}"
+        gain = f"{r.get('gain_percent', math.nan):5.1f}%"
+        cells = [f"{r['tf']:7.2f}"]
         if cert:
-            line += (f"  {r.get('bsa_certified', math.nan):14.4f}  {r.get('bsa_sea_only_certified', math.nan):8.4f}"
-                     + (f"  {r.get('sea_certified', math.nan):8.4f}" if has_sea else ""))
-        line += "  " + r.get("release", r.get("bsa_status", ""))
-        lines.append(line)
+            cells += [f"{r.get(s, math.nan):{w}.3f}" for s, w in zip(names, (18, 8, 8))]
+            for s, w in zip(names, (18, 9, 9)):
+                mark = NOT_CONVERGED if r.get(f"{s}_converged") is False else " "
+                if mark != " ":
+                    unconverged.append(f"{screened[s]} at {r['tf']:.2f} s")
+                cells.append(f"{r.get(f'{s}_certified', math.nan):{w - 1}.4f}{mark}")
+            cells.append(f"{gain:>16}")
+        else:
+            cells += [f"{r.get('bsa', math.nan):8.3f}", f"{r.get('bsa_sea_only', math.nan):8.3f}", f"{gain:>6}"]
+            if has_sea:
+                cells.append(f"{r.get('sea', math.nan):8.3f}")
+        lines.append("  ".join(cells) + "  " + r.get("release", r.get("bsa_status", "")))
     lines.append("")
+    if unconverged:
+        lines += [f"{NOT_CONVERGED} not converged (the mesh refinement stopped before its error tolerance; "
+                  f"<series>_converged false in the JSON): {', '.join(unconverged)}", ""]
     lines += [("ok    " if c["ok"] else "FAIL  ") + c["rule"] for c in study.checks]
     return "\n".join(lines) + "\n"
+
+
+def sweep_series(rows: Sequence[dict]) -> tuple[list[tuple[str, str]], str]:
+    """The columns `plot_throw_sweep` draws and the figure's title: the certified values
+    (``<series>_certified``) where the rows have them, else the screening ones, saying which.
+
+    >>> sweep_series([{"tf": 0.5, "bsa": 2.4, "bsa_certified": 2.43}])[0][0]
+    ('bsa_certified', 'BSA arm, BRK→SEA per joint')
+    >>> sweep_series([{"tf": 0.5, "bsa": 2.4}])[1]
+    'screening values (10-interval grid, not certified: --no-refine)'
+    """
+    labels = [("bsa", "BSA arm, BRK→SEA per joint"), ("bsa_sea_only", "BSA arm, SEA only"), ("sea", "SEA arm")]
+    if any(f"{s}_certified" in r for r in rows for s, _ in labels):
+        return [(f"{s}_certified", label) for s, label in labels], "certified values (mesh-refined)"
+    return labels, "screening values (10-interval grid, not certified: --no-refine)"
 
 
 def run_experiment(out: Path | None = None, params: str = "calibrated", tfs: Sequence[float] = THROW_TF,
@@ -214,9 +263,8 @@ def run_experiment(out: Path | None = None, params: str = "calibrated", tfs: Seq
         from testbed.report.arm_plots import plot_strobe, plot_throw_sweep, write_gif
 
         out.mkdir(parents=True, exist_ok=True)
-        study.figures.append(plot_throw_sweep(study.rows, [("bsa", "BSA arm, BRK→SEA per joint"),
-                                                           ("bsa_sea_only", "BSA arm, SEA only"),
-                                                           ("sea", "SEA arm")], out / "throw_sweep.png"))
+        series, title = sweep_series(study.rows)
+        study.figures.append(plot_throw_sweep(study.rows, series, out / "throw_sweep.png", title=title))
         last = max(tfs)
         for series, model in (("bsa", bsa), ("sea", sea)):
             res = study.results.get((series, float(last)))
