@@ -55,7 +55,8 @@ def _pose(items) -> dict[str, float]:
 def _summary(res) -> str:
     sol = res.best
     lines = [
-        f"{res.model_name}: {res.spec.objective.describe()} {res.objective:.4f} at t_f = {sol.tf:.3f} s",
+        f"{res.model_name}: {res.spec.objective.describe()} {res.objective:.4f} "
+        f"{'rad/s' if res.spec.objective.kind == 'joint_speed' else 'm/s'} at t_f = {sol.tf:.3f} s",
         f"best event order: {res.interleaving.label()}  ({sequence_label(res.interleaving.sequence)})",
         f"phase durations [s]: {', '.join(f'{d:.4f}' for d in sol.durations)}",
         f"release: {res.release_order()}",
