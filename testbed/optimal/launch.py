@@ -14,10 +14,11 @@ from typing import Sequence
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
-from testbed.naming import parse_sequence, repeat_refusal, sequence_label
+from testbed.naming import repeat_refusal, sequence_label
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
-from testbed.optimal.problem import Collocation, OcpSpec, check_horizon, launch_phase, mode_frequency, params_vector
+from testbed.optimal.problem import (Collocation, OcpSpec, check_count, check_horizon, launch_phase, mode_frequency,
+                                     params_vector, sequence_arg)
 from testbed.optimal.parallel import worker_pool
 from testbed.optimal.transcription import Ocp, Solution
 from testbed.optimal.simulate import replay as _replay
@@ -129,7 +130,8 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     >>> make_spec(("BRK", "SEA"), tf=1.0, model=bsa).collocation == make_spec(("BRK", "SEA"), tf=1.0).collocation
     True
     """
-    sequence = parse_sequence(sequence) if isinstance(sequence, str) else tuple(sequence)  # "BRK,SEA" too
+    sequence = sequence_arg(sequence)  # "BRK,SEA" too
+    check_model(model, "make_spec", optional=True)
     if not sequence:
         raise RequestError("the mode sequence is empty")
     repeat = repeat_refusal(sequence)
@@ -142,6 +144,15 @@ def make_spec(sequence: Sequence[str], tf: float | None = None, tf_max: float | 
     stiff = collocation is None and is_stiff(col)
     return OcpSpec(tuple(sequence), tf=tf, tf_max=tf_max, q0=q0, direction=direction, collocation=col,
                    ipopt=dict(STIFF_IPOPT) if stiff else {}, screen_degree=SCREEN_DEGREE if stiff else None)
+
+
+def check_model(model, what: str, optional: bool = False) -> None:
+    """`RequestError` unless `model` is a compiled model (or None where it is `optional`): a .tb
+    path given for it had been an AttributeError deep in the solve."""
+    if (model is None and optional) or isinstance(model, CasadiModel):
+        return
+    raise RequestError(f"{what}: model must be a compiled model (testbed.compile_file(path) or "
+                       f"testbed.load_model(folder)), got {model!r}")
 
 
 def _optimize_task(args):
@@ -199,6 +210,15 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
     >>> model = compile_file("configs/bsa.tb", params="calibrated")   # doctest: +SKIP
     >>> sol = solve_launch(model, make_spec(("BRK", "SEA"), tf=1.0))  # doctest: +SKIP
     """
+    check_model(model, "solve_launch")
+    if not isinstance(spec, OcpSpec):
+        raise RequestError(f"solve_launch: spec must be an OcpSpec (e.g. make_spec(('BRK', 'SEA'), tf=1.0, "
+                           f"model=model)), got {spec!r}")
+    check_count(n_starts, "n_starts", 0)
+    check_count(workers, "workers", 1)
+    spec.check(model)
+    if params is not None:
+        params_vector(model, params)  # refused here, before any solve
     baseline, sol = None, None
     if len(spec.sequence) > 1 and workers > 1:
         # the suffix on the second core while this one runs the sequence's own starts

@@ -19,12 +19,12 @@ import dataclasses
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Iterable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
 
-from testbed.errors import RequestError
+from testbed.errors import InvalidValueError, RequestError
 from testbed.model import CasadiModel
 from testbed.naming import parse_sequence
 
@@ -44,7 +44,7 @@ def check_horizon(tf: float | None, what: str = "the final time") -> float:
     >>> check_horizon(0.5)
     0.5
     """
-    if isinstance(tf, (str, bytes)) or (tf is not None and not isinstance(tf, numbers.Real)):
+    if isinstance(tf, (str, bytes, bool)) or (tf is not None and not isinstance(tf, numbers.Real)):
         raise RequestError(f"{what} must be a number of seconds, got {tf!r}")
     if tf is None or not (tf > 0 and math.isfinite(tf)):
         raise RequestError(f"{what} must be positive and finite, got {tf!r} s (a launch needs time)")
@@ -54,6 +54,87 @@ def check_horizon(tf: float | None, what: str = "the final time") -> float:
             f"takes about a second and the rest of a longer horizon is spent at rest, while the grid's "
             f"40 intervals per second would make it a problem of minutes")
     return float(tf)
+
+
+def _real(value) -> bool:
+    """A real number, not a bool or a string."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+_IPOPT_CHECKED: dict = {}
+
+
+def check_ipopt_options(options: Mapping) -> None:
+    """`RequestError` for Ipopt options that Ipopt does not have or that have the wrong type
+    (an unknown name had been a raw CasADi error at the first solve).  Ipopt itself checks
+    them, on a one-variable problem (1.5 ms, once per set of options).
+
+    >>> check_ipopt_options({"max_iter": 500})
+    >>> check_ipopt_options({"bogus_opt": 1})
+    Traceback (most recent call last):
+    testbed.errors.RequestError: ipopt={'bogus_opt': 1}: No such IPOPT option: bogus_opt
+    """
+    if not options:
+        return
+    bad = [k for k in options if not isinstance(k, str)]
+    if bad:
+        raise RequestError(f"ipopt={dict(options)!r}: option names are strings, got {bad[0]!r}")
+    key = repr(sorted(options.items(), key=lambda kv: kv[0]))
+    why = _IPOPT_CHECKED.get(key)
+    if why is None:
+        x = ca.SX.sym("x")
+        opts = {**dict(options), "print_level": 0, "sb": "yes"}
+        try:
+            ca.nlpsol("check_options", "ipopt", {"x": x, "f": x ** 2}, {"ipopt": opts, "print_time": False})
+            why = ""
+        except RuntimeError as exc:
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            last = lines[-1] if lines else str(exc)
+            why = last.split(": ", 1)[1] if ".cpp:" in last and ": " in last else last
+            if why == "type mismatch":
+                why = "an option's value has the wrong type for Ipopt (type mismatch)"
+        except Exception as exc:  # a value CasADi cannot pass to Ipopt at all
+            why = f"cannot pass these to Ipopt ({exc})"
+        if len(_IPOPT_CHECKED) > 256:
+            _IPOPT_CHECKED.clear()
+        _IPOPT_CHECKED[key] = why
+    if why:
+        raise RequestError(f"ipopt={dict(options)!r}: {why}")
+
+
+def check_count(value, what: str, minimum: int = 1) -> int:
+    """`value` if it is a whole number (not a bool) of at least `minimum`, else `RequestError`:
+    a count given as ``"3"`` or ``10.5`` had been a raw TypeError or a silently fractional grid.
+
+    >>> check_count(10, "intervals")
+    10
+    >>> check_count(10.5, "intervals")
+    Traceback (most recent call last):
+    testbed.errors.RequestError: intervals must be a whole number >= 1, got 10.5
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise RequestError(f"{what} must be a whole number >= {minimum}, got {value!r}")
+    return value
+
+
+def sequence_arg(sequence, what: str = "the mode sequence") -> tuple[str, ...]:
+    """A mode sequence as a tuple of names: ``"BRK,SEA"`` (or BRK->SEA, BRK→SEA) as the command
+    line takes it, or an iterable of mode names; anything else is a `RequestError` (None had been
+    a raw TypeError, ``[1, 2]`` a spec of integers).
+
+    >>> sequence_arg("BRK,SEA"), sequence_arg(["STG", "SEA"])
+    (('BRK', 'SEA'), ('STG', 'SEA'))
+    """
+    if isinstance(sequence, str):
+        return parse_sequence(sequence)
+    if isinstance(sequence, (bytes, Mapping)) or not isinstance(sequence, Iterable):
+        raise RequestError(f"{what} must be mode names, e.g. ('BRK', 'SEA') or 'BRK,SEA', got {sequence!r}")
+    seq = tuple(sequence)
+    bad = [m for m in seq if not isinstance(m, str)]
+    if bad:
+        raise RequestError(f"{what} must be mode names, e.g. ('BRK', 'SEA') or 'BRK,SEA', got {sequence!r} "
+                           f"({bad[0]!r} is not a name)")
+    return seq
 
 
 def final_velocity(model: CasadiModel, vidx: int, x_end, p):
@@ -97,10 +178,10 @@ class Collocation:
     intervals: int = 20
 
     def __post_init__(self):
-        if self.scheme not in ("radau", "legendre"):
+        if not isinstance(self.scheme, str) or self.scheme not in ("radau", "legendre"):
             raise RequestError(f"unknown collocation scheme {self.scheme!r}; use 'radau' or 'legendre'")
-        if self.degree < 1 or self.intervals < 1:
-            raise RequestError("collocation degree and intervals must be >= 1")
+        check_count(self.degree, "the collocation degree")
+        check_count(self.intervals, "the collocation intervals")
 
 
 @dataclass(frozen=True)
@@ -162,25 +243,49 @@ class OcpSpec:
     def __post_init__(self):
         # "BRK,SEA" (or BRK->SEA, BRK→SEA) as the command line takes it; a plain string had been
         # read letter by letter ("no mode named 'B'")
-        seq = parse_sequence(self.sequence) if isinstance(self.sequence, str) else tuple(self.sequence)
-        object.__setattr__(self, "sequence", seq)
+        object.__setattr__(self, "sequence", sequence_arg(self.sequence))
         if not self.sequence:
             raise RequestError("the mode sequence is empty")
-        if isinstance(self.q0, (str, bytes)) or not isinstance(self.q0, numbers.Real) or not math.isfinite(self.q0):
+        if not _real(self.q0) or not math.isfinite(self.q0):
             raise RequestError(f"q0 must be a finite angle in rad, got {self.q0!r}")
         if (self.tf is None) == (self.tf_max is None):
             raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
         check_horizon(self.tf if self.tf is not None else self.tf_max)
+        if not _real(self.tf_min):
+            raise RequestError(f"tf_min must be a number of seconds, got {self.tf_min!r}")
         if self.tf_max is not None and not (0 <= self.tf_min <= self.tf_max):
             raise RequestError(f"need 0 <= tf_min <= tf_max, got {self.tf_min} and {self.tf_max}")
-        if self.direction not in (None, 1, -1):
+        if isinstance(self.direction, bool) or self.direction not in (None, 1, -1):
             raise RequestError(f"direction must be +1 or -1, got {self.direction!r}")
+        if self.x0 is not None:
+            if isinstance(self.x0, (str, bytes)) or not isinstance(self.x0, (Sequence, np.ndarray)) \
+                    or not all(_real(v) and math.isfinite(v) for v in self.x0):
+                raise RequestError(f"x0 must be the initial state as finite numbers (one per state), got {self.x0!r}")
+        if not isinstance(self.ipopt, Mapping):
+            raise RequestError(f"ipopt must be a mapping of Ipopt options, e.g. {{'max_iter': 500}}, got {self.ipopt!r}")
+        check_ipopt_options(self.ipopt)
+        if self.screen_degree is not None:
+            check_count(self.screen_degree, "screen_degree")
         if isinstance(self.collocation, Collocation):
             object.__setattr__(self, "collocation", (self.collocation,) * len(self.sequence))
         else:
+            if isinstance(self.collocation, (str, bytes)) or not isinstance(self.collocation, Iterable):
+                raise RequestError(f"collocation must be a Collocation or one per phase, got {self.collocation!r}")
             object.__setattr__(self, "collocation", tuple(self.collocation))
+            if not all(isinstance(c, Collocation) for c in self.collocation):
+                raise RequestError(f"collocation must be a Collocation or one per phase, got {self.collocation!r}")
             if len(self.collocation) != len(self.sequence):
                 raise RequestError("give one Collocation per phase or a single one for all")
+
+    def check(self, model: CasadiModel) -> None:
+        """`RequestError` (or `UnknownModeError`) where this problem does not fit `model`: a mode it
+        does not have, an initial state `x0` of another length (a raw CasADi error had come from
+        the solver)."""
+        for mode in self.sequence:
+            model.mode(mode)
+        if self.x0 is not None and len(self.x0) != model.nx:
+            raise RequestError(f"x0 has {len(self.x0)} entries; the model's state has {model.nx} "
+                               f"({', '.join(model.state_names)})")
 
     @property
     def objective_direction(self) -> int:
@@ -312,6 +417,10 @@ def spring_gain(model: CasadiModel, out: ca.Function, pv: np.ndarray, s: int) ->
 def params_vector(model: CasadiModel, params=None) -> np.ndarray:
     """The full parameter vector from None (the model's set), overrides by name, or an array.
 
+    An array is checked as overrides are (`CasadiModel.p0`): its length, and each value against
+    its parameter's admissible range (`testbed.model.Parameter.refusal`; a negated stiffness had
+    been solved as given, a NaN had been a raw CasADi error).
+
     >>> import testbed
     >>> m = testbed.compile_text("M-S-L\\nL: Link(a = rigid)")
     >>> float(params_vector(m, {"S.K": 7.0})[m.param_index("S.K")])
@@ -321,9 +430,28 @@ def params_vector(model: CasadiModel, params=None) -> np.ndarray:
         return model.p0()
     if isinstance(params, Mapping):
         return model.p0(**params)
-    pv = np.asarray(params, dtype=float).ravel()
+    if isinstance(params, (str, bytes)):
+        raise RequestError(f"params={params!r}: a parameter set is chosen when compiling "
+                           f"(compile_file(path, params={params!r})); here give overrides by name "
+                           f"({{'S.K': 20.0}}) or a vector of the model's {model.n_params} parameters")
+    try:
+        pv = np.asarray(params, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise InvalidValueError(f"params must be overrides by name ({{'S.K': 20.0}}) or a vector of the model's "
+                                f"{model.n_params} parameters as numbers, got {params!r}") from None
     if len(pv) != model.n_params:
         raise RequestError(f"parameter vector has {len(pv)} entries, the model {model.n_params}")
+    index = {name: i for i, name in enumerate(model.param_names)}
+    for key, name in model.limits.items():  # a bound's own wording, as `problem_data` says it
+        if name in index and pv[index[name]] < 0:
+            raise RequestError(f"bound {key} = {name} = {float(pv[index[name]])} is negative: no trajectory "
+                               f"can hold it")
+    refused = [(par.name, why) for par, value in zip(model.parameters, pv) if (why := par.refusal(float(value)))]
+    if refused:
+        more = [name for name, _ in refused[1:]]
+        also = "" if not more else (f" (the vector's {', '.join(more[:3])}" + (f" and {len(more) - 3} more" if
+                                    len(more) > 3 else "") + " too)")
+        raise InvalidValueError(f"parameter vector: {refused[0][1]}{also}")
     return pv
 
 
@@ -449,6 +577,9 @@ def problem_data(model: CasadiModel, params=None, q0: float = 0.0, body: str | N
     0.2
     """
     pv = params_vector(model, params)
+    if x0 is not None and len(x0) != model.nx:
+        raise RequestError(f"x0 has {len(x0)} entries; the model's state has {model.nx} "
+                           f"({', '.join(model.state_names)})")
     val = dict(zip(model.param_names, (float(v) for v in pv)))
     for key, name in model.limits.items():
         if val.get(name, 0.0) < 0:

@@ -31,14 +31,14 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
 from testbed.model import CasadiModel
-from testbed.naming import repeat_refusal, sequence_id
+from testbed.naming import parse_sequence, repeat_refusal, sequence_id
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.parallel import fork_map
-from testbed.optimal.problem import check_horizon, params_vector
+from testbed.optimal.problem import check_count, check_horizon, params_vector
 from testbed.optimal.simulate import rk4_step, segments_of, simulate
 
 OBJECTIVE_FUNCTION = "throw_objective"
@@ -97,14 +97,21 @@ def interleavings(sequences: Mapping[str, Sequence[str]], separator: str = "|") 
 def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequence[str]]) -> dict[str, tuple]:
     """``["shoulder=BRK,SEA", "elbow=BRK,SEA"]`` (or a mapping) -> checked per-joint sequences.
 
-    A joint left out keeps its only mode if it has one (an SEA joint), else it is an error.
+    A joint left out keeps its only mode if it has one (an SEA joint), else it is an error.  In a
+    mapping, a joint's sequence may be a string, ``"BRK,SEA"`` as on the command line (it had
+    been read letter by letter: "joint elbow has no mode 'S'").
     """
     modes = joint_modes(model)
     given: dict[str, tuple] = {}
+    if isinstance(items, str):  # one "JOINT=MODES" item
+        items = [items]
     if isinstance(items, Mapping):
-        given = {k: tuple(v) for k, v in items.items()}
+        given = {k: joint_sequence(k, v) for k, v in items.items()}
     else:
         for item in items:
+            if not isinstance(item, str):
+                raise RequestError(f"--sequence {item!r}: write JOINT=MODE,MODE (e.g. {next(iter(modes))}=BRK,SEA), "
+                                   f"or give a mapping {{joint: modes}}")
             joint, eq, seq = item.partition("=")
             if not eq or not seq:
                 raise RequestError(f"--sequence {item!r}: write JOINT=MODE,MODE (e.g. {next(iter(modes))}=BRK,SEA)")
@@ -134,6 +141,41 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
             raise RequestError(f"joint {joint} needs a mode sequence (its modes: {', '.join(own)}), e.g. "
                                f"{joint}=BRK,SEA")
     return out
+
+
+def joint_sequence(joint, modes) -> tuple[str, ...]:
+    """One joint's sequence: a string ``"BRK,SEA"`` (as on the command line) or mode names."""
+    if isinstance(modes, str):
+        return parse_sequence(modes)
+    if isinstance(modes, (bytes, Mapping)) or not hasattr(modes, "__iter__"):
+        raise RequestError(f"joint {joint}: the mode sequence must be mode names, e.g. ('BRK', 'SEA') or "
+                           f"'BRK,SEA', got {modes!r}")
+    seq = tuple(modes)
+    bad = [m for m in seq if not isinstance(m, str)]
+    if bad:
+        raise RequestError(f"joint {joint}: the mode sequence must be mode names, e.g. ('BRK', 'SEA') or "
+                           f"'BRK,SEA', got {modes!r}")
+    return seq
+
+
+def check_sequences(model: CasadiModel, sequences) -> None:
+    """`sequences` of a `ThrowSpec` fit the arm: every joint named once, in the arm's order
+    (base to tip: the product modes are formed in it), each with its own modes.  An unknown joint
+    had come back as "no mode named 'SEA'", without the joint."""
+    modes = joint_modes(model)
+    names = [j for j, _ in sequences]
+    twice = next((j for k, j in enumerate(names) if j in names[:k]), None)
+    if twice is not None:
+        raise RequestError(f"joint {twice} is given twice; give each joint one sequence")
+    parse_sequences(model, dict(sequences))  # unknown joints and modes, each named
+    if names != list(modes):
+        missing = [j for j in modes if j not in names]
+        if missing:
+            raise RequestError(f"the throw gives no sequence for joint {', '.join(missing)}; give every joint of "
+                               f"the arm ({', '.join(modes)}), e.g. with parse_sequences(model, ...), which "
+                               f"fills in a joint with one mode")
+        raise RequestError(f"the joints' sequences are in the order {', '.join(names)}; give them in the arm's "
+                           f"order, base to tip: {', '.join(modes)}")
 
 
 # --------------------------------------------------------------------------- the problem
@@ -215,9 +257,24 @@ class ThrowSpec:
     intervals: int = 10
 
     def __post_init__(self):
+        seqs = self.sequences.items() if isinstance(self.sequences, Mapping) else self.sequences
+        if isinstance(seqs, (str, bytes)) or not hasattr(seqs, "__iter__"):
+            raise RequestError(f"sequences must be (joint, modes) pairs, e.g. (('shoulder', ('BRK', 'SEA')),), "
+                               f"got {self.sequences!r}")
+        pairs = []
+        for item in seqs:
+            if isinstance(item, (str, bytes)) or not hasattr(item, "__len__") or len(item) != 2:
+                raise RequestError(f"sequences must be (joint, modes) pairs, e.g. (('shoulder', ('BRK', 'SEA')),), "
+                                   f"got {item!r} in them")
+            joint, modes = item
+            pairs.append((joint, joint_sequence(joint, modes)))
+        object.__setattr__(self, "sequences", tuple(pairs))
+        if not isinstance(self.objective, Objective):
+            raise RequestError(f"objective must be an Objective (e.g. Objective('tip_speed')), got {self.objective!r}")
         if (self.tf is None) == (self.tf_max is None):
             raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
         check_horizon(self.horizon, "t_f")
+        check_count(self.intervals, "intervals")
 
     @property
     def horizon(self) -> float:
@@ -413,6 +470,8 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     >>> solve_throw(model, spec).release_order()                                           # doctest: +SKIP
     'shoulder switched first (BRK -> SEA) at 0.312 s; then elbow (BRK -> SEA) at 0.401 s'
     """
+    check_sequences(model, spec.sequences)
+    check_count(n_starts, "n_starts", 1)  # as `testbed throw --starts`
     reuse = cache is not None  # the caller keeps the NLPs for later calls (a sweep)
     cache = {} if cache is None else cache
     if baseline is None and auto_baseline and any(len(seq) > 1 for _, seq in spec.sequences):

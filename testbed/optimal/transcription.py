@@ -246,6 +246,36 @@ class Solution:
             text += f" ({', '.join(self.collapsed)} collapsed: same as {sequence_label(self.effective_sequence)})"
         return text
 
+    #: how far [s, relative to max(t_f, 1 s)] a sampled time may lie outside [0, t_f]: the phase
+    #: durations sum to t_f within Ipopt's tolerance, and a writer's last sample is t_f
+    SAMPLE_TOLERANCE = 1e-9
+
+    def sample_times(self, t) -> np.ndarray:
+        """`t` as a 1-D float array in [0, t_f], times within `SAMPLE_TOLERANCE` of it clamped;
+        `RequestError` for NaN, a time outside, a value that is not a number, or an array of
+        more than one dimension."""
+        if isinstance(t, (str, bytes)):
+            raise RequestError(f"Solution.sample: t must be a time in s or a 1-D array of times, got {t!r}")
+        arr = np.asarray(t)
+        if arr.dtype.kind not in "iuf":
+            raise RequestError(f"Solution.sample: t must be a time in s or a 1-D array of times, got {t!r}")
+        if arr.ndim > 1:
+            raise RequestError(f"Solution.sample: t must be a time or a 1-D array of times, got an array of "
+                               f"shape {arr.shape}")
+        arr = np.atleast_1d(np.asarray(arr, dtype=float))
+        if np.isnan(arr).any():
+            raise RequestError("Solution.sample: t holds NaN; give times in [0, t_f]")
+        tf = self.tf
+        tol = self.SAMPLE_TOLERANCE * max(tf, 1.0)
+        outside = (arr < -tol) | (arr > tf + tol)
+        if outside.any():
+            bad = float(arr[np.argmax(outside)])
+            raise RequestError(f"Solution.sample: t = {bad:g} s is outside the solution's time span [0, {tf:g}] s "
+                               f"(a sample there would extrapolate the last phase)")
+        if (arr < 0.0).any() or (arr > tf).any():
+            arr = np.clip(arr, 0.0, tf)
+        return arr
+
     def phase_index(self, t: np.ndarray) -> np.ndarray:
         """Phase active at global times t (zero-length phases are skipped)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -272,8 +302,13 @@ class Solution:
         return np.einsum("na,nax->nx", basis, Xp[k])
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """States (collocation polynomials), controls and phase index at global times t."""
-        t = np.atleast_1d(np.asarray(t, dtype=float))
+        """States (collocation polynomials), controls and phase index at global times t.
+
+        `t` is a time or a 1-D array of times in [0, t_f] (`sample_times`: a time outside
+        it had been an extrapolation of the last polynomial, 5775 rad/s at 5 s of a 0.5 s
+        launch).
+        """
+        t = self.sample_times(t)
         nx, nu = self.phases[0].x.shape[1], self.phases[0].u.shape[1]
         X = np.zeros((len(t), nx))
         U = np.zeros((len(t), nu))

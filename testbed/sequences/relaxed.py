@@ -36,13 +36,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from testbed.errors import SolverError, solver_error
+from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import BodyInfo, CasadiModel, MotorSource
 from testbed.naming import sequence_id
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
 from testbed.optimal.parallel import interruptible
-from testbed.optimal.problem import ProblemData, check_horizon, launch_refusal, problem_data, split_outputs
+from testbed.optimal.problem import (ProblemData, check_count, check_horizon, launch_refusal, problem_data,
+                                     split_outputs)
 from testbed.optimal.transcription import pin_linear_solver_threads
 
 
@@ -91,6 +92,14 @@ def relaxed_sequence(
     """
     if tf is not None:
         check_horizon(tf, "t_f")
+    else:  # tf_max = 0 had run Ipopt into NaNs
+        check_horizon(tf_max, "t_f max")
+    check_count(intervals, "intervals")  # 0 had been a ZeroDivisionError
+    check_count(substeps, "substeps")
+    check_count(max_phases, "max_phases")
+    if tau_c is not None and not (isinstance(tau_c, (int, float)) and not isinstance(tau_c, bool)
+                                  and math.isfinite(tau_c) and tau_c > 0):
+        raise RequestError(f"tau_c must be a positive time in s, got {tau_c!r}")
     t_start = time.perf_counter()
     data = problem_data(model, params, q0=q0)
     rp = relaxed_problem(model, data, tf=tf, tf_max=tf_max, intervals=intervals, substeps=substeps, tau_c=tau_c)

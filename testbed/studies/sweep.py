@@ -12,20 +12,28 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
+import numbers
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
+from testbed.naming import parse_sequence
 from testbed.optimal.globalize import optimize
-from testbed.optimal.launch import DEFAULT_TF_MAX, make_spec, solve_launch
+from testbed.optimal.launch import DEFAULT_TF_MAX, check_model, make_spec, solve_launch
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
 from testbed.optimal.parallel import worker_pool
-from testbed.optimal.problem import OcpSpec, launch_refusal
+from testbed.optimal.problem import OcpSpec, check_count, check_horizon, launch_refusal, params_vector, sequence_arg
+from testbed.optimal.values import once
+
+#: the kinds of sweep: fixed final times, or initial link angles with a free final time
+KINDS = ("tf", "q0")
 
 
 @dataclass
@@ -44,17 +52,123 @@ class SweepResult:
 
 
 def model_from_source(source, params: str | None) -> CasadiModel:
-    """A model from a saved model folder, a .tb path or a factory taking `params`
-    (all picklable, for workers).  Workers get the folder of `CasadiModel.saved_copy`."""
+    """A model from a compiled model, a saved model folder, a .tb path or a factory taking
+    `params` (all but the first picklable, for workers).  Workers get the folder of
+    `CasadiModel.saved_copy`.
+
+    `params` names the parameter set (``paper``, ``calibrated`` or a YAML file).  A compiled or
+    saved model has its own set, recorded when it was compiled: another name is refused (the
+    model's own values had been solved and labelled with the name asked for).  Overrides by
+    name are not a set: `sweep_with_baseline` and `certified_sweep` take them as ``params``.
+    """
+    if isinstance(params, Mapping) or (params is not None and not isinstance(params, (str, os.PathLike))):
+        raise RequestError(f"params={params!r}: here a parameter set is named (paper, calibrated or a YAML "
+                           f"file); overrides by name go to sweep_with_baseline(source, {{'S.K': 20.0}}, ...) "
+                           f"or certified_sweep(..., params=...)")
     if isinstance(source, CasadiModel):
-        return source
+        return _own_set(source, params)
     if callable(source):
         return source(params) if params is not None else source()
+    if not isinstance(source, (str, os.PathLike)):
+        raise RequestError(f"the model source must be a compiled model, a saved model folder or a .tb path, "
+                           f"got {source!r}")
     if (Path(str(source)) / "model.json").is_file():
-        return load_model(source)
+        return _own_set(load_model(source), params)
     from testbed.model_cache import compile_cached  # a .tb path given by the user
 
     return compile_cached(source, params=params)
+
+
+def _set_names(params) -> set:
+    """The names a model compiled with `params` may record as its set: the name itself, and for a
+    YAML file its stem and the ``name`` it gives."""
+    names = {str(params), Path(str(params)).stem}
+    candidate = Path(str(params))
+    if candidate.suffix in (".yaml", ".yml") or candidate.parent != Path("."):
+        try:
+            import yaml
+
+            data = yaml.safe_load(candidate.read_text(encoding="utf-8"))
+            if isinstance(data, dict) and data.get("name") is not None:
+                names.add(str(data["name"]))
+        except Exception:  # unreadable: the names above are all it can be
+            pass
+    return names
+
+
+def _own_set(model: CasadiModel, params) -> CasadiModel:
+    """`model` if `params` is None or names the set it was compiled with, else `RequestError`."""
+    own = (model.options or {}).get("parameter_set")
+    if params is None or own is None or own in _set_names(params):
+        return model
+    raise RequestError(f"this model was compiled with set {own!r}; pass the .tb path to use {str(params)!r}, "
+                       f"or compile it with that set (testbed.compile_file(path, params={str(params)!r}))")
+
+
+def _split_params(params) -> tuple:
+    """``(set, overrides)`` of a sweep's `params`: a set's name or YAML file, or overrides by name
+    (a mapping, or a parameter vector) applied to the model's set through the optimizer's own
+    parameter path (`testbed.optimal.problem.params_vector`)."""
+    if params is None or isinstance(params, (str, os.PathLike)):
+        return params, None
+    return None, params
+
+
+def sweep_values(kind: str, values, what: str = "sweep") -> list:
+    """`values` of a `kind` sweep as a list, checked before any solve: a known kind, at least one
+    value, each a finite number (a t_f within the horizon), none twice (as the command line
+    refuses ``--tf 0.3,0.3``).
+
+    >>> sweep_values("tf", [0.3, 0.5])
+    [0.3, 0.5]
+    >>> sweep_values("TF", [0.3])
+    Traceback (most recent call last):
+    testbed.errors.RequestError: unknown sweep kind 'TF'; use 'tf' or 'q0'
+    """
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise RequestError(f"unknown sweep kind {kind!r}; use 'tf' or 'q0'")
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise RequestError(f"{what}: the {kind} values must be a list of numbers, got {values!r}")
+    values = list(values)
+    if not values:
+        raise RequestError(f"{what}: no {kind} values to sweep; give at least one")
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            unit = "s" if kind == "tf" else "rad"
+            raise RequestError(f"{what}: every {kind} value must be a finite number (in {unit}), got {v!r}")
+        if kind == "tf":
+            check_horizon(v, "t_f")
+    once(values, [f"{v:g}" for v in values], kind, repr(values))
+    return values
+
+
+def _sequence(sequence) -> tuple:
+    """One mode sequence of a sweep (``"BRK,SEA"`` as on the command line, or mode names)."""
+    seq = sequence_arg(sequence)
+    if not seq:
+        raise RequestError("the mode sequence is empty")
+    return seq
+
+
+def sequences_arg(sequences) -> list:
+    """The sequences of `certified_sweep`: a list of sequences, or a single one given as a string
+    (``"BRK,SEA"``) or a tuple of mode names (``("SEA",)`` had been read as the sequences "S",
+    "E", "A": "no mode named 'A'").  In a list, a string is one sequence (``["BRK,SEA", "SEA"]``).
+
+    >>> sequences_arg(("BRK", "SEA")), sequences_arg(["BRK,SEA", ("SEA",)])
+    ([('BRK', 'SEA')], [('BRK', 'SEA'), ('SEA',)])
+    """
+    if isinstance(sequences, str):
+        return [_sequence(sequences)]
+    if isinstance(sequences, tuple) and sequences and all(isinstance(m, str) for m in sequences):
+        return [tuple(m for part in sequences for m in parse_sequence(part))]
+    if isinstance(sequences, (bytes, Mapping)) or not hasattr(sequences, "__iter__"):
+        raise RequestError(f"sequences must be a list of mode sequences, e.g. [('BRK', 'SEA'), ('SEA',)], "
+                           f"got {sequences!r}")
+    out = [_sequence(seq) for seq in sequences]
+    if not out:
+        raise RequestError("no mode sequence to sweep; give at least one, e.g. [('BRK', 'SEA')]")
+    return out
 
 
 def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float],
@@ -82,9 +196,13 @@ def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequen
     >>> res.objectives[1] > res.objectives[0]                      # doctest: +SKIP
     True
     """
-    if kind not in ("tf", "q0"):
-        raise RequestError(f"unknown sweep kind {kind!r}; use 'tf' or 'q0'")
-    values = list(values)
+    values = sweep_values(kind, values)
+    sequence = _sequence(sequence)
+    check_model(model, "sweep")
+    if n_starts is not None:
+        check_count(n_starts, "n_starts", 0)
+    if kind == "q0":
+        check_horizon(tf_max, "t_f max")
     if n_starts is None:
         n_starts = 8 if kind == "tf" else 16
     order = np.argsort(values, kind="stable") if kind == "tf" else np.argsort(np.abs(values), kind="stable")
@@ -128,10 +246,11 @@ def _sweeps_task(args) -> dict:
     """Worker: a chain of sweeps ``(name, sequence, kind, values, baseline name)``
     on one model, in order (a later sweep may embed an earlier one)."""
     source, params, chain, tf_max = args
-    model = model_from_source(source, params)
+    name_of_set, overrides = _split_params(params)
+    model = model_from_source(source, name_of_set)
     done: dict = {}
     for name, sequence, kind, values, base in chain:
-        done[name] = sweep(model, sequence, kind, values, baseline=done.get(base), tf_max=tf_max)
+        done[name] = sweep(model, sequence, kind, values, params=overrides, baseline=done.get(base), tf_max=tf_max)
     return done
 
 
@@ -182,36 +301,41 @@ def repair(model: CasadiModel, bsa: SweepResult, sea: SweepResult | None, params
 
 
 def point_spec(model: CasadiModel, sequence: Sequence[str], kind: str, value: float,
-               tf_max: float = DEFAULT_TF_MAX) -> OcpSpec:
-    """The problem of one sweep point as `testbed solve` states it (its own grid)."""
-    return (make_spec(tuple(sequence), tf=value, model=model) if kind == "tf"
-            else make_spec(tuple(sequence), tf_max=tf_max, q0=value, model=model))
+               tf_max: float = DEFAULT_TF_MAX, params=None) -> OcpSpec:
+    """The problem of one sweep point as `testbed solve` states it (its own grid; `params`:
+    overrides by name, None for the model's set)."""
+    if params is None:  # as it always was
+        return (make_spec(tuple(sequence), tf=value, model=model) if kind == "tf"
+                else make_spec(tuple(sequence), tf_max=tf_max, q0=value, model=model))
+    return (make_spec(tuple(sequence), tf=value, model=model, params=params) if kind == "tf"
+            else make_spec(tuple(sequence), tf_max=tf_max, q0=value, model=model, params=params))
 
 
 _WORKER_MODELS: dict = {}
 
 
-def _solve_value(model: CasadiModel, sequences, kind: str, value: float, tf_max: float) -> list:
+def _solve_value(model: CasadiModel, sequences, kind: str, value: float, tf_max: float, params=None) -> list:
     """`solve_launch` of every sequence at one sweep value, in order, in this process: a later
     sequence that an earlier one globalized as its suffix or prefix (SEA in BRK->SEA) is not
     globalized again (`testbed.optimal.globalize.shared_optima`; the same answer)."""
     from testbed.optimal.globalize import shared_optima
 
     with shared_optima():
-        return [solve_launch(model, point_spec(model, seq, kind, value, tf_max), check=False) for seq in sequences]
+        return [solve_launch(model, point_spec(model, seq, kind, value, tf_max, params), params=params, check=False)
+                for seq in sequences]
 
 
 def _solve_value_task(args) -> list:
     """Worker: `_solve_value` (the model loaded once per worker)."""
-    source, sequences, kind, value, tf_max = args
+    source, sequences, kind, value, tf_max, params = args
     if source not in _WORKER_MODELS:
         _WORKER_MODELS[source] = model_from_source(source, None)
-    return _solve_value(_WORKER_MODELS[source], sequences, kind, value, tf_max)
+    return _solve_value(_WORKER_MODELS[source], sequences, kind, value, tf_max, params)
 
 
 def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind: str,
                     values: Sequence[float], tf_max: float = DEFAULT_TF_MAX, workers: int = 2,
-                    progress: Callable[[int, int, Solution], None] | None = None) -> list:
+                    progress: Callable[[int, int, Solution], None] | None = None, params=None) -> list:
     """Every point of every sequence solved by `solve_launch` on its own: the certified answer
     `testbed solve` gives for that problem, by construction (issue 9: one problem, one answer).
 
@@ -226,9 +350,22 @@ def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind
     It costs about 1.2-1.3x the continuation sweep refined point by point that it replaces
     (BRK->SEA and SEA over t_f = 0.1 ... 1 s on the BSA, the CLI on two workers, alternated:
     16.8-18.6 s against 12.7-16.7 s).
+
+    `sequences` is a list of sequences, or one sequence (``("SEA",)``, ``"BRK,SEA"``:
+    `sequences_arg`); `params`: overrides by name (or a parameter vector) on the model's set.
+    Every point's problem is stated (and refused, if it cannot be posed) before any solve.
     """
-    values = list(values)
-    sequences = [tuple(seq) for seq in sequences]
+    check_model(model, "certified_sweep")
+    values = sweep_values(kind, values, "certified_sweep")
+    sequences = sequences_arg(sequences)
+    check_count(workers, "workers", 1)
+    if kind == "q0":
+        check_horizon(tf_max, "t_f max")
+    if params is not None:
+        params_vector(model, params)
+    for seq in sequences:  # unknown modes, repeats, horizons: before the first solve
+        for v in values:
+            point_spec(model, seq, kind, v, tf_max, params)
     order = list(np.argsort(values)[::-1]) if kind == "tf" else list(range(len(values)))
     sols = [[None] * len(values) for _ in sequences]
     t0 = time.perf_counter()
@@ -247,13 +384,13 @@ def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind
 
         with in_this_process() if workers <= 1 else contextlib.nullcontext():
             for i in order:
-                record(i, _solve_value(model, sequences, kind, values[i], tf_max))
+                record(i, _solve_value(model, sequences, kind, values[i], tf_max, params))
     else:
         from concurrent.futures import as_completed
 
         source = str(model.saved_copy())  # workers load this model instead of recompiling
         with worker_pool(workers) as pool:
-            futures = {pool.submit(_solve_value_task, (source, sequences, kind, values[i], tf_max)): i
+            futures = {pool.submit(_solve_value_task, (source, sequences, kind, values[i], tf_max, params)): i
                        for i in order}
             for fut in as_completed(futures):
                 record(futures[fut], fut.result())
@@ -291,20 +428,33 @@ def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, valu
     point (`repair` against a prefix, and along t_f for monotonicity); the same values with
     one worker or two.
 
+    params : str, mapping or None
+        The parameter set (a name or YAML file: a compiled `source` must have been compiled
+        with it), or overrides by name on the model's set (``{"S.K": 25.0}``), applied as the
+        optimizer applies them (`testbed.optimal.problem.params_vector`).
+
     Returns
     -------
     list of SweepResult
         ``[main]`` or ``[main, baseline]``.
     """
-    model = model_from_source(source, params)
+    values = sweep_values(kind, values, "sweep_with_baseline")
+    sequence = _sequence(sequence)
+    check_count(workers, "workers", 1)
+    name_of_set, overrides = _split_params(params)
+    model = model_from_source(source, name_of_set)
+    if overrides is not None:
+        params_vector(model, overrides)  # unknown names, values out of range: before any solve
+    for mode in sequence:
+        model.mode(mode)
     if refine:
         base = baseline_sequence(model, sequence, kind, values)
         return certified_sweep(model, [tuple(sequence)] + ([base] if base else []), kind, values,
-                               tf_max=tf_max, workers=workers, progress=progress)
-    return _sweep_pair(model, sequence, kind, values, tf_max, progress, workers)
+                               tf_max=tf_max, workers=workers, progress=progress, params=overrides)
+    return _sweep_pair(model, sequence, kind, values, tf_max, progress, workers, overrides)
 
 
-def _sweep_pair(model, sequence, kind, values, tf_max, progress, workers) -> list:
+def _sweep_pair(model, sequence, kind, values, tf_max, progress, workers, params=None) -> list:
     """The continuation sweep of `sequence` and of its baseline: the same computation with one
     worker or two.  The baseline first (each point's starts on both cores: `fork_map`), then
     the sequence with the baseline's point embedded at each value (or, for a prefix, `repair`
@@ -330,11 +480,12 @@ def _sweep_pair(model, sequence, kind, values, tf_max, progress, workers) -> lis
 
     with in_this_process() if workers <= 1 else contextlib.nullcontext():
         if base_seq is None:
-            main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=told(0))
-            return [repair(model, main, None) if kind == "tf" and len(sequence) > 1 else main]
-        base = sweep(model, base_seq, kind, values, tf_max=tf_max, progress=told(0))
+            main = sweep(model, sequence, kind, values, params=params, tf_max=tf_max, progress=told(0))
+            return [repair(model, main, None, params=params) if kind == "tf" and len(sequence) > 1 else main]
+        base = sweep(model, base_seq, kind, values, params=params, tf_max=tf_max, progress=told(0))
         if base_seq == sequence[-1:]:
-            main = sweep(model, sequence, kind, values, baseline=base, tf_max=tf_max, progress=told(len(values)))
+            main = sweep(model, sequence, kind, values, params=params, baseline=base, tf_max=tf_max,
+                         progress=told(len(values)))
             return [main, base]
-        main = sweep(model, sequence, kind, values, tf_max=tf_max, progress=told(len(values)))
-        return [repair(model, main, base, prefix=True), base]
+        main = sweep(model, sequence, kind, values, params=params, tf_max=tf_max, progress=told(len(values)))
+        return [repair(model, main, base, params=params, prefix=True), base]
