@@ -283,13 +283,17 @@ def _in_joint(joint: str, exc: TestbedError) -> TestbedError:
     return type(exc)(f"joint {joint}: {exc.message}", exc.pos, exc.source)
 
 
-def _arm_value(assign: ast.Assign, unit: str, what: str, source: str, minimum: float = 0.0) -> float:
+def _arm_value(assign: ast.Assign, unit: str, what: str, source: str, minimum: float = 0.0,
+               exclusive: bool = False) -> float:
+    """The SI value of an arm argument, >= `minimum` (> it if `exclusive`: a link's length)."""
     if not isinstance(assign.value, ast.Quantity):
         raise UnknownParameterError(f"{what} needs a number with a unit, e.g. `{assign.name.text} = 0.3 {unit}`",
                                     assign.value.pos, source)
     value = to_si(assign.value.number, assign.value.unit, unit, what, assign.value.pos, source)
-    if value < minimum:
-        raise UnknownParameterError(f"{what} must be >= {minimum:g} {unit}, got {value:g}", assign.value.pos, source)
+    if value < minimum or (exclusive and value == minimum):
+        bound = ">" if exclusive else ">="
+        raise UnknownParameterError(f"{what} must be {bound} {minimum:g} {unit}, got {value:g}", assign.value.pos,
+                                    source)
     return value
 
 
@@ -346,10 +350,10 @@ def build_arm(config: ast.Config, library: Library, parameter_set: ParameterSet 
         key = (name, link_inst, "length")
         length = arm_lib.link_length
         if key in arm_args:
-            length = _arm_value(arm_args[key], "m", f"{name}.{link_inst}.length", src)
+            length = _arm_value(arm_args[key], "m", f"{name}.{link_inst}.length", src, exclusive=True)
             used_args.add(key)
-        if length <= 0:
-            raise UnknownParameterError(f"{name}.{link_inst}.length must be > 0", decl.pos, src)
+        if length <= 0:  # the arm library's default (a value in the file is refused at the value)
+            raise UnknownParameterError(f"{name}.{link_inst}.length must be > 0 m, got {length:g}", decl.pos, src)
         arm_params.append(Parameter(f"{name}.{link_inst}.length", length, "m",
                                     f"length of link {name}.{link_inst}: joint axis to the next axis or the tip",
                                     min_exclusive=0.0))

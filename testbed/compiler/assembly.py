@@ -148,6 +148,15 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
 def _resolve_names(config: ast.Config, library: Library, diags: Diagnostics) -> _Names:
     """Declarations, chain letters (numbered when a letter repeats) and wire ends -> instance names."""
     declared = _declarations(config, library, diags)
+    for name, decl in declared.items():
+        # a chain that repeats a letter has numbered instances (S1, S2); `S:` would make both one
+        # instance, joined twice, so say how to name them instead
+        repeats = max((sum(el.text == name for el in chain.elements) for chain in config.chains), default=0)
+        if repeats > 1 and library.by_letter(name) is not None:
+            count = "two" if repeats == 2 else str(repeats)
+            numbered = f"{name}1 and {name}2" if repeats == 2 else f"{name}1..{name}{repeats}"
+            diags.add(AssemblyError, f"instance {name!r} is declared, but the chain has {count} {name}: "
+                      f"declare them as {numbered}", decl.name.pos)
     letter_count: dict[str, int] = {}
     for chain in config.chains:
         for el in chain.elements:

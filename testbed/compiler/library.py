@@ -189,12 +189,26 @@ def _param(path: str, where: str, name: str, data: Any) -> ParamSpec:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _fail(path, f"{where}: value must be a number, got {value!r}")
     unit = str(data.get("unit", "dimensionless"))
-    spec = ParamSpec(name, float(value), unit, str(data.get("doc", "")), data.get("min"), data.get("min_exclusive"))
+    bounds = [_bound(path, where, key, data.get(key)) for key in ("min", "min_exclusive")]
+    spec = ParamSpec(name, float(value), unit, str(data.get("doc", "")), *bounds)
     problem = spec.check(spec.value, where)
     if problem:
         raise _fail(path, problem)
     # the unit string is read by `_si` once the parameter's uses are known
     return spec
+
+
+def _bound(path: str, where: str, key: str, bound: Any) -> float | None:
+    """A parameter's `min` / `min_exclusive`: absent, or a finite number (`min: zero` had failed
+    later as a bare TypeError naming neither the module nor the key)."""
+    if bound is None:
+        return None
+    if isinstance(bound, str) and _NUMBER_RE.fullmatch(bound.strip()):
+        return float(bound)  # YAML 1.1 reads `1e-3` as a string, as for `value`
+    if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not math.isfinite(bound):
+        # "malformed library" as the catch-all had said (and tests/test_library.py asserts), now with the key
+        raise _fail(path, f"malformed library: {where}: {key} must be a finite number, got {bound!r}")
+    return bound  # an int stays an int: model.json writes `min: 0` as the library does
 
 
 # --- library values in SI ------------------------------------------------------------
@@ -681,6 +695,11 @@ def load_parameter_set(name_or_path: str | None, library: Library) -> ParameterS
     _check_keys(str(path), "parameter set", data, {"name", "doc", "modules", "model"},
                 hint="; a parameter set has the keys name, doc, model and modules, with the values per module "
                      "type under modules, e.g. `modules: {Spring: {K: 20 N*m/rad}}`")
+    if data.get("modules") is None and data.get("model") is None:
+        # `name: x` alone is the library's values, unsaid, as an empty file was; `modules: {}`
+        # (the shipped `paper`) says so
+        raise LibraryError(f"{path}: the parameter set has no values; write them under `modules:`, e.g. "
+                           f"`modules: {{Spring: {{K: 20 N*m/rad}}}}` (or `modules: {{}}` for the library's own)")
     values: dict[tuple[str, str], float] = {}
     sections = dict(_mapping(str(path), "modules", data.get("modules")))
     if data.get("model"):

@@ -258,7 +258,7 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
         values = np.empty(len(cells))
         for k, cell in enumerate(cells):
             try:
-                values[k] = float(cell)
+                values[k] = _number(cell)
             except (TypeError, ValueError):
                 values[k] = math.nan if str(cell).strip() in ("", "nan", "NaN") else _bad(path, lines[k], mat, fname, cell)
             if not math.isfinite(values[k]):
@@ -320,6 +320,17 @@ def read_run(path: str | Path, model: CasadiModel, columns: dict[str, str] | str
     # the two agree but for the round-off of the time stamps (float32 ones too)
     measured_rate = float(rate) if rate is not None and abs(fs / rate - 1) < 1e-4 else fs
     return Run(str(path), t, u, commands, measured, measured_rate, notes)
+
+
+#: a number as a log writes one; Python's float() also takes `1_000` and non-ASCII digits
+_NUMBER = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
+
+
+def _number(cell) -> float:
+    """A cell's value; a text cell must read as a decimal number (ValueError otherwise)."""
+    if isinstance(cell, str) and not _NUMBER.fullmatch(cell.strip()):
+        raise ValueError(f"not a number: {cell!r}")
+    return float(cell)
 
 
 def _bad(path: Path, line: int, mat: bool, name: str, cell) -> float:
