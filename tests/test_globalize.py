@@ -291,6 +291,23 @@ def test_a_refined_sequence_is_not_below_its_refined_suffix():
     assert any("suffix_embedding" in r for r in seq.info["discretization"]["rounds"])
 
 
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_refined_sequence_ending_in_a_coasting_mode_is_not_below_its_refined_prefix():
+    """A user's BSA with a soft spring and a light link at t_f = 0.7 s: SEA->DEC and SEA->STG,
+    refined alone, ended at 3.0622 and 3.0566 rad/s against SEA's 3.0776 (each phase of a
+    coasting mode collapsed: the same trajectory); the refinement now refines the prefix too
+    and takes its refined trajectory where it is better."""
+    from testbed import compile_text
+
+    text = "M-S-B-C-L\nS: Spring(K = 8 N*m/rad)\nL: Link(L = 0.03 kg*m^2, L_m = 1.0 kg)\n"
+    model = compile_text(text, "soft_light.tb", params="calibrated")
+    sea = solve_launch(model, make_spec(("SEA",), tf=0.7, model=model), check=False)
+    dec = solve_launch(model, make_spec(("SEA", "DEC"), tf=0.7, model=model), check=False)
+    assert dec.objective >= sea.objective * (1 - 1e-4), (dec.objective, sea.objective)
+    assert any("prefix_refined" in r for r in dec.info["discretization"]["rounds"])
+
+
 def test_final_grid_agreement_raises_the_confidence():
     from testbed.optimal.refine import _certify_on_final_grid
     from testbed.optimal.transcription import Solution

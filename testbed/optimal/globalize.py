@@ -853,6 +853,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     if baseline is not None:  # the refinement keeps it beside the best (`testbed.optimal.refine`)
         embedded = _embedded(baseline, spec)
         sol.suffix_start = None if embedded is None else Start("suffix-embedding", embedded.phases, "warm")
+    if prefix is not None:  # the refinement refines it too, where it is feasible here as it stands
+        st = _prefixed(model, spec, p, prefix)
+        if st is not None and ocp.attained(st.phases, p, spec) is not None:
+            sol.prefix_solution = prefix
     sol.info["certificate"] = certify(sol, sol.info["starts"])
     sol.info["pid"] = os.getpid()  # which process solved it (sweeps and searches use workers)
     if rungs:

@@ -44,6 +44,14 @@ ICLOCS do, h-refines where the error is largest:
    sequence could end below its suffix refined: the clutched SEA's DEC->SEA, whose torque-source
    motor needs a fine grid for its velocity bound, 5.8583 rad/s on 10+320 intervals against
    SEA's 5.8960 (now 5.8976, DEC collapsed).  One short run per grid.
+6. The prefix is refined too where its embedding is feasible as it stands
+   (`Solution.prefix_solution`: SEA's for SEA->DEC and SEA->STG, whose last phase lets the
+   link coast): once the sequence's grid is final, the prefix is refined by itself (as
+   ``solve --sequence SEA`` refines it, near basins and all) and, where it is better, its
+   refined trajectory with the last phases at zero length is re-solved on the final grid and
+   taken, with the prefix's error estimate.  A warm track of the prefix's coarse solution,
+   as the suffix's, was not enough: a soft spring and a light link at t_f = 0.7 s ended
+   SEA->DEC at 3.0622 rad/s with the track at 3.0476, against SEA's own 3.0776.
 
 The record is ``solution.info["discretization"]``: the final grid (intervals
 per phase), the estimated discretization error (the relative objective change
@@ -138,9 +146,10 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     # the suffix sequence's solution embedded (leading phases at zero length), re-solved beside the
     # best on every grid: a multi-phase optimum refined alone could end below its suffix refined
     # (the clutched SEA's DEC->SEA: 5.8583 rad/s on 10+320 intervals against SEA's 5.8960)
-    suffix = sol.suffix_start
-    # the phases before the suffix stay at zero length: the track is the suffix's own problem on each grid
-    lead = () if suffix is None else tuple(range(len(sol.sequence) - len(sol.info["baseline"]["sequence"])))
+    n = len(sol.sequence)
+    tracks = {}  # name: (its start or, from the first refinement on, its solution; the phases held at zero)
+    if sol.suffix_start is not None:  # the phases before the suffix stay at zero length
+        tracks["suffix"] = (sol.suffix_start, tuple(range(n - len(sol.info["baseline"]["sequence"]))))
     for rnd in range(max_rounds):
         if _converged(check, changes, tol_objective, tol_simulation, tol_path):
             break
@@ -153,16 +162,21 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         # the best warm, with the near basins: on the first refinement the starts that reached
         # them (cold: a coarse grid merges basins), later their refined solutions (warm); both cores
         guesses = [current, *(sol.alternatives if rnd == 0 else tracked)]
-        results, first_check = _resolve_all(model, spec, guesses + ([suffix] if suffix is not None else []),
-                                            backoff, sol.params, runs, zero={len(guesses): lead})
-        suffix = results.pop() if suffix is not None else None  # its solution on this grid: the next guess
-        suffix_value = None if suffix is None else suffix.objective
+        names = list(tracks)
+        results, first_check = _resolve_all(model, spec, guesses + [tracks[k][0] for k in names], backoff,
+                                            sol.params, runs,
+                                            zero={len(guesses) + i: tracks[k][1] for i, k in enumerate(names)})
+        # each track's solution on this grid is its next guess (a failed one ends the track)
+        solved = dict(zip(names, results[len(guesses):]))
+        del results[len(guesses):]
+        tracks = {k: (solved[k], tracks[k][1]) for k in names if solved[k] is not None}
+        track_values = {f"{k}_embedding": v[0].objective for k, v in tracks.items()}
         found = [r for r in results if r is not None]
-        if not found and suffix is None:
+        if not found and not tracks:
             rounds.append({"grid": _grid(spec), "status": "failed"})
             break
-        # the first of equals: the warm best; the suffix's only where it is better
-        nxt = max(found + ([suffix] if suffix is not None else []), key=lambda r: r.objective)
+        # the first of equals: the warm best; a track's only where it is better
+        nxt = max(found + [v[0] for v in tracks.values()], key=lambda r: r.objective)
         if nxt is not results[0]:
             rounds.append({"grid": _grid(spec), "basin_switch": nxt.objective,
                            "from": None if results[0] is None else results[0].objective})
@@ -174,15 +188,23 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         nxt.info = {**current.info, **{k: v for k, v in nxt.info.items() if k not in current.info}}
         nxt.alternatives = []
         nxt.suffix_start = None
-        if nxt is suffix:  # the suffix's basin is the best now: it goes on as the best
-            suffix = None
+        # a track whose basin is the best now goes on as the best
+        tracks = {k: v for k, v in tracks.items() if v[0] is not nxt}
         current = nxt
         check = first_check if nxt is results[0] and first_check is not None else verify(model, current)
         rounds.append({"grid": _grid(spec), "objective": current.objective, "change": change,
                        "mismatch": check["mismatch"], "path_violation": check["path_violation"],
                        "backoff": backoff, "iterations": current.iterations, "basins": len(found),
                        "basin_values": sorted((r.objective for r in found), reverse=True),
-                       **({"suffix_embedding": suffix_value} if suffix_value is not None else {})})
+                       **track_values})
+    if sol.prefix_solution is not None:
+        current, check, taken = _floored_by_prefix(model, sol, current, check, rounds, runs,
+                                                   dict(tol_objective=tol_objective, tol_simulation=tol_simulation,
+                                                        tol_path=tol_path, max_rounds=max_rounds,
+                                                        max_intervals=max_intervals))
+        if taken is not None:  # the prefix's trajectory on this grid: its refinement's error estimate
+            change = taken["error_estimate"]
+            changes.append(change if change is not None else math.inf)
     certified = _converged(check, changes, tol_objective, tol_simulation, tol_path)
     if "effort" in current.info:  # the whole solve's Ipopt effort, refinement included
         current.info["effort"] = {"ipopt_runs": current.info["effort"]["ipopt_runs"] + runs[0],
@@ -203,6 +225,43 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         "rounds": rounds,
     }
     return current
+
+
+def _floored_by_prefix(model: CasadiModel, sol: Solution, current: Solution, check: dict, rounds: list,
+                       runs: list, options: dict) -> tuple[Solution, dict, dict | None]:
+    """Where the prefix's embedding is feasible as it stands (`Solution.prefix_solution`: SEA->DEC,
+    SEA->STG from SEA's), the refined sequence is not below the prefix refined by itself (as
+    ``solve --sequence <prefix>`` gives it): the prefix is refined with its own near basins, and
+    if it is better, its refined solution, embedded with the last phases at zero length, is
+    re-solved on the sequence's final grid (the prefix's own problem there) and taken.  Refined
+    alone, a soft spring and a light link at t_f = 0.7 s ended SEA->DEC at 3.0622 rad/s and
+    SEA->STG at 3.0566 against SEA's 3.0776: a warm track of the prefix's coarse solution (as the
+    suffix's) stayed in a lower basin (3.0476), which SEA's own refinement leaves by its near basins."""
+    from testbed.optimal.globalize import Start, embed_prefix
+
+    fine = refine(model, sol.prefix_solution, **options)
+    runs[0] += fine.info["discretization"]["ipopt_runs"]
+    record = {"prefix_refined": fine.objective, "sequence": list(fine.sequence),
+              "iterations": fine.info["discretization"]["iterations"]}
+    taken = None
+    if fine.objective > current.objective:
+        p = sol.params
+        ph = embed_prefix(fine.phases, current.sequence, reset=lambda mode, x: model.g(mode)(x, p))
+        if ph is not None:
+            trail = tuple(range(len(fine.sequence), len(current.sequence)))
+            cand, k = _resolve(model, current.spec, Start("prefix-refined", ph, "warm"), 0.0, p, trail)
+            runs[0] += k
+            record["embedded"] = None if cand is None else cand.objective
+            if cand is not None and cand.objective > current.objective:
+                cand.info = {**current.info, **{key: v for key, v in cand.info.items() if key not in current.info}}
+                cand.alternatives, cand.suffix_start, cand.prefix_solution = [], None, None
+                current, check = cand, verify(model, cand)
+                taken = fine.info["discretization"]
+                record.update(objective=cand.objective, mismatch=check["mismatch"],
+                              path_violation=check["path_violation"], grid=_grid(cand.spec),
+                              iterations=record["iterations"] + cand.iterations)
+    rounds.append(record)
+    return current, check, taken
 
 
 def _backs_off(rounds: list, spec: OcpSpec, changes: list, tol_objective: float, tol_path: float,

@@ -205,6 +205,10 @@ class Solution:
     #: the suffix sequence's solution with the leading phases at zero length (a `globalize.Start`):
     #: the mesh refinement re-solves it on every grid, so the refined value is not below the suffix's
     suffix_start: object = field(repr=False, default=None)
+    #: the prefix sequence's solution, where its embedding (the last phases at zero length) is
+    #: feasible as it stands (SEA's for SEA->DEC): the refinement refines it too, and the refined
+    #: sequence is not below it (`testbed.optimal.refine`)
+    prefix_solution: "Solution | None" = field(repr=False, default=None)
     #: a stiff problem's optimum on its screening grid, which this one was lifted from
     #: (`testbed.optimal.globalize.optimize`); None otherwise
     screened: "Solution | None" = field(repr=False, default=None)
