@@ -457,3 +457,21 @@ def test_shared_optima_give_a_suffix_already_globalized_the_same_answer(bsa_cal,
         optimize(bsa_cal, make_spec(("BRK", "SEA"), tf=0.3, model=bsa_cal))
         shared = [sol for key, sol in globalize._SHARED[-1].items() if sol.sequence == ("SEA",)]
         assert len(shared) == 1 and shared[0].objective == alone.objective
+
+
+def test_a_free_final_time_stops_where_a_rollout_peaks():
+    """M-B-C-S-L (torque-source motor), brake and clutch engaged from q0 = 30 deg, t_f <= 0.5 s:
+    the link swings on the spring, passes 0.719 rad/s at 0.089 s and is stopped by friction by
+    0.3 s.  Every rollout ran to 0.5 or 0.3 s and Ipopt never shortened one: -0.0065 rad/s with
+    "confidence high", below the 0.7192 that t_f <= 0.2 s gives (a larger bound cannot give less)."""
+    import math
+
+    from testbed import compile_text
+
+    model = compile_text("M-B-C-S-L\nM: Motor(source = torque)\nS: Spring(input = b)\nL: Link(a = rigid)\n",
+                         "c02.tb", params="calibrated")
+    mode = next(m.name for m in model.modes if set(m.engaged) == {"B", "C"})
+    wide = solve_launch(model, make_spec((mode,), tf_max=0.5, q0=math.radians(30), model=model), refine=False)
+    short = solve_launch(model, make_spec((mode,), tf_max=0.2, q0=math.radians(30), model=model), refine=False)
+    assert wide.objective >= short.objective * (1 - 1e-3) and wide.objective > 0.7, (wide.objective, short.objective)
+    assert any(r["start"].endswith("/peak") for r in wide.info["starts"])

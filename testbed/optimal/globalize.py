@@ -41,7 +41,10 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    first phase (for a fraction of the horizon or the full-charge time
    phi_max / u_max), then hold, push at u_max or pump at resonance (motor
    velocity in phase with the spring output), clipped to the theta / phi
-   bounds; a shorter horizon too when t_f is free.  They are ranked so the
+   bounds; a shorter horizon too when t_f is free, and (free t_f) the rollout
+   whose objective speed peaks highest inside its last phase stopped at that
+   peak (`_stopped_at_peak`: a link swinging back had kept every start at the
+   horizon, stopped by friction).  They are ranked so the
    first few differ in structure and alternate the charge direction.  For a
    torque-source motor the same laws are tracked by tau_m = tau_s +
    J_m (u_des - theta_dot) / 10 ms.
@@ -926,13 +929,50 @@ def _rollout_plan(model: CasadiModel, p: np.ndarray, spec: OcpSpec, n_starts: in
     n_roll = n_starts if not structural else max(min(n_starts, 4), n_starts // 2)
     rolls = _distinct(rollout_starts(model, p, spec, n_max=n_roll))[0]
     if spec.tf is None:  # free t_f: the L-BFGS runs reached no better basin (three q0 = 30 deg problems)
-        return rolls
+        return rolls + _stopped_at_peak(model, p, spec, rolls)
     # the best-ranked laws go to both Hessians, in the place of the last two exact-Hessian runs
     # (a sweep's point, continued from its neighbour: of all but two; a lone solve keeps four
     # at least: with two, SEA at t_f = 0.5 s on 256 intervals lost the 4.2379 basin, 3.6968)
     keep = 2 if continued else min(len(rolls), LBFGS_STARTS)
     return rolls[:max(keep, len(rolls) - 2)] + [Start(st.label + "/lbfgs", st.phases, "lbfgs")
                                                  for st in rolls[:min(LBFGS_STARTS, n_starts)]]
+
+
+#: a free-t_f rollout whose objective speed peaks this much (relative) above its end value, before
+#: 90 % of its last phase, also gives a start that stops there
+PEAK_GAIN = 0.01
+
+
+def _stopped_at_peak(model: CasadiModel, p: np.ndarray, spec: OcpSpec, rolls: list[Start]) -> list[Start]:
+    """With a free t_f, the rollout whose speed in the objective's direction peaks highest inside
+    its last phase, stopped at that peak (at most one start).  Every rollout ran to the horizon
+    or 0.6 of it, and Ipopt did not shorten them: a link swinging on a spring whose input is
+    held (M-B-C-S-L, brake and clutch engaged, q0 = 30 deg, t_f <= 0.5 s) passes 0.719 rad/s at
+    0.089 s and is stopped by friction at the bottom by 0.3 s; all 15 starts ended there, at
+    -0.0065 rad/s, with "confidence high"."""
+    data = spec_data(model, spec, p)
+    if data.objective is not None:  # a model Function (an arm's tip): not a state's velocity
+        return []
+    d = spec.objective_direction
+    best = None
+    for st in rolls:
+        last = st.phases[-1]
+        if last.duration <= 0 or len(last.t) < 3:
+            continue
+        v = d * last.x[:, data.vidx]
+        k = int(np.argmax(v))
+        if 0 < k and last.t[k] < 0.9 * last.duration and v[k] - v[-1] > PEAK_GAIN * abs(v[k]) and \
+                (best is None or v[k] > best[0]):
+            best = (float(v[k]), st, k)
+    if best is None:
+        return []
+    _, st, k = best
+    last = st.phases[-1]
+    T = float(last.t[k])
+    keep = last.tu < T
+    cut = PhaseTrajectory(last.mode, T, last.t[:k + 1].copy(), last.x[:k + 1].copy(), last.tu[keep].copy(),
+                          last.u[keep].copy() if keep.any() else last.u[:1].copy())
+    return [Start(st.label + "/peak", [*st.phases[:-1], cut], st.variant)]
 
 
 def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine,
