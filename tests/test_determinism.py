@@ -116,3 +116,27 @@ def test_a_finished_tasks_core_goes_to_another_tasks_nested_map():
 
     with pytest.raises(ZeroDivisionError):  # the caller's error, once the jobs are collected
         fork_map([lambda: 1, lambda: 2], n=2, while_waiting=lambda: 1 / 0)
+
+
+def _nested_deep(k):
+    import time
+
+    from testbed.optimal.parallel import fork_map
+
+    def inner(j):
+        time.sleep(0.01 * (j % 3))
+        return fork_map([lambda m=m: (k, j, m) for m in range(3)])
+
+    return fork_map([lambda j=j: inner(j) for j in range(5)])
+
+
+@pytest.mark.parametrize("n", [3, 4, 8])
+def test_more_workers_than_two_keep_every_result(n):
+    """TESTBED_WORKERS=3 (or more) had been "internal error: KeyError: 7": a helper's own helper
+    reported done on the map's queue and ended its caller's wait before every result was in
+    (and a helper that finished first had its helpers killed with it)."""
+    from testbed.optimal.parallel import fork_map
+
+    for _ in range(3):
+        out = fork_map([lambda k=k: _nested_deep(k) for k in range(4)], n=n)
+        assert out == [[[(k, j, m) for m in range(3)] for j in range(5)] for k in range(4)]

@@ -142,6 +142,8 @@ class _Map:
         self.tasks = tasks
         self.next = tree.ctx.Value("i", 0)
         self.results = tree.ctx.SimpleQueue()
+        # every helper of this map, also those a helper forked: each says on `results` when done
+        self.spawned = tree.ctx.Value("i", 0)
 
     def take(self) -> int:
         with self.next.get_lock():
@@ -155,6 +157,8 @@ class _Map:
 
 def _spawn(tree: _Tree, job: _Map):
     """Fork a helper that runs `job`'s remaining tasks, then gives its core back."""
+    with job.spawned.get_lock():
+        job.spawned.value += 1
     proc = tree.ctx.Process(target=_helper, args=(tree, job), daemon=False)
     proc.start()
     return proc
@@ -179,11 +183,15 @@ def _helper(tree: _Tree, job: _Map) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     _TREE = tree
+    subs = []
     try:
-        _loop(tree, job, lambda i, ok, value: job.results.put((i, ok, tree.stash(value))))
+        subs = _loop(tree, job, lambda i, ok, value: job.results.put((i, ok, tree.stash(value))))
     finally:
         job.results.put(None)  # this helper is done
         tree.idle.release()
+    # the helpers it forked die with it (`_die_with_parent`): it waits for them, on no core
+    for proc in subs:
+        proc.join()
 
 
 def _loop(tree: _Tree, job: _Map, emit) -> list:
@@ -227,8 +235,12 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True,
         if helpers:
             if lend:
                 tree.idle.release()  # this core waits: lend it
+            # until every task's result is in and every helper of the map (its helpers' own
+            # helpers too, which report here) is done: counting only this process's helpers, a
+            # helper's helper finishing first had ended the wait early (TESTBED_WORKERS=3:
+            # "internal error: KeyError: 7"); once every result is in, no helper is forked any more
             done = 0
-            while done < len(helpers):
+            while done < job.spawned.value or len(out) < len(tasks):
                 msg = job.results.get()
                 if msg is None:
                     done += 1
