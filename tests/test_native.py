@@ -3,6 +3,9 @@ CasADi's virtual machine, the same optimum, a disk cache, and a fallback where n
 
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
 import pytest
 
@@ -170,3 +173,24 @@ def test_the_phases_of_an_nlp_compile_side_by_side(bsa_cal, fresh, monkeypatch):
     for a, b in zip(blocks, again):
         args = [rng.normal(size=a.rows_fn.size_in(i)) for i in range(a.rows_fn.n_in())]
         assert np.array_equal(np.array(a.rows_fn(*args)), np.array(b.rows_fn(*args)))
+
+
+def test_a_library_cut_short_in_the_cache_is_compiled_again(tmp_path):
+    """A truncated library in the native cache (a full disk, an interrupted copy) had crashed every
+    run with SIGBUS inside the loader (exit 135, no message): it is now found whole or compiled
+    again, in a separate process so a crash would fail this test rather than the suite."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path), "TESTBED_CACHE_DIR": str(tmp_path / "models")}
+    cmd = [sys.executable, "-m", "testbed", "solve", str(CONFIGS / "sea.tb"), "--sequence", "SEA", "--tf", "0.3",
+           "--no-refine", "--json"]
+    first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert first.returncode == 0, first.stderr
+    libs = list((tmp_path / "models" / "native").glob("*.so"))
+    assert libs
+    for lib in libs:
+        os.truncate(lib, 10000)
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["objective"] == json.loads(first.stdout)["objective"]

@@ -101,6 +101,9 @@ def native_all(groups: Sequence[Sequence[ca.Function]]) -> list[list[ca.Function
             key, source = plan
             if key not in _LOADED:
                 library = running.pop(key).result() if key in running else _library(key, source)
+                if not intact(library):  # cut short after it was checked or compiled: once more
+                    library.unlink(missing_ok=True)
+                    library = _library(key, source)
                 try:
                     _LOADED[key] = _load(group, library)
                 except RuntimeError:  # a damaged file in the folder: compiled again once
@@ -159,12 +162,43 @@ def _folder() -> Path:
 
 
 def _library(key: str, source: str) -> Path:
-    """The shared library of `source`: from the folder if there, else compiled into it."""
+    """The shared library of `source`: from the folder if there (and whole), else compiled into it."""
     library = _folder() / f"{key}.so"
     if library.is_file():
-        mark_used(library)
-        return library
+        if intact(library):
+            mark_used(library)
+            return library
+        library.unlink(missing_ok=True)  # cut short (a full disk, an interrupted copy): compiled again
     return _Compile(key, source).result()
+
+
+def intact(library: Path) -> bool:
+    """False for an ELF library cut short: its program or section header table ends beyond the
+    file.  Loading such a file is not an error CasADi can raise: the process dies of SIGBUS when
+    the loader touches the missing pages (a truncated library in the cache had crashed every run,
+    exit 135, without a word).  Other damage (not an ELF file at all) is `ca.external`'s error.
+
+    >>> intact(Path("/nonexistent.so"))
+    False
+    """
+    try:
+        size = library.stat().st_size
+        with open(library, "rb") as f:
+            head = f.read(64)
+    except OSError:
+        return False
+    if head[:4] != b"\x7fELF" or len(head) < 52:
+        return True  # not ELF (another platform's format, or garbage `ca.external` refuses)
+    order = "<" if head[5] == 1 else ">"
+    import struct
+
+    if head[4] == 2 and len(head) >= 64:  # 64-bit
+        phoff, shoff = struct.unpack_from(order + "QQ", head, 0x20)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from(order + "HHHH", head, 0x36)
+    else:  # 32-bit
+        phoff, shoff = struct.unpack_from(order + "II", head, 0x1C)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from(order + "HHHH", head, 0x2A)
+    return phoff + phentsize * phnum <= size and shoff + shentsize * shnum <= size
 
 
 class _Compile:
