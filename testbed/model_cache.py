@@ -86,7 +86,7 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
     """`testbed.compiler.compile_file`, through the on-disk cache (see the module docstring)."""
     folder = cache_dir()
     key = model_key(path, params, hysteresis, libraries) if folder is not None else None
-    if key is not None and (folder / key / "model.json").is_file():
+    if key is not None and _cached(folder / key):
         try:
             model = load_model(folder / key)
             mark_used(folder / key)
@@ -102,15 +102,34 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
     return model
 
 
+def _cached(entry: Path) -> bool:
+    """Whether `entry` holds a saved model; False also where the folder cannot be read (an
+    unreadable cache, a name too long for the file system: they had stopped the command)."""
+    try:
+        return (entry / "model.json").is_file()
+    except OSError:
+        return False
+
+
 def _store(model: CasadiModel, folder: Path, key: str) -> None:
-    """Save `model` as ``folder/key`` (written aside and renamed: a reader never sees half)."""
+    """Save `model` as ``folder/key`` (written aside and renamed: a reader never sees half).
+    Any failure only means no caching: CasADi's ``Function.save`` raises a RuntimeError where the
+    system refuses a file (a path too long, not UTF-8), which had been an internal error; a folder
+    of an earlier entry without its ``model.json`` (a full disk) is replaced, not kept forever."""
+    tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=folder))
         model.save(tmp)
+        if (folder / key).is_dir() and not _cached(folder / key):  # damaged: this one replaces it
+            shutil.rmtree(folder / key, ignore_errors=True)
         try:
             tmp.rename(folder / key)
+            tmp = None
         except OSError:  # another process stored it first
-            shutil.rmtree(tmp, ignore_errors=True)
-    except OSError:
+            pass
+    except (OSError, RuntimeError):
         pass
+    finally:
+        if tmp is not None:  # what was written aside goes (a full disk had left it for an hour)
+            shutil.rmtree(tmp, ignore_errors=True)

@@ -38,16 +38,22 @@ def user_cache(kind: str) -> Path | None:
     `testbed.optimal.native`), or None when ``TESTBED_CACHE=0``.
 
     ``TESTBED_CACHE_DIR`` moves the cache: the models are kept in it, the other kinds in a folder
-    of that name inside it.  By default: ``$XDG_CACHE_HOME/testbed/<kind>``, or
-    ``~/.cache/testbed/<kind>``.
+    of that name inside it.  By default: ``$XDG_CACHE_HOME/testbed/<kind>`` (an absolute one), or
+    ``~/.cache/testbed/<kind>``; None where there is no home folder either.
     """
     if os.environ.get("TESTBED_CACHE", "1").strip().lower() in ("0", "no", "off", "false"):
         return None
     if os.environ.get("TESTBED_CACHE_DIR"):
-        moved = Path(os.environ["TESTBED_CACHE_DIR"])
+        moved = Path(os.path.expanduser(os.environ["TESTBED_CACHE_DIR"]))  # '~/x' quoted: the home's
         return moved if kind == "models" else moved / kind
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "testbed" / kind
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    if os.path.isabs(xdg):  # a relative one is ignored, as the XDG specification says
+        return Path(xdg) / "testbed" / kind
+    home = os.path.expanduser("~")
+    if os.environ.get("HOME") == "" or not os.path.isabs(home) or not os.path.isdir(home):
+        return None  # HOME empty (Python reads it as /) or missing: no cache, not /.cache
+        return None
+    return Path(home) / ".cache" / "testbed" / kind
 
 
 #: the entries a cache keeps, the most recently used: a compiled model is about 110 KB, a native

@@ -610,3 +610,29 @@ def test_a_sweeps_json_says_the_unit_of_its_values(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["kind"] == "q0" and out["unit"] == "rad"
     assert out["results"][0]["values"] == pytest.approx([0.5235987756])
+
+
+def test_a_closed_stdout_or_an_ascii_terminal_is_not_a_bug(tmp_path):
+    """`testbed solve ... >&-` (Python makes stdout None) and PYTHONIOENCODING=ascii ('→' in
+    BRK→SEA) had been internal errors after the whole solve."""
+    cmd = [sys.executable, "-m", "testbed", "solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,SEA", "--tf", "0.3",
+           "--no-refine"]
+    closed = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path,
+                            timeout=300, preexec_fn=lambda: os.close(1))
+    assert closed.returncode == 0, closed.stderr
+    ascii_ = subprocess.run(cmd, capture_output=True, text=True, env={**_env(), "PYTHONIOENCODING": "ascii"},
+                            cwd=tmp_path, timeout=300)
+    assert ascii_.returncode == 0, ascii_.stderr
+    assert "BRK?SEA" in ascii_.stdout
+
+
+def test_testbed_debug_0_is_off(monkeypatch, capsys):
+    """TESTBED_DEBUG=0 (or off) had turned raw tracebacks on: any non-empty value did."""
+    cli = sys.modules["testbed.cli.main"]  # the module (testbed.cli.main is also the function's name)
+    monkeypatch.setattr(cli, "_run", lambda argv: 1 / 0)
+    for value in ("0", "off", "false", "no", ""):
+        monkeypatch.setenv("TESTBED_DEBUG", value)
+        assert main([]) == 70 and "internal error: ZeroDivisionError" in capsys.readouterr().err
+    monkeypatch.setenv("TESTBED_DEBUG", "1")
+    with pytest.raises(ZeroDivisionError):
+        main([])

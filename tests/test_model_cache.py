@@ -132,3 +132,57 @@ def test_the_caches_keep_their_most_recently_used_entries(tmp_path, monkeypatch)
     assert resources.prune_cache("native", keep=2) == 3  # two entries and the interrupted run's folder
     assert sorted(p.name for p in so.iterdir()) == sorted([f"{2:032x}.so", f"{3:032x}.so", "notes.txt",
                                                            new_aside.name])
+
+
+def test_a_cache_the_system_refuses_only_means_no_caching(tmp_path, monkeypatch):
+    """CasADi's Function.save raises a RuntimeError where the system refuses a file (a path too long,
+    not UTF-8): an internal error on every run; an entry folder that cannot be read stopped the
+    command (exit 2) though the docstring promises "only means no caching"; an entry left without
+    its model.json (a full disk) was never replaced, so every run compiled again."""
+    import testbed.model_cache as mc
+
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = tmp_path / "bsa.tb"
+    cfg.write_text("M-S-B-C-L\n")
+    key = model_key(cfg, "calibrated")
+
+    def refuse(self, folder):
+        raise RuntimeError("Error opening stream ''")
+
+    with monkeypatch.context() as m:
+        m.setattr(mc.CasadiModel, "save", refuse)
+        model = compile_cached(cfg, params="calibrated")  # compiled, not stored, nothing left aside
+    assert model.mode_names == ["DEC", "SEA", "STG", "BRK"]
+    assert [p.name for p in (tmp_path / "cache").iterdir()] == []
+
+    def unreadable(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    with monkeypatch.context() as m:
+        m.setattr(mc.Path, "is_file", unreadable)
+        assert compile_cached(cfg, params="calibrated").mode_names == model.mode_names
+
+    (tmp_path / "cache" / key).mkdir(parents=True, exist_ok=True)  # an entry without its model.json
+    for f in (tmp_path / "cache" / key).iterdir():
+        f.unlink()
+    compile_cached(cfg, params="calibrated")
+    assert (tmp_path / "cache" / key / "model.json").is_file()  # replaced
+
+
+def test_the_cache_lives_under_an_absolute_folder_or_nowhere(tmp_path, monkeypatch):
+    """A relative XDG_CACHE_HOME had made a cache in the current folder (the XDG specification
+    says to ignore it), HOME empty one in /.cache, TESTBED_CACHE_DIR='~/x' a folder named '~'."""
+    from testbed.resources import user_cache
+
+    monkeypatch.delenv("TESTBED_CACHE_DIR", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("XDG_CACHE_HOME", "rel")
+    assert user_cache("native") == tmp_path / ".cache" / "testbed" / "native"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert user_cache("models") == tmp_path / "xdg" / "testbed" / "models"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", "")
+    assert user_cache("models") is None
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("TESTBED_CACHE_DIR", "~/x")
+    assert user_cache("models") == tmp_path / "x"

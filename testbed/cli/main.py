@@ -449,8 +449,29 @@ EXIT_CLOSED_PIPE = 141
 EXIT_INTERRUPTED = 130
 
 
+def _debug() -> bool:
+    """``TESTBED_DEBUG`` set to anything but 0/no/off/false (``=0`` had turned tracebacks on)."""
+    return os.environ.get("TESTBED_DEBUG", "").strip().lower() not in ("", "0", "no", "off", "false")
+
+
+def _usable_streams() -> None:
+    """stdout and stderr that can take what testbed prints: a closed one (``>&-``: Python makes it
+    None) discards it, and characters the terminal's encoding lacks (``→`` with
+    ``PYTHONIOENCODING=ascii``) are replaced, not an internal error after the whole solve."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is None:
+            setattr(sys, name, open(os.devnull, "w", encoding="utf-8"))
+        elif hasattr(stream, "reconfigure") and (getattr(stream, "errors", None) or "strict") == "strict":
+            try:
+                stream.reconfigure(errors="replace")
+            except (ValueError, OSError):  # pragma: no cover - a stream that cannot change
+                pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; return its exit code (0, a `TestbedError`'s, 70 for a bug, 141 for a closed pipe)."""
+    _usable_streams()
     try:
         code = _run(argv)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
@@ -464,7 +485,7 @@ def main(argv: list[str] | None = None) -> int:
             pass
         return EXIT_CLOSED_PIPE
     except Exception as exc:
-        if os.environ.get("TESTBED_DEBUG"):
+        if _debug():
             raise
         return _bug(exc)
 
@@ -486,7 +507,7 @@ def _run(argv: list[str] | None) -> int:
         code = EXIT_INTERRUPTED
     except OSError as exc:
         refused = exc.filename is not None or exc.errno in SYSTEM_REFUSALS
-        if isinstance(exc, BrokenPipeError) or not refused or os.environ.get("TESTBED_DEBUG"):
+        if isinstance(exc, BrokenPipeError) or not refused or _debug():
             raise  # the closed pipe is `main`'s; any other error about no file is a bug of testbed's
         # a file or folder the system refused (a full disk, a read-only or special file system)
         error = OutputError(f"cannot write or read '{exc.filename}': {exc.strerror or exc}" if exc.filename
