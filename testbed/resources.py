@@ -41,7 +41,7 @@ def user_cache(kind: str) -> Path | None:
     of that name inside it.  By default: ``$XDG_CACHE_HOME/testbed/<kind>`` (an absolute one), or
     ``~/.cache/testbed/<kind>``; None where there is no home folder either.
     """
-    if os.environ.get("TESTBED_CACHE", "1").strip().lower() in ("0", "no", "off", "false"):
+    if os.environ.get("TESTBED_CACHE", "1").strip().lower() in ("0", "no", "off", "false", "disable", "disabled"):
         return None
     if os.environ.get("TESTBED_CACHE_DIR"):
         moved = Path(os.path.expanduser(os.environ["TESTBED_CACHE_DIR"]))  # '~/x' quoted: the home's

@@ -140,3 +140,15 @@ def test_more_workers_than_two_keep_every_result(n):
     for _ in range(3):
         out = fork_map([lambda k=k: _nested_deep(k) for k in range(4)], n=n)
         assert out == [[[(k, j, m) for m in range(3)] for j in range(5)] for k in range(4)]
+
+
+def test_a_bad_testbed_workers_is_said(monkeypatch, capsys):
+    """TESTBED_WORKERS=abc, 1.5, 0 or -1 had silently meant one process."""
+    import testbed.optimal.parallel as parallel
+
+    monkeypatch.setattr(parallel, "_WARNED", [])
+    monkeypatch.setenv("TESTBED_WORKERS", "abc")
+    assert parallel.workers() == 1 and parallel.workers() == 1
+    assert capsys.readouterr().err.count("TESTBED_WORKERS='abc' is not a whole number of at least 1") == 1
+    monkeypatch.setenv("TESTBED_WORKERS", "3")
+    assert parallel.workers() == 3

@@ -55,6 +55,7 @@ from typing import Callable, Sequence, TypeVar
 T = TypeVar("T")
 
 _ONE: list = []  # `in_this_process` is active
+_WARNED: list = []  # a bad TESTBED_WORKERS was said
 
 
 def workers() -> int:
@@ -70,9 +71,16 @@ def workers() -> int:
     env = os.environ.get("TESTBED_WORKERS", "").strip()
     if env:
         try:
-            return max(1, int(env))
+            n = int(env)
         except ValueError:
+            n = 0
+        if n < 1:  # said once: it had silently meant one process
+            if not _WARNED:
+                _WARNED.append(env)
+                print(f"warning: TESTBED_WORKERS={env!r} is not a whole number of at least 1; using 1",
+                      file=sys.stderr)
             return 1
+        return n
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
