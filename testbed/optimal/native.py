@@ -212,9 +212,13 @@ class _Compile:
         self.cc, self.library = cc, _folder() / f"{key}.so"
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=self.library.parent))
         c_file, self.built = self.tmp / "functions.c", self.tmp / "functions.so"
-        c_file.write_text(source)
-        self.proc = subprocess.Popen([cc, *FLAGS, "-o", str(self.built), str(c_file), "-lm"],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            c_file.write_text(source)
+            self.proc = subprocess.Popen([cc, *FLAGS, "-o", str(self.built), str(c_file), "-lm"],
+                                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        except BaseException:  # a full disk: nothing is left aside (it had stayed for an hour)
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
 
     def result(self) -> Path:
         """Wait for the compiler; the library's path (`OSError` with its message if it failed)."""
