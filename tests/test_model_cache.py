@@ -155,8 +155,12 @@ def test_a_cache_the_system_refuses_only_means_no_caching(tmp_path, monkeypatch)
     assert model.mode_names == ["DEC", "SEA", "STG", "BRK"]
     assert [p.name for p in (tmp_path / "cache").iterdir()] == []
 
-    def unreadable(self):
-        raise PermissionError(13, "Permission denied", str(self))
+    real_is_file = mc.Path.is_file
+
+    def unreadable(self):  # the cache's folders only (an installed package reads its own files)
+        if str(self).startswith(str(tmp_path / "cache")):
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_is_file(self)
 
     with monkeypatch.context() as m:
         m.setattr(mc.Path, "is_file", unreadable)
