@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from testbed.optimal.transcription import kkt_solver_options
+from testbed.optimal.transcription import kkt_library, kkt_solver_options
 
-from testbed.optimal import _kkt  # noqa: E402
 I = ctypes.c_int
 
 
@@ -28,7 +27,7 @@ class Factor:
     """The MA27-convention calls as Ipopt makes them: analysis, factorization, solves."""
 
     def __init__(self, K, pivtol: float = 1e-8):
-        lib = ctypes.CDLL(_kkt.__file__)
+        lib = ctypes.CDLL(kkt_library())
         Ku = sp.triu(sp.csc_matrix(K)).tocoo()
         n, nz = Ku.shape[0], Ku.nnz
         self.n = n

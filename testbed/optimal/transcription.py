@@ -40,6 +40,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
@@ -121,13 +123,37 @@ def kkt_solver_options() -> dict:
         raise RequestError(f"TESTBED_LINEAR_SOLVER={choice!r}: expected one of {', '.join(LINEAR_SOLVERS)}")
     if choice == "mumps":
         return {"linear_solver": "mumps"}
+    return {"linear_solver": "ma27", "hsllib": kkt_library()}
+
+
+def kkt_library() -> str:
+    """The compiled KKT factorization's file: this package's, or, for a checkout used from its own
+    folder (``python -m pytest tests`` or ``python -m testbed`` in a clone, whose source tree then
+    comes first on the path and has no compiled files), the installed distribution's.
+
+    Raises
+    ------
+    RequestError
+        Neither is there (a checkout used without ``pip install``).
+    """
     try:
         from testbed.optimal import _kkt
+
+        return _kkt.__file__
     except ImportError as exc:
-        raise RequestError("testbed's KKT factorization (testbed/optimal/kkt.c) is not compiled: install the "
-                           "package with `pip install .` (or `pip install -e .`), or set "
-                           f"TESTBED_LINEAR_SOLVER=mumps ({exc})") from None
-    return {"linear_solver": "ma27", "hsllib": _kkt.__file__}
+        reason = exc
+    try:
+        from importlib.metadata import PackageNotFoundError, distribution
+
+        files = distribution("testbed").files or []
+        found = [f for f in files if f.name.startswith("_kkt.") and f.parent.name == "optimal"]
+        if found and Path(found[0].locate()).is_file():
+            return str(found[0].locate())
+    except (PackageNotFoundError, OSError):
+        pass
+    raise RequestError("testbed's KKT factorization (testbed/optimal/kkt.c) is not compiled: install the "
+                       "package with `pip install .` (or `pip install -e .`), or set "
+                       f"TESTBED_LINEAR_SOLVER=mumps ({reason})")
 
 
 def pin_linear_solver_threads(n: int = 1) -> None:
