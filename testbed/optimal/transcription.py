@@ -142,15 +142,19 @@ def kkt_library() -> str:
         return _kkt.__file__
     except ImportError as exc:
         reason = exc
-    try:
-        from importlib.metadata import PackageNotFoundError, distribution
+    from importlib.metadata import distributions
 
-        files = distribution("testbed").files or []
-        found = [f for f in files if f.name.startswith("_kkt.") and f.parent.name == "optimal"]
-        if found and Path(found[0].locate()).is_file():
-            return str(found[0].locate())
-    except (PackageNotFoundError, OSError):
-        pass
+    # every installed copy's record: the checkout's own build metadata (testbed.egg-info) comes
+    # first on the path there and lists no compiled file
+    for dist in distributions(name="testbed"):
+        for f in dist.files or []:
+            if f.name.startswith("_kkt.") and f.parent.name == "optimal":
+                try:
+                    path = Path(f.locate())
+                    if path.is_file():
+                        return str(path)
+                except OSError:
+                    pass
     raise RequestError("testbed's KKT factorization (testbed/optimal/kkt.c) is not compiled: install the "
                        "package with `pip install .` (or `pip install -e .`), or set "
                        f"TESTBED_LINEAR_SOLVER=mumps ({reason})")
