@@ -220,7 +220,7 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
                    title=f"from $q_0$ at rest, free $t_f \\leq$ {DEFAULT_TF_MAX:g} s ({rep.params})",
                    ylabel=r"falling speed $-\dot q(t_f)$ [rad/s]", yscale=-1.0,
                    labels=[f"BSA {sequence_label(rep.q0[0].sequence)} (paper)", "SEA only (BSA in SEA mode)"]
-                          + ([f"BSA {sequence_label(rep.extra['q0 BRK->SEA'].sequence)} (search's best)"]
+                          + ([f"BSA {sequence_label(rep.extra['q0 BRK->SEA'].sequence)} (search's best at 30 deg)"]
                              if "q0 BRK->SEA" in rep.extra else [])),
     ]
     model = model if model is not None else model_from_source(DEFAULT_CONFIG, rep.params)
