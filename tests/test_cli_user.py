@@ -55,6 +55,7 @@ def test_unreachable_scheduler_names_its_address(tmp_path, capsys):
     assert f"cannot reach the Dask scheduler at {address}" in err
     assert "internal error" not in err
     assert elapsed < 25  # not distributed's 30 s default
+    assert not (tmp_path / "s.csv").exists()  # no header-only table is left
 
 
 # --- item 5: --c needs a directory -------------------------------------------------------

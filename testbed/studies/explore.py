@@ -351,6 +351,9 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
     todo = [p for p in study.points if p.key not in done_rows]
     if limit is not None:
         todo = todo[:limit]
+    own = client is None and scheduler is not None and bool(todo)
+    if own:  # before the table is made: an unreachable scheduler had left a header-only file
+        client = connect(scheduler)
     with IncrementalCsv(study.output, COLUMNS, resume=True) as out, \
             progress_bar(f"study {study.name}", quiet=not progress) as update:
 
@@ -366,8 +369,6 @@ def run_study(study: Study, workers: int | None = None, scheduler: str | None = 
         elif client is not None or scheduler is not None:
             from distributed import as_completed as dask_completed
 
-            own = client is None
-            client = client if client is not None else connect(scheduler)
             try:
                 futures = client.map(solve_point, todo, pure=False)
                 for k, fut in enumerate(dask_completed(futures), start=1):
