@@ -31,14 +31,14 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
 from testbed.model import CasadiModel
-from testbed.naming import parse_sequence, repeat_refusal, sequence_id
+from testbed.naming import repeat_refusal, sequence_id
 from testbed.optimal.globalize import Start, embed, prepend_rest, rest_holding, solve_point
 from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solution, build_ocp
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.audit import energy_audit
 from testbed.optimal.parallel import fork_map
-from testbed.optimal.problem import check_count, check_horizon, params_vector
+from testbed.optimal.problem import check_count, check_horizon, params_vector, sequence_arg
 from testbed.optimal.simulate import rk4_step, segments_of, simulate
 
 OBJECTIVE_FUNCTION = "throw_objective"
@@ -145,17 +145,7 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
 
 def joint_sequence(joint, modes) -> tuple[str, ...]:
     """One joint's sequence: a string ``"BRK,SEA"`` (as on the command line) or mode names."""
-    if isinstance(modes, str):
-        return parse_sequence(modes)
-    if isinstance(modes, (bytes, Mapping)) or not hasattr(modes, "__iter__"):
-        raise RequestError(f"joint {joint}: the mode sequence must be mode names, e.g. ('BRK', 'SEA') or "
-                           f"'BRK,SEA', got {modes!r}")
-    seq = tuple(modes)
-    bad = [m for m in seq if not isinstance(m, str)]
-    if bad:
-        raise RequestError(f"joint {joint}: the mode sequence must be mode names, e.g. ('BRK', 'SEA') or "
-                           f"'BRK,SEA', got {modes!r}")
-    return seq
+    return sequence_arg(modes, f"joint {joint}: the mode sequence")
 
 
 def check_sequences(model: CasadiModel, sequences) -> None:
