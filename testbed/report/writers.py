@@ -173,17 +173,12 @@ def early_commands(model: CasadiModel, sol: Solution) -> list[tuple[str, bool, f
     17.7 ms before SEA, whose clutch engages 23 ms after its command).  The table holds such
     a command from t = 0, so the switch acts that much late."""
     val = dict(zip(model.param_names, sol.params))
-    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
-    kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
     out = []
     for sw in model.switches:
         on = [sw.name in set(model.mode(m).engaged) for m in sol.sequence]
-        for a, b in zip(kept[:-1], kept[1:]):
-            if on[b] != on[a]:
-                name = sw.delay_engage if on[b] else sw.delay_release
-                t = starts[b] - (float(val[name]) if name else 0.0)
-                if t < -1e-9:
-                    out.append((sw.name, on[b], float(t)))
+        edges = _command_edges(sol, on, float(val[sw.delay_engage]) if sw.delay_engage else 0.0,
+                               float(val[sw.delay_release]) if sw.delay_release else 0.0)
+        out += [(sw.name, new, float(t)) for t, new in edges if t < -1e-9]
     return out
 
 
@@ -289,17 +284,20 @@ def _command(sol: Solution, t: np.ndarray, on: list[bool], delay_engage: float, 
     """One switch's 0/1 command at times t: every change of its state between phases
     (zero-length phases skipped) is commanded the direction's delay earlier, on the sample
     nearest to that time (samples `dt` apart; the first at or after it was up to a period late)."""
-    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
     kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
-    state = on[kept[0]]
-    edges = []
-    for a, b in zip(kept[:-1], kept[1:]):
-        if on[b] != on[a]:
-            edges.append((starts[b] - (delay_engage if on[b] else delay_release), on[b]))
-    cmd = np.full(len(t), 1 if state else 0)
-    for te, new in sorted(edges):
+    cmd = np.full(len(t), 1 if on[kept[0]] else 0)
+    for te, new in sorted(_command_edges(sol, on, delay_engage, delay_release)):
         cmd[t >= te - 0.5 * dt - 1e-12] = 1 if new else 0
     return cmd
+
+
+def _command_edges(sol: Solution, on: list[bool], delay_engage: float, delay_release: float) -> list:
+    """``(commanded time, new state)`` of each change of a switch's state between phases
+    (zero-length phases skipped), commanded the direction's delay before the switch acts."""
+    starts = np.concatenate([[0.0], np.cumsum(sol.durations)])
+    kept = [i for i, T in enumerate(sol.durations) if T > 0] or [len(sol.durations) - 1]
+    return [(starts[b] - (delay_engage if on[b] else delay_release), on[b])
+            for a, b in zip(kept[:-1], kept[1:]) if on[b] != on[a]]
 
 
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
