@@ -202,7 +202,9 @@ def test_replay_says_when_late_switches_break_a_path_bound(models):
     bound = spec_data(m, sol.spec, sol.params).springs[0].phi_raw
     assert out["delayed_path_violation"] == pytest.approx(np.abs(phi).max() / bound - 1, rel=1e-6)
     if out["delay_loss"] < 0:  # faster with late switches only by breaking the bound
-        assert out["delayed_path_violation"] > 1e-3 and "phi" in out["delayed_path_worst"]
+        # the spring's deflection bound or its torque bound (K phi_max = tau_max here: one bound)
+        assert out["delayed_path_violation"] > 1e-3 and ("phi" in out["delayed_path_worst"]
+                                                       or "tau_s" in out["delayed_path_worst"])
     assert path_excess(spec_data(m, sol.spec, sol.params), sim.x)[0] == out["delayed_path_violation"]
 
 

@@ -115,6 +115,13 @@ def _report(sol) -> str:
         lines.append(f"  screening            globalized on degree {'+'.join(map(str, degrees))} "
                      f"({'+'.join(str(n) for _, n in scr['grid'])} intervals): {scr['objective']:.4f} rad/s, "
                      f"then re-solved on the stiff grid")
+    tw = sol.info.get("twins")
+    if tw:  # the first mode's twins (`testbed.optimal.globalize.rest_twins`): one problem
+        values = tw.get("refined") or tw["objectives"]
+        modes = tw["modes"]
+        lines.append(f"  twins                {', '.join(modes[:-1])} and {modes[-1]} move alike from the start: "
+                     + ", ".join(f"{k} {v:.4f}" for k, v in values.items())
+                     + f" rad/s{' (refined)' if tw.get('refined') else ''}; this is {tw['solved_as']}'s trajectory")
     disc = sol.info.get("discretization")
     if disc:
         lines.append("  discretization       " + discretization_text(disc))

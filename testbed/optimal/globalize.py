@@ -86,7 +86,14 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
 7. **Shared optima** (`shared_optima`): inside it, a problem already globalized in this
    process (as another's suffix or prefix, say) is not globalized again; the certified
    sweep solves BRK->SEA and then its SEA baseline at each point this way.
-8. **Certificate** (`certify`): how many starts reached the best value within
+8. **Twin first modes** (`rest_twins`): modes that move exactly as the first mode does
+   from the start state (BRK and STG from rest on the BSA: both hold the link and charge
+   the spring against the brake) make the twin sequences one problem.  `optimize`
+   globalizes them in the model's mode order, each in its own NLP with the suffix solved
+   once, until one is certified with high confidence, refines the near ones and hands back
+   the best with the asked mode in its first phase (``info["twins"]``): two_springs.tb's
+   B_C->SEA had ended 0.8 % below B->SEA at t_f = 0.7 s.
+9. **Certificate** (`certify`): how many starts reached the best value within
    0.1 %, the second basin's value, the embeddings used, a ``confidence``
    word; the starts of the best and near basins go on to the mesh refinement
    (`testbed.optimal.refine`), which re-solves them on finer grids.
@@ -117,7 +124,7 @@ from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, laun
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
-from testbed.optimal.simulate import _cached, rk4_step
+from testbed.optimal.simulate import _cached, rk4_step, verify
 from testbed.optimal.transcription import Ocp, Solution, _sx
 
 
@@ -443,6 +450,130 @@ def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -
     return bool(np.all(np.abs(xdot) < 1e-9))
 
 
+#: a mode is a twin of the first one where their dynamics agree within this (relative) along the
+#: first mode's rollouts from the start state (`rest_twins`)
+TWIN_TOL = 1e-9
+
+#: twins' optima within this (relative) of the best on the starting grid are all mesh-refined
+TWIN_NEAR = 0.02
+#: at most this many twins (the first in the model's order, whichever was asked) are globalized:
+#: an arm's BRK|BRK has four (STG|STG, STG|BRK, BRK|STG, BRK|BRK)
+TWIN_SOLVES = 2
+
+_TWINS: dict = {}
+
+
+def rest_twins(model: CasadiModel, spec: OcpSpec, p: np.ndarray) -> tuple[str, ...]:
+    """The modes that move exactly as the first mode of `spec` does from its start state, the
+    first mode among them, in the model's order: ``(mode,)`` if it has none.
+
+    From rest at the bottom the BSA's BRK (brake and clutch engaged) and STG (brake only) both
+    keep the link still and charge the spring against the brake: the same states for every
+    command, the same reset into the next mode, the same path bounds (`OcpSpec`'s rows depend
+    on the state and the command alone).  A mode counts as a twin where it holds the motor as
+    the first mode does and its dynamics f agree with the first mode's (within `TWIN_TOL`) at
+    every step of the first mode's rollouts over the horizon: pushing either way, pushing and
+    then reversing, pumping (`Laws`), which reach the bounds that stop them.  Then the first
+    mode's trajectory solves the twin's dynamics too.  At q0 = 30 deg STG lets the link fall
+    and BRK holds it: no twins."""
+    first = model.mode(spec.sequence[0])
+    others = [m.name for m in model.modes if m.name != first.name and m.motor_locked == first.motor_locked]
+    if not others:
+        return (first.name,)
+    data = spec_data(model, spec, p)
+    key = (id(model), first.name, spec.horizon, np.asarray(data.x0, dtype=float).tobytes(),
+           np.asarray(p, dtype=float).tobytes())
+    hit = _cached(_TWINS, model, key)
+    if hit is not None:
+        return hit
+    laws = Laws(data)
+    T = spec.horizon
+    xs, us = [], []
+    for law in (Laws.push(1), Laws.push(-1), Law(PUSH, 1, T / 3, PUSH, -1), Laws.pump(1)):
+        ph = laws.rollout(data.x0, [(first.name, T, law)], dt=T / 200)[0]
+        xs.append(ph.x[:-1])
+        us.append(ph.u[:len(ph.x) - 1])
+    X, U = np.vstack(xs).T, np.vstack(us).T
+    U = np.repeat(U[:1], model.nu, axis=0)  # a rollout's one command drives every motor (an arm's too)
+    n = X.shape[1]
+    f0 = np.array(model.f(first.name).map(n)(X, U, p))
+    scale = TWIN_TOL * (1.0 + np.abs(f0))
+    twins = tuple(m.name for m in model.modes if m.name == first.name or (
+        m.name in others and np.all(np.abs(np.array(model.f(m.name).map(n)(X, U, p)) - f0) <= scale)))
+    _TWINS[key] = (weakref.ref(model), twins)
+    return twins
+
+
+def _with_first_mode(obj, mode: str):
+    """A solution, start or list of phases of a twin sequence with its first phase in `mode`
+    (the trajectory is the same: `rest_twins`)."""
+    if obj is None:
+        return None
+    if isinstance(obj, Start):
+        return dataclasses.replace(obj, phases=_with_first_mode(obj.phases, mode))
+    if isinstance(obj, Solution):
+        if obj.sequence[0] == mode:
+            return obj
+        out = copy.copy(obj)
+        out.spec = dataclasses.replace(obj.spec, sequence=(mode, *obj.sequence[1:]))
+        out.phases = _with_first_mode(obj.phases, mode)
+        out.alternatives = [_with_first_mode(a, mode) for a in obj.alternatives]
+        out.suffix_start = _with_first_mode(obj.suffix_start, mode)
+        out.prefix_solution = _with_first_mode(obj.prefix_solution, mode)
+        out.screened = _with_first_mode(obj.screened, mode)
+        out.info = dict(obj.info)
+        return out
+    phases = list(obj)
+    if phases:
+        phases[0] = dataclasses.replace(phases[0], mode=mode)
+    return phases
+
+
+def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], params, ocp: Ocp | None,
+                    refine: bool, one: dict) -> Solution:
+    """`optimize` of a sequence whose first mode has twins: the twin sequences globalized in the
+    twins' order (the model's, whichever was asked; at most `TWIN_SOLVES`) until one is
+    certified with high confidence; the near ones refined, the best (the first of equals)
+    relabelled with the asked mode."""
+    asked = spec.sequence[0]
+    tried, failures = [], []
+    context = shared_optima() if not _SHARED else contextlib.nullcontext()
+    with context:  # the suffix sequence is every twin's: solved once
+        for mode in twins[:TWIN_SOLVES]:
+            tw = dataclasses.replace(spec, sequence=(mode, *spec.sequence[1:]))
+            try:
+                sol = _optimize_one(model, tw, params=params, ocp=ocp if mode == asked else None, refine=False,
+                                    **one)
+            except SolverError as exc:
+                failures.append(exc)
+                continue
+            tried.append(sol)
+            if sol.info.get("certificate", {}).get("confidence") == "high":
+                break
+    if not tried:
+        raise failures[-1]
+    coarse = {sequence_label(s.sequence): s.objective for s in tried}
+    if refine:
+        # the starting grid can rank them wrongly (two_springs at t_f = 1 s: B->SEA 4.8088 against
+        # B_C->SEA 4.7981 there, refined 4.7936 against 4.8126): the near ones are all refined
+        top = max(s.objective for s in tried)
+        tried = fork_map([lambda s=s: refine_mesh(model, s) for s in tried
+                          if s.objective >= top - TWIN_NEAR * max(abs(top), 1.0)])
+    best = max(tried, key=lambda s: s.objective)  # max keeps the first of equals
+    best.info["twins"] = {"modes": list(twins), "solved_as": sequence_label(best.sequence), "objectives": coarse,
+                          **({"refined": {sequence_label(s.sequence): s.objective for s in tried}} if refine else {})}
+    effort = dict(best.info.get("effort", {"ipopt_runs": 0, "iterations": 0}))
+    for s in tried:
+        if s is not best:
+            for k, v in s.info.get("effort", {}).items():
+                effort[k] = effort.get(k, 0) + v
+    best.info["effort"] = effort
+    out = _with_first_mode(best, asked)
+    if out is not best and "simulation" in out.info:  # the asked sequence's own commands, simulated
+        out.info["simulation"] = verify(model, out)
+    return out
+
+
 def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
                 floor: float | None = None, floor_start: Start | None = None,
                 solved: dict | None = None) -> Solution:
@@ -723,6 +854,14 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
              refine: bool = False, prefix: Solution | None = None) -> Solution:
     """Globalized solve of one problem.
 
+    Where the first mode has **twins** (`rest_twins`: other modes that move exactly as it does
+    from the start state, BRK and STG from rest on the BSA), the sequence with each twin in
+    its place is the same problem: the twins are globalized in the model's order (each its
+    own NLP, the suffix's solve shared) until one is certified with high confidence, the best
+    is refined and handed back relabelled with the asked mode (``info["twins"]``).  Every
+    twin sequence thus gets the same answer from any entry point (two_springs.tb at t_f =
+    0.7 s: B_C->SEA had ended at 4.1325 rad/s in its own NLP while B->SEA's reached 4.1664).
+
     Parameters
     ----------
     model, spec : the problem.
@@ -767,12 +906,27 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     reason = launch_refusal(model, spec.sequence, spec.q0)
     if reason:
         raise RequestError(f"{sequence_label(spec.sequence)} cannot launch: {reason}")
+    p = params_vector(model, params)
+    twins = rest_twins(model, spec, p)
+    one = dict(baseline=baseline, previous=previous, n_starts=n_starts, suffixes=suffixes, ladder=ladder,
+               prefix=prefix)
+    if len(twins) == 1:
+        return _optimize_one(model, spec, params=params, ocp=ocp, refine=refine, **one)
+    return _optimize_twins(model, spec, twins, params, ocp, refine, one)
+
+
+def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
+                  baseline: Solution | None = None, previous: Solution | None = None,
+                  n_starts: int = 12, suffixes: bool = True, ladder: bool = True,
+                  refine: bool = False, prefix: Solution | None = None) -> Solution:
+    """`optimize` of `spec` in its own NLP (its first mode's twins aside)."""
     handed = baseline is not None or previous is not None or prefix is not None
     key = None
     if _SHARED and not handed:
         key = _shared_key(model, spec, params_vector(model, params), n_starts, suffixes, ladder)
         if key in _SHARED[-1]:
             sol = copy.deepcopy(_SHARED[-1][key])
+            sol.info["shared"] = True  # its effort is counted where it was solved
             return refine_mesh(model, sol) if refine else sol
     if spec.screen_degree is not None:  # a stiff problem: globalized on its screening grid
         return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine, prefix,
@@ -868,12 +1022,13 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
               "iterations": sol.info["iterations_total"] + sum(r["iterations"] for r in rungs)}
     if baseline is not None:
         sol.info["baseline"] = {"sequence": list(baseline.sequence), "objective": baseline.objective}
-        if baseline.info.get("effort") and suffixes:  # solved here (not handed in by a search or sweep)
+        if baseline.info.get("effort") and suffixes and not baseline.info.get("shared"):
+            # solved here (not handed in by a search or sweep, nor another twin's)
             for k in effort:
                 effort[k] += baseline.info["effort"][k]
     if prefix is not None:
         sol.info["prefix"] = {"sequence": list(prefix.sequence), "objective": prefix.objective}
-        if "prefix" in done and prefix.info.get("effort"):  # solved here
+        if "prefix" in done and prefix.info.get("effort") and not prefix.info.get("shared"):  # solved here
             for k in effort:
                 effort[k] += prefix.info["effort"][k]
     sol.info["effort"] = effort
@@ -989,7 +1144,7 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
     def on_screen(s: Solution | None) -> Solution | None:  # a solution's screening-grid twin
         return None if s is None else (s.screened or s)
 
-    screened = optimize(model, spec.screening(), params=params, baseline=on_screen(baseline),
+    screened = _optimize_one(model, spec.screening(), params=params, baseline=on_screen(baseline),
                         previous=on_screen(previous), n_starts=n_starts, suffixes=False if baseline else suffixes,
                         ladder=ladder, prefix=on_screen(prefix))
     ocp = ocp if ocp is not None else cached_ocp(model, spec)

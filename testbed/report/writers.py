@@ -375,6 +375,7 @@ def summary(sol: Solution) -> dict:
         "confidence": (sol.info.get("certificate") or {}).get("confidence"),
         "discretization": sol.info.get("discretization"),
         "screening": sol.info.get("screening"),
+        "twins": sol.info.get("twins"),
         "effort": sol.info.get("effort"),
     }
 
