@@ -90,6 +90,9 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
         try:
             model = load_model(folder / key)
             mark_used(folder / key)
+            # the key holds the resolved path: the entry may have been made through another spelling
+            # of it (an absolute path), and the outputs name the file as this command was given it
+            model.name = model.source = str(path)
             return model
         except Exception:  # a damaged entry: compile afresh and replace it
             shutil.rmtree(folder / key, ignore_errors=True)

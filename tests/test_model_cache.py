@@ -190,3 +190,15 @@ def test_the_cache_lives_under_an_absolute_folder_or_nowhere(tmp_path, monkeypat
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.setenv("TESTBED_CACHE_DIR", "~/x")
     assert user_cache("models") == tmp_path / "x"
+
+
+def test_a_hit_names_the_file_as_this_command_gave_it(tmp_path, monkeypatch):
+    """The key holds the resolved path, so an entry made through the absolute path is hit through
+    a relative one: the outputs had then named the file by the first spelling."""
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = tmp_path / "bsa.tb"
+    cfg.write_text("M-S-B-C-L\n")
+    assert compile_cached(cfg).name == str(cfg) == compile_file(cfg).name
+    monkeypatch.chdir(tmp_path)
+    hit = compile_cached("bsa.tb")
+    assert hit.name == hit.source == "bsa.tb" == compile_file("bsa.tb").name
