@@ -490,7 +490,7 @@ def rest_twins(model: CasadiModel, spec: OcpSpec, p: np.ndarray) -> tuple[str, .
     T = spec.horizon
     xs, us = [], []
     for law in (Laws.push(1), Laws.push(-1), Law(PUSH, 1, T / 3, PUSH, -1), Laws.pump(1)):
-        ph = laws.rollout(data.x0, [(first.name, T, law)], dt=T / 200)[0]
+        ph = laws.rollout(data.x0, [(first.name, T, law)], dt=T / 100)[0]
         xs.append(ph.x[:-1])
         us.append(ph.u[:len(ph.x) - 1])
     X, U = np.vstack(xs).T, np.vstack(us).T
@@ -569,9 +569,23 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
                 effort[k] = effort.get(k, 0) + v
     best.info["effort"] = effort
     out = _with_first_mode(best, asked)
-    if out is not best and "simulation" in out.info:  # the asked sequence's own commands, simulated
-        out.info["simulation"] = verify(model, out)
+    if out is not best and "simulation" in out.info and not _alike_along(model, best.phases[0], asked, best.params):
+        out.info["simulation"] = verify(model, out)  # the asked sequence's own commands, simulated
     return out
+
+
+def _alike_along(model: CasadiModel, phase: PhaseTrajectory, mode: str, p: np.ndarray) -> bool:
+    """True if `mode`'s dynamics equal `phase`'s own mode's at every state of it (with its
+    commands): the trajectory is then `mode`'s too, and so is its simulation."""
+    if len(phase.t) < 2:
+        return True
+    X, U = phase.x.T, phase.u_at(phase.t).T
+    if U.shape[0] != model.nu:
+        U = np.repeat(U[:1], model.nu, axis=0)
+    n = X.shape[1]
+    f0 = np.array(model.f(phase.mode).map(n)(X, U, p))
+    f1 = np.array(model.f(mode).map(n)(X, U, p))
+    return bool(np.all(np.abs(f1 - f0) <= TWIN_TOL * (1.0 + np.abs(f0))))
 
 
 def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
