@@ -68,6 +68,10 @@ def test_search_finds_at_least_brk_sea_on_the_bsa():
     assert result.best.refined
     again = solve_launch(model, make_spec(result.best.sequence, tf=1.0, model=model), check=False)
     assert result.best.objective == pytest.approx(again.objective, rel=1e-3)
+    # BRK and STG are twins from rest: one problem, solved once (STG first in the model's order),
+    # the BRK row its trajectory with BRK in the first phase
+    stg_sea = result.row(("STG", "SEA"))
+    assert stg_sea.objective == brk_sea.objective and stg_sea.durations == brk_sea.durations
 
 
 def test_the_table_marks_the_values_of_the_search_grid():

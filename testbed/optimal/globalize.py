@@ -504,23 +504,23 @@ def rest_twins(model: CasadiModel, spec: OcpSpec, p: np.ndarray) -> tuple[str, .
     return twins
 
 
-def _with_first_mode(obj, mode: str):
+def with_first_mode(obj, mode: str):
     """A solution, start or list of phases of a twin sequence with its first phase in `mode`
     (the trajectory is the same: `rest_twins`)."""
     if obj is None:
         return None
     if isinstance(obj, Start):
-        return dataclasses.replace(obj, phases=_with_first_mode(obj.phases, mode))
+        return dataclasses.replace(obj, phases=with_first_mode(obj.phases, mode))
     if isinstance(obj, Solution):
         if obj.sequence[0] == mode:
             return obj
         out = copy.copy(obj)
         out.spec = dataclasses.replace(obj.spec, sequence=(mode, *obj.sequence[1:]))
-        out.phases = _with_first_mode(obj.phases, mode)
-        out.alternatives = [_with_first_mode(a, mode) for a in obj.alternatives]
-        out.suffix_start = _with_first_mode(obj.suffix_start, mode)
-        out.prefix_solution = _with_first_mode(obj.prefix_solution, mode)
-        out.screened = _with_first_mode(obj.screened, mode)
+        out.phases = with_first_mode(obj.phases, mode)
+        out.alternatives = [with_first_mode(a, mode) for a in obj.alternatives]
+        out.suffix_start = with_first_mode(obj.suffix_start, mode)
+        out.prefix_solution = with_first_mode(obj.prefix_solution, mode)
+        out.screened = with_first_mode(obj.screened, mode)
         out.info = dict(obj.info)
         return out
     phases = list(obj)
@@ -568,7 +568,7 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
             for k, v in s.info.get("effort", {}).items():
                 effort[k] = effort.get(k, 0) + v
     best.info["effort"] = effort
-    out = _with_first_mode(best, asked)
+    out = with_first_mode(best, asked)
     if out is not best and "simulation" in out.info and not _alike_along(model, best.phases[0], asked, best.params):
         out.info["simulation"] = verify(model, out)  # the asked sequence's own commands, simulated
     return out

@@ -24,9 +24,9 @@ import numpy as np
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
 from testbed.naming import repeat_refusal, sequence_label
-from testbed.optimal.globalize import optimize
+from testbed.optimal.globalize import optimize, rest_twins, with_first_mode
 from testbed.optimal.launch import make_spec
-from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal
+from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal, params_vector
 from testbed.optimal.parallel import fork_map, worker_pool
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.transcription import COLLAPSED, build_ocp
@@ -192,6 +192,16 @@ def search(
             f"whose cost does not grow with the number of sequences")
     results: dict[tuple, tuple] = {}
     solvable = set(todo)
+    # a sequence whose first mode has a twin earlier in the model's order (STG for BRK from rest)
+    # is that twin's problem (`testbed.optimal.globalize.rest_twins`): solved once, copied relabelled
+    pv = params_vector(model, params)
+    copies: dict[tuple, list] = {}
+    for seq in todo:
+        first = rest_twins(model, _spec(seq, tf, q0, tf_max, model, params), pv)[0]
+        canon = (first, *seq[1:])
+        if canon != seq and canon in solvable:
+            copies.setdefault(canon, []).append(seq)
+    copied = {seq for twins in copies.values() for seq in twins}
 
     def job(seq):
         # the best solved suffix, as an embedding start and a floor; the prefix, as a start
@@ -210,17 +220,21 @@ def search(
         results[seq] = out
         if progress:
             progress(len(results), len(todo), sequence_label(seq))
+        for twin in copies.get(seq, []):
+            sol, status, wall = out
+            record(twin, (None if sol is None else with_first_mode(sol, twin[0]), status, wall))
 
     with (worker_pool(workers, _init_worker, (str(model.saved_copy()),)) if workers > 1
           else contextlib.nullcontext()) as pool:
         if pool is None:
             for seq in todo:  # shortest first: every suffix comes before its sequences
-                record(seq, _solve_one(model, *job(seq)))
+                if seq not in copied:
+                    record(seq, _solve_one(model, *job(seq)))
         else:
             # a sequence starts as soon as its suffixes are solved (no barrier between lengths:
             # SEA->DEC needs nothing and runs beside SEA); the order of completion changes only
             # the progress reports, not a result
-            waiting, running = list(todo), {}
+            waiting, running = [s for s in todo if s not in copied], {}
             while waiting or running:
                 for seq in [s for s in waiting if ready(s)]:
                     waiting.remove(seq)
@@ -234,7 +248,7 @@ def search(
 
     notes = _polish(model, results, tf, q0, tf_max, params, tolerance)
     if refine:
-        _refine_leaders(model, results, tolerance=tolerance)
+        _refine_leaders(model, results, tolerance=tolerance, copies=copies)
 
     rows = []
     for seq, (sol, status, wall) in results.items():
@@ -323,7 +337,8 @@ def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top:
     return notes
 
 
-def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3, tolerance: float = 2e-3) -> None:
+def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3, tolerance: float = 2e-3,
+                    copies: dict | None = None) -> None:
     """Mesh-refine, in place, the `most` best solved sequences within `near` (relative) of the
     best, and the shortest sequence that may tie with the best (within `tolerance`): the ranking
     names it the best, so its value is a refined one too (SEA at t_f = 1 s: 5.8786 on the
@@ -340,6 +355,15 @@ def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3, tol
     shortest = min(ties, key=lambda kv: (len(kv[0]), -kv[1][0].objective))
     if shortest[0] not in [seq for seq, _ in leaders]:
         leaders.append(shortest)
+    # a twin's row is its canonical sequence's, relabelled: that one is refined, once
+    copies = copies or {}
+    canon_of = {twin: canon for canon, twins in copies.items() for twin in twins}
+    leaders = list({canon_of.get(seq, seq): results[canon_of.get(seq, seq)] for seq, _ in leaders}.items())
+
+    def spread(seq):  # the refined row onto its twins
+        sol, status, _ = results[seq]
+        for twin in copies.get(seq, []):
+            results[twin] = (with_first_mode(sol, twin[0]), status, results[twin][2])
 
     def timed(sol):
         t = time.perf_counter()
@@ -349,14 +373,18 @@ def _refine_leaders(model, results: dict, near: float = 0.02, most: int = 3, tol
     # independent refinements: on both cores (`fork_map`)
     for (seq, (_, _, wall)), (fine, dt) in zip(leaders, fork_map([lambda s=r[0]: timed(s) for _, r in leaders])):
         results[seq] = (fine, fine.status, wall + dt)
+        spread(seq)
     # a refined leader whose leading phases collapsed is its suffix's trajectory: that row is refined
     # too, or the ranking compares a refined value with its own grid's (the clutched SEA at t_f = 0.3 s:
     # "best DEC->SEA 2.809 (DEC collapsed) vs SEA 2.634*: +6.6 %")
     same = [(seq, results[seq]) for seq in dict.fromkeys(
                 tuple(results[s][0].effective_sequence) for s, _ in leaders if results[s][0].collapsed)
             if seq in results and results[seq][0] is not None and "discretization" not in results[seq][0].info]
+    same = list({canon_of.get(seq, seq): results[canon_of.get(seq, seq)] for seq, _ in same}.items())
+    same = [(seq, r) for seq, r in same if r[0] is not None and "discretization" not in r[0].info]
     for (seq, (_, _, wall)), (fine, dt) in zip(same, fork_map([lambda s=r[0]: timed(s) for _, r in same])):
         results[seq] = (fine, fine.status, wall + dt)
+        spread(seq)
 
 
 def _rest_phase(mode: str, last):
