@@ -494,12 +494,8 @@ def rest_twins(model: CasadiModel, spec: OcpSpec, p: np.ndarray) -> tuple[str, .
         xs.append(ph.x[:-1])
         us.append(ph.u[:len(ph.x) - 1])
     X, U = np.vstack(xs).T, np.vstack(us).T
-    U = np.repeat(U[:1], model.nu, axis=0)  # a rollout's one command drives every motor (an arm's too)
-    n = X.shape[1]
-    f0 = np.array(model.f(first.name).map(n)(X, U, p))
-    scale = TWIN_TOL * (1.0 + np.abs(f0))
     twins = tuple(m.name for m in model.modes if m.name == first.name or (
-        m.name in others and np.all(np.abs(np.array(model.f(m.name).map(n)(X, U, p)) - f0) <= scale)))
+        m.name in others and _same_dynamics(model, first.name, m.name, X, U, p)))
     _TWINS[key] = (weakref.ref(model), twins)
     return twins
 
@@ -579,13 +575,18 @@ def _alike_along(model: CasadiModel, phase: PhaseTrajectory, mode: str, p: np.nd
     commands): the trajectory is then `mode`'s too, and so is its simulation."""
     if len(phase.t) < 2:
         return True
-    X, U = phase.x.T, phase.u_at(phase.t).T
+    return _same_dynamics(model, phase.mode, mode, phase.x.T, phase.u_at(phase.t).T, p)
+
+
+def _same_dynamics(model: CasadiModel, a: str, b: str, X: np.ndarray, U: np.ndarray, p: np.ndarray) -> bool:
+    """True if modes `a` and `b` give the same xdot (within `TWIN_TOL`, relative) at every
+    column of X with the command in U (one row drives every motor, as a rollout's does)."""
     if U.shape[0] != model.nu:
         U = np.repeat(U[:1], model.nu, axis=0)
     n = X.shape[1]
-    f0 = np.array(model.f(phase.mode).map(n)(X, U, p))
-    f1 = np.array(model.f(mode).map(n)(X, U, p))
-    return bool(np.all(np.abs(f1 - f0) <= TWIN_TOL * (1.0 + np.abs(f0))))
+    fa = np.array(model.f(a).map(n)(X, U, p))
+    fb = np.array(model.f(b).map(n)(X, U, p))
+    return bool(np.all(np.abs(fb - fa) <= TWIN_TOL * (1.0 + np.abs(fa))))
 
 
 def solve_point(ocp: Ocp, p: np.ndarray, spec: OcpSpec, starts: Sequence[Start],
