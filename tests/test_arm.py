@@ -336,3 +336,43 @@ def test_every_arm_diagnostic_of_a_pass_is_reported_sorted():
     errors = info.value.errors
     assert [(e.pos.line, e.pos.column) for e in errors] == [(2, 1), (3, 19)]
     assert isinstance(errors[1], UnknownModuleError) and "unknown joint 'x'" in errors[1].message
+
+
+def _tex_matrix(tex: str) -> np.ndarray:
+    """``\\left[\\begin{matrix}0 & 1\\\\1 & -1\\end{matrix}\\right]`` -> its numbers."""
+    body = tex.split(r"\begin{matrix}", 1)[1].split(r"\end{matrix}", 1)[0]
+    return np.array([[float(v) for v in row.split("&")] for row in body.split(r"\\")])
+
+
+def test_arm_latex_states_every_mode_and_its_impact_map():
+    """The arm's LaTeX (compile --latex) names every symbol by module and joint, gives every
+    product mode's constraint rows as the model holds them, and its impact map formula is the
+    compiled reset's."""
+    import re
+
+    from testbed.compiler import compile_full
+
+    compiled = compile_full(ARM2, "arm2.tb")
+    model, tex = compiled.model, compiled.mechanics.latex()
+    assert tex.count("{") == tex.count("}")
+    assert re.search(r"[a-z]\.[A-Za-z]", "\n".join(l for l in tex.splitlines() if not l.startswith("%"))) is None
+    assert r"K_{S}^{\mathrm{elbow}}" in tex and r"S_{o}^{S,\mathrm{shoulder}}" in tex
+    assert r"\ell_{L}^{\mathrm{shoulder}}" in tex and r"m_{\mathrm{payload}}" in tex
+    assert r"u_{\mathrm{elbow}} = \dot{\theta}_{\mathrm{elbow}}" in tex
+    blocks = dict(re.findall(r"^C_\{\\mathrm\{(.*?)\}\} &= (.*)$", tex, re.M))
+    assert len(blocks) == len(model.modes) == 16
+    rng = np.random.default_rng(5)
+    pv = random_parameters(model, rng)
+    for mode in model.modes:
+        shown = blocks[mode.name.replace(MODE_SEPARATOR, r"\,|\,")]
+        C = np.array(mode.constraint_matrix, dtype=float).reshape(-1, 4)
+        if not C.size:
+            assert shown == "-"
+            continue
+        np.testing.assert_array_equal(_tex_matrix(shown), C)
+        # the printed impact map, xi_dot+ = (I - M^-1 C^T (C M^-1 C^T)^-1 C) xi_dot-, is the model's reset
+        x = rng.normal(size=model.nx)
+        M = np.array(model.functions["mass_matrix"](x, pv))
+        Minv = np.linalg.inv(M)
+        v_plus = (np.eye(4) - Minv @ C.T @ np.linalg.solve(C @ Minv @ C.T, C)) @ x[6:]
+        np.testing.assert_allclose(np.array(model.g(mode.name)(x, pv)).ravel()[6:], v_plus, atol=1e-10)

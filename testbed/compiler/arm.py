@@ -477,17 +477,89 @@ class ArmMechanics:
         return self.generalized - self.gravity - self.coriolis
 
     def latex(self) -> str:
-        names = {s: str(s).replace(".", r"\,") for s in self.p + self.x + self.u}
+        """The arm's model as LaTeX: its coordinates, the equations every product mode obeys
+        (motion on the mode's constraints, its multipliers and its plastic impact), M(xi),
+        c(xi, xi_dot), g(xi) and tau_{s,f}, and per mode its constraint rows C_p and held motors."""
+        names = {s: _arm_latex_name(str(s)) for s in self.p}
+        names.update({s: _arm_latex_state(str(s)) for s in self.x + self.u})
         tex = lambda m: sp.latex(m, symbol_names=names)  # noqa: E731
-        return "\n".join([
+        xi = sp.Matrix([sp.Symbol(self.coordinates[k], real=True) for k in self.dynamic])
+        names.update({s: _arm_latex_state(str(s)) for s in xi})
+        velocity = self.arm.motor_source == MotorSource.VELOCITY
+        if velocity:
+            u_def = ", ".join(rf"{names[u]} = \dot{{\theta}}_{{\mathrm{{{j.name}}}}}" for u, j in zip(self.u, self.arm.joints))
+        else:
+            u_def = ", ".join(names[u] for u in self.u) + r" \text{ (motor torques)}"
+        out = [
             "% testbed arm model of " + self.arm.path,
+            r"% \ell: a link's length; m, r: a module's mass and its distance from the joint axis of the",
+            r"% link that carries it; superscripts name the module and the joint",
             r"\begin{align*}",
+            r"\xi &= " + tex(xi) + r", \quad x = " + tex(sp.Matrix(self.x)) + r", \quad " + u_def + r"\\",
+            r"M(\xi)\,\ddot\xi &= \tau_{s,f} - c(\xi, \dot\xi) - g(\xi) + C_p^\top \lambda_p, \quad "
+            r"C_p \ddot\xi = 0, \quad \lambda_p = (C_p C_p^\top)^{-1} C_p \left(M \ddot\xi - \tau_{s,f} + c + g\right)\\",
+            r"\dot\xi^+ &= \left(I - M^{-1} C_p^\top \left(C_p M^{-1} C_p^\top\right)^{-1} C_p\right) \dot\xi^-"
+            r" \quad \text{(entering mode } p\text{)}\\",
             r"M(\xi) &= " + tex(self.mass_matrix) + r"\\",
             r"c(\xi, \dot\xi) &= " + tex(self.coriolis) + r"\\",
             r"g(\xi) &= " + tex(self.gravity) + r"\\",
             r"\tau_{s,f} &= " + tex(self.generalized),
             r"\end{align*}",
-        ]) + "\n"
+        ]
+        for mode in self.modes:
+            held = [j.name for j, locked in zip(self.arm.joints, mode.locked) if locked]
+            label = r"\mathrm{" + mode.name.replace(MODE_SEPARATOR, r"\,|\,") + "}"
+            C = mode.constraint_matrix
+            line = rf"C_{{{label}}} &= " + (tex(sp.Matrix(C.tolist())) if C.shape[0] else "-")
+            if velocity and held:
+                line += r", \quad " + ", ".join(rf"{names[self.u[ji]]} = 0"
+                                                 for ji, j in enumerate(self.arm.joints) if j.name in held)
+            out += [f"% mode {mode.name}: engaged {', '.join(mode.engaged) or 'none'}"
+                    + (f"; motor held: {', '.join(held)}" if held else ""),
+                    r"\begin{align*}", line, r"\end{align*}"]
+        return "\n".join(out) + "\n"
+
+
+#: the arm's own parameter names as symbols (a module's mass and offset on its carrier link)
+_ARM_BASES = {"length": r"\ell", "mass": "m", "offset": "r"}
+
+
+def _arm_latex_name(name: str) -> str:
+    r"""``elbow.S.K`` -> ``K_{S}^{\mathrm{elbow}}``, ``elbow.S.S_o`` -> ``S_{o}^{S,\mathrm{elbow}}``,
+    ``arm.payload`` -> ``m_{\mathrm{payload}}``, ``model.g`` -> ``g``.
+
+    >>> _arm_latex_name("elbow.S.S_o"), _arm_latex_name("shoulder.L.length"), _arm_latex_name("model.eps")
+    ('S_{o}^{S,\\mathrm{elbow}}', '\\ell_{L}^{\\mathrm{shoulder}}', '\\varepsilon')
+    """
+    from testbed.compiler.mechanics import _latex_name
+
+    joint, _, rest = name.partition(".")
+    if joint == "model":
+        return _latex_name(name)
+    if joint == "arm":
+        return r"m_{\mathrm{payload}}" if rest == "payload" else rf"\mathrm{{{rest}}}"
+    inst, _, param = rest.partition(".")
+    if param in _ARM_BASES:
+        base = rf"{_ARM_BASES[param]}_{{{inst}}}"
+    else:
+        base = _latex_name(rest)
+    mark = rf"\mathrm{{{joint}}}"
+    if base.endswith("}") and "^{" in base:  # S_{o}^{S} -> S_{o}^{S,elbow}
+        return base[:-1] + "," + mark + "}"
+    return rf"{base}^{{{mark}}}"
+
+
+def _arm_latex_state(name: str) -> str:
+    r"""``elbow.psi_dot`` -> ``{\dot{\psi}}_{\mathrm{elbow}}``, ``elbow.u`` -> ``u_{\mathrm{elbow}}``."""
+    from testbed.compiler.mechanics import _latex_state
+
+    joint, _, rest = name.partition(".")
+    mark = rf"\mathrm{{{joint}}}"
+    if rest == "u":
+        return rf"u_{{{mark}}}"
+    if rest == "tau_m":
+        return rf"\tau_{{m,{mark}}}"
+    return rf"{{{_latex_state(rest)}}}_{{{mark}}}"
 
 
 def derive_arm(arm: Arm) -> ArmMechanics:
