@@ -487,7 +487,8 @@ class ArmMechanics:
         names.update({s: _arm_latex_state(str(s)) for s in xi})
         velocity = self.arm.motor_source == MotorSource.VELOCITY
         if velocity:
-            u_def = ", ".join(rf"{names[u]} = \dot{{\theta}}_{{\mathrm{{{j.name}}}}}" for u, j in zip(self.u, self.arm.joints))
+            u_def = ", ".join(rf"{names[u]} = \dot{{\theta}}_{{\mathrm{{{j.name}}}}}"
+                              for u, j in zip(self.u, self.arm.joints))
         else:
             u_def = ", ".join(names[u] for u in self.u) + r" \text{ (motor torques)}"
         out = [
@@ -497,7 +498,8 @@ class ArmMechanics:
             r"\begin{align*}",
             r"\xi &= " + tex(xi) + r", \quad x = " + tex(sp.Matrix(self.x)) + r", \quad " + u_def + r"\\",
             r"M(\xi)\,\ddot\xi &= \tau_{s,f} - c(\xi, \dot\xi) - g(\xi) + C_p^\top \lambda_p, \quad "
-            r"C_p \ddot\xi = 0, \quad \lambda_p = (C_p C_p^\top)^{-1} C_p \left(M \ddot\xi - \tau_{s,f} + c + g\right)\\",
+            r"C_p \ddot\xi = 0, \quad "
+            r"\lambda_p = (C_p C_p^\top)^{-1} C_p \left(M \ddot\xi - \tau_{s,f} + c + g\right)\\",
             r"\dot\xi^+ &= \left(I - M^{-1} C_p^\top \left(C_p M^{-1} C_p^\top\right)^{-1} C_p\right) \dot\xi^-"
             r" \quad \text{(entering mode } p\text{)}\\",
             r"M(\xi) &= " + tex(self.mass_matrix) + r"\\",
