@@ -113,3 +113,27 @@ def test_an_arms_twins_and_their_cap():
     sol = solve_launch(arm, spec, refine=False, check=False, n_starts=2)
     assert sol.sequence == ("BRK|BRK", "SEA|SEA") and sol.phases[0].mode == "BRK|BRK"
     assert len(sol.info["twins"]["objectives"]) <= TWIN_SOLVES
+
+
+def test_agreeing_twins_count_in_the_confidence():
+    """A twin sequence globalized in its own NLP that reaches the best value is one more
+    independent agreement; one that ends in another basin adds none."""
+    from types import SimpleNamespace
+
+    from testbed.optimal.globalize import _count_twins
+    from testbed.report.writers import certificate_text
+
+    def sol(value, cert=None):
+        return SimpleNamespace(objective=value, info={} if cert is None else {"certificate": cert})
+
+    best = sol(5.0, {"agree": 1, "starts": 9, "second_basin": 4.9, "embeddings": [], "confidence": "low"})
+    _count_twins(best, [sol(4.9996), best])
+    cert = best.info["certificate"]
+    assert (cert["twins_agree"], cert["twins_solved"], cert["confidence"]) == (2, 2, "medium")
+    assert "2 of 2 twin sequences agree" in certificate_text(cert)
+    other = sol(5.0, {"agree": 1, "agree_final_grid": 2, "confidence": "medium"})
+    _count_twins(other, [other, sol(4.98)])
+    assert (other.info["certificate"]["twins_agree"], other.info["certificate"]["confidence"]) == (1, "medium")
+    alone = sol(5.0, {"agree": 1, "confidence": "low"})
+    _count_twins(alone, [alone])
+    assert "twins_agree" not in alone.info["certificate"]

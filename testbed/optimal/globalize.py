@@ -122,7 +122,7 @@ from testbed.naming import sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal,
                                      params_vector, spec_data, split_outputs, velocity_of)
 from testbed.optimal.parallel import fork_map
-from testbed.optimal.refine import cached_ocp
+from testbed.optimal.refine import cached_ocp, confidence_word
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.simulate import _cached, rk4_step, verify
 from testbed.optimal.transcription import Ocp, Solution, _sx
@@ -558,6 +558,7 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
     best = max(tried, key=lambda s: s.objective)  # max keeps the first of equals
     best.info["twins"] = {"modes": list(twins), "solved_as": sequence_label(best.sequence), "objectives": coarse,
                           **({"refined": {sequence_label(s.sequence): s.objective for s in tried}} if refine else {})}
+    _count_twins(best, tried)
     effort = dict(best.info.get("effort", {"ipopt_runs": 0, "iterations": 0}))
     for s in tried:
         if s is not best:
@@ -568,6 +569,21 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
     if out is not best and "simulation" in out.info and not _alike_along(model, best.phases[0], asked, best.params):
         out.info["simulation"] = verify(model, out)  # the asked sequence's own commands, simulated
     return out
+
+
+def _count_twins(best: Solution, tried: Sequence[Solution], tol: float = 1e-3) -> None:
+    """Count the other twins' agreement in `best`'s certificate: a twin sequence globalized in
+    its own NLP, from its own starts, that reaches the best value within `tol` (relative) is
+    independent evidence, as one more start that reached it (``twins_agree``: the twin
+    solves within `tol`, the best's own included)."""
+    cert = best.info.get("certificate")
+    if cert is None or len(tried) < 2:
+        return
+    scale = max(abs(best.objective), 1e-9)
+    agree = sum(s.objective >= best.objective - tol * scale for s in tried)
+    cert["twins_agree"], cert["twins_solved"] = int(agree), len(tried)
+    n = max(cert.get("agree", 0), cert.get("agree_final_grid", 0)) + agree - 1
+    cert["confidence"] = confidence_word(n)
 
 
 def _alike_along(model: CasadiModel, phase: PhaseTrajectory, mode: str, p: np.ndarray) -> bool:
@@ -785,7 +801,7 @@ def certify(best: Solution, record: Sequence[dict], tol: float = 1e-3) -> dict:
         "second_basin": max(others) if others else None,
         "embeddings": sorted({r["start"].split("/")[0] for r in record
                               if r["start"].split("/")[0] in STRUCTURAL}),
-        "confidence": "high" if n >= 3 else ("medium" if n == 2 else "low"),
+        "confidence": confidence_word(n),
     }
 
 

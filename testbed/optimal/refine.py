@@ -293,7 +293,13 @@ def _certify_on_final_grid(sol: Solution, rounds: list, tol: float = 1e-3) -> No
     cert["agree_final_grid"] = int(agree)
     cert["basins_final_grid"] = len(last["basin_values"])
     n = max(cert.get("agree", 0), agree)
-    cert["confidence"] = "high" if n >= 3 else ("medium" if n == 2 else "low")
+    cert["confidence"] = confidence_word(n)
+
+
+def confidence_word(n: int) -> str:
+    """A certificate's word for `n` independent agreements with the best value: ``high`` for
+    three or more, ``medium`` for two, ``low`` for one."""
+    return "high" if n >= 3 else ("medium" if n == 2 else "low")
 
 
 def _scheme(spec: OcpSpec) -> str:

@@ -221,8 +221,10 @@ def certificate_text(cert: dict) -> str:
               else "no other basin")
     final = (f", {cert['agree_final_grid']} of {plural(cert['basins_final_grid'], 'basin')} re-solved on the final grid"
              if "agree_final_grid" in cert else "")
-    return (f"{cert['confidence']}: {cert['agree']} of {plural(cert['starts'], 'start')} within 0.1 % of the best{final}, "
-            f"{second}, embeddings {', '.join(cert['embeddings']) or 'none'}")
+    twins = (f", {cert['twins_agree']} of {cert['twins_solved']} twin sequences agree" if "twins_agree" in cert
+             else "")
+    return (f"{cert['confidence']}: {cert['agree']} of {plural(cert['starts'], 'start')} within 0.1 % of the best{final}"
+            f"{twins}, {second}, embeddings {', '.join(cert['embeddings']) or 'none'}")
 
 
 def discretization_text(disc: dict) -> str:
