@@ -17,8 +17,21 @@ The package, by role (imports point down this list; `lint-imports` checks it):
     errors.py   one exception root with file:line:col diagnostics
 """
 
+import os as _os
+import sys as _sys
+
 from testbed.errors import TestbedError
-from testbed.model import CasadiModel, load_model
+
+try:
+    from testbed.model import CasadiModel, load_model  # casadi, numpy: the slow part of starting
+except KeyboardInterrupt:
+    # Ctrl-C while the ``testbed`` command (or ``python -m testbed``) is still loading: said,
+    # as `testbed.cli.main` says it later, and exit 130, not a traceback; a program that imports
+    # testbed gets its KeyboardInterrupt as usual
+    if _sys.argv and (_sys.argv[0] == "-m" or _os.path.basename(_sys.argv[0]) == "testbed"):
+        print("interrupted", file=_sys.stderr)
+        raise SystemExit(130) from None
+    raise
 
 __all__ = ["compile_file", "compile_text", "load_model", "CasadiModel", "TestbedError"]
 __version__ = "0.1.0"

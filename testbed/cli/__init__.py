@@ -3,7 +3,11 @@
 import os
 import sys
 
-from testbed.cli.main import EXIT_INTERRUPTED, main
+try:
+    from testbed.cli.main import EXIT_INTERRUPTED, main
+except KeyboardInterrupt:  # Ctrl-C while the command loads (see testbed/__init__.py)
+    print("interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 __all__ = ["main", "entry"]
 
