@@ -25,7 +25,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -125,6 +125,13 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     >>> print(rep.format_table())                       # doctest: +SKIP
     """
     t0 = time.perf_counter()
+    if isinstance(params, Mapping):
+        example = ", ".join(f"{k} = {v!r}" for k, v in list(params.items())[:2])
+        raise RequestError(f"reproduce(params={params!r}): the paper's experiments take a named parameter set "
+                           f"(paper, calibrated or a YAML file in their format, e.g. modules: {{Spring: {{K: 12 "
+                           f"N*m/rad}}}}); to run them with other values ({example} here), write those in a YAML "
+                           f"set and pass params='my_set.yaml', or in a .tb file (S: Spring(K = 12 N*m/rad)) "
+                           f"passed as source='my_bsa.tb'")
     model = model_from_source(source, params)
     missing = [m for m in ("BRK", "STG", "SEA") if m not in model.mode_names]
     if missing:  # the experiments are the BSA's: BRK->SEA and STG->SEA against SEA
