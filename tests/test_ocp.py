@@ -440,7 +440,6 @@ def test_a_mode_twice_in_a_row_is_refused_with_its_reason(capsys, tmp_path):
 def test_reproduce_with_overrides_says_how_to_give_them():
     """`reproduce(params={...})` had been refused with advice for sweeps; it names the ways the
     paper's experiments take other values (a YAML set, a .tb file), and the override given."""
-    from testbed.errors import RequestError
     from testbed.studies.paper import reproduce
 
     with pytest.raises(RequestError, match=r"S\.K = 12\.0 here.*params='my_set\.yaml'.*source='my_bsa\.tb'"):
