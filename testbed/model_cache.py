@@ -13,7 +13,10 @@ hysteresis flag, every file the compiler ships (configs/, the grammar), the
 compiler's own source files and the testbed and CasADi versions.  A change to
 any of them compiles afresh; so a cached model is always the one the compiler
 would derive now.  Bad input is never cached: errors come from the compiler, with
-file, line and column, every time.
+file, line and column, every time.  Each entry carries the SHA-256 of every file
+it holds (``checksums.sha256``, written with it), checked before it is loaded
+(under 1 ms): an entry changed since (a damaged disk, an edit) is compiled afresh
+and replaced, never loaded as a model the compiler did not derive.
 
 ``TESTBED_CACHE=0`` turns the cache off; ``TESTBED_CACHE_DIR`` moves it (default
 ``$XDG_CACHE_HOME/testbed/models`` or ``~/.cache/testbed/models``).  An
@@ -88,6 +91,8 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
     key = model_key(path, params, hysteresis, libraries) if folder is not None else None
     if key is not None and _cached(folder / key):
         try:
+            if not _intact(folder / key):
+                raise ValueError("its files changed since they were written")
             model = load_model(folder / key)
             mark_used(folder / key)
             # the key holds the resolved path: the entry may have been made through another spelling
@@ -114,6 +119,30 @@ def _cached(entry: Path) -> bool:
         return False
 
 
+CHECKSUMS = "checksums.sha256"
+
+
+def _digests(entry: Path) -> dict[str, str]:
+    """SHA-256 of every file in `entry` but the checksum file, by its path in it."""
+    return {f.relative_to(entry).as_posix(): hashlib.sha256(f.read_bytes()).hexdigest()
+            for f in sorted(entry.rglob("*")) if f.is_file() and f.name != CHECKSUMS}
+
+
+def _seal(entry: Path) -> None:
+    """Write `entry`'s checksum file (``sha256sum`` format)."""
+    lines = [f"{digest}  {name}" for name, digest in _digests(entry).items()]
+    (entry / CHECKSUMS).write_text("\n".join(lines) + "\n")
+
+
+def _intact(entry: Path) -> bool:
+    """Whether `entry` holds exactly the files its checksum file lists, with those contents."""
+    try:
+        listed = dict(reversed(line.split("  ", 1)) for line in (entry / CHECKSUMS).read_text().splitlines() if line)
+        return listed == _digests(entry)
+    except (OSError, ValueError):
+        return False
+
+
 def _store(model: CasadiModel, folder: Path, key: str) -> None:
     """Save `model` as ``folder/key`` (written aside and renamed: a reader never sees half).
     Any failure only means no caching: CasADi's ``Function.save`` raises a RuntimeError where the
@@ -124,6 +153,7 @@ def _store(model: CasadiModel, folder: Path, key: str) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=folder))
         model.save(tmp)
+        _seal(tmp)
         if (folder / key).is_dir() and not _cached(folder / key):  # damaged: this one replaces it
             shutil.rmtree(folder / key, ignore_errors=True)
         try:

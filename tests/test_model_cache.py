@@ -93,6 +93,29 @@ def test_the_cache_can_be_turned_off_and_survives_a_damaged_entry(tmp_path, monk
     _same(compile_cached(cfg), compile_file(cfg))  # and stored again
 
 
+def test_an_entry_changed_since_it_was_written_is_never_loaded(tmp_path, monkeypatch):
+    """An entry whose files still load but were changed (a damaged disk, an edit: here a
+    parameter's value in model.json) had been loaded as the model: a silently wrong one."""
+    import json
+
+    monkeypatch.setenv("TESTBED_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = tmp_path / "s.tb"
+    cfg.write_text("M-S-L\nL: Link(a = rigid)\n")
+    compile_cached(cfg)
+    entry = tmp_path / "cache" / model_key(cfg)
+    doc = json.loads((entry / "model.json").read_text())
+    spring = next(p for p in doc["parameters"] if p["name"] == "S.K")
+    spring["value"] *= 2
+    (entry / "model.json").write_text(json.dumps(doc))
+    model = compile_cached(cfg)
+    assert model.p0()[model.param_index("S.K")] == compile_file(cfg).p0()[model.param_index("S.K")]
+    _same(model, compile_file(cfg))
+    assert "checksums.sha256" in {f.name for f in entry.iterdir()}  # stored again, sealed
+    (entry / "extra.casadi").write_text("")  # a file the entry did not hold
+    _same(compile_cached(cfg), compile_file(cfg))
+    assert not (entry / "extra.casadi").exists()
+
+
 def test_the_caches_keep_their_most_recently_used_entries(tmp_path, monkeypatch):
     """The folders were never pruned (76 native libraries after one session's runs): each
     keeps `CACHE_KEEP` entries, the ones used last, and leaves anything else in it alone."""
