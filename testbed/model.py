@@ -312,13 +312,13 @@ class CasadiModel:
         return json.dumps(self.description(), indent=2, sort_keys=False) + "\n"
 
     def save(self, directory: str | Path) -> list[Path]:
-        """Write model.json and one `<name>.casadi` per Function; return paths."""
+        """Write model.json and one `<name>.casadi` per Function (`function_file`); return paths."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         written = [out / "model.json"]
         written[0].write_text(self.to_json())
         for name, fn in sorted(self.functions.items()):
-            path = out / f"{name}.casadi"
+            path = out / function_file(name)
             fn.save(str(path))
             written.append(path)
         return written
@@ -331,6 +331,17 @@ class CasadiModel:
             self.save(folder)
             self.__dict__["_saved_copy"] = cached = folder
         return Path(cached)
+
+
+def function_file(name: str) -> str:
+    """The file a model's Function `name` is saved in: ``f_BRK.casadi``; an arm's product mode
+    ``BRK|SEA`` as ``f_BRK+SEA.casadi`` (a ``|`` in a file name is a shell pipe, and Windows
+    refuses it).
+
+    >>> function_file("f_SEA"), function_file("g_BRK|SEA")
+    ('f_SEA.casadi', 'g_BRK+SEA.casadi')
+    """
+    return name.replace("|", "+") + ".casadi"
 
 
 def load_model(directory: str | Path) -> CasadiModel:
@@ -375,7 +386,9 @@ def load_model(directory: str | Path) -> CasadiModel:
 def _from_description(d: dict, folder: Path) -> CasadiModel:
     functions = {}
     for name in d["functions"]:
-        path = folder / f"{name}.casadi"
+        path = folder / function_file(name)
+        if not path.is_file() and (folder / f"{name}.casadi").is_file():  # written before `function_file`
+            path = folder / f"{name}.casadi"
         if not path.is_file():
             raise RequestError(f"cannot load a model from {str(folder)!r}: {path.name} is missing")
         functions[name] = ca.Function.load(str(path))

@@ -529,6 +529,21 @@ def test_compiling_into_a_folder_again_leaves_one_model_there(tmp_path, capsys):
     assert not any(n.endswith(".casadi") and n[:-7] not in load_model(out).functions for n in left)
 
 
+def test_an_arms_function_files_have_no_pipe_in_their_names(tmp_path, capsys):
+    """An arm's product modes (``BRK|SEA``) had been written as f_BRK|SEA.casadi: a shell pipe
+    in a file name, refused by Windows.  They are f_BRK+SEA.casadi, and load back by mode."""
+    from testbed import load_model
+
+    out = tmp_path / "arm"
+    assert main(["compile", str(CONFIGS / "arm2_bsa.tb"), "-o", str(out)]) == 0
+    capsys.readouterr()
+    names = {p.name for p in out.iterdir()}
+    assert not any("|" in n for n in names) and "f_BRK+SEA.casadi" in names
+    model = load_model(out)
+    assert "f_BRK|SEA" in model.functions and len(model.modes) == 16
+    assert main(["compile", str(CONFIGS / "arm2_bsa.tb"), "-o", str(out)]) == 0  # its own files: no clash
+
+
 # --- options: checked as the command line is read, the same in every command ------------
 
 

@@ -25,7 +25,7 @@ from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.cli.options import count, duration
 from testbed.errors import OutputError, RequestError, TestbedError
-from testbed.model import SwitchKind
+from testbed.model import SwitchKind, function_file
 from testbed.naming import parse_sequence, plural, sequence_label
 
 
@@ -152,7 +152,7 @@ def _safe_save(model, compiled, out: Path, force: bool, c_code: bool = False) ->
     manifest = out / _MANIFEST
     ours = set(manifest.read_text().split()) if manifest.exists() else set()
     names = (["model.json", "model.tex"] + (["model.c", "model.h", "model.so"] if c_code else [])
-             + [f"{n}.casadi" for n in model.functions])
+             + [function_file(n) for n in model.functions])
     if out.exists() and not out.is_dir():
         raise RequestError(f"-o {out}: exists and is not a directory")
     clash = [n for n in names if (out / n).exists() and n not in ours]
