@@ -349,7 +349,8 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("argv", [
-    ["solve", "bsa.tb", "--sequence", "BRK,SEA", "--tf", "1", "--params", "calibrated"],  # forked helpers
+    # forked helpers; a solve of some 7 s: a 2 s one had once ended before the signal was sent
+    ["solve", "bsa.tb", "--sequence", "SEA,BRK,SEA", "--tf", "1", "--params", "calibrated"],
     ["sweep", "bsa.tb", "--sequence", "SEA", "--tf", "0.5:1:0.1", "--params", "calibrated"],  # a pool
 ])
 def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
