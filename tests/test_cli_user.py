@@ -347,13 +347,26 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.fixture
+def ctrl_c():
+    """Ctrl-C reaches this process and the commands it starts also where the tests run with
+    SIGINT ignored (a shell's background job: its children inherit the ignored signal, and
+    Python then never raises KeyboardInterrupt)."""
+    import signal
+
+    old = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("argv", [
     # forked helpers; a solve of some 7 s: a 2 s one had once ended before the signal was sent
     ["solve", "bsa.tb", "--sequence", "SEA,BRK,SEA", "--tf", "1", "--params", "calibrated"],
     ["sweep", "bsa.tb", "--sequence", "SEA", "--tf", "0.5:1:0.1", "--params", "calibrated"],  # a pool
 ])
-def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
+def test_ctrl_c_says_interrupted_and_stops_every_worker(argv, ctrl_c):
     """Ctrl-C reaches the whole process group: each worker printed its traceback (the solve's
     while writing into a folder its caller had removed), and the search ran on for seconds."""
     import signal
@@ -378,7 +391,7 @@ def test_ctrl_c_says_interrupted_and_stops_every_worker(argv):
 
 
 @pytest.mark.parametrize("argv0", ["testbed", "-m"])
-def test_ctrl_c_while_the_command_loads_says_interrupted(argv0):
+def test_ctrl_c_while_the_command_loads_says_interrupted(argv0, ctrl_c):
     """Ctrl-C in the first half second, while ``testbed`` (or ``python -m testbed``) still
     imports casadi, had printed the import's traceback.  The interrupt is raised here at the
     moment testbed imports casadi, so the test does not depend on timing."""
@@ -399,7 +412,7 @@ def test_ctrl_c_while_the_command_loads_says_interrupted(argv0):
     assert run.stderr.strip() == "interrupted", run.stderr
 
 
-def test_ctrl_c_while_a_program_imports_testbed_is_its_own():
+def test_ctrl_c_while_a_program_imports_testbed_is_its_own(ctrl_c):
     """A program (a notebook, a script) that imports testbed gets its KeyboardInterrupt as usual."""
     script = ("import builtins, os, signal\n"
               "real = builtins.__import__\n"
@@ -416,7 +429,7 @@ def test_ctrl_c_while_a_program_imports_testbed_is_its_own():
     assert run.returncode == 0 and run.stdout.strip() == "caught", run.stderr
 
 
-def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt(capsys):
+def test_ctrl_c_inside_ipopt_and_cvodes_is_a_keyboard_interrupt(capsys, ctrl_c):
     """In the process that runs them (``--workers 1``, a notebook), CasADi had turned Ctrl-C into
     Ipopt's NonIpopt_Exception_Thrown, and the globalization had gone on without that start
     to another answer; in CVODES (the 1 kHz check) it had been an internal error."""
