@@ -390,42 +390,34 @@ def test_ctrl_c_says_interrupted_and_stops_every_worker(argv, ctrl_c):
             time.sleep(0.1)
 
 
-@pytest.mark.parametrize("argv0", ["testbed", "-m"])
+def _interrupted_on_importing_casadi(argv: str, then: str) -> subprocess.CompletedProcess:
+    """A Python process with ``sys.argv = argv`` that gets SIGINT the moment anything imports
+    casadi, then runs `then` (so the tests do not depend on timing)."""
+    script = ("import builtins, os, signal, sys\n"
+              f"sys.argv = {argv}\n"
+              "real = builtins.__import__\n"
+              "def imp(name, *a, **k):\n"
+              "    if name == 'casadi':\n"
+              "        os.kill(os.getpid(), signal.SIGINT)\n"
+              "    return real(name, *a, **k)\n"
+              "builtins.__import__ = imp\n" + then)
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+
+
+@pytest.mark.parametrize("argv0", ["os.path.join(os.path.dirname(sys.executable), 'testbed')", "'-m'"])
 def test_ctrl_c_while_the_command_loads_says_interrupted(argv0, ctrl_c):
     """Ctrl-C in the first half second, while ``testbed`` (or ``python -m testbed``) still
-    imports casadi, had printed the import's traceback.  The interrupt is raised here at the
-    moment testbed imports casadi, so the test does not depend on timing."""
-    script = (
-        "import builtins, os, signal, sys\n"
-        f"sys.argv = [{argv0!r} if {argv0!r} == '-m' else os.path.join(os.path.dirname(sys.executable), "
-        f"{argv0!r}), 'compile', 'x.tb']\n"
-        "real = builtins.__import__\n"
-        "def imp(name, *a, **k):\n"
-        "    if name == 'casadi':\n"
-        "        os.kill(os.getpid(), signal.SIGINT)\n"
-        "    return real(name, *a, **k)\n"
-        "builtins.__import__ = imp\n"
-        "from testbed.cli import entry\n"
-        "sys.exit(entry())\n")
-    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+    imports casadi, had printed the import's traceback."""
+    run = _interrupted_on_importing_casadi(f"[{argv0}, 'compile', 'x.tb']",
+                                           "from testbed.cli import entry\nsys.exit(entry())\n")
     assert run.returncode == 130, run.stderr
     assert run.stderr.strip() == "interrupted", run.stderr
 
 
 def test_ctrl_c_while_a_program_imports_testbed_is_its_own(ctrl_c):
     """A program (a notebook, a script) that imports testbed gets its KeyboardInterrupt as usual."""
-    script = ("import builtins, os, signal\n"
-              "real = builtins.__import__\n"
-              "def imp(name, *a, **k):\n"
-              "    if name == 'casadi':\n"
-              "        os.kill(os.getpid(), signal.SIGINT)\n"
-              "    return real(name, *a, **k)\n"
-              "builtins.__import__ = imp\n"
-              "try:\n"
-              "    import testbed\n"
-              "except KeyboardInterrupt:\n"
-              "    print('caught')\n")
-    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+    run = _interrupted_on_importing_casadi("['my_script.py']",
+                                           "try:\n    import testbed\nexcept KeyboardInterrupt:\n    print('caught')\n")
     assert run.returncode == 0 and run.stdout.strip() == "caught", run.stderr
 
 
