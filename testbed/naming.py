@@ -53,6 +53,21 @@ def parse_sequence(text: str) -> tuple[str, ...]:
     return tuple(part for part in _SPLIT.split(str(text).strip()) if part)
 
 
+def sequence_gap(text: str) -> str | None:
+    """Why `text` is not a mode sequence as written, where a separator has no mode on one of its
+    sides (``,SEA``, ``BRK,,SEA``, ``BRK->``: `parse_sequence` would drop the empty name, and a
+    forgotten mode would go unnoticed); None if every part names a mode, or the text is empty.
+
+    >>> sequence_gap("BRK,SEA") is None, sequence_gap(",SEA"), sequence_gap("BRK->")
+    (True, 'mode 1 of 2 is empty', 'mode 2 of 2 is empty')
+    """
+    parts = _SPLIT.split(str(text).strip())
+    if not any(parts):
+        return None
+    empty = [i for i, part in enumerate(parts) if not part]
+    return f"mode {empty[0] + 1} of {len(parts)} is empty" if empty else None
+
+
 def plural(n: int, word: str) -> str:
     """``1 start``, ``2 starts``.
 

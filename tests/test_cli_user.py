@@ -131,6 +131,33 @@ def test_sequence_spellings_round_trip():
         assert "," not in sequence_id(seq) and sequence_id(seq).isascii()
 
 
+@pytest.mark.parametrize("text, gap", [(",SEA", "mode 1 of 2"), ("BRK,,SEA", "mode 2 of 3"), ("BRK->", "mode 2 of 2"),
+                                       ("BRK, ,SEA", "mode 2 of 3")])
+def test_a_sequence_with_an_empty_mode_is_refused(text, gap, capsys):
+    """``--sequence ,SEA`` had been solved as SEA (the empty name dropped): a forgotten first
+    mode went unnoticed.  The command line, the Python API and a study's YAML refuse it."""
+    from testbed.errors import RequestError
+    from testbed.optimal.launch import make_spec
+
+    assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", text, "--tf", "0.3", "--no-refine"]) == 2
+    assert f"--sequence {text!r}: {gap} is empty" in capsys.readouterr().err
+    with pytest.raises(RequestError, match=f"{gap} is empty"):
+        make_spec(text, tf=1.0)
+    for ok in ("BRK,SEA", " BRK , SEA ", "BRK->SEA", "BRK→SEA", "BRK - SEA"):
+        assert make_spec(ok, tf=1.0).sequence == ("BRK", "SEA")
+
+
+def test_a_studys_sequence_with_an_empty_mode_is_refused(tmp_path):
+    from testbed.errors import RequestError
+    from testbed.studies.explore import load_study
+
+    study = tmp_path / "study.yaml"
+    study.write_text(f"name: s\nconfigs:\n  BSA: {CONFIGS / 'bsa.tb'}\nexperiments:\n  - tf: [0.5]\n"
+                     "sequences:\n  BSA: ['BRK,,SEA']\n")
+    with pytest.raises(RequestError, match=r"study\.yaml.*'BRK,,SEA': mode 2 of 3 is empty"):
+        load_study(study)
+
+
 def _search_result(rows):
     from testbed.sequences.search import Ranked, SearchResult
 

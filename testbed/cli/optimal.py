@@ -24,7 +24,7 @@ from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (als
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar
 from testbed.report.writers import certificate_text, discretization_text
-from testbed.naming import parse_sequence, plural, sequence_id, sequence_label
+from testbed.naming import parse_sequence, plural, sequence_gap, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
 DEFAULT_WORKERS = 2
@@ -33,6 +33,9 @@ WORKERS_HELP = (f"worker processes (default {DEFAULT_WORKERS}, the cores of the 
 
 
 def _sequence(text: str) -> tuple[str, ...]:
+    gap = sequence_gap(text)
+    if gap is not None:
+        raise RequestError(f"--sequence {text!r}: {gap}; give every mode, e.g. BRK,SEA (or BRK->SEA)")
     seq = parse_sequence(text)
     if not seq:
         raise RequestError("--sequence: give modes, e.g. BRK,SEA (or BRK->SEA)")

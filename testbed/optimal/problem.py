@@ -26,7 +26,7 @@ import numpy as np
 
 from testbed.errors import InvalidValueError, RequestError
 from testbed.model import CasadiModel
-from testbed.naming import parse_sequence
+from testbed.naming import parse_sequence, sequence_gap
 
 
 #: the longest horizon of a launch problem [s].  The launch itself takes about a second (the BSA's
@@ -126,6 +126,9 @@ def sequence_arg(sequence, what: str = "the mode sequence") -> tuple[str, ...]:
     (('BRK', 'SEA'), ('STG', 'SEA'))
     """
     if isinstance(sequence, str):
+        gap = sequence_gap(sequence)
+        if gap is not None:
+            raise RequestError(f"{what} {sequence!r}: {gap}; give every mode, e.g. 'BRK,SEA' or ('BRK', 'SEA')")
         return parse_sequence(sequence)
     if isinstance(sequence, (bytes, Mapping)) or not isinstance(sequence, Iterable):
         raise RequestError(f"{what} must be mode names, e.g. ('BRK', 'SEA') or 'BRK,SEA', got {sequence!r}")

@@ -51,7 +51,7 @@ from testbed.report.incremental import IncrementalCsv, read_rows
 from testbed.report.plots import COLUMN_WIDTH, _plt
 from testbed.report.progress import progress_bar
 from testbed.sequences.search import admissible_sequences
-from testbed.naming import parse_sequence, repeat_refusal, sequence_id, sequence_label
+from testbed.naming import parse_sequence, repeat_refusal, sequence_gap, sequence_id, sequence_label
 from testbed.resources import read_yaml
 
 COLUMNS = [
@@ -146,6 +146,9 @@ def _sequences(spec, key: str, where: str):
                            f"or ['BRK,SEA', SEA], or all; got {spec!r}")
     out = []
     for item in spec:
+        gap = sequence_gap(item) if isinstance(item, str) else None
+        if gap is not None:
+            raise RequestError(f"{where}: {key}: {item!r}: {gap}; give every mode, e.g. 'BRK,SEA' or [BRK, SEA]")
         seq = (parse_sequence(item) if isinstance(item, str)
                else tuple(str(m) for m in item) if isinstance(item, list) and all(isinstance(m, str) for m in item)
                else None)
