@@ -78,6 +78,10 @@ def test_twin_solution_is_the_asked_sequences_own(bsa):
     assert value == pytest.approx(sol.objective, rel=1e-6)
     # and the 1 kHz simulation of BRK->SEA's commands reaches it
     assert verify(bsa, sol)["mismatch"] < 2e-3
+    # the CSV's header says which trajectory it is, as the summary does
+    from testbed.report.writers import csv_header
+    assert any(line.startswith("twins: STG and BRK move alike") and line.endswith("this is STG→SEA's trajectory")
+               for line in csv_header(bsa, sol))
 
 
 def test_no_twins_at_an_angle_keeps_the_solve(bsa):

@@ -23,7 +23,7 @@ from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar
-from testbed.report.writers import certificate_text, discretization_text
+from testbed.report.writers import certificate_text, discretization_text, twins_text
 from testbed.naming import parse_sequence, plural, sequence_gap, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
@@ -120,11 +120,7 @@ def _report(sol) -> str:
                      f"then re-solved on the stiff grid")
     tw = sol.info.get("twins")
     if tw:  # the first mode's twins (`testbed.optimal.globalize.rest_twins`): one problem
-        values = tw.get("refined") or tw["objectives"]
-        modes = tw["modes"]
-        lines.append(f"  twins                {', '.join(modes[:-1])} and {modes[-1]} move alike from the start: "
-                     + ", ".join(f"{k} {v:.4f}" for k, v in values.items())
-                     + f" rad/s{' (refined)' if tw.get('refined') else ''}; this is {tw['solved_as']}'s trajectory")
+        lines.append("  twins                " + twins_text(tw))
     disc = sol.info.get("discretization")
     if disc:
         lines.append("  discretization       " + discretization_text(disc))

@@ -202,10 +202,26 @@ def changed_parameters_text(model: CasadiModel, sol: Solution) -> str:
 
 
 def _certification_lines(sol: Solution) -> list[str]:
-    """How the optimum was certified (starts, confidence; the final grid), when it was."""
-    cert, disc = sol.info.get("certificate"), sol.info.get("discretization")
+    """How the optimum was certified (starts, confidence; the final grid; the twin sequences
+    solved), when it was."""
+    cert, disc, tw = (sol.info.get(k) for k in ("certificate", "discretization", "twins"))
     return ([f"certificate: confidence {certificate_text(cert)}"] if cert else []) + (
-        [f"grid: estimated discretization {discretization_text(disc)}"] if disc else [])
+        [f"grid: estimated discretization {discretization_text(disc)}"] if disc else []) + (
+        [f"twins: {twins_text(tw)}"] if tw else [])
+
+
+def twins_text(tw: dict) -> str:
+    """One line for a solution's twin first modes (``info["twins"]``, `testbed.optimal.globalize.rest_twins`).
+
+    >>> twins_text({"modes": ["STG", "BRK"], "solved_as": "STG→SEA", "objectives": {"STG→SEA": 5.8907},
+    ...             "refined": {"STG→SEA": 5.88815}})
+    "STG and BRK move alike from the start: STG→SEA 5.8882 rad/s (refined); this is STG→SEA's trajectory"
+    """
+    values = tw.get("refined") or tw["objectives"]
+    modes = tw["modes"]
+    return (f"{', '.join(modes[:-1])} and {modes[-1]} move alike from the start: "
+            + ", ".join(f"{k} {v:.4f}" for k, v in values.items())
+            + f" rad/s{' (refined)' if tw.get('refined') else ''}; this is {tw['solved_as']}'s trajectory")
 
 
 def certificate_text(cert: dict) -> str:
