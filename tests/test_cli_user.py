@@ -158,6 +158,42 @@ def test_a_studys_sequence_with_an_empty_mode_is_refused(tmp_path):
         load_study(study)
 
 
+def test_a_solve_says_what_it_is_doing_on_a_terminal():
+    """A certified solve takes 2-10 s, and ``testbed solve`` had shown nothing meanwhile: on a
+    terminal one transient line names the stage (globalizing, each refinement grid); the
+    summary on stdout is as before, and a pipe gets no status text."""
+    import pty
+    import re
+
+    from testbed import compile_file
+    from testbed.optimal.launch import make_spec, solve_launch
+    from testbed.optimal.stages import reporting
+
+    heard = []
+    model = compile_file(CONFIGS / "bsa.tb", params="calibrated")
+    with reporting(heard.append):
+        solve_launch(model, make_spec(("SEA",), tf=0.3, model=model))
+    assert heard[0] == "globalizing SEA" and any(re.match(r"refining SEA: \d+ intervals, \d+ re-solve", h) for h in heard)
+    main_fd, child_fd = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "testbed", "solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA",
+                             "--tf", "0.3", "--params", "calibrated"], stdin=child_fd, stderr=child_fd,
+                            stdout=subprocess.PIPE, env=_env())
+    os.close(child_fd)
+    shown = b""
+    while True:
+        try:
+            chunk = os.read(main_fd, 4096)
+        except OSError:  # the command closed the terminal
+            break
+        if not chunk:
+            break
+        shown += chunk
+    out = proc.stdout.read().decode()
+    assert proc.wait() == 0
+    assert "solve SEA: globalizing SEA" in shown.decode(errors="replace")
+    assert out.splitlines()[0].endswith("SEA   status Solve_Succeeded") and "globalizing" not in out
+
+
 def _search_result(rows):
     from testbed.sequences.search import Ranked, SearchResult
 

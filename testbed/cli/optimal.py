@@ -22,7 +22,7 @@ from testbed.cli.options import count
 from testbed.errors import RequestError
 from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (also the CLI's API)
 from testbed.report.incremental import IncrementalCsv
-from testbed.report.progress import progress_bar
+from testbed.report.progress import progress_bar, status_line
 from testbed.report.writers import certificate_text, discretization_text, twins_text
 from testbed.naming import parse_sequence, plural, sequence_gap, sequence_id, sequence_label
 
@@ -149,7 +149,11 @@ def _cmd_solve(args: argparse.Namespace) -> int:
                                           libraries=tuple(args.library))
     # with --json, stdout is the JSON alone: Ipopt's log (--verbose) goes to stderr (also the workers')
     log = contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext()
-    with log:
+    from testbed.optimal.stages import reporting
+
+    # on a terminal, one transient line says what the solve is doing (not with --json or Ipopt's log)
+    with log, status_line(f"solve {sequence_label(spec.sequence)}", quiet=args.json or args.verbose) as say, \
+            reporting(say):
         sol = solve_launch(model, spec, n_starts=args.starts, replay=args.replay, hysteresis_model=hysteresis_model,
                            refine=not args.no_refine)
     for flag, writer in ((args.csv, write_csv), (args.mat, write_mat), (args.plot, plot_solution)):

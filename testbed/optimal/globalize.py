@@ -125,6 +125,7 @@ from testbed.optimal.parallel import fork_map
 from testbed.optimal.refine import cached_ocp, confidence_word
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.simulate import _cached, rk4_step, verify
+from testbed.optimal.stages import stage
 from testbed.optimal.transcription import Ocp, Solution, _sx
 
 
@@ -535,8 +536,10 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
     tried, failures = [], []
     context = shared_optima() if not _SHARED else contextlib.nullcontext()
     with context:  # the suffix sequence is every twin's: solved once
-        for mode in twins[:TWIN_SOLVES]:
+        for i, mode in enumerate(twins[:TWIN_SOLVES]):
             tw = dataclasses.replace(spec, sequence=(mode, *spec.sequence[1:]))
+            stage(f"globalizing {sequence_label(tw.sequence)}" + (
+                "" if mode == asked and not i else f" (twin {i + 1}: {', '.join(twins)} move alike from the start)"))
             try:
                 sol = _optimize_one(model, tw, params=params, ocp=ocp if mode == asked else None, refine=False,
                                     **one)
@@ -553,8 +556,9 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
         # the starting grid can rank them wrongly (two_springs at t_f = 1 s: B->SEA 4.8088 against
         # B_C->SEA 4.7981 there, refined 4.7936 against 4.8126): the near ones are all refined
         top = max(s.objective for s in tried)
-        tried = fork_map([lambda s=s: refine_mesh(model, s) for s in tried
-                          if s.objective >= top - TWIN_NEAR * max(abs(top), 1.0)])
+        near = [s for s in tried if s.objective >= top - TWIN_NEAR * max(abs(top), 1.0)]
+        stage(f"refining {' and '.join(sequence_label(s.sequence) for s in near)}")
+        tried = fork_map([lambda s=s: refine_mesh(model, s) for s in near])
     best = max(tried, key=lambda s: s.objective)  # max keeps the first of equals
     best.info["twins"] = {"modes": list(twins), "solved_as": sequence_label(best.sequence), "objectives": coarse,
                           **({"refined": {sequence_label(s.sequence): s.objective for s in tried}} if refine else {})}
@@ -942,6 +946,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     one = dict(baseline=baseline, previous=previous, n_starts=n_starts, suffixes=suffixes, ladder=ladder,
                prefix=prefix)
     if len(twins) == 1:
+        stage(f"globalizing {sequence_label(spec.sequence)}")
         return _optimize_one(model, spec, params=params, ocp=ocp, refine=refine, **one)
     return _optimize_twins(model, spec, twins, params, ocp, refine, one)
 

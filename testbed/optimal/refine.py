@@ -74,9 +74,11 @@ from collections import OrderedDict
 import numpy as np
 
 from testbed.model import CasadiModel
+from testbed.naming import plural, sequence_label
 from testbed.optimal.problem import OcpSpec
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.simulate import verify
+from testbed.optimal.stages import stage
 from testbed.optimal.transcription import Ocp, Solution, build_ocp, mapped_by_default
 
 TOL_OBJECTIVE = 5e-4
@@ -135,6 +137,8 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     True
     """
     current = sol
+    label = sequence_label(sol.sequence)
+    stage(f"refining {label}: the 1 kHz check of {'+'.join(map(str, _grid(sol.spec)))} intervals")
     check = verify(model, current)
     rounds = [{"grid": _grid(current.spec), "objective": current.objective, "mismatch": check["mismatch"],
                "path_violation": check["path_violation"]}]
@@ -163,6 +167,8 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
         # them (cold: a coarse grid merges basins), later their refined solutions (warm); both cores
         guesses = [current, *(sol.alternatives if rnd == 0 else tracked)]
         names = list(tracks)
+        stage(f"refining {label}: {'+'.join(map(str, _grid(spec)))} intervals, "
+              f"{plural(len(guesses) + len(names), 're-solve')}")
         results, first_check = _resolve_all(model, spec, guesses + [tracks[k][0] for k in names], backoff,
                                             sol.params, runs,
                                             zero={len(guesses) + i: tracks[k][1] for i, k in enumerate(names)})

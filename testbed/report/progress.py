@@ -1,4 +1,5 @@
-"""Progress bars on stderr (rich) for the long commands: search, sweep, explore.
+"""Progress bars on stderr (rich) for the long commands: search, sweep, explore; a status line
+for a single solve (`status_line`).
 
 One helper, `progress_bar`, for every command: it draws only when the stream is a
 terminal and the command is not quiet (``--quiet``, ``--json``), so piped or
@@ -68,3 +69,36 @@ def progress_bar(label: str, quiet: bool = False, stream: TextIO | None = None) 
             bar.update(task, completed=done, total=total, status=status)
 
         yield update
+
+
+@contextmanager
+def status_line(label: str, quiet: bool = False, stream: TextIO | None = None) -> Iterator[Callable[[str], None]]:
+    """One transient line on stderr for a command without a count of items (a single solve):
+    yields ``say(text)``, which shows ``label: text`` with the time since the start; the line
+    is removed at the end.  It is redrawn only when something is said (no refresh thread: the
+    solve forks helper processes, and a thread holding a lock across a fork can hang them).
+
+    >>> import io
+    >>> out = io.StringIO()
+    >>> with status_line("solve", stream=out) as say:
+    ...     say("globalizing BRK→SEA")
+    >>> out.getvalue()
+    ''
+    """
+    stream = sys.stderr if stream is None else stream
+    if not shows_progress(stream, quiet):
+        yield lambda text: None
+        return
+    import time
+
+    from rich.console import Console
+    from rich.live import Live
+    from rich.text import Text
+
+    start = time.perf_counter()
+    console = Console(file=stream, force_terminal=True)
+    with Live(Text(label), console=console, auto_refresh=False, transient=True) as live:
+        def say(text: str) -> None:
+            live.update(Text(f"{label}: {text}  ({time.perf_counter() - start:.1f} s)"), refresh=True)
+
+        yield say
