@@ -760,3 +760,31 @@ def test_testbed_debug_0_is_off(monkeypatch, capsys):
     monkeypatch.setenv("TESTBED_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):
         main([])
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX signal masks")
+def test_ctrl_c_at_a_fork_is_held_for_the_caller_and_ignored_by_the_helper(ctrl_c):
+    """A helper forked at the moment of Ctrl-C had been interrupted in multiprocessing's start-up,
+    before it ignores Ctrl-C, and printed that traceback beside testbed's "interrupted".  Here
+    every helper and pool worker gets SIGINT at its first step: none is interrupted, the maps
+    finish, and a Ctrl-C while the caller forks reaches the caller once the fork is done."""
+    script = (
+        "import os, signal\n"
+        "import testbed.optimal.parallel as par\n"
+        "real = par._ignore_sigint\n"
+        "def early():\n"
+        "    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C before the helper ignores it\n"
+        "    real()\n"
+        "par._ignore_sigint = early\n"
+        "print(par.fork_map([lambda: 1, lambda: 2, lambda: 3], n=2))\n"
+        "with par.worker_pool(2) as pool:\n"
+        "    print(sorted(pool.map(abs, [-1, -2, 3])))\n"
+        "try:\n"
+        "    with par._sigint_held():\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        print('held')\n"
+        "except KeyboardInterrupt:\n"
+        "    print('then delivered')\n")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+    assert run.returncode == 0 and run.stderr == "", run.stderr
+    assert run.stdout.split("\n")[:4] == ["[1, 2, 3]", "[1, 2, 3]", "held", "then delivered"]

@@ -163,12 +163,37 @@ class _Map:
         return self.next.value < len(self.tasks)
 
 
+@contextlib.contextmanager
+def _sigint_held():
+    """Ctrl-C held back (blocked, not lost) while this thread forks: the child starts with it
+    blocked and unblocks it once it ignores it (`_ignore_sigint`), so a Ctrl-C at the moment of
+    a fork does not interrupt the child's start-up (a helper had printed multiprocessing's
+    traceback from its bootstrap, "Process ForkProcess-2: ... KeyboardInterrupt"); here it is
+    delivered when the fork is done."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _ignore_sigint() -> None:
+    """In a forked helper or pool worker: Ctrl-C is its caller's; then let it through (ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _spawn(tree: _Tree, job: _Map):
     """Fork a helper that runs `job`'s remaining tasks, then gives its core back."""
     with job.spawned.get_lock():
         job.spawned.value += 1
     proc = tree.ctx.Process(target=_helper, args=(tree, job), daemon=False)
-    proc.start()
+    with _sigint_held():
+        proc.start()
     return proc
 
 
@@ -188,7 +213,7 @@ def _helper(tree: _Tree, job: _Map) -> None:
     # Ctrl-C reaches every process of the terminal's group: the map's caller alone handles it
     # (it kills its helpers and says "interrupted"); a helper interrupted too had printed its
     # tracebacks while writing into the folder its caller had already removed
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _ignore_sigint()
     _die_with_parent()
     _TREE = tree
     subs = []
@@ -344,7 +369,7 @@ class _WithoutInterruptWarning:
 
 
 def _pool_worker(initializer, initargs) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the pool's caller's (`worker_pool`)
+    _ignore_sigint()  # Ctrl-C is the pool's caller's (`worker_pool`)
     _die_with_parent()
     if initializer is not None:
         initializer(*initargs)
@@ -363,7 +388,12 @@ def worker_pool(workers: int, initializer: Callable | None = None, initargs: tup
     """
     from concurrent.futures import ProcessPoolExecutor
 
-    pool = ProcessPoolExecutor(workers, initializer=_pool_worker, initargs=(initializer, initargs))
+    class Pool(ProcessPoolExecutor):
+        def submit(self, *args, **kwargs):  # its workers are forked here, on demand
+            with _sigint_held():
+                return super().submit(*args, **kwargs)
+
+    pool = Pool(workers, initializer=_pool_worker, initargs=(initializer, initargs))
     try:
         yield pool
     except BaseException:
