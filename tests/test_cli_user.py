@@ -788,3 +788,27 @@ def test_ctrl_c_at_a_fork_is_held_for_the_caller_and_ignored_by_the_helper(ctrl_
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
     assert run.returncode == 0 and run.stderr == "", run.stderr
     assert run.stdout.split("\n")[:4] == ["[1, 2, 3]", "[1, 2, 3]", "held", "then delivered"]
+
+
+def test_ctrl_c_between_two_forks_stops_the_first_helper(ctrl_c):
+    """A Ctrl-C delivered while a map forks its second helper had left the first one running
+    (outside the map's clean-up), and the interpreter's exit then waited for its whole task."""
+    script = (
+        "import time\n"
+        "import testbed.optimal.parallel as par\n"
+        "real, calls = par._spawn, []\n"
+        "def spawn(tree, job):\n"
+        "    calls.append(1)\n"
+        "    if len(calls) == 2:\n"
+        "        raise KeyboardInterrupt  # as the held-back Ctrl-C is delivered after a fork\n"
+        "    return real(tree, job)\n"
+        "par._spawn = spawn\n"
+        "t = time.time()\n"
+        "try:\n"
+        "    par.fork_map([lambda: time.sleep(60), lambda: time.sleep(60)], n=2)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted')\n")
+    t0 = time.perf_counter()
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+    assert run.stdout.strip() == "interrupted", run.stderr
+    assert time.perf_counter() - t0 < 30  # not the helper's 60 s task

@@ -192,8 +192,14 @@ def _spawn(tree: _Tree, job: _Map):
     with job.spawned.get_lock():
         job.spawned.value += 1
     proc = tree.ctx.Process(target=_helper, args=(tree, job), daemon=False)
-    with _sigint_held():
-        proc.start()
+    try:
+        with _sigint_held():
+            proc.start()
+    except BaseException:  # Ctrl-C held back during the fork, delivered here: the helper stops too
+        if proc.pid is not None:
+            proc.kill()
+            proc.join()
+        raise
     return proc
 
 
@@ -254,9 +260,11 @@ def _shared_map(tree: _Tree, tasks, forced: int = 0, here: bool = True,
     def keep(i, ok, value):
         out[i] = (ok, value)
 
-    helpers = [_spawn(tree, job) for _ in range(min(forced, len(tasks)))]
+    helpers: list = []
     failed = None
     try:
+        for _ in range(min(forced, len(tasks))):  # in the try: a Ctrl-C between two forks stops the first
+            helpers.append(_spawn(tree, job))
         if while_waiting is not None and not here:
             try:
                 while_waiting()
