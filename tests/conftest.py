@@ -21,6 +21,14 @@ CONFIGS = ROOT / "configs"
 TEST_CONFIGS = Path(__file__).resolve().parent / "configs"
 
 
+def study_file(folder: Path, sequences: str, name: str = "s.yaml") -> Path:
+    """A study YAML (`testbed explore`) of the BSA at t_f = 0.5 s with ``sequences: BSA: <sequences>``."""
+    study = folder / name
+    study.write_text(f"configs:\n  BSA: {CONFIGS / 'bsa.tb'}\nexperiments:\n  - tf: [0.5]\n"
+                     f"sequences:\n  BSA: {sequences}\n")
+    return study
+
+
 @functools.lru_cache(maxsize=None)
 def compiled(text: str, params: str = "paper", hysteresis: bool = False):
     """Compile .tb text once per test session (compiling is deterministic)."""

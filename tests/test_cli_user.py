@@ -12,7 +12,7 @@ import pytest
 
 from testbed.cli import main
 
-from conftest import CONFIGS
+from conftest import CONFIGS, study_file
 
 
 def _env():
@@ -151,11 +151,8 @@ def test_a_studys_sequence_with_an_empty_mode_is_refused(tmp_path):
     from testbed.errors import RequestError
     from testbed.studies.explore import load_study
 
-    study = tmp_path / "study.yaml"
-    study.write_text(f"name: s\nconfigs:\n  BSA: {CONFIGS / 'bsa.tb'}\nexperiments:\n  - tf: [0.5]\n"
-                     "sequences:\n  BSA: ['BRK,,SEA']\n")
-    with pytest.raises(RequestError, match=r"study\.yaml.*'BRK,,SEA': mode 2 of 3 is empty"):
-        load_study(study)
+    with pytest.raises(RequestError, match=r"s\.yaml.*'BRK,,SEA': mode 2 of 3 is empty"):
+        load_study(study_file(tmp_path, "['BRK,,SEA']"))
 
 
 def test_a_solve_says_what_it_is_doing_on_a_terminal():

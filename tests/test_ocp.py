@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, study_file
 from testbed.errors import RequestError, SolverError, UnknownModeError
 from testbed.studies.paper import consistency
 from testbed.optimal.launch import make_spec
@@ -430,11 +430,8 @@ def test_a_mode_twice_in_a_row_is_refused_with_its_reason(capsys, tmp_path):
         make_spec("SEA,SEA", tf=0.5)
     with pytest.raises(RequestError, match="joint shoulder: BRK twice in a row"):
         parse_sequences(compile_file(CONFIGS / "arm2_bsa.tb"), ["shoulder=BRK,BRK,SEA", "elbow=SEA"])
-    study = tmp_path / "s.yaml"
-    study.write_text(f"configs:\n  BSA: {CONFIGS / 'bsa.tb'}\nexperiments:\n  - tf: [0.5]\n"
-                     "sequences:\n  BSA: [[STG, STG, SEA]]\n")
     with pytest.raises(RequestError, match=r"s\.yaml: sequences\.BSA: STG→STG→SEA: STG twice in a row"):
-        load_study(study)
+        load_study(study_file(tmp_path, "[[STG, STG, SEA]]"))
 
 
 def test_reproduce_with_overrides_says_how_to_give_them():
