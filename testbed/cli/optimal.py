@@ -276,8 +276,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         from testbed.model_cache import compile_cached
 
         source = compile_cached(source, params=args.params, libraries=tuple(args.library))
-    rep = reproduce(params=args.params, out=args.output, source=source,
-                    tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
+    from testbed.optimal.stages import reporting
+
+    with status_line("reproduce", quiet=args.json) as say, reporting(say):
+        rep = reproduce(params=args.params, out=args.output, source=source,
+                        tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")

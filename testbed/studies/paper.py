@@ -32,10 +32,11 @@ import numpy as np
 from testbed.errors import RequestError
 from testbed.resources import data_path
 from testbed.model import CasadiModel
-from testbed.naming import sequence_label
+from testbed.naming import plural, sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.parallel import workers as fork_workers
+from testbed.optimal.stages import stage
 from testbed.report.plots import plot_energy, plot_sweep, warm_up
 from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
 
@@ -160,12 +161,15 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
         tasks.append((str(msl), params, [("msl_tf", ("SEA",), "tf", [1.0], None),
                                          ("msl_q0", ("SEA",), "q0", [math.radians(30)], None)], DEFAULT_TF_MAX))
     res: dict = {}
+    stage(f"the sweeps: t_f for BRK→SEA and SEA, q0 for STG→SEA, BRK→SEA and SEA "
+          f"({len(tf_values)} and {len(q0)} points, {plural(workers, 'worker')})")
     # the figures' processes fork from this one: matplotlib is imported here while the sweeps
     # run (0.8 s that each of them paid after the sweeps)
     for part in run_parallel(tasks, workers, while_waiting=warm_up if out is not None else None):
         res.update(part)
     tf_s, q_b, q_s = res["sea_tf"], res["bsa_q0"], res["sea_q0"]
     tf_b = res["bsa_tf"]
+    stage("checking the consistency rules")
     if not all(consistency(tf_b, tf_s).values()):
         tf_b = repair(model, tf_b, tf_s)
     q_brk = res["brk_q0"]
@@ -205,6 +209,7 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     rep = Reproduction(params, (tf_b, tf_s), (q_b, q_s), table, time.perf_counter() - t0, checks=checks,
                        extra={"q0 BRK->SEA": q_brk})
     if out is not None:
+        stage(f"drawing the figures into {out}")
         rep.files = write_reproduction(rep, out, model=model)
     rep.wall_time = time.perf_counter() - t0
     return rep
