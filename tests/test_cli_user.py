@@ -809,3 +809,30 @@ def test_ctrl_c_between_two_forks_stops_the_first_helper(ctrl_c):
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
     assert run.stdout.strip() == "interrupted", run.stderr
     assert time.perf_counter() - t0 < 30  # not the helper's 60 s task
+
+
+def test_a_ctrl_c_that_casadi_swallows_still_interrupts_the_command(ctrl_c):
+    """CasADi converts a call's Python arguments in Python functions called from C, and a
+    KeyboardInterrupt raised there is taken by its overload resolution: the solve had run to its
+    end (exit 0) or ended with "internal error: TypeError: Implicit conversion of symbolic CasADi
+    type".  Here the first rollout swallows the Ctrl-C it gets, as CasADi did."""
+    script = (
+        "import os, signal, sys, time\n"
+        "import testbed.optimal.globalize as gl\n"
+        "real = gl.rollout_starts\n"
+        "def swallowed(*a, **k):\n"
+        "    try:\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        time.sleep(0.1)\n"
+        "    except BaseException:\n"
+        "        pass\n"
+        "    return real(*a, **k)\n"
+        "gl.rollout_starts = swallowed\n"
+        "from testbed.cli.main import main\n"
+        f"t = time.time(); code = main(['solve', {str(CONFIGS / 'bsa.tb')!r}, '--sequence', 'SEA', '--tf', '1', "
+        "'--params', 'calibrated'])\n"
+        "print(code, round(time.time() - t, 1))\n")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+    code = run.stdout.split()[-2]
+    assert code == "130" and run.stderr.strip() == "interrupted", run.stderr
+    assert "status" not in run.stdout  # stopped before the summary

@@ -472,8 +472,19 @@ def _usable_streams() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run one command; return its exit code (0, a `TestbedError`'s, 70 for a bug, 141 for a closed pipe)."""
     _usable_streams()
+    from testbed.optimal.parallel import ctrl_c_seen, latch_ctrl_c
+
     try:
-        code = _run(argv)
+        with latch_ctrl_c():  # a Ctrl-C that CasADi swallowed is still this command's (`latch_ctrl_c`)
+            try:
+                code = _run(argv)
+            except Exception:
+                if not ctrl_c_seen():
+                    raise
+                code = None  # what a swallowed Ctrl-C left behind (CasADi: "Implicit conversion ...")
+            if ctrl_c_seen() and code != EXIT_INTERRUPTED:
+                print("interrupted", file=sys.stderr)
+                code = EXIT_INTERRUPTED
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
         return code
     except BrokenPipeError:

@@ -37,6 +37,13 @@ forked it (``PR_SET_PDEATHSIG``), and the caller kills its helpers when it is in
 the command says "interrupted" once and leaves no process behind; `worker_pool` does the same
 for the process pools of sweeps, searches and studies, and `interruptible` makes Ctrl-C inside
 an Ipopt run or an integrator a KeyboardInterrupt in the process that runs it.
+
+A command's process also remembers every Ctrl-C (`latch_ctrl_c`): CasADi converts a call's
+Python arguments in Python functions called from C (``DM_from_array``), and a KeyboardInterrupt
+raised there is taken by its overload resolution for a failed conversion; the solve had run on
+to its end (exit 0) or stopped with "internal error: TypeError: Implicit conversion of symbolic
+CasADi type".  `raise_if_interrupted` raises it again at the next map or Ipopt run, and the
+command line says "interrupted" whatever ended the command.
 """
 
 from __future__ import annotations
@@ -56,6 +63,52 @@ T = TypeVar("T")
 
 _ONE: list = []  # `in_this_process` is active
 _WARNED: list = []  # a bad TESTBED_WORKERS was said
+
+
+#: the Ctrl-Cs this process has seen, and the process that listens for them (`latch_ctrl_c`)
+_CTRL_C: list = []
+_LATCH: list = []
+
+
+@contextlib.contextmanager
+def latch_ctrl_c():
+    """Inside, this process's SIGINT handler raises KeyboardInterrupt, as Python's does, and
+    remembers it, so that one swallowed by CasADi's argument conversion is raised again
+    (`raise_if_interrupted`); the handler before is restored after.  A no-op off the main thread
+    or where Ctrl-C is ignored (a shell's background job).
+
+    >>> with latch_ctrl_c():
+    ...     ctrl_c_seen()
+    False
+    """
+    old = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or old in (signal.SIG_IGN, None):
+        yield
+        return
+
+    def handler(signum, frame):
+        _CTRL_C.append(signum)
+        raise KeyboardInterrupt
+
+    _CTRL_C.clear()
+    _LATCH[:] = [os.getpid()]
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        _LATCH.clear()
+
+
+def ctrl_c_seen() -> bool:
+    """Whether this process (a command's, with `latch_ctrl_c`) has seen a Ctrl-C."""
+    return bool(_CTRL_C) and _LATCH == [os.getpid()]
+
+
+def raise_if_interrupted() -> None:
+    """KeyboardInterrupt if this command's process has seen a Ctrl-C (`latch_ctrl_c`)."""
+    if ctrl_c_seen():
+        raise KeyboardInterrupt
 
 
 def workers() -> int:
@@ -328,6 +381,7 @@ def interruptible():
 
     def handler(signum, frame):
         hit.append(signum)
+        _CTRL_C.append(signum)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, handler)
@@ -345,6 +399,7 @@ def interruptible():
         quiet.release()
     if hit:
         raise KeyboardInterrupt
+    raise_if_interrupted()
 
 
 class _WithoutInterruptWarning:
@@ -427,6 +482,7 @@ def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None,
     [1, 2, 3]
     """
     global _TREE
+    raise_if_interrupted()
     if _TREE is not None:  # inside a task of a map: idle cores only
         out = _shared_map(_TREE, tasks) if len(tasks) > 1 else [task() for task in tasks]
         if while_waiting is not None:
@@ -441,7 +497,9 @@ def fork_map(tasks: Sequence[Callable[[], T]], n: int | None = None,
         return out
     _TREE = _Tree(mp.get_context("fork"))
     try:
-        return _shared_map(_TREE, tasks, forced=n, here=False, while_waiting=while_waiting)
+        out = _shared_map(_TREE, tasks, forced=n, here=False, while_waiting=while_waiting)
+        raise_if_interrupted()
+        return out
     finally:
         shutil.rmtree(_TREE.folder, ignore_errors=True)
         _TREE = None
