@@ -91,16 +91,16 @@ def compile_cached(path: str | Path, params: str | None = None, hysteresis: bool
     key = model_key(path, params, hysteresis, libraries) if folder is not None else None
     if key is not None and _cached(folder / key):
         try:
-            if not _intact(folder / key):
-                raise ValueError("its files changed since they were written")
-            model = load_model(folder / key)
+            model = load_model(folder / key) if _intact(folder / key) else None
+        except Exception:  # a damaged entry
+            model = None
+        if model is not None:
             mark_used(folder / key)
             # the key holds the resolved path: the entry may have been made through another spelling
             # of it (an absolute path), and the outputs name the file as this command was given it
             model.name = model.source = str(path)
             return model
-        except Exception:  # a damaged entry: compile afresh and replace it
-            shutil.rmtree(folder / key, ignore_errors=True)
+        shutil.rmtree(folder / key, ignore_errors=True)  # changed or damaged: compiled afresh, replaced
     from testbed.compiler import compile_file
 
     model = compile_file(path, params=params, hysteresis=hysteresis, libraries=tuple(libraries))
