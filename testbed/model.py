@@ -208,7 +208,37 @@ class CasadiModel:
             refusal = self.parameters[index[key]].refusal(val)
             if refusal:  # a negative inertia or stiffness had been solved as given, a NaN failed in Ipopt
                 raise InvalidValueError(refusal)
+        if overrides:
+            self.check_inertias(values, set(overrides))
         return values
+
+    def check_inertias(self, values: np.ndarray, changed: set | None = None) -> None:
+        """`InvalidValueError` where overrides leave a body without inertia (its parts all 0), as
+        the compiler refuses a massless free body: ``L.L = 0`` had been solved as given, and Ipopt
+        met NaNs in every evaluation.  The velocity-source motor's body may be massless (its
+        velocity is the command); the torque-source motor's may not.  `changed`: the parameters
+        given (the bodies with one of them are checked; None: every body)."""
+        index = {n: i for i, n in enumerate(self.param_names)}
+        changed = set(self.param_names) if changed is None else changed
+        for ib, body in enumerate(self.bodies):
+            terms = [t.strip() for t in body.inertia_expr.split("+")]
+            parts = [t.split("*")[0] for t in terms]
+            if not changed.intersection(parts) or any(p not in index for p in parts):
+                continue
+            motor = body.coordinate == "theta" or body.coordinate.endswith(".theta")
+            if motor and self.motor_source == MotorSource.VELOCITY:
+                continue
+            total = 0.0
+            for term, part in zip(terms, parts):
+                gear = term.split("*", 1)[1].removesuffix("^2") if "*" in term else None
+                total += values[index[part]] * (values[index[gear]] ** 2 if gear in index else 1.0)
+            if total <= 0.0:
+                given = ", ".join(f"{p} = {values[index[p]]:g} {self.parameters[index[p]].unit}".rstrip()
+                                  for p in parts if p in changed)
+                raise InvalidValueError(
+                    f"{given} leaves body J_{body.name} ({body.inertia_expr}) without inertia: a massless "
+                    f"{'motor body, which the torque-source motor cannot drive' if motor else 'free body'}; "
+                    f"give one of its parts a positive value")
 
     def param_index(self, name: str) -> int:
         """Position of the parameter `name` in ``p`` (`UnknownParameterError` if there is none)."""

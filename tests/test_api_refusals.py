@@ -140,6 +140,36 @@ def test_a_parameter_vector_is_checked_as_overrides_are(bsa_cal):
     assert np.array_equal(params_vector(bsa_cal, bsa_cal.p0()), bsa_cal.p0())
 
 
+def test_overrides_that_leave_a_body_without_inertia_are_refused(bsa_cal, tmp_path):
+    """L.L = 0 by name had been solved as given: Ipopt met NaNs in every evaluation (a study's row
+    said Invalid_Number_Detected, exit 0).  The compiler refuses the same value in a set as a
+    massless free body; an override, a vector and a study's grid now say so too, before a solve.
+    A part may be 0 where its body keeps inertia, and the velocity-source motor's body may be
+    massless (its velocity is the command)."""
+    from testbed.studies.explore import load_study
+
+    spec = make_spec(("SEA",), tf=0.3, model=bsa_cal)
+    with pytest.raises(InvalidValueError, match=r"L\.L = 0 kg\*m\^2 leaves body J_l \(L\.L\) without inertia"):
+        solve_launch(bsa_cal, spec, params={"L.L": 0.0})
+    p = bsa_cal.p0()
+    p[bsa_cal.param_index("L.L")] = 0.0
+    with pytest.raises(InvalidValueError, match=r"parameter vector: L\.L = 0 .*massless free body"):
+        params_vector(bsa_cal, p)
+    body_s = {n: 0.0 for n in ("S.S_o", "S.T_i", "S.T_o", "B.B", "C.C_i")}
+    with pytest.raises(InvalidValueError, match="body J_s"):
+        bsa_cal.p0(**body_s)
+    bsa_cal.p0(**{**body_s, "C.C_i": 1e-4})  # one part left: the body keeps inertia
+    bsa_cal.p0(**{"M.M": 0.0, "S.S_i": 0.0})  # the velocity source's body
+    torque = testbed.compile_file(CONFIGS / "clutched_sea.tb")
+    with pytest.raises(InvalidValueError, match=r"motor body, which the torque-source motor cannot drive"):
+        torque.p0(**{"M.M": 0.0, "C.C_i": 0.0})
+    study = tmp_path / "zero.yaml"
+    study.write_text(f"name: zero\nparams: calibrated\nconfigs:\n  BSA: {CONFIGS / 'bsa.tb'}\n"
+                     "parameters:\n  L.L: [0, 0.05]\nexperiments:\n  - tf: [0.5]\nsequences:\n  BSA: [[SEA]]\n")
+    with pytest.raises(InvalidValueError, match=r"zero\.yaml: parameters\.L\.L: config BSA: L\.L = 0 .*without inertia"):
+        load_study(study)
+
+
 # --------------------------------------------------------------------------- 5. strings for lists
 def test_one_library_path_is_a_one_element_list():
     with pytest.raises(LibraryError, match="nowhere/lib.yaml"):

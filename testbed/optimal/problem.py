@@ -455,6 +455,10 @@ def params_vector(model: CasadiModel, params=None) -> np.ndarray:
         also = "" if not more else (f" (the vector's {', '.join(more[:3])}" + (f" and {len(more) - 3} more" if
                                     len(more) > 3 else "") + " too)")
         raise InvalidValueError(f"parameter vector: {refused[0][1]}{also}")
+    try:
+        model.check_inertias(pv)
+    except InvalidValueError as e:
+        raise InvalidValueError(f"parameter vector: {e}") from None
     return pv
 
 

@@ -223,6 +223,10 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
                 refusal = model.parameters[model.param_index(pname)].refusal(value)
                 if refusal:
                     raise InvalidValueError(f"{path}: parameters.{pname}: {refusal}")
+                try:  # a value that leaves a body without inertia (L.L = 0), alone
+                    model.p0(**{pname: value})
+                except InvalidValueError as e:
+                    raise InvalidValueError(f"{path}: parameters.{pname}: config {cname}: {e}") from None
             units.setdefault(pname, model.parameters[model.param_names.index(pname)].unit)
         seqs = (_sequences(seq_spec.get(cname, "all"), f"sequences.{cname}", str(path)) if isinstance(seq_spec, dict)
                 else _sequences(seq_spec, "sequences", str(path)))
