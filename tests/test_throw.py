@@ -65,6 +65,37 @@ def test_sequences_are_checked_against_each_joints_modes():
         Objective("tip_sped")
 
 
+def test_command_line_sequences_are_read_as_solve_reads_them():
+    """`throw --sequence shoulder=,SEA` had dropped the empty mode (solve refuses it), and
+    shoulder=BRK->SEA was "no mode 'BRK->SEA'" where solve takes BRK->SEA and BRK→SEA."""
+    model = arm()
+    want = {"shoulder": ("BRK", "SEA"), "elbow": ("SEA",)}
+    assert parse_sequences(model, ["shoulder=BRK->SEA", "elbow=SEA"]) == want
+    assert parse_sequences(model, ["shoulder=BRK→SEA", "elbow=SEA"]) == want
+    for bad, gap in (("shoulder=,SEA", "mode 1 of 2"), ("shoulder=SEA,", "mode 2 of 2"),
+                     ("shoulder=BRK,,SEA", "mode 2 of 3")):
+        with pytest.raises(RequestError, match=f"joint shoulder: the mode sequence .*{gap} is empty"):
+            parse_sequences(model, [bad, "elbow=SEA"])
+
+
+@pytest.mark.parametrize("sequences, reason", [
+    ((("shoulder", ("BRK",)), ("elbow", ("BRK",))), "every joint's link is held in its last mode"),
+    ((("shoulder", ("SEA", "BRK")), ("elbow", ("STG", "BRK"))), "every joint's link is held in its last mode"),
+    ((("shoulder", ("DEC",)), ("elbow", ("STG",))), "no joint's motor ever reaches its link"),
+])
+def test_a_throw_that_cannot_move_the_tip_is_refused_before_ipopt(sequences, reason, monkeypatch):
+    """shoulder=BRK elbow=BRK had "solved" to a tip speed of 0 with exit 0, where `throw --search`
+    prunes it and `solve --sequence SEA,BRK` refuses it: the same reason, before any Ipopt run."""
+    import testbed.optimal.transcription as tr
+
+    def no_ipopt(*a, **k):
+        raise AssertionError("Ipopt ran")
+
+    monkeypatch.setattr(tr.Ocp, "solve", no_ipopt)
+    with pytest.raises(RequestError, match=f"cannot throw: {reason}"):
+        solve_throw(arm(), ThrowSpec(sequences, tf=0.3))
+
+
 def test_rest_pose_leaves_every_spring_unloaded():
     model = arm()
     x0 = rest_state(model, {"shoulder": 0.4, "elbow": -0.3})

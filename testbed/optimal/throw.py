@@ -119,7 +119,7 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
             if joint in given:
                 raise RequestError(f"--sequence: joint {joint} is given twice ({','.join(given[joint])} and "
                                    f"{seq.strip()}); give each joint one sequence")
-            given[joint] = tuple(m.strip() for m in seq.split(",") if m.strip())
+            given[joint] = joint_sequence(joint, seq.strip())  # BRK->SEA as solve reads it; ',SEA' refused
     out = {}
     for joint, seq in given.items():
         if joint not in modes:
@@ -146,6 +146,19 @@ def parse_sequences(model: CasadiModel, items: Sequence[str] | Mapping[str, Sequ
 def joint_sequence(joint, modes) -> tuple[str, ...]:
     """One joint's sequence: a string ``"BRK,SEA"`` (as on the command line) or mode names."""
     return sequence_arg(modes, f"joint {joint}: the mode sequence")
+
+
+def throw_refusal(model: CasadiModel, sequences: Mapping[str, Sequence[str]], x0) -> str | None:
+    """Why per-joint `sequences` cannot move the tip from the start state `x0` (None if they
+    might), as `testbed.optimal.problem.launch_refusal` says it of one joint: every joint's link
+    held in its last mode, or from rest hanging down no mode of any joint that couples its motor
+    to its link.  `testbed throw` refuses such a throw and ``throw --search`` prunes it."""
+    joints = [(j, tuple(sequences[j["name"]])) for j in arm_info(model)["joints"] if j["name"] in sequences]
+    if all(j["roles"][seq[-1]]["link_held"] for j, seq in joints):
+        return "every joint's link is held in its last mode: the arm ends rigid, the tip at rest"
+    if not np.any(x0) and not any(j["roles"][m]["link_driven"] for j, seq in joints for m in seq):
+        return "no joint's motor ever reaches its link, and the arm starts at rest hanging down"
+    return None
 
 
 def check_sequences(model: CasadiModel, sequences) -> None:
@@ -462,12 +475,19 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     """
     check_sequences(model, spec.sequences)
     check_count(n_starts, "n_starts", 1)  # as `testbed throw --starts`
+    x0 = rest_state(model, dict(spec.pose))
+    refusal = throw_refusal(model, dict(spec.sequences), x0)
+    if refusal is not None:  # a tip speed of 0 had been reported as a solved throw
+        label = "  ".join(f"{j}={','.join(seq)}" for j, seq in spec.sequences)
+        raise RequestError(f"{label}: cannot throw: {refusal}")
     reuse = cache is not None  # the caller keeps the NLPs for later calls (a sweep)
     cache = {} if cache is None else cache
     if baseline is None and auto_baseline and any(len(seq) > 1 for _, seq in spec.sequences):
         # each joint in its last mode only (SEA only for BRK,SEA): embedded, the throw is never below it
         last = tuple((j, seq[-1:]) for j, seq in spec.sequences)
         try:
+            if throw_refusal(model, dict(last), x0) is not None:
+                raise SolverError("the last modes alone cannot throw")
             baseline = solve_throw(model, dataclasses.replace(spec, sequences=last), params, n_starts,
                                    previous=None, cache=cache, rescreen=rescreen, auto_baseline=False,
                                    refine=False)
@@ -479,7 +499,6 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     omodel = cache[key]
     p = params_vector(model, params)
     _check_one_motor_limit(model, p)
-    x0 = rest_state(model, dict(spec.pose))
     seqs = dict(spec.sequences)
     candidates, solutions = [], {}
     best: tuple[Solution, Interleaving] | None = None

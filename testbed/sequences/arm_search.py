@@ -12,7 +12,8 @@ from typing import Callable, Sequence
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel
-from testbed.optimal.throw import Objective, ThrowResult, ThrowSpec, arm_info, rest_state, solve_throw
+from testbed.optimal.throw import (Objective, ThrowResult, ThrowSpec, arm_info, rest_state, solve_throw,
+                                   throw_refusal)
 from testbed.sequences.search import Ranked, rank
 
 Combo = tuple[tuple[str, tuple[str, ...]], ...]  # (joint, sequence) per joint
@@ -71,16 +72,11 @@ def arm_candidates(model: CasadiModel, max_phases: int, modes: Sequence[str] | N
             raise RequestError(f"joint {j['name']}: none of the modes {', '.join(modes)} is one of its modes "
                                f"({', '.join(j['modes'])})")
         per_joint.append(joint_sequences(own, max_phases))
-    at_rest_hanging = not any(rest_state(model, pose or {}))
+    x0 = rest_state(model, pose or {})
     out = []
     for combo in itertools.product(*per_joint):
         seqs = tuple((j["name"], s) for j, s in zip(joints, combo))
-        reason = None
-        if all(j["roles"][s[-1]]["link_held"] for j, s in zip(joints, combo)):
-            reason = "every joint's link is held in its last mode: the arm ends rigid, the tip at rest"
-        elif at_rest_hanging and not any(j["roles"][m]["link_driven"] for j, s in zip(joints, combo) for m in s):
-            reason = "no joint's motor ever reaches its link, and the arm starts at rest hanging down"
-        out.append(ArmCandidate(seqs, reason))
+        out.append(ArmCandidate(seqs, throw_refusal(model, dict(seqs), x0)))
     return out
 
 
