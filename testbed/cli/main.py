@@ -104,6 +104,9 @@ def _coord(model, body_name: str) -> str:
 def _cmd_compile(args: argparse.Namespace) -> int:
     from testbed.compiler import compile_file_full
 
+    if args.json and args.latex:  # both on standard output: neither could be read
+        raise RequestError("give --json or --latex, not both: each prints to standard output (with -o DIR "
+                           "the model's JSON and LaTeX are written there, as model.json and model.tex)")
     if (args.c or args.force) and not args.output:
         flag = "--c" if args.c else "--force"
         raise RequestError(f"{flag} needs -o DIR: it acts on the files written there "
@@ -183,6 +186,12 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
     q0 = parse_value(args.q0, "--q0") if args.q0 is not None else 0.0
     tf = None if args.q0 is not None and args.tf is None else (args.tf if args.tf is not None else 1.0)
+    if tf is not None and args.tf_max is not None:  # it had been ignored without a word
+        raise RequestError("--tf-max bounds the free final time of a --q0 search; with a fixed t_f "
+                           f"(--tf {tf:g}) give one or the other" if args.q0 is not None else
+                           "--tf-max bounds the free final time of a --q0 search; this one fixes t_f "
+                           f"({tf:g} s): give --q0 ANGLE for a free t_f, or drop --tf-max")
+    args.tf_max = 0.5 if args.tf_max is None else args.tf_max
     refs = [r for r in (("BRK", "SEA"), ("STG", "SEA"), ("SEA",)) if all(m in model.mode_names for m in r)]
     paper = ("STG", "SEA") if q0 else ("BRK", "SEA")
 
@@ -307,7 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", help="configuration file (.tb)")
     s.add_argument("--tf", type=duration, help="fixed final time [s] (default 1.0 unless --q0 is given)")
     s.add_argument("--q0", help="initial link angle, e.g. 30deg (then t_f is free up to --tf-max)")
-    s.add_argument("--tf-max", type=duration, default=0.5, help="upper bound of a free final time [s] (default 0.5)")
+    s.add_argument("--tf-max", type=duration, default=None,
+                   help="with --q0: upper bound of the free final time [s] (default 0.5)")
     s.add_argument("--max-phases", type=count(1), default=3, help="longest sequence to try (default 3)")
     s.add_argument("--params", default="paper", metavar="NAME",
                    help="parameter set: paper (default), calibrated, or a YAML file")

@@ -88,6 +88,10 @@ class SearchResult:
         pct = 100 * gain / abs(ref.objective) if ref.objective else math.inf
         # as in the table: a value of the search grid's is marked where others are refined
         mark = "*" if not ref.refined and any(r.refined for r in self.rows) else ""
+        if ref.label in (self.best.tie_with or ()):  # "best SEA vs B→SEA: -0.002 rad/s" had read as a wrong ranking
+            return (f"best {self.best.label} {self.best.objective:.3f} rad/s ties with {ref.label} "
+                    f"{ref.objective:.3f}{mark} ({gain:+.3f} rad/s, {pct:+.1f} %: within the search's tolerance, "
+                    f"where the shorter sequence ranks first)")
         return (f"best {self.best.label} {self.best.objective:.3f} rad/s vs {ref.label} {ref.objective:.3f}{mark}: "
                 f"{gain:+.3f} rad/s ({pct:+.1f} %)")
 

@@ -1,0 +1,55 @@
+"""Options a command would have ignored or mixed up, refused with why (exit 2): `search --tf-max`
+with a fixed t_f, `compile --json --latex` (both on standard output); and a search's summary
+where the best ties with the row it is compared with."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest import CONFIGS
+from testbed.cli.main import main
+from testbed.sequences.search import Ranked, SearchResult, rank
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["--tf", "0.3", "--tf-max", "0.1"], "this one fixes t_f (0.3 s): give --q0 ANGLE"),
+    (["--tf-max", "0.4"], "this one fixes t_f (1 s)"),
+    (["--q0", "30deg", "--tf", "0.4", "--tf-max", "0.4"], "with a fixed t_f (--tf 0.4) give one or the other"),
+])
+def test_search_refuses_a_tf_max_it_would_ignore(argv, said, capsys, monkeypatch):
+    """`search --tf 0.3 --tf-max 0.1` had run with exit 0 and the bound ignored (solve refuses
+    --tf with --tf-max)."""
+    import testbed.sequences.search as search
+
+    def no_search(*a, **k):
+        raise AssertionError("the search ran")
+
+    monkeypatch.setattr(search, "search", no_search)
+    assert main(["search", str(CONFIGS / "sea.tb"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert "--tf-max bounds the free final time of a --q0 search" in err and said in err
+
+
+def test_compile_refuses_json_with_latex(capsys):
+    """Both had been printed one after the other on standard output, so `json.loads` failed."""
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--json", "--latex"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and "give --json or --latex, not both" in out.err
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["motor_source"] == "velocity"
+
+
+def test_a_best_that_ties_with_its_runner_up_says_tie_not_a_loss():
+    """"best SEA 2.744 rad/s vs runner-up B→SEA 2.746: -0.002 rad/s" had read as a wrong ranking:
+    within the tolerance the shorter sequence ranks first."""
+    rows = rank([Ranked(("SEA",), 2.7443, [1.0], "Solve_Succeeded", 1.0, refined=True),
+                 Ranked(("B", "SEA"), 2.7461, [0.037, 0.963], "Solve_Succeeded", 1.0, refined=True),
+                 Ranked(("DEC", "SEA"), 2.5, [0.1, 0.9], "Solve_Succeeded", 1.0)], 2e-3)
+    result = SearchResult("t_f = 1 s", rows, [], 1.0)
+    assert result.best.sequence == ("SEA",)
+    tie = result.comparison(("B", "SEA"))
+    assert tie.startswith("best SEA 2.744 rad/s ties with B→SEA 2.746 (-0.002 rad/s")
+    assert "shorter sequence ranks first" in tie
+    assert result.comparison(("DEC", "SEA")) == "best SEA 2.744 rad/s vs DEC→SEA 2.500*: +0.244 rad/s (+9.8 %)"
