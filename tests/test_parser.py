@@ -57,8 +57,8 @@ def test_full_syntax_keeps_positions():
         ("connect C.b => L.b", 1, 13, "unexpected"),
         # what the LALR message alone did not say
         ("M-S-L\nS: Spring(K = 5 N*m/rad d = 0.1 N*m*s/rad)", 2, 27, "(is a ',' missing before 'd'?)"),
-        ("M-S-L\nS: Spring(K = inf N*m/rad)", 2, 20, "('inf' is not a number: give a finite value"),
-        ("M-S-L\nS: Spring(K = NaN N*m/rad)", 2, 20, "('NaN' is not a number"),
+        ("M-S-L\nS: Spring(K = inf N*m/rad)", 2, 15, "('inf' is not a number: give a finite value"),
+        ("M-S-L\nS: Spring(K = NaN N*m/rad)", 2, 15, "('NaN' is not a number"),
     ],
 )
 def test_syntax_errors_name_line_and_column(text, line, column, fragment):

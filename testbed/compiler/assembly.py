@@ -87,10 +87,20 @@ class _Names:
     order: dict[str, tuple[int, SourcePosition, str]]  # name -> (order, first position, type)
 
 
+_NOT_NUMBERS = ("nan", "inf", "infinity")
+
+
 def _value(spec, node, what: str, example: str, diags: Diagnostics) -> float | None:
     """A written value -> SI magnitude, checked against the parameter's unit and bounds."""
     if not isinstance(node, ast.Quantity):
-        diags.add(UnitError, f"{what} needs a number with a unit, e.g. `{example}{spec.value:g} {spec.unit}`", node.pos)
+        plain = spec.unit in ("", "dimensionless")
+        written = f"{example}{spec.value:g}" + ("" if plain else f" {spec.unit}")
+        if node.text.lower().lstrip("+-") in _NOT_NUMBERS:  # `L = nan` is read as a word
+            diags.add(InvalidValueError, f"{what} = {node.text} is not a value ({node.text!r} is not a number: give a "
+                      f"finite value, e.g. `{written}`)", node.pos)
+        else:
+            needs = "a number" if plain else "a number with a unit"
+            diags.add(UnitError, f"{what} needs {needs}, e.g. `{written}`", node.pos)
         return None
     value = None
     with diags.catch():
@@ -126,6 +136,8 @@ def assemble(config: ast.Config, library: Library, parameter_set: ParameterSet |
     by_name = {i.name: i for i in instances}
     connections = _connect(config, names, by_name, diags)
     _check_motors(config, instances, diags)
+    if not diags.errors:  # with a failed join or no single motor, the pieces are not known
+        _check_connected(config, names, instances, connections, diags)
     mode_names = _mode_names(config, instances, by_name, diags)
     model_values = _model_values(config, library, set_values, diags)
     diags.check()
@@ -427,6 +439,91 @@ def _check_motors(config: ast.Config, instances: list[Instance], diags: Diagnost
         )
 
 
+# --- one connected machine -------------------------------------------------------
+
+def _chain_text(chain: ast.Chain) -> str:
+    """A chain as written: ``M-S-B``, ``M -b- L``."""
+    out = chain.elements[0].text
+    for jn, el in zip(chain.joins, chain.elements[1:]):
+        out += f"-{jn.letter}-{el.text}" if jn.letter else f"-{el.text}"
+    return out
+
+
+def _check_connected(config: ast.Config, names: _Names, instances: list[Instance],
+                     connections: list[Connection], diags: Diagnostics) -> None:
+    """Every module is joined, through chains and ``connect`` lines, to the motor's modules.
+
+    A second chain line joins the first only through a module both name, and only a declared
+    name (``B: Brake()``) is one module in every line: an undeclared letter written again is a
+    new module (``M-S-B`` + ``B-C-L`` has B1 and B2). A piece that shares nothing with the motor's
+    chain had compiled to bodies nothing moves, or failed later with a misleading fix.
+    """
+    motor = next(i.name for i in instances if i.definition.actuator is not None)
+    pieces = nx.Graph()
+    pieces.add_nodes_from(i.name for i in instances)
+    for conn in connections:
+        pieces.add_edge(conn.source[0], conn.target[0])
+    driven = nx.node_connected_component(pieces, motor)
+    motor_chains = [k for k, chain in enumerate(names.chains) if any(n in driven for n, _ in chain)]
+    used_ports: dict[str, dict[str, SourcePosition]] = {}
+    for conn in connections:
+        for inst, port in (conn.source, conn.target):
+            used_ports.setdefault(inst, {}).setdefault(port, conn.pos)
+    order = {i.name: i.order for i in instances}
+    loose = [c for c in nx.connected_components(pieces) if motor not in c]
+    for piece in sorted(loose, key=lambda c: min(order[n] for n in c)):
+        members = sorted(piece, key=order.__getitem__)
+        k = next((k for k, chain in enumerate(names.chains) if any(n in piece for n, _ in chain)), None)
+        to = (f"the motor's chain `{_chain_text(config.chains[motor_chains[0]])}` (line "
+              f"{config.chains[motor_chains[0]].pos.line})" if motor_chains else f"the motor {motor}")
+        if k is None:  # declared modules joined only by `connect` lines
+            wire = next((w for w in config.wires if {w.source.instance.text, w.target.instance.text} & piece), None)
+            pos = wire.pos if wire else names.order[members[0]][1]
+            msg = (f"{' and '.join(members)}, joined by `connect` lines, {'are' if len(members) > 1 else 'is'} not "
+                   f"connected to {to}: no port of {'them' if len(members) > 1 else 'it'} is joined to a module "
+                   f"the motor drives, so nothing can move {'them' if len(members) > 1 else 'it'}; join "
+                   f"{'one of them' if len(members) > 1 else 'it'} to the motor's modules with a "
+                   f"`connect X.a -> Y.a` line")
+        else:
+            chain = config.chains[k]
+            pos = chain.pos
+            msg = (f"chain `{_chain_text(chain)}` is not connected to {to}: none of its modules "
+                   f"({', '.join(members)}) is joined to a module the motor drives, so nothing can move them")
+            msg += _repeated_letter_hint(k, names, driven, used_ports) or (
+                ". A chain line joins the motor's chain only through a module both lines name: declare it once "
+                "(`name: Type(...)`, one module in every line) and write that name in both lines, or join the "
+                "two with a `connect X.a -> Y.a` line")
+        diags.add(AssemblyError, msg, pos)
+
+
+def _repeated_letter_hint(k: int, names: _Names, driven: set[str],
+                          used_ports: dict[str, dict[str, SourcePosition]]) -> str:
+    """Why a letter the motor's chain also has is not the same module here, and how to make it so."""
+    numbered = {name: el for name, el in names.chains[k] if name and name != el.text and el.text not in names.declared}
+    for name, el in numbered.items():
+        there = [(n, e) for chain in names.chains for n, e in chain
+                 if n in driven and e.text == el.text and n != e.text]
+        if not there:
+            continue
+        other, other_el = there[0]
+        type_name = names.order[name][2]
+        msg = (f". The {el.text} at {el.pos.line}:{el.pos.column} is a new {type_name}, {name}, not {other} of line "
+               f"{other_el.pos.line}: a letter written again without a declaration is a new module, numbered "
+               f"in order")
+        clash = sorted(set(used_ports.get(name, {})) & set(used_ports.get(other, {})))
+        if clash:
+            port = clash[0]
+            return msg + (f"; it cannot be the same {type_name} either, since {other}.{port} is already joined at "
+                          f"{used_ports[other][port]}. A chain line joins the motor's chain only through a module "
+                          f"both lines name (a declared one: `name: Type(...)`), or through a `connect X.a -> Y.a` "
+                          f"line")
+        if other in names.declared:
+            return msg + f"; to use the declared {other} in both lines, write `{other}` in line {el.pos.line}"
+        return msg + (f"; to use one {type_name} in both lines, declare it: `{el.text}: {type_name}()` (a declared "
+                      f"name is the same module in every line)")
+    return ""
+
+
 # --- mode names -----------------------------------------------------------------
 
 def _mode_names(config: ast.Config, instances: list[Instance], by_name: dict[str, Instance],
@@ -452,6 +549,13 @@ def _mode_names(config: ast.Config, instances: list[Instance], by_name: dict[str
             elif sw.text not in switch_instances:
                 diags.add(AssemblyError, f"mode {md.name.text}: {sw.text} is a {by_name[sw.text].type.name}, not a switch (brake or clutch); switches: {', '.join(switch_instances) or 'none'}", sw.pos)
                 bad = True
+        if md.name.text.lower() == "none":  # `mode none = B` had named the braked mode "none"
+            engaged = " + ".join(s.text for s in md.switches)
+            diags.add(AssemblyError, f"{md.name.text!r} cannot name a mode: in a mode line `none` is the word for "
+                      f"no engaged switch (`mode DEC = none`), so the name would read as a mode with no switch "
+                      f"engaged; choose another name, e.g. "
+                      f"`mode {'HOLD' if engaged else 'FREE'} = {engaged or 'none'}`", md.name.pos)
+            bad = True
         if md.name.text in seen_mode:
             diags.add(AssemblyError, f"mode {md.name.text} is named twice (first at {seen_mode[md.name.text]})", md.name.pos)
             bad = True

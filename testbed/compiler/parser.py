@@ -206,16 +206,16 @@ def _syntax_error(exc: lark.UnexpectedInput, text: str, path: str) -> ConfigSynt
         lines = text.rstrip("\n").split("\n")
         line, column = len(lines), len(lines[-1]) + 1
     pos = SourcePosition(path, line, column)
-    if isinstance(exc, lark.UnexpectedCharacters):
+    not_a_number = _not_a_number(text, line, column, path)
+    if not_a_number is not None:
+        msg, pos = not_a_number
+    elif isinstance(exc, lark.UnexpectedCharacters):
         lines = text.split("\n")
         row = lines[line - 1] if line <= len(lines) else ""
         char = row[column - 1] if column <= len(row) else "?"
         msg = f"unexpected character {char!r}"
         if exc.allowed:
             msg += f"; expected {_expected(exc.allowed)}"
-        word = re.search(r"=\s*(inf|infinity|nan)\s+[^=,()]*$", row[:column - 1], re.IGNORECASE)
-        if word:  # read as a word, then the unit as the next argument's name
-            msg += f" ({word.group(1)!r} is not a number: give a finite value, e.g. `5 N*m/rad`)"
     elif isinstance(exc, lark.UnexpectedEOF):
         msg = f"unexpected end of file; expected {_expected(exc.expected)}"
     elif isinstance(exc, lark.UnexpectedToken):
@@ -233,3 +233,33 @@ def _syntax_error(exc: lark.UnexpectedInput, text: str, path: str) -> ConfigSynt
     else:  # pragma: no cover - lark has no other subclasses today
         msg = str(exc).splitlines()[0]
     return ConfigSyntaxError(msg, pos, text)
+
+
+# `K = nan N*m/rad`: `nan` is read as a word, the unit as the next argument's name, and lark
+# stops later at the `*`, the `)` or the next word ("unexpected character '*'; expected '='")
+_NOT_A_NUMBER = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\s*=\s*([+-]?(?:infinity|inf|nan))(?![A-Za-z0-9_])",
+                           re.IGNORECASE)
+
+
+def _not_a_number(text: str, line: int, column: int, path: str) -> tuple[str, SourcePosition] | None:
+    """The message and position for a syntax error caused by an inf or nan value, else None.
+
+    The error must be in that value: after it on its line, with no ``,``, ``=`` or parenthesis
+    between (an error further on is another one), inside an argument list or an ``option``.
+    """
+    lines = text.split("\n")
+    row = lines[line - 1] if 1 <= line <= len(lines) else ""
+    for m in _NOT_A_NUMBER.finditer(row):
+        start, end = m.start(2), m.end(2)
+        if start > column - 1 or re.search(r"[,=()]", row[end:column - 1]):
+            continue
+        before = row[:start]
+        if before.count("(") <= before.count(")") and not re.match(r"\s*option\b", row):
+            continue
+        name, word = m.group(1), m.group(2)
+        unit = re.match(r"\s*([^,()#;]*)", row[end:]).group(1).strip()
+        example = f"{name} = 5 {unit}" if unit else f"{name} = 5"
+        msg = (f"{name} = {word} is not a value ({word!r} is not a number: give a finite value, "
+               f"e.g. `{example}`)")
+        return msg, SourcePosition(path, line, start + 1)
+    return None

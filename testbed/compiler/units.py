@@ -59,18 +59,23 @@ def to_si(number: float, unit: str | None, target: str, what: str,
         quantity = ureg.Quantity(number, unit)
     except Exception as exc:  # pint raises several unrelated classes for bad units
         raise UnitError(f"cannot read unit {unit!r} of {what}: {exc}", pos, source) from None
+    plain = target in ("", "dimensionless")
     try:
         value = float(quantity.to(target or "dimensionless").magnitude)
     except Exception:
+        needs = f"a plain number (dimensionless), e.g. `{number:g}`" if plain else f"{want} (e.g. {target})"
         raise UnitError(
             f"{what} = {number:g} {unit} has dimension {quantity.dimensionality}, "
-            f"but {what} needs {want} (e.g. {target})",
+            f"but {what} needs {needs}",
             pos,
             source,
         ) from None
     given, wanted = _angle_power(quantity.units), _angle_power(ureg.Unit(target or "dimensionless"))
     if given != wanted:
         # pint counts radians as dimensionless, so N*m would pass for N*m/rad: testbed does not
+        if plain:  # `gear = 108 rad`: the fix is the bare number, not `108 dimensionless`
+            raise UnitError(f"{what} = {number:g} {unit} has an angle, but {what} is a plain number "
+                            f"(dimensionless): did you mean `{number:g}`?", pos, source)
         what_is = f"lacks the angle of {target}" if abs(given) < abs(wanted) else f"has an angle that {target} has not"
         raise UnitError(
             f"{what} = {number:g} {unit} {what_is} (radians are not implied): "
