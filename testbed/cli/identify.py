@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
+from testbed.cli.optimal import add_library_flag
 from testbed.cli.options import CommaList, count, positive
 from testbed.errors import RequestError
 
@@ -24,7 +26,18 @@ def _compile(args, hysteresis: bool):
     from testbed.compiler import compile_file
     from testbed.compiler.parser import read_source
 
-    return compile_file(args.file, params=args.params, hysteresis=hysteresis), read_source(args.file)
+    return (compile_file(args.file, params=args.params, hysteresis=hysteresis, libraries=tuple(args.library)),
+            read_source(args.file))
+
+
+def _library_text(args) -> str:
+    """``, --library F`` per library file given (for the headers of what a command writes)."""
+    return "".join(f", --library {f}" for f in args.library)
+
+
+def _library_options(args) -> str:
+    """`` --library F`` per library file given (for a command line the user may run)."""
+    return "".join(f" --library {f}" for f in args.library)
 
 
 def _runs(args, model, require_measured: bool = True):
@@ -60,10 +73,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         rep = results[0].replay
         sim = Run(f"simulated:{runs[0].path}", runs[0].t, runs[0].u, runs[0].commands,
                   {c: rep.channels[c] for c in runs[0].measured}, runs[0].rate)
-        write_run(sim, model, args.output, comments=[f"testbed compare: {args.file} (--params {args.params}) "
-                                                      f"replaying {runs[0].path}"])
+        write_run(sim, model, args.output, comments=[f"testbed compare: {args.file} (--params {args.params}"
+                                                      f"{_library_text(args)}) replaying {runs[0].path}"])
     if args.json:
-        json.dump({"model": args.file, "params": args.params, "hysteresis": bool(model.options.get("hysteresis")),
+        json.dump({"model": args.file, "params": args.params, "libraries": args.library,
+                   "hysteresis": bool(model.options.get("hysteresis")),
                    "runs": [r.to_dict() for r in results]}, sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
     else:
@@ -75,47 +89,54 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _cmd_identify(args: argparse.Namespace) -> int:
     from testbed.identify.compare import compare
-    from testbed.identify.fit import fit, library_bounds, write_parameter_set
+    from testbed.identify.fit import NOT_CONVERGED_SE, fit, library_bounds, write_parameter_set
     from testbed.identify.replay import Replayer
 
     names = [n.strip() for n in args.fit.split(",") if n.strip()]
     hysteresis = args.hysteresis or any(n.split(".")[-1] in _BOUC_WEN for n in names)
     model, source = _compile(args, hysteresis)
     runs = _runs(args, model)
-    bounds = library_bounds(model, source, args.file)
+    bounds = library_bounds(model, source, args.file, libraries=tuple(args.library))
     replayer = Replayer(model)
     res = fit(model, runs, names, bounds=bounds, replayer=replayer, max_iterations=args.max_iterations)
     units = {p.name: p.unit for p in model.parameters}
+    if not args.json:  # before -o: a set that cannot be written is refused after the fit is shown
+        print(f"{args.file}: {len(runs)} run(s), {sum(r.n for r in runs)} samples, fitting {', '.join(names)} "
+              f"from '{args.params}'")
+        print(res.format(units))
     written = None
     if args.output:
-        lines = [f"testbed identify {args.file} --params {args.params} --fit {args.fit}",
+        lines = [f"testbed identify {args.file} --params {args.params}{_library_options(args)} --fit {args.fit}",
                  "data: " + ", ".join(args.data)]
         frozen = set(res.frozen_names)
-        lines += [(f"{n} = {e:.6g} {units[n]}  NOT FITTED: {why}" if n in frozen else
-                   f"{n} = {e:.6g} +- {se:.2g} {units[n]}" + ("" if ok else f"  NOT IDENTIFIABLE: {why}"))
-                  for n, e, se, ok, why in zip(res.names, res.estimate, res.std_error, res.identifiable, res.reasons)]
+
+        def line(n, e, se, ok, why):
+            if n in frozen:
+                return f"{n} = {e:.6g} {units[n]}  NOT FITTED: {why}"
+            if math.isnan(se):
+                return f"{n} = {e:.6g} {units[n]}  {NOT_CONVERGED_SE}"
+            return f"{n} = {e:.6g} +- {se:.2g} {units[n]}" + ("" if ok else f"  NOT IDENTIFIABLE: {why}")
+
+        lines += [line(*row) for row in zip(res.names, res.estimate, res.std_error, res.identifiable, res.reasons)]
         written = write_parameter_set(model, res.p, args.output, source, args.file, name=Path(args.output).stem,
                                       doc=f"identified from {', '.join(Path(d).name for d in args.data)} "
                                           f"starting from '{args.params}'",
                                       fitted=names, comments=lines,
                                       notes={n: "start value, not identified: the data do not depend on it"
-                                             for n in frozen})
+                                             for n in frozen},
+                                      libraries=tuple(args.library))
     if args.plot:
         from testbed.identify.plot import plot_comparisons
 
         plot_comparisons(model, [compare(model, r, res.p, replayer=replayer) for r in runs], args.plot)
     if args.json:
         out = res.to_dict()
-        out.update({"model": args.file, "params": args.params, "data": args.data,
+        out.update({"model": args.file, "params": args.params, "libraries": args.library, "data": args.data,
                     "units": {n: units[n] for n in names}, "output": str(written) if written else None})
         json.dump(out, sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
-    else:
-        print(f"{args.file}: {len(runs)} run(s), {sum(r.n for r in runs)} samples, fitting {', '.join(names)} "
-              f"from '{args.params}'")
-        print(res.format(units))
-        if written:
-            print(f"wrote {written} (use it with --params {written})")
+    elif written:
+        print(f"wrote {written} (use it with --params {written})")
     flagged = [n for n, ok in zip(res.names, res.identifiable) if not ok and n not in res.frozen_names]
     if res.frozen_names and not args.json:
         print(f"warning: the data do not depend on {', '.join(res.frozen_names)}: not fitted, kept at the start "
@@ -123,7 +144,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     if flagged and not args.json:
         print(f"warning: the data cannot identify {', '.join(flagged)}; their values are not confident estimates",
               file=sys.stderr)
-    return 0 if res.status and not res.status.startswith("not converged") else 3
+    return 0 if res.status and res.converged else 3
 
 
 #: the defaults of the experiment options that only some kinds use (None on the command line: not given)
@@ -148,11 +169,11 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     model, _ = _compile(args, False)
     pl = plan(model, args.kind, rate=args.rate, **options)
     x0 = ", ".join(f"{n} = {v:.6g}" for n, v in zip(model.state_names, pl.x0) if v)
-    comments = [f"testbed experiment {args.kind} {args.file} (--params {args.params}), "
+    comments = [f"testbed experiment {args.kind} {args.file} (--params {args.params}{_library_text(args)}), "
                 f"{pl.run.n} samples at {pl.run.rate:g} Hz, {pl.run.duration:.3f} s",
                 f"setup: {pl.setup}", f"initial state: {x0 or 'rest, all angles 0'}",
                 "run the commands on the hardware, log the measured channels beside them, then: "
-                f"testbed identify {args.file} --data LOG.csv --fit ..."]
+                f"testbed identify {args.file}{_library_options(args)} --data LOG.csv --fit ..."]
     write_run(pl.run, model, args.output, comments=comments)
     print(f"wrote {args.output}: {args.kind} experiment, {pl.run.n} samples ({pl.run.duration:.3f} s at "
           f"{pl.run.rate:g} Hz)\n  setup: {pl.setup}")
@@ -168,6 +189,7 @@ def register(subparsers) -> None:
     common.add_argument("file", help="configuration file (.tb)")
     common.add_argument("--params", default="paper", metavar="NAME",
                         help="parameter set: paper (default), calibrated, or a YAML file (e.g. from identify -o)")
+    add_library_flag(common)  # a model of the user's module types is compared and identified as it is solved
     data = argparse.ArgumentParser(add_help=False)
     data.add_argument("--data", action="append", required=True, metavar="RUN",
                       help="run log (CSV with t, the commands and measured channels, or .mat); repeatable")
@@ -205,4 +227,5 @@ def register(subparsers) -> None:
                    help=f"hysteresis only: loading cycles (default {_EXPERIMENT_DEFAULTS['cycles']})")
     e.add_argument("--rate", type=positive, default=CONTROLLER_RATE,
                    help="command rate [Hz] (default 1000; 100 Hz to 100 kHz)")
+    add_library_flag(e)
     e.set_defaults(func=_cmd_experiment)

@@ -42,6 +42,7 @@ from typing import Sequence
 import numpy as np
 import yaml
 
+from testbed.compiler import syntax as ast
 from testbed.compiler.assembly import assemble
 from testbed.compiler.library import load_library, load_parameter_set
 from testbed.compiler.parser import parse
@@ -79,6 +80,12 @@ class FitResult:
     frozen: list[bool] = field(default_factory=list)  # kept at the start value: the data do not depend on it
 
     @property
+    def converged(self) -> bool:
+        """False for a fit stopped before it converged (``--max-iterations``): its
+        standard errors are NaN, as ``s² (JᵀJ)⁻¹`` away from the optimum is none."""
+        return not self.status.startswith("not converged")
+
+    @property
     def frozen_names(self) -> list[str]:
         """The parameters kept at their start value (the data do not depend on them)."""
         return [n for n, f in zip(self.names, self.frozen) if f]
@@ -86,8 +93,11 @@ class FitResult:
     def to_dict(self) -> dict:
         return {
             "status": self.status,
+            "converged": self.converged,
             "parameters": [
-                {"name": n, "start": float(s), "estimate": float(e), "std_error": float(se),
+                {"name": n, "start": float(s), "estimate": float(e),
+                 # null, not 0 or the non-JSON Infinity/NaN: infinite (see "reason") or not converged
+                 "std_error": float(se) if math.isfinite(se) else None,
                  "identifiable": ok, "reason": why, "fitted": n not in self.frozen_names}
                 for n, s, e, se, ok, why in zip(self.names, self.start, self.estimate, self.std_error,
                                                self.identifiable, self.reasons)
@@ -111,9 +121,10 @@ class FitResult:
                  f"  {'parameter':<{w}}  {'start':>11}  {'estimate':>11}  {'std error':>10}  unit"]
         for n, s, e, se, ok, why in zip(self.names, self.start, self.estimate, self.std_error,
                                        self.identifiable, self.reasons):
-            se_text = f"{se:10.3g}" if math.isfinite(se) else f"{'-':>10}"
+            se_text = f"{se:10.3g}" if math.isfinite(se) else f"{'n/a' if math.isnan(se) else '-':>10}"
             lines.append(f"  {n:<{w}}  {s:11.5g}  {e:11.5g}  {se_text}  {units.get(n, '')}"
-                         + ("" if ok else f"   NOT IDENTIFIABLE: {why}"))
+                         + ("" if ok else f"   NOT IDENTIFIABLE: {why}")
+                         + (f"   {NOT_CONVERGED_SE}" if math.isnan(se) else ""))
         if len(self.names) > 1:
             lines.append("  correlation")
             for n, row in zip(self.names, self.correlation):
@@ -135,16 +146,17 @@ def default_sigma(name: str, values: np.ndarray) -> float:
 
 
 def library_bounds(model: CasadiModel, source_text: str, path: str = "<string>",
-                   library: str | None = None) -> dict[str, tuple[float, float]]:
+                   library: str | None = None, libraries: Sequence[str | Path] = ()) -> dict[str, tuple[float, float]]:
     """Bounds of every parameter from the library (``min`` / ``min_exclusive``;
     no upper bound).  A strict lower bound 0 becomes a small positive floor.
+    `libraries` are the user's library files the model was compiled with (``--library``).
 
     >>> from testbed.compiler import compile_text
     >>> b = library_bounds(compile_text("M-S-B-C-L"), "M-S-B-C-L")
     >>> b["L.L"][0] > 0, b["B.delay_engage"], b["S.alpha"]
     (True, (0.0, inf), (-inf, inf))
     """
-    lib = load_library(library)
+    lib = load_library(library, layers=tuple(libraries))
     asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
     specs = {f"model.{k}": v for k, v in lib.model_parameters.items()}
     for inst in asm.instances:
@@ -167,15 +179,18 @@ def library_bounds(model: CasadiModel, source_text: str, path: str = "<string>",
     return out
 
 
-def _file_values(source_text: str, path: str, library: str | None) -> tuple[dict[str, str], dict[str, float]]:
-    """Module type per instance, and every parameter's value from the library and
-    the .tb file alone (no parameter set): ``"S2.K" -> 30.0``, ``"model.eps" -> ...``."""
-    lib = load_library(library)
-    asm = assemble(parse(source_text, path), lib, load_parameter_set(None, lib))
+def _file_values(source_text: str, path: str, library: str | None, libraries: Sequence[str | Path] = ()
+                 ) -> tuple[dict[str, str], dict[str, float], ast.Config]:
+    """Module type per instance, every parameter's value from the library and
+    the .tb file alone (no parameter set): ``"S2.K" -> 30.0``, ``"model.eps" -> ...``,
+    and the parsed file."""
+    lib = load_library(library, layers=tuple(libraries))
+    config = parse(source_text, path)
+    asm = assemble(config, lib, load_parameter_set(None, lib))
     values = {f"model.{k}": float(v) for k, v in asm.model_values.items()}
     for inst in asm.instances:
         values.update({f"{inst.name}.{k}": float(v) for k, v in inst.values.items()})
-    return {inst.name: inst.type.name for inst in asm.instances}, values
+    return {inst.name: inst.type.name for inst in asm.instances}, values, config
 
 
 class _Problem:
@@ -334,6 +349,10 @@ def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.nd
 
 
 _ZERO = "the data do not depend on it (zero sensitivity)"
+#: said beside a standard error that is not given because the fit did not converge
+NOT_CONVERGED_SE = "std error n/a (fit not converged)"
+#: the reason of a standard error that cannot be computed (``JᵀJ`` singular in its direction)
+SINGULAR_REASON = "no standard error: JᵀJ is singular in its direction"
 #: the reason given for a parameter that was not fitted
 FROZEN_REASON = _ZERO + "; kept at its start value, not fitted"
 
@@ -427,6 +446,14 @@ def _fit_live(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.
     k = len(names)
     se, corr, ok, why = se[:k], corr[:k, :k], ok[:k], why[:k]
     status = sol.message if sol.success else f"not converged: {sol.message}"
+    if not sol.success:
+        # s² (JᵀJ)⁻¹ at the point the fit stopped is no standard error (it had printed as one,
+        # even 0); and the flag drawn from it neither
+        for j in range(k):
+            if math.isfinite(se[j]):
+                se[j] = math.nan
+                if why[j].startswith("standard error"):
+                    ok[j], why[j] = True, ""
     return FitResult(names, p0[prob.idx].copy(), theta[:k], se, corr, ok, why, prob.p_of(theta), float(sol.cost),
                      njev, prob.nfev, wall, prob.sigma, prob.rms(theta), status, sv)
 
@@ -456,14 +483,20 @@ def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, 
     cov = np.full((n, n), np.nan)
     live = [j for j in range(n) if not why[j].startswith("the data")]
     if live:
-        JtJ = J[:, live].T @ J[:, live]
-        cov_live = s2 * np.linalg.pinv(JtJ, rcond=1e-12)
+        # inverted with unit columns, scaled back: the raw columns' norms differ by their units
+        # (an inertia's column 1e7 times another's), JᵀJ by that squared, and pinv's cut-off had
+        # dropped the small column's direction whole -- a standard error of exactly 0
+        c = np.linalg.norm(J[:, live], axis=0)
+        Jc = J[:, live] / c
+        cov_live = s2 * np.linalg.pinv(Jc.T @ Jc, rcond=1e-12) / np.outer(c, c)
         for a, ja in enumerate(live):
             for b, jb in enumerate(live):
                 cov[ja, jb] = cov_live[a, b]
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
     se = np.where(np.isnan(se), np.inf, se)
     for j in range(n):
+        if ok[j] and s2 > 0 and not se[j] > 0:  # a direction pinv cut: not known, not known exactly
+            ok[j], why[j] = False, SINGULAR_REASON
         if ok[j] and math.isfinite(se[j]) and se[j] > RELATIVE_SE_TOL * max(abs(theta[j]), 1e-12):
             ok[j] = False
             why[j] = f"standard error {se[j]:.3g} is more than {RELATIVE_SE_TOL:.0%} of the estimate"
@@ -478,17 +511,21 @@ def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, 
 def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, source_text: str,
                         source_path: str = "<string>", name: str | None = None, doc: str = "",
                         fitted: Sequence[str] = (), library: str | None = None, comments: Sequence[str] = (),
-                        notes: dict[str, str] | None = None) -> Path:
+                        notes: dict[str, str] | None = None, libraries: Sequence[str | Path] = ()) -> Path:
     """Write `p` as a parameter-set YAML that ``--params FILE`` accepts: every
     parameter whose value differs from the library's default, by module type.
     `notes` ({parameter: text}) end that parameter's line as a ``#`` comment (e.g.
-    that a value was kept at its start, not identified).
+    that a value was kept at its start, not identified).  `libraries` are the
+    user's library files the model was compiled with (``--library``).
 
     Raises
     ------
     RequestError
-        Two instances of one module type would need different values (a
-        parameter set holds one value per module type and parameter).
+        Two instances of one module type would need different values: a
+        parameter set holds one value per module type and parameter, and applies
+        it to every instance whose .tb declaration does not set the parameter.
+        Nothing is written; the message gives the .tb declaration that holds the
+        instance's value instead.
 
     Examples
     --------
@@ -507,11 +544,13 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     >>> float(testbed.compile_text("M-S-B-C-L", params=str(f)).p0()[m.param_index("L.d")])
     0.07
     """
-    lib = load_library(library)
-    types, in_file = _file_values(source_text, source_path, library)
-    sections: dict[str, dict[str, str]] = {}
-    owner: dict[tuple[str, str], tuple[str, float]] = {}
-    line_notes: dict[tuple[str, str], str] = {}
+    lib = load_library(library, layers=tuple(libraries))
+    types, in_file, config = _file_values(source_text, source_path, library, libraries)
+    fitted = set(fitted)
+    # every instance that takes (module type, parameter) from a parameter set, i.e. whose
+    # .tb declaration does not set it: the set's one value applies to all of them
+    takers: dict[tuple[str, str], list[tuple[str, float, str]]] = {}
+    defaults: dict[tuple[str, str], float] = {}
     for par, value in zip(model.parameters, p):
         inst, pname = par.name.split(".", 1)
         if inst == "model":
@@ -529,17 +568,27 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
                 raise RequestError(f"{source_path} sets {par.name} = {here:g} {par.unit}, which overrides any "
                                    f"parameter set; write the identified {value!r} {par.unit} there instead")
             continue
-        if par.name not in fitted and math.isclose(value, spec.value, rel_tol=1e-12, abs_tol=0.0):
-            continue
         key = (tname, pname)
-        if key in owner and not math.isclose(owner[key][1], value, rel_tol=1e-12):
-            raise RequestError(f"cannot write {par.name} = {value:g} and {owner[key][0]} = {owner[key][1]:g} into "
-                               f"one parameter set: it holds one value per module type ({tname}.{pname})")
-        owner[key] = (par.name, value)
-        if notes and par.name in notes:
-            line_notes[key] = notes[par.name]
-        unit = par.unit if par.unit not in ("", "1", "dimensionless") else ""
-        sections.setdefault(tname, {})[pname] = f"{value!r} {unit}".strip()
+        takers.setdefault(key, []).append((par.name, value, par.unit))
+        defaults[key] = spec.value
+    sections: dict[str, dict[str, str]] = {}
+    line_notes: dict[tuple[str, str], str] = {}
+    conflicts: list[tuple[tuple[str, str], list[tuple[str, float, str]]]] = []
+    for key, items in takers.items():
+        if not any(n in fitted or not math.isclose(v, defaults[key], rel_tol=1e-12, abs_tol=0.0)
+                   for n, v, _ in items):
+            continue  # the library's value, for every instance: nothing to write
+        # S1.K fitted to 18.2 had been written as `Spring: K: 18.2`, which set S2.K as well
+        if any(not math.isclose(v, items[0][1], rel_tol=1e-12) for _, v, _ in items):
+            conflicts.append((key, items))
+            continue
+        tname, pname = key
+        if notes:
+            line_notes.update({key: notes[n] for n, _, _ in items if n in notes})
+        unit = _unit_text(items[0][2])
+        sections.setdefault(tname, {})[pname] = f"{items[0][1]!r} {unit}".strip()
+    if conflicts:
+        raise RequestError(_conflict_message(conflicts, fitted, config, types, source_path, path))
     data = {"name": name or Path(path).stem, "doc": doc or "identified by testbed identify"}
     mods = {k: v for k, v in sections.items() if k != "model"}
     data["modules"] = mods
@@ -549,6 +598,53 @@ def write_parameter_set(model: CasadiModel, p: np.ndarray, path: str | Path, sou
     text = "".join(f"# {c}\n" for c in comments) + _annotate(yaml.safe_dump(data, sort_keys=False), line_notes)
     path.write_text(text)
     return path
+
+
+def _unit_text(unit: str) -> str:
+    return unit if unit not in ("", "1", "dimensionless") else ""
+
+
+def _conflict_message(conflicts, fitted: set[str], config: ast.Config, types: dict[str, str],
+                      source_path: str, path: str | Path) -> str:
+    """Why a parameter set cannot hold these values, and the .tb declarations that can.
+
+    The declarations are for the fitted instances among those that disagree (all of them
+    when none was fitted), merged with what the file already declares for the instance."""
+    said, lines = [], {}
+    for (tname, pname), items in conflicts:
+        insts = [n.split(".", 1)[0] for n, _, _ in items]
+        unit = _unit_text(items[0][2])
+        values = [f"{n} = {v:.6g}{' ' + unit if unit else ''}" + (" (fitted)" if n in fitted else "")
+                  for n, v, _ in items]
+        said.append(f"its {tname}.{pname} would apply to {'both' if len(insts) == 2 else 'all of'} "
+                    f"{_and(insts)} of {source_path}, but {_and(values)}")
+        chosen = [it for it in items if it[0] in fitted] or items
+        for n, v, _ in chosen:
+            lines.setdefault(n.split(".", 1)[0], []).append(f"{pname} = {v:.6g}{' ' + unit if unit else ''}")
+    decls = {d.name.text: d for d in config.instances}
+    out = []
+    for inst, assigns in lines.items():
+        decl = decls.get(inst)
+        if decl is None:
+            out.append(f"    {inst}: {types[inst]}({', '.join(assigns)})")
+        else:
+            old = [f"{a.name.text} = {_argument_text(a.value)}" for a in decl.arguments]
+            out.append(f"    {inst}: {decl.type.text}({', '.join(old + assigns)})   # replaces line {decl.pos.line}")
+    many = sum(len(a) for a in lines.values()) > 1
+    what = "fitted value" if any(n in fitted for _, items in conflicts for n, _, _ in items) else "value"
+    return (f"cannot write {path}: a parameter set holds one value per module type, and " + "; ".join(said)
+            + f"; nothing written. Write the {what}{'s' if many else ''} into {source_path} instead "
+            f"(a value there wins over any parameter set):\n" + "\n".join(out))
+
+
+def _and(words: Sequence[str]) -> str:
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
+def _argument_text(value) -> str:
+    if isinstance(value, ast.Quantity):
+        return f"{value.number:g}" + (f" {value.unit}" if value.unit else "")
+    return value.text
 
 
 def _annotate(text: str, notes: dict[tuple[str, str], str]) -> str:
