@@ -16,7 +16,8 @@ from __future__ import annotations
 import re
 from typing import Iterable
 
-__all__ = ["MACHINE_SEPARATOR", "HUMAN_SEPARATOR", "sequence_id", "sequence_label", "parse_sequence"]
+__all__ = ["MACHINE_SEPARATOR", "HUMAN_SEPARATOR", "sequence_id", "sequence_label", "parse_sequence",
+           "machine_spelling"]
 
 MACHINE_SEPARATOR = "->"
 HUMAN_SEPARATOR = "→"
@@ -40,6 +41,23 @@ def sequence_label(sequence: Iterable[str]) -> str:
     'STG→SEA'
     """
     return HUMAN_SEPARATOR.join(sequence)
+
+
+def machine_spelling(data):
+    """`data` (JSON-like: dicts, lists, strings, numbers) with every sequence in its strings and
+    keys spelled for machines, ``BRK->SEA``: the JSON outputs pass through it, so a label made for
+    people on the way (a twin's ``solved_as``, a check's name) is not ``BRK→SEA`` there.
+
+    >>> machine_spelling({"solved_as": "STG→SEA", "objectives": {"STG→SEA": 5.9}, "n": [1, "a→b"]})
+    {'solved_as': 'STG->SEA', 'objectives': {'STG->SEA': 5.9}, 'n': [1, 'a->b']}
+    """
+    if isinstance(data, str):
+        return data.replace(HUMAN_SEPARATOR, MACHINE_SEPARATOR)
+    if isinstance(data, dict):
+        return {machine_spelling(k) if isinstance(k, str) else k: machine_spelling(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [machine_spelling(v) for v in data]
+    return data
 
 
 def parse_sequence(text: str) -> tuple[str, ...]:

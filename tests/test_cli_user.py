@@ -670,8 +670,10 @@ def test_search_reads_times_with_units_as_solve_does(monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(search, "search", searched)
-    assert main(["search", str(CONFIGS / "bsa.tb"), "--tf", "500ms", "--tf-max", "0.4s"]) == 130
-    assert seen == {"tf": 0.5, "tf_max": 0.4}
+    assert main(["search", str(CONFIGS / "bsa.tb"), "--tf", "500ms"]) == 130
+    assert seen == {"tf": 0.5, "tf_max": 0.5}
+    assert main(["search", str(CONFIGS / "bsa.tb"), "--q0", "30deg", "--tf-max", "0.4s"]) == 130
+    assert seen == {"tf": None, "tf_max": 0.4}
 
 
 def test_json_stays_json_with_ipopts_log(tmp_path):

@@ -82,6 +82,15 @@ def test_twin_solution_is_the_asked_sequences_own(bsa):
     from testbed.report.writers import csv_header
     assert any(line.startswith("twins: STG and BRK move alike") and line.endswith("this is STG→SEA's trajectory")
                for line in csv_header(bsa, sol))
+    # the JSON spells every sequence for machines (its twin labels had been BRK→SEA's)
+    import json
+
+    from testbed.report.writers import summary
+    text = json.dumps(summary(sol), default=float)
+    assert "→" not in text and "\\u2192" not in text
+    record = json.loads(text)
+    assert record["label"] == "BRK->SEA" and record["twins"]["solved_as"] == "STG->SEA"
+    assert list(record["twins"]["objectives"]) == ["STG->SEA"]
 
 
 def test_no_twins_at_an_angle_keeps_the_solve(bsa):

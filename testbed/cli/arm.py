@@ -14,7 +14,7 @@ from pathlib import Path
 from testbed.cli.options import count
 from testbed.cli.optimal import parse_value, parse_values
 from testbed.errors import RequestError
-from testbed.naming import sequence_label
+from testbed.naming import machine_spelling, sequence_label
 from testbed.report.writers import discretization_text
 
 
@@ -118,7 +118,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
                                gif=args.gif is not None, progress=lambda s: print(s, file=sys.stderr),
                                certify=not args.no_refine, **kwargs)
         if args.json:
-            json.dump({"rows": study.rows, "checks": study.checks}, sys.stdout, indent=2, default=_plain)
+            json.dump(machine_spelling({"rows": study.rows, "checks": study.checks}), sys.stdout, indent=2,
+                      default=_plain)
             sys.stdout.write("\n")
         else:
             sys.stdout.write(table(study))
@@ -149,11 +150,11 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         if args.gif is not None:
             write_gif(model, res, args.gif or "throw.gif")
     if args.json:
-        json.dump({"objective": res.objective, "order": list(res.interleaving.order),
+        json.dump(machine_spelling({"objective": res.objective, "order": list(res.interleaving.order),
                    "sequence": list(res.interleaving.sequence), "durations": res.best.durations,
                    "events": res.events(), "candidates": res.candidates, "verification": res.verification,
                    "audit": res.audit, "discretization": res.discretization,
-                   "screening_objective": res.screened.objective}, sys.stdout, indent=2, default=_plain)
+                   "screening_objective": res.screened.objective}), sys.stdout, indent=2, default=_plain)
         sys.stdout.write("\n")
     else:
         print(_summary(res))
@@ -174,10 +175,10 @@ def _search(args: argparse.Namespace, model) -> int:
     res = search_arm(model, tf, max_phases=args.max_phases, modes=modes, objective=parse_objective(args.objective),
                      n_starts=args.starts, intervals=args.intervals, progress=progress)
     if args.json:
-        json.dump({"task": res.task, "rows": [{"sequences": list(r.sequence), "objective": r.objective,
+        json.dump(machine_spelling({"task": res.task, "rows": [{"sequences": list(r.sequence), "objective": r.objective,
                                                "rank": r.rank, "order": r.note, "status": r.status}
                                               for r in res.rows],
-                   "pruned": [{"sequences": c.label, "reason": c.pruned} for c in res.pruned]},
+                   "pruned": [{"sequences": c.label, "reason": c.pruned} for c in res.pruned]}),
                   sys.stdout, indent=2, default=_plain)
         sys.stdout.write("\n")
     else:

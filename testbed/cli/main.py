@@ -26,7 +26,7 @@ from testbed.cli import identify as identify_commands, optimal as optimal_comman
 from testbed.cli.options import count, duration
 from testbed.errors import OutputError, RequestError, TestbedError
 from testbed.model import SwitchKind, function_file
-from testbed.naming import parse_sequence, plural, sequence_label
+from testbed.naming import machine_spelling, parse_sequence, plural, sequence_label
 
 
 def _matrix_text(rows) -> str:
@@ -207,7 +207,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
         result = search(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases,
                         workers=args.workers, progress=progress, references=refs)
     if args.json:
-        print(json.dumps({
+        print(json.dumps(machine_spelling({
             "task": result.task,
             "wall_time": result.wall_time,
             "ranking": [
@@ -218,7 +218,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
             ],
             "pruned": [{"sequence": list(c.sequence), "reason": c.pruned} for c in result.pruned],
             "references": result.references,
-        }, indent=2))
+        }), indent=2))
     else:
         print(format_table(result))
         for line in _comparisons(result, [r for r in refs if r in (paper, ("SEA",))], paper):
@@ -260,12 +260,12 @@ def _relaxed(model, tf, q0, args) -> int:
 
     res = relaxed_sequence(model, tf=tf, q0=q0, tf_max=args.tf_max, max_phases=args.max_phases)
     if args.json:
-        print(json.dumps({
+        print(json.dumps(machine_spelling({
             "method": "relaxed", "sequence": list(res.sequence), "objective": res.objective,
             "durations": res.durations, "relaxed_objective": res.relaxed_objective,
             "resolved": res.info.get("resolved", {}), "status": res.exact.status if res.exact else res.status,
             "wall_time": res.wall_time,
-        }, indent=2))
+        }), indent=2))
     else:
         print(f"relaxed (convexified) search: relaxed value {res.relaxed_objective:.3f} rad/s ({res.status}; "
               "it ranks the roundings, it is not a bound)")

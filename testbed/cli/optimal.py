@@ -24,7 +24,7 @@ from testbed.optimal.values import parse_value, parse_values  # noqa: F401  (als
 from testbed.report.incremental import IncrementalCsv
 from testbed.report.progress import progress_bar, status_line
 from testbed.report.writers import certificate_text, discretization_text, twins_text
-from testbed.naming import parse_sequence, plural, sequence_gap, sequence_id, sequence_label
+from testbed.naming import machine_spelling, parse_sequence, plural, sequence_gap, sequence_id, sequence_label
 
 #: one default and one help text for every command that runs worker processes
 DEFAULT_WORKERS = 2
@@ -243,11 +243,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                    xscale=1.0 if kind == "tf" else 180 / math.pi,
                    ylabel=r"$\dot q(t_f)$ [rad/s]" if kind == "tf" else "speed in the falling direction [rad/s]")
     if args.json:
-        json.dump({"kind": kind, "unit": "s" if kind == "tf" else "rad",  # of "values" (SI, as the CSV's tf)
+        json.dump(machine_spelling({"kind": kind, "unit": "s" if kind == "tf" else "rad",  # of "values" (SI)
                    "results": [{"sequence": list(r.sequence), "values": r.values,
                                               "objectives": r.objectives,
                                               "durations": [s.durations for s in r.solutions],
-                                              "status": [s.status for s in r.solutions]} for r in results]},
+                                              "status": [s.status for s in r.solutions]} for r in results]}),
                   sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
     else:
@@ -282,7 +282,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         rep = reproduce(params=args.params, out=args.output, source=source,
                         tf_values=tf_values, q0_deg=[round(v, 9) for v in q0_deg], workers=args.workers)
     if args.json:
-        json.dump(rep.to_dict(), sys.stdout, indent=2, default=float)
+        json.dump(machine_spelling(rep.to_dict()), sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
     else:
         print(rep.format_table())

@@ -359,10 +359,10 @@ class ThrowResult:
         if len({e["joint"] for e in first}) > 1:
             text = f"{' and '.join(e['joint'] for e in first)} switched together at {ev[0]['time']:.3f} s"
         else:
-            text = f"{ev[0]['joint']} switched first ({ev[0]['from']} -> {ev[0]['to']}) at {ev[0]['time']:.3f} s"
+            text = f"{ev[0]['joint']} switched first ({ev[0]['from']}→{ev[0]['to']}) at {ev[0]['time']:.3f} s"
         rest = [e for e in ev if e not in first]
         if rest:
-            text += "; then " + ", ".join(f"{e['joint']} ({e['from']} -> {e['to']}) at {e['time']:.3f} s" for e in rest)
+            text += "; then " + ", ".join(f"{e['joint']} ({e['from']}→{e['to']}) at {e['time']:.3f} s" for e in rest)
         return text
 
 
@@ -471,7 +471,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     --------
     >>> spec = ThrowSpec((("shoulder", ("BRK", "SEA")), ("elbow", ("BRK", "SEA"))), tf=0.6)  # doctest: +SKIP
     >>> solve_throw(model, spec).release_order()                                           # doctest: +SKIP
-    'shoulder switched first (BRK -> SEA) at 0.312 s; then elbow (BRK -> SEA) at 0.401 s'
+    'shoulder switched first (BRK→SEA) at 0.312 s; then elbow (BRK→SEA) at 0.401 s'
     """
     check_sequences(model, spec.sequences)
     check_count(n_starts, "n_starts", 1)  # as `testbed throw --starts`

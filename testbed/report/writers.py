@@ -13,7 +13,7 @@ import numpy as np
 
 from testbed.errors import OutputError, RequestError
 from testbed.model import CasadiModel, MotorSource, SwitchKind
-from testbed.naming import plural, sequence_id
+from testbed.naming import machine_spelling, plural, sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
 
 __all__ = ["trajectory_table", "constraint_rows", "column_units", "csv_header", "write_csv", "write_mat",
@@ -366,7 +366,7 @@ def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
 def summary(sol: Solution) -> dict:
     """JSON-ready summary: status, objective, velocities, durations, effort, checks."""
     sim = sol.info.get("simulation", {})
-    return {
+    return machine_spelling({
         "model": sol.model_name,
         "sequence": list(sol.sequence),
         "status": sol.status,
@@ -395,7 +395,7 @@ def summary(sol: Solution) -> dict:
         "screening": sol.info.get("screening"),
         "twins": sol.info.get("twins"),
         "effort": sol.info.get("effort"),
-    }
+    })
 
 
 def write_json(sol: Solution, path: str | Path) -> Path:

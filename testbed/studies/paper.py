@@ -32,7 +32,7 @@ import numpy as np
 from testbed.errors import RequestError
 from testbed.resources import data_path
 from testbed.model import CasadiModel
-from testbed.naming import plural, sequence_label
+from testbed.naming import machine_spelling, plural, sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.parallel import workers as fork_workers
@@ -249,5 +249,5 @@ def write_reproduction(rep, out: str | Path, model: CasadiModel | None = None) -
     files = fork_map(plots, n=len(plots) if fork_workers() > 1 else 1)
     files.append(out / "reproduce.json")
     rep.files = files  # before the JSON is written: it lists the figures (and itself)
-    (out / "reproduce.json").write_text(json.dumps(rep.to_dict(), indent=2, default=float) + "\n")
+    (out / "reproduce.json").write_text(json.dumps(machine_spelling(rep.to_dict()), indent=2, default=float) + "\n")
     return files

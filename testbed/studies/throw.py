@@ -17,6 +17,7 @@ from testbed.compiler import compile_file
 from testbed.resources import data_path
 from testbed.errors import TestbedError
 from testbed.model import CasadiModel
+from testbed.naming import machine_spelling
 from testbed.optimal.parallel import fork_map
 from testbed.optimal.throw import (Objective, ThrowResult, ThrowSpec, certify_throw, continue_certified,
                                    solve_throw)
@@ -273,8 +274,8 @@ def run_experiment(out: Path | None = None, params: str = "calibrated", tfs: Seq
                 if gif:
                     study.figures.append(write_gif(model, res, out / f"throw_{series}.gif"))
         (out / "throw.txt").write_text(table(study))
-        (out / "throw.json").write_text(json.dumps({"rows": study.rows, "checks": study.checks}, indent=2,
-                                                   default=_json_default))
+        rows = machine_spelling({"rows": study.rows, "checks": study.checks})
+        (out / "throw.json").write_text(json.dumps(rows, indent=2, default=_json_default))
     return study
 
 
