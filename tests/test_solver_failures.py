@@ -50,3 +50,20 @@ def test_errors_cross_process_boundaries_whole():
     assert err.exit_code == 5 and str(err) == "phase SEA"
     syn = pickle.loads(pickle.dumps(ConfigSyntaxError("bad", SourcePosition("a.tb", 3, 7), source="x\ny\nz")))
     assert str(syn) == "a.tb:3:7: bad" and syn.render().endswith("^")
+
+
+def test_nans_in_evaluations_are_said_once_not_per_evaluation(tmp_path):
+    """A near-massless link (1e-30 kg m^2) makes every start's evaluations NaN: CasADi printed a
+    warning line per evaluation, about 80 of them interleaved from two workers, before the
+    message; now the command says Ipopt's status per start in its one error line (exit 7)."""
+    import subprocess
+    import sys
+
+    tb = tmp_path / "tiny.tb"
+    tb.write_text("M-S-L\nL: Link(a = rigid, L = 1e-30 kg*m^2)\n"
+                  "S: Spring(S_o = 0 kg*m^2, T_i = 0 kg*m^2, T_o = 0 kg*m^2)\n")
+    run = subprocess.run([sys.executable, "-m", "testbed", "solve", str(tb), "--sequence", "SEA", "--tf", "0.3",
+                          "--no-refine"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert run.returncode == 7, run.stderr
+    assert "CasADi" not in run.stderr and len(run.stderr.strip().splitlines()) == 1
+    assert run.stderr.startswith("error: no start converged") and "Invalid_Number_Detected" in run.stderr

@@ -614,7 +614,10 @@ class Ocp:
             ipopt.update(self.spec.ipopt)
             # no multipliers of the parameters: they would differentiate the native interval
             # Functions (`testbed.optimal.native`), which only the assembled derivatives evaluate
-            opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "calc_lam_p": False}
+            opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "calc_lam_p": False,
+                    # a NaN in an evaluation is Ipopt's status (Invalid_Number_Detected), said once per
+                    # start; CasADi's own line per evaluation had flooded the terminal from every worker
+                    "show_eval_warnings": ipopt.get("print_level", 0) > 0}
             if self._solvers:  # the first instance's derivative functions serve every variant
                 first = next(iter(self._solvers.values()))
                 opts.update({key: first.get_function(name) for key, name in SHARED_DERIVATIVES})
