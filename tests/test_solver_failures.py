@@ -67,3 +67,17 @@ def test_nans_in_evaluations_are_said_once_not_per_evaluation(tmp_path):
     assert run.returncode == 7, run.stderr
     assert "CasADi" not in run.stderr and len(run.stderr.strip().splitlines()) == 1
     assert run.stderr.startswith("error: no start converged") and "Invalid_Number_Detected" in run.stderr
+
+
+def test_numpys_overflow_warning_does_not_reach_the_terminal(tmp_path):
+    """g = 1e300 m/s^2: numpy's "RuntimeWarning: overflow encountered in dot" and its source line
+    had come before the command's message."""
+    import subprocess
+    import sys
+
+    tb = tmp_path / "g.tb"
+    tb.write_text("M-S-L\nL: Link(a = rigid)\noption g = 1e300 m/s^2\n")
+    run = subprocess.run([sys.executable, "-m", "testbed", "solve", str(tb), "--sequence", "SEA", "--tf", "0.3",
+                          "--no-refine"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert run.returncode != 0 and run.stderr.startswith("error: "), run.stderr
+    assert "Warning" not in run.stderr and len(run.stderr.strip().splitlines()) == 1

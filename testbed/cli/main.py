@@ -19,6 +19,7 @@ import json
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from testbed.cli import arm as arm_commands
@@ -485,7 +486,11 @@ def main(argv: list[str] | None = None) -> int:
     from testbed.optimal.parallel import ctrl_c_seen, latch_ctrl_c
 
     try:
-        with latch_ctrl_c():  # a Ctrl-C that CasADi swallowed is still this command's (`latch_ctrl_c`)
+        with latch_ctrl_c(), warnings.catch_warnings():  # a Ctrl-C that CasADi swallowed is still this command's
+            if not os.environ.get("TESTBED_DEBUG"):
+                # numpy's overflow in an absurd problem (g = 1e300 m/s^2) had printed its source line before
+                # the command's own message; the message says what failed (Ipopt's status per start)
+                warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"numpy(\.|$)")
             try:
                 code = _run(argv)
             except Exception:
