@@ -53,3 +53,22 @@ def test_a_best_that_ties_with_its_runner_up_says_tie_not_a_loss():
     assert tie.startswith("best SEA 2.744 rad/s ties with B→SEA 2.746 (-0.002 rad/s")
     assert "shorter sequence ranks first" in tie
     assert result.comparison(("DEC", "SEA")) == "best SEA 2.744 rad/s vs DEC→SEA 2.500*: +0.244 rad/s (+9.8 %)"
+
+
+def test_throw_takes_a_library_as_every_command_that_compiles(capsys, monkeypatch):
+    """`throw` had no --library: an arm with a user's module type could not be thrown."""
+    import testbed.model_cache as cache
+
+    seen = {}
+
+    def compiled(path, params=None, libraries=()):
+        seen.update(path=path, libraries=libraries)
+        raise KeyboardInterrupt  # what it was given is all this test asks
+
+    monkeypatch.setattr(cache, "compile_cached", compiled)
+    lib = str(CONFIGS.parent / "examples" / "damper_library.yaml")
+    assert main(["throw", str(CONFIGS / "arm2_bsa.tb"), "--sequence", "shoulder=SEA", "elbow=SEA",
+                 "--library", lib]) == 130
+    assert seen["libraries"] == (lib,)
+    assert main(["throw", "--experiment", "--library", lib]) == 2  # the shipped arms: nothing to lay it over
+    assert "does not use --library" in capsys.readouterr().err

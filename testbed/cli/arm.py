@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from testbed.cli.options import count
-from testbed.cli.optimal import parse_value, parse_values
+from testbed.cli.optimal import add_library_flag, parse_value, parse_values
 from testbed.errors import RequestError
 from testbed.naming import machine_spelling, sequence_label
 from testbed.report.writers import discretization_text
@@ -82,15 +82,15 @@ def _summary(res) -> str:
 #: the options each way of running ``throw`` reads (the others had been accepted and ignored)
 USED = {
     "experiment": {"tf", "params", "starts", "intervals", "no_refine", "gif", "out", "json"},
-    "search": {"file", "tf", "params", "starts", "intervals", "max_phases", "modes", "objective", "json"},
+    "search": {"file", "tf", "params", "starts", "intervals", "max_phases", "modes", "objective", "json", "library"},
     "throw": {"file", "sequence", "tf", "tf_max", "objective", "pose", "params", "starts", "intervals", "no_refine",
-              "plot", "gif", "json"},
+              "plot", "gif", "json", "library"},
 }
 #: how each option is written, and its value when it is not given
 OPTIONS = {"file": ("FILE", None), "sequence": ("--sequence", None), "tf_max": ("--tf-max", None),
            "objective": ("--objective", "tip_speed"), "pose": ("--pose", None), "plot": ("--plot", None),
            "gif": ("--gif", None), "max_phases": ("--max-phases", 2), "modes": ("--modes", None),
-           "out": ("-o", None), "no_refine": ("--no-refine", False)}
+           "out": ("-o", None), "no_refine": ("--no-refine", False), "library": ("--library", [])}
 
 
 def _refuse_unused(args: argparse.Namespace, way: str) -> None:
@@ -131,7 +131,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     from testbed.model_cache import compile_cached
     from testbed.optimal.throw import ThrowSpec, parse_sequences, solve_throw
 
-    model = compile_cached(args.file, params=args.params)
+    model = compile_cached(args.file, params=args.params, libraries=tuple(args.library))
     if args.search:
         return _search(args, model)
     seqs = parse_sequences(model, args.sequence or [])
@@ -228,4 +228,5 @@ def register(subparsers) -> None:
     t.add_argument("-o", "--output", "--out", dest="out", metavar="DIR",
                    help="with --experiment: write the table, JSON and figures here")
     t.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_library_flag(t)
     t.set_defaults(func=_cmd_throw)
