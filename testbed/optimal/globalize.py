@@ -92,7 +92,9 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
    globalizes them in the model's mode order, each in its own NLP with the suffix solved
    once, until one is certified with high confidence, refines the near ones and hands back
    the best with the asked mode in its first phase (``info["twins"]``): two_springs.tb's
-   B_C->SEA had ended 0.8 % below B->SEA at t_f = 0.7 s.
+   B_C->SEA had ended 0.8 % below B->SEA at t_f = 0.7 s.  A sweep's point continued from its
+   neighbour globalizes the first twin only: the continuation is its second opinion (on the
+   paper's t_f sweeps the second twin never did better, and it had been a third of the work).
 9. **Certificate** (`certify`): how many starts reached the best value within
    0.1 %, the second basin's value, the embeddings used, a ``confidence``
    word; the starts of the best and near basins go on to the mesh refinement
@@ -547,7 +549,10 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
                 failures.append(exc)
                 continue
             tried.append(sol)
-            if sol.info.get("certificate", {}).get("confidence") == "high":
+            if sol.info.get("certificate", {}).get("confidence") == "high" or one.get("previous") is not None:
+                # a sweep's point continued from its neighbour: the continuation is the second opinion.
+                # On the paper's t_f sweeps the second twin's own NLP never did better (BRK->SEA at
+                # 0.3-0.8 s: the same value five times, 2 % lower once) and it was a third of the sweep
                 break
     if not tried:
         raise failures[-1]
