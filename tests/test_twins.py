@@ -150,3 +150,16 @@ def test_agreeing_twins_count_in_the_confidence():
     alone = sol(5.0, {"agree": 1, "confidence": "low"})
     _count_twins(alone, [alone])
     assert "twins_agree" not in alone.info["certificate"]
+
+
+def test_a_continued_sweep_point_globalizes_one_twin(bsa):
+    """A sweep's point continued from its neighbour had globalized BRK->SEA's second twin in its own
+    NLP whenever the first was not certified high: a third of the BSA t_f sweep's work, for the
+    same value (the continuation is the second opinion).  A single solve still tries both."""
+    from testbed.studies.sweep import sweep
+
+    first, second = sweep(bsa, ("BRK", "SEA"), "tf", [0.3, 0.4]).solutions
+    assert list(second.info["twins"]["objectives"]) == ["STG→SEA"]
+    assert second.info["certificate"]["confidence"] != "high"  # so a single solve would go on to BRK->SEA
+    assert second.objective >= first.objective - 1e-9
+    assert second.sequence == ("BRK", "SEA") and second.phases[0].mode == "BRK"
