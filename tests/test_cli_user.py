@@ -813,6 +813,34 @@ def test_ctrl_c_between_two_forks_stops_the_first_helper(ctrl_c):
     assert time.perf_counter() - t0 < 30  # not the helper's 60 s task
 
 
+def test_a_ctrl_c_that_casadi_swallows_still_interrupts_an_api_call(ctrl_c):
+    """The same from Python (a notebook's interrupt): `solve_launch` had run on to its end and
+    returned its solution; now the call raises KeyboardInterrupt, and a program that catches it
+    goes on (the handler before is restored)."""
+    script = (
+        "import os, signal, sys, time\n"
+        "import testbed\n"
+        "import testbed.optimal.globalize as gl\n"
+        "from testbed.optimal.launch import make_spec, solve_launch\n"
+        "real = gl.rollout_starts\n"
+        "def swallowed(*a, **k):\n"
+        "    try:\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        time.sleep(0.1)\n"
+        "    except BaseException:\n"
+        "        pass\n"
+        "    return real(*a, **k)\n"
+        "gl.rollout_starts = swallowed\n"
+        f"m = testbed.compile_file({str(CONFIGS / 'bsa.tb')!r}, params='calibrated')\n"
+        "try:\n"
+        "    solve_launch(m, make_spec(('SEA',), tf=0.3, model=m), refine=False)\n"
+        "    print('returned')\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted', signal.getsignal(signal.SIGINT) is signal.default_int_handler)\n")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=_env(), timeout=120)
+    assert run.stdout.split() == ["interrupted", "True"], run.stdout + run.stderr
+
+
 def test_a_ctrl_c_that_casadi_swallows_still_interrupts_the_command(ctrl_c):
     """CasADi converts a call's Python arguments in Python functions called from C, and a
     KeyboardInterrupt raised there is taken by its overload resolution: the solve had run to its

@@ -19,7 +19,7 @@ from testbed.optimal.audit import energy_audit
 from testbed.optimal.globalize import optimize, suffix_spec
 from testbed.optimal.problem import (Collocation, OcpSpec, check_count, check_horizon, launch_phase, mode_frequency,
                                      params_vector, sequence_arg)
-from testbed.optimal.parallel import worker_pool
+from testbed.optimal.parallel import keeps_ctrl_c, worker_pool
 from testbed.optimal.transcription import Ocp, Solution
 from testbed.optimal.simulate import replay as _replay
 from testbed.optimal.simulate import verify
@@ -165,6 +165,7 @@ def _optimize_task(args):
         return None
 
 
+@keeps_ctrl_c
 def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int = 12,
                  check: bool = True, replay: bool = False, ocp: Ocp | None = None,
                  workers: int = 1, hysteresis_model: CasadiModel | None = None,

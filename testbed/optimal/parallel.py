@@ -49,6 +49,7 @@ command line says "interrupted" whatever ended the command.
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing as mp
 import os
 import pickle
@@ -109,6 +110,33 @@ def raise_if_interrupted() -> None:
     """KeyboardInterrupt if this command's process has seen a Ctrl-C (`latch_ctrl_c`)."""
     if ctrl_c_seen():
         raise KeyboardInterrupt
+
+
+def keeps_ctrl_c(fn: Callable[..., T]) -> Callable[..., T]:
+    """An entry point of the Python API (`solve_launch`, sweeps, searches, studies) that remembers
+    every Ctrl-C while it runs, as the command line does (`latch_ctrl_c`): one that CasADi swallowed
+    (a notebook's interrupt during an argument's conversion) is raised at the next map or Ipopt run,
+    and at the latest when the call returns, instead of the call running on to its end.  Inside
+    another such call, or the command line, it adds nothing.
+
+    >>> keeps_ctrl_c(lambda x: x + 1)(1)
+    2
+    """
+    @functools.wraps(fn)
+    def entry(*args, **kwargs):
+        if _LATCH == [os.getpid()]:  # the command line's, or an outer entry point's
+            return fn(*args, **kwargs)
+        with latch_ctrl_c():
+            try:
+                out = fn(*args, **kwargs)
+            except Exception:
+                if ctrl_c_seen():  # what a swallowed Ctrl-C left behind ("Implicit conversion ...")
+                    raise KeyboardInterrupt from None
+                raise
+            raise_if_interrupted()
+        return out
+
+    return entry
 
 
 def workers() -> int:

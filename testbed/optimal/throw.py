@@ -37,7 +37,7 @@ from testbed.optimal.ocp import Collocation, Ocp, OcpSpec, PhaseTrajectory, Solu
 from testbed.optimal.refine import cached_ocp
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.audit import energy_audit
-from testbed.optimal.parallel import fork_map
+from testbed.optimal.parallel import fork_map, keeps_ctrl_c
 from testbed.optimal.problem import check_count, check_horizon, params_vector, sequence_arg
 from testbed.optimal.simulate import rk4_step, segments_of, simulate
 
@@ -432,6 +432,7 @@ def with_objective(model: CasadiModel, objective: Objective) -> CasadiModel:
     return dataclasses.replace(model, functions={**model.functions, OBJECTIVE_FUNCTION: objective.function(model)})
 
 
+@keeps_ctrl_c
 def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int = 3,
                 baseline: ThrowResult | None = None, previous: ThrowResult | None = None,
                 cache: dict | None = None, rescreen: int = 2, auto_baseline: bool = True,

@@ -14,6 +14,7 @@ from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel
 from testbed.optimal.throw import (Objective, ThrowResult, ThrowSpec, arm_info, rest_state, solve_throw,
                                    throw_refusal)
+from testbed.optimal.parallel import keeps_ctrl_c
 from testbed.sequences.search import Ranked, rank
 
 Combo = tuple[tuple[str, tuple[str, ...]], ...]  # (joint, sequence) per joint
@@ -89,6 +90,7 @@ def _suffix_of(short: Combo, long: Combo) -> bool:
 MAX_COMBINATIONS = 200
 
 
+@keeps_ctrl_c
 def search_arm(model: CasadiModel, tf: float, max_phases: int = 2, modes: Sequence[str] | None = None,
                objective: Objective = Objective(), params=None, n_starts: int = 2, intervals: int = 8,
                tolerance: float = 2e-3, progress: Callable[[int, int, str], None] | None = None) -> ArmSearchResult:

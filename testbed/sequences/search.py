@@ -27,7 +27,7 @@ from testbed.naming import repeat_refusal, sequence_label
 from testbed.optimal.globalize import optimize, rest_twins, with_first_mode
 from testbed.optimal.launch import make_spec
 from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal, params_vector
-from testbed.optimal.parallel import fork_map, worker_pool
+from testbed.optimal.parallel import fork_map, keeps_ctrl_c, worker_pool
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.transcription import COLLAPSED, build_ocp
 
@@ -155,6 +155,7 @@ def _work(args):
     return _solve_one(_WORKER["model"], *args)
 
 
+@keeps_ctrl_c
 def search(
     model: CasadiModel,
     tf: float | None = None,

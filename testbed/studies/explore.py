@@ -44,7 +44,7 @@ from testbed.errors import InvalidValueError, RequestError, SolverError, Testbed
 from testbed.model import load_model
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import make_spec
-from testbed.optimal.parallel import worker_pool
+from testbed.optimal.parallel import keeps_ctrl_c, worker_pool
 from testbed.optimal.problem import check_horizon
 from testbed.optimal.values import once, parse_values
 from testbed.report.incremental import IncrementalCsv, read_rows
@@ -343,6 +343,7 @@ def connect(scheduler: str, timeout: float = CONNECT_TIMEOUT):
                            "(e.g. tcp://127.0.0.1:8786)?") from None
 
 
+@keeps_ctrl_c
 def run_study(study: Study, workers: int | None = None, scheduler: str | None = None,
               client=None, progress: bool = True, limit: int | None = None,
               on_row: Callable[[dict], None] | None = None) -> list[dict]:

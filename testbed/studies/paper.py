@@ -34,7 +34,7 @@ from testbed.resources import data_path
 from testbed.model import CasadiModel
 from testbed.naming import machine_spelling, plural, sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
-from testbed.optimal.parallel import fork_map
+from testbed.optimal.parallel import fork_map, keeps_ctrl_c
 from testbed.optimal.parallel import workers as fork_workers
 from testbed.optimal.stages import stage
 from testbed.report.plots import plot_energy, plot_sweep, warm_up
@@ -104,6 +104,7 @@ def consistency(bsa: SweepResult, sea: SweepResult, tol: float = 1e-6) -> dict:
     return out
 
 
+@keeps_ctrl_c
 def reproduce(params: str = "calibrated", out: str | Path | None = None, source=DEFAULT_CONFIG,
               tf_values: Sequence[float] = TF_VALUES, q0_deg: Sequence[float] = Q0_VALUES_DEG,
               workers: int = 2) -> Reproduction:

@@ -28,7 +28,7 @@ from testbed.naming import parse_sequence
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import DEFAULT_TF_MAX, check_model, make_spec, solve_launch
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
-from testbed.optimal.parallel import worker_pool
+from testbed.optimal.parallel import keeps_ctrl_c, worker_pool
 from testbed.optimal.problem import OcpSpec, check_count, check_horizon, launch_refusal, params_vector, sequence_arg
 from testbed.optimal.values import once
 
@@ -171,6 +171,7 @@ def sequences_arg(sequences) -> list:
     return out
 
 
+@keeps_ctrl_c
 def sweep(model: CasadiModel, sequence: Sequence[str], kind: str, values: Sequence[float],
           params=None, baseline: SweepResult | None = None, tf_max: float = DEFAULT_TF_MAX,
           progress: Callable[[int, int, Solution], None] | None = None,
@@ -333,6 +334,7 @@ def _solve_value_task(args) -> list:
     return _solve_value(_WORKER_MODELS[source], sequences, kind, value, tf_max, params)
 
 
+@keeps_ctrl_c
 def certified_sweep(model: CasadiModel, sequences: Sequence[Sequence[str]], kind: str,
                     values: Sequence[float], tf_max: float = DEFAULT_TF_MAX, workers: int = 2,
                     progress: Callable[[int, int, Solution], None] | None = None, params=None) -> list:
@@ -413,6 +415,7 @@ def baseline_sequence(model: CasadiModel, sequence: Sequence[str], kind: str, va
     return None
 
 
+@keeps_ctrl_c
 def sweep_with_baseline(source, params, sequence: Sequence[str], kind: str, values: Sequence[float],
                         tf_max: float = DEFAULT_TF_MAX, progress=None, workers: int = 2,
                         refine: bool = False) -> list:

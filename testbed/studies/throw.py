@@ -18,7 +18,7 @@ from testbed.resources import data_path
 from testbed.errors import TestbedError
 from testbed.model import CasadiModel
 from testbed.naming import machine_spelling
-from testbed.optimal.parallel import fork_map
+from testbed.optimal.parallel import fork_map, keeps_ctrl_c
 from testbed.optimal.throw import (Objective, ThrowResult, ThrowSpec, certify_throw, continue_certified,
                                    solve_throw)
 
@@ -253,6 +253,7 @@ def sweep_series(rows: Sequence[dict]) -> tuple[list[tuple[str, str]], str]:
     return labels, "screening values (10-interval grid, not certified: --no-refine)"
 
 
+@keeps_ctrl_c
 def run_experiment(out: Path | None = None, params: str = "calibrated", tfs: Sequence[float] = THROW_TF,
                    n_starts: int = 3, intervals: int = 10, gif: bool = False,
                    progress: Callable[[str], None] | None = None, certify: bool = True) -> ThrowStudy:
