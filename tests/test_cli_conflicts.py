@@ -72,3 +72,39 @@ def test_throw_takes_a_library_as_every_command_that_compiles(capsys, monkeypatc
     assert seen["libraries"] == (lib,)
     assert main(["throw", "--experiment", "--library", lib]) == 2  # the shipped arms: nothing to lay it over
     assert "does not use --library" in capsys.readouterr().err
+
+
+def test_a_negative_angle_with_its_unit_is_read_as_a_value(monkeypatch):
+    """`--q0 -30deg` had been argparse's bare "expected one argument" (it reads a token that starts
+    with '-' and is not a plain number as an option); `--q0=-30deg` had been the only way."""
+    import testbed.optimal.launch as launch
+
+    seen = {}
+
+    def solved(model, spec, **kw):
+        seen.update(q0=spec.q0, direction=spec.objective_direction)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(launch, "solve_launch", solved)
+    assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", "--q0", "-30deg"]) == 130
+    assert seen["q0"] == pytest.approx(-0.5235987755982988) and seen["direction"] == 1
+
+
+@pytest.mark.parametrize("argv, same", [(["--q0", "190deg"], "-170 deg"), (["--q0", "1000deg"], "-80 deg")])
+def test_an_angle_past_half_a_turn_is_refused_with_the_same_start(argv, same, capsys):
+    """190 deg had been solved with the direction -sign(q0) = -1, against gravity, where -170 deg
+    (the same start) falls the other way: 4.63 against 5.05 rad/s for one physical problem."""
+    assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "SEA", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "is more than half a turn: the same start is " + same in err
+
+
+def test_the_apis_q0_in_radians_is_checked_before_a_sweep():
+    """certified_sweep(..., "q0", [10, 20]) had solved at 10 and 20 rad (degrees meant)."""
+    import testbed
+    from testbed.errors import RequestError
+    from testbed.studies.sweep import certified_sweep
+
+    model = testbed.compile_file(CONFIGS / "bsa.tb", params="calibrated")
+    with pytest.raises(RequestError, match=r"q0 = 10 rad \(573 deg\).*q0 is in rad here: 10 deg is 0.1745 rad"):
+        certified_sweep(model, "STG,SEA", "q0", [10, 20], tf_max=0.4)

@@ -17,6 +17,7 @@ import contextlib
 import errno
 import json
 import os
+import re
 import sys
 import tempfile
 import warnings
@@ -516,7 +517,28 @@ def main(argv: list[str] | None = None) -> int:
         return _bug(exc)
 
 
+_NEGATIVE_VALUE = re.compile(r"-\.?\d")
+
+
+def negative_values_attached(argv: list[str]) -> list[str]:
+    """``--q0 -30deg`` as ``--q0=-30deg``: argparse reads a token that starts with '-' and is not a
+    plain number as an option, so a negative angle with its unit (or a range, ``-20:20:20deg``)
+    after an option had been "expected one argument".
+
+    >>> negative_values_attached(["solve", "x.tb", "--q0", "-30deg", "--direction", "-1"])
+    ['solve', 'x.tb', '--q0=-30deg', '--direction=-1']
+    """
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_VALUE.match(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def _run(argv: list[str] | None) -> int:
+    argv = negative_values_attached(sys.argv[1:] if argv is None else list(argv))
     parser = build_parser()
     created: list[Path] = []
     code = 70

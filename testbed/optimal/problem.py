@@ -37,6 +37,27 @@ from testbed.naming import parse_sequence, sequence_gap
 MAX_HORIZON = 10.0
 
 
+def check_angle(q0: float, what: str = "q0") -> float:
+    """`q0` if it is a link angle of at most half a turn either way (in rad), else `RequestError`
+    with the same start within it: the objective's direction is the way the link falls from q0
+    (``-sign(q0)``), so 190 deg had been solved against gravity where -170 deg, the same start,
+    falls with it; and the API's q0 is in radians (a sweep over [10, 20] had solved 10 and 20 rad).
+
+    >>> round(check_angle(0.5), 3)
+    0.5
+    >>> check_angle(math.radians(190))
+    Traceback (most recent call last):
+    testbed.errors.RequestError: q0 = 3.316 rad (190 deg) is more than half a turn: the same start is -170 deg (-2.967 rad); give that (the launch's direction is the way the link falls from it)
+    """
+    if abs(q0) <= math.pi + 1e-12:
+        return float(q0)
+    wrapped = math.remainder(q0, 2 * math.pi)
+    hint = "; q0 is in rad here: 10 deg is 0.1745 rad" if abs(q0) > 2 * math.pi else ""  # degrees as radians?
+    raise RequestError(f"{what} = {q0:.4g} rad ({math.degrees(q0):.4g} deg) is more than half a turn: the same start "
+                       f"is {math.degrees(wrapped):.4g} deg ({wrapped:.4g} rad); give that (the launch's direction "
+                       f"is the way the link falls from it{hint})")
+
+
 def check_horizon(tf: float | None, what: str = "the final time") -> float:
     """`tf` if it is a positive finite time of at most `MAX_HORIZON`, else `RequestError`
     (one wording everywhere).
@@ -251,6 +272,7 @@ class OcpSpec:
             raise RequestError("the mode sequence is empty")
         if not _real(self.q0) or not math.isfinite(self.q0):
             raise RequestError(f"q0 must be a finite angle in rad, got {self.q0!r}")
+        check_angle(self.q0)
         if (self.tf is None) == (self.tf_max is None):
             raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
         check_horizon(self.tf if self.tf is not None else self.tf_max)

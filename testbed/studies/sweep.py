@@ -29,7 +29,8 @@ from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import DEFAULT_TF_MAX, check_model, make_spec, solve_launch
 from testbed.optimal.ocp import Ocp, Solution, build_ocp
 from testbed.optimal.parallel import keeps_ctrl_c, worker_pool
-from testbed.optimal.problem import OcpSpec, check_count, check_horizon, launch_refusal, params_vector, sequence_arg
+from testbed.optimal.problem import (OcpSpec, check_angle, check_count, check_horizon, launch_refusal, params_vector,
+                                     sequence_arg)
 from testbed.optimal.values import once
 
 #: the kinds of sweep: fixed final times, or initial link angles with a free final time
@@ -138,6 +139,8 @@ def sweep_values(kind: str, values, what: str = "sweep") -> list:
             raise RequestError(f"{what}: every {kind} value must be a finite number (in {unit}), got {v!r}")
         if kind == "tf":
             check_horizon(v, "t_f")
+        else:  # before any point is solved (10 and 20 had been solved as radians)
+            check_angle(v, f"{what}: q0")
     once(values, [f"{v:g}" for v in values], kind, repr(values))
     return values
 
