@@ -475,3 +475,16 @@ def test_a_free_final_time_stops_where_a_rollout_peaks():
     short = solve_launch(model, make_spec((mode,), tf_max=0.2, q0=math.radians(30), model=model), refine=False)
     assert wide.objective >= short.objective * (1 - 1e-3) and wide.objective > 0.7, (wide.objective, short.objective)
     assert any(r["start"].endswith("/peak") for r in wide.info["starts"])
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_a_long_horizon_is_refined_to_its_launchs_density(bsa_cal):
+    """SEA-only got worse as t_f grew (5.8874 rad/s at 1 s, 5.8819 at 5 s, NOT converged): the
+    refinement's cap of 320 intervals a phase gave the 5 s horizon 64 a second, where its launch
+    (its last second; the rest is spent at rest) needs 320.  The cap is per second of horizon now."""
+    one = solve_launch(bsa_cal, make_spec(("SEA",), tf=1.0, model=bsa_cal))
+    five = solve_launch(bsa_cal, make_spec(("SEA",), tf=5.0, model=bsa_cal))
+    assert five.info["discretization"]["converged"]
+    assert five.info["discretization"]["grid"][0] > 320
+    assert five.objective >= one.objective * (1 - 5e-4)  # non-decreasing in t_f, within the grids' error

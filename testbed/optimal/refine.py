@@ -16,7 +16,8 @@ ICLOCS do, h-refines where the error is largest:
    independent checks of the grid (the objective's convergence and the
    simulation), on a grid where the near basins were re-solved too (3.).
 3. Else double the intervals of the phases whose own state error (the phase
-   simulated from its collocated start) is at least a quarter of the worst (at most 6 rounds, up to the 320-interval cap; a first
+   simulated from its collocated start) is at least a quarter of the worst (at most 6 rounds, up to
+   320 intervals per second of the horizon, `interval_cap`; a first
    x4 step made the cold re-solves of 4. cost 4.6 s on 160 intervals against
    1.3 s on 80 for BRK->SEA), keep zero-length phases as they are, and
    re-solve warm from the current solution (its collocation polynomials
@@ -92,6 +93,8 @@ FINAL_SEEDS = 3
 BACKOFF_AIM = 0.5
 #: refinements in a row that must each move the objective by less than the tolerance
 SMALL_STEPS = 1
+#: a phase is refined to at most this many intervals per second of the horizon (`interval_cap`)
+MAX_INTERVALS = 320
 
 _OCPS: "OrderedDict[tuple, Ocp]" = OrderedDict()
 _OCPS_MAX = 32
@@ -111,6 +114,19 @@ def cached_ocp(model: CasadiModel, spec: OcpSpec, mapped: bool | None = None) ->
     return ocp
 
 
+def interval_cap(spec: OcpSpec) -> int:
+    """The most intervals a phase is refined to: `MAX_INTERVALS` per second of the horizon (at
+    least a second's).  A fixed 320 had capped SEA-only at t_f = 5 s at 64 intervals a second,
+    where its launch (the last second; the rest is spent at rest) needs 320: 5.8819 rad/s, NOT
+    converged, below its 5.8874 at t_f = 1 s; with 1600 it converges to the 1 s value.
+
+    >>> from testbed.optimal.problem import OcpSpec
+    >>> interval_cap(OcpSpec(("SEA",), tf=0.5)), interval_cap(OcpSpec(("SEA",), tf=5.0))
+    (320, 1600)
+    """
+    return int(math.ceil(MAX_INTERVALS * max(1.0, spec.horizon) - 1e-9))
+
+
 def _converged(check: dict, changes: list, tol_objective, tol_simulation, tol_path) -> bool:
     """The last `SMALL_STEPS` refinements each moved the objective by < `tol_objective`, the
     1 kHz simulation agrees and the path bounds hold in it (two independent checks of the grid;
@@ -122,7 +138,7 @@ def _converged(check: dict, changes: list, tol_objective, tol_simulation, tol_pa
 
 def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTIVE,
            tol_simulation: float = TOL_SIMULATION, tol_path: float = TOL_PATH,
-           max_rounds: int = 6, max_intervals: int = 320) -> Solution:
+           max_rounds: int = 6, max_intervals: int | None = None) -> Solution:
     """h-refine `sol` until its objective, simulation and path bounds are converged.
 
     Returns the refined solution (or `sol` itself if no refinement succeeded),
@@ -136,6 +152,8 @@ def refine(model: CasadiModel, sol: Solution, tol_objective: float = TOL_OBJECTI
     >>> fine.info["discretization"]["error_estimate"] < 5e-4     # doctest: +SKIP
     True
     """
+    if max_intervals is None:
+        max_intervals = interval_cap(sol.spec)
     current = sol
     label = sequence_label(sol.sequence)
     stage(f"refining {label}: the 1 kHz check of {'+'.join(map(str, _grid(sol.spec)))} intervals")
