@@ -11,7 +11,8 @@ import numpy as np
 
 from testbed.model import CasadiModel
 from testbed.optimal.throw import ThrowResult
-from testbed.report.plots import MODE_COLOURS, _plt
+from testbed.report.plots import GIF_SUFFIXES, MODE_COLOURS, _plt, figure_output
+from testbed.report.writers import check_arguments
 
 _EXTRA = ["#d8d0f0", "#cfe8c4", "#f3dcc0", "#c0d8f3"]
 
@@ -53,6 +54,8 @@ def objective_unit(objective) -> str:
 
 def plot_strobe(model: CasadiModel, result: ThrowResult, path: str | Path, every: float = 0.02) -> Path:
     """The stroboscopic figure of one throw (poses every `every` seconds)."""
+    check_arguments("plot_strobe(model, result, path)", ("model", model, CasadiModel), ("result", result, ThrowResult))
+    path = figure_output(path)
     plt = _plt()
     s = sample_throw(model, result)
     t, pts = s["t"], s["points"]
@@ -126,6 +129,8 @@ def write_gif(model: CasadiModel, result: ThrowResult, path: str | Path, fps: in
     and the label onto a copy of them (Agg), written by Pillow: matplotlib's `FuncAnimation`
     redrew the whole figure twice per frame at the figures' 300 dpi (11 s for 31 frames of a
     0.6 s throw; 0.5 s so)."""
+    check_arguments("write_gif(model, result, path)", ("model", model, CasadiModel), ("result", result, ThrowResult))
+    path = figure_output(path, GIF_SUFFIXES)
     plt = _plt()
     from PIL import Image
 
@@ -171,6 +176,7 @@ def plot_throw_sweep(rows: Sequence[dict], series: Sequence[tuple[str, str]], pa
     A certified column (``<series>_certified``) whose point did not converge
     (``<series>_converged`` false) has that point drawn hollow, and the legend says so.
     """
+    path = figure_output(path)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     tf = np.array([r["tf"] for r in rows], dtype=float)

@@ -9,7 +9,7 @@ import numpy as np
 
 from testbed.model import CasadiModel, MotorSource
 from testbed.optimal.ocp import Solution
-from testbed.report.writers import trajectory_table
+from testbed.report.writers import _output, check_arguments, trajectory_table
 from testbed.naming import sequence_label
 
 #: background colours per mode (paper Fig. exp2: yellow STG, turquoise SEA)
@@ -28,6 +28,23 @@ FONT_SIZE = 7.5  # pt
 #: a phase shorter than one 1 kHz sample is not a phase anyone can see or command
 MIN_PHASE = 1e-3  # s
 SWITCH_COLOURS = ["#b2182b", "#2166ac", "#1b7837", "#762a83"]
+#: the file types a figure is written as (matplotlib's, less its raw buffers .raw and .rgba),
+#: and an animation's; the command line's ``--plot`` and ``--gif`` take the same
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp", ".pgf")
+GIF_SUFFIXES = (".gif",)
+
+
+def figure_output(path: str | Path, suffixes: Sequence[str] = FIGURE_SUFFIXES) -> Path:
+    """The file a figure is written to, its missing folders made; `OutputError` for a folder, a
+    file on the way or a type matplotlib does not write (for a folder ``out``, or a name
+    without a suffix, matplotlib had written ``out.png`` instead; for ``f.txt``, a ValueError).
+
+    >>> figure_output("launch.txt")
+    Traceback (most recent call last):
+    ...
+    testbed.errors.OutputError: 'launch.txt' is not a file type a figure is written as; give a name ending in .png, .pdf, .svg (or .svgz, .eps, .ps, .jpg, .jpeg, .tif, .tiff, .webp, .pgf)
+    """
+    return _output(path, suffixes, "an animation" if tuple(suffixes) == GIF_SUFFIXES else "a figure")
 
 
 def _plt():
@@ -116,6 +133,8 @@ def plot_solution(model: CasadiModel, sol: Solution, path: str | Path) -> Path:
     optimal switching times are solid grey lines and each switch's command
     edges (moved earlier by its delay, as in the CSV) dotted lines in its colour.
     """
+    check_arguments("plot_solution(model, sol, path)", ("model", model, CasadiModel), ("sol", sol, Solution))
+    path = figure_output(path)
     plt = _plt()
     cols = trajectory_table(model, sol, 1000.0)
     edges = command_edges(model, cols)
@@ -178,6 +197,7 @@ def plot_sweep(results: Sequence, path: str | Path, xlabel: str, xscale: float =
     `yscale` (e.g. -1 for the speed in the falling direction) multiplies the
     objectives' final velocities; `note` is a line under the axes.
     """
+    path = figure_output(path)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(COLUMN_WIDTH, 3.2 if note else 2.9))
     for k, (r, style) in enumerate(zip(results, ("o-", "s--", "^-.", "d:"))):
@@ -216,6 +236,8 @@ def plot_energy(model: CasadiModel, pairs: Sequence[tuple], path: str | Path) ->
     One colour per label (t_f) in both panels, the BSA's sequence on top and
     SEA-only below, each solution's switching times as a tick of its colour.
     """
+    check_arguments("plot_energy(model, pairs, path)", ("model", model, CasadiModel))
+    path = figure_output(path)
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(COLUMN_WIDTH, 4.3), sharex=True)
     labels = list(dict.fromkeys(label for label, _ in pairs))

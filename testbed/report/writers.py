@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -16,8 +17,8 @@ from testbed.model import CasadiModel, MotorSource, SwitchKind
 from testbed.naming import machine_spelling, plural, sequence_id
 from testbed.optimal.ocp import Solution, split_outputs
 
-__all__ = ["trajectory_table", "constraint_rows", "column_units", "csv_header", "write_csv", "write_mat",
-           "summary", "write_json"]
+__all__ = ["trajectory_table", "constraint_rows", "column_units", "csv_header", "mat_header", "write_csv",
+           "write_mat", "summary", "write_json", "check_output", "check_arguments"]
 
 def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> dict:
     """The trajectory resampled at `rate` Hz (collocation polynomials).
@@ -35,8 +36,8 @@ def trajectory_table(model: CasadiModel, sol: Solution, rate: float = 1000.0) ->
     or a brake holding the velocity-source motor), ``E_kin``, ``E_pot``
     (spring plus gravity).
     """
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (0 < rate < math.inf):
-        raise RequestError(f"rate: the table's sampling rate must be a positive number of Hz, got {rate!r}")
+    check_arguments("trajectory_table(model, sol)", ("model", model, CasadiModel), ("sol", sol, Solution))
+    _check_rate(rate)
     # a sample within a millionth of a period of t_f is the final one: the phase durations sum to t_f
     # only within Ipopt's tolerance (0.49999999964 s for 0.5 s had dropped the sample at t_f)
     n = int(math.floor(sol.tf * rate + 1e-6)) + 1
@@ -141,6 +142,27 @@ def column_units(model: CasadiModel, names: Sequence[str]) -> dict[str, str]:
 
 def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[str]:
     """The ``#`` comment lines above the table: what was solved, and how to read it."""
+    return _solved_lines(model, sol, rate) + [
+        "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
+        "read with pandas.read_csv(path, comment='#'); units in [brackets]",
+    ]
+
+
+def mat_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[str]:
+    """The ``header`` of the .mat file (`write_mat`): what was solved, as in the CSV, and how to read
+    the .mat's own fields (a ``units`` struct, NaN for no torque, ``mode`` as a number)."""
+    return _solved_lines(model, sol, rate) + [
+        "lambda_<switch>: constraint torque of that switch, NaN where it is not engaged (or has no row)",
+        "mode: each sample's mode as its 1-based index into mode_names, the phase sequence (a mode that repeats "
+        "has the index of its first phase): MATLAB mode_names{mode(k)}, Python mode_names.ravel()[int(mode[k]) - 1][0]; "
+        "cmd_<switch>: 1 engaged, 0 released",
+        "read with scipy.io.loadmat(path) (or MATLAB's load): one N-by-1 vector per column, SI units in the "
+        "struct units (none for mode and cmd_<switch>)",
+    ]
+
+
+def _solved_lines(model: CasadiModel, sol: Solution, rate: float) -> list[str]:
+    """The header lines of both tables that say what was solved (`csv_header`, `mat_header`)."""
     val = dict(zip(model.param_names, sol.params))
 
     def delay(name):
@@ -162,8 +184,6 @@ def csv_header(model: CasadiModel, sol: Solution, rate: float = 1000.0) -> list[
         f"switch delays: {delays}; cmd_<switch> edges are moved earlier by the delay of their direction",
         *[f"WARNING: {text}" for text in early_command_notes(model, sol)],
         *([f"parameters changed from the set: {changed}"] if (changed := changed_parameters_text(model, sol)) else []),
-        "lambda_<switch>: constraint torque of that switch, empty where it is not engaged (or has no row)",
-        "read with pandas.read_csv(path, comment='#'); units in [brackets]",
     ]
 
 
@@ -320,8 +340,10 @@ def _command_edges(sol: Solution, on: list[bool], delay_engage: float, delay_rel
 
 def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
     """Write `trajectory_table` as CSV: ``#`` comment lines, a header ``name [unit]``, one sample per line."""
-    cols = trajectory_table(model, sol, rate)
+    check_arguments("write_csv(model, sol, path)", ("model", model, CasadiModel), ("sol", sol, Solution))
+    _check_rate(rate)
     path = _output(path)
+    cols = trajectory_table(model, sol, rate)
     names = list(cols)
     units = column_units(model, names)
 
@@ -344,10 +366,19 @@ def write_csv(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
 
 
 def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float = 1000.0) -> Path:
-    """The same trajectory as a MATLAB .mat file (column vectors plus metadata), at `path` as
-    given (scipy would add ``.mat`` to another name, and return nothing of it)."""
+    """The same trajectory as a MATLAB .mat file, at `path` as given (scipy would add ``.mat`` to
+    another name, and return nothing of it).
+
+    One column vector per column of `trajectory_table` (``mode`` the 1-based index of the
+    sample's mode in ``mode_names``, the phase sequence, where a repeated mode has the index of
+    its first phase; ``lambda_<switch>`` NaN where it is not engaged), the
+    struct ``units``, the lines ``header`` (`mat_header`), ``durations``, ``switch_times`` and
+    ``final_velocity``; read it with ``scipy.io.loadmat(path)`` or MATLAB's ``load``.
+    """
     from scipy.io import savemat
 
+    check_arguments("write_mat(model, sol, path)", ("model", model, CasadiModel), ("sol", sol, Solution))
+    _check_rate(rate)
     path = _output(path)
     cols = trajectory_table(model, sol, rate)
     modes = list(sol.sequence)
@@ -355,7 +386,7 @@ def write_mat(model: CasadiModel, sol: Solution, path: str | Path, rate: float =
                 else np.asarray(v, dtype=float)[:, None]) for k, v in cols.items()}
     data["mode_names"] = np.array(modes, dtype=object)
     data["units"] = {k: v for k, v in column_units(model, list(cols)).items() if v}
-    data["header"] = np.array(csv_header(model, sol, rate), dtype=object)
+    data["header"] = np.array(mat_header(model, sol, rate), dtype=object)
     data["durations"] = np.array(sol.durations, dtype=float)
     data["switch_times"] = np.array(sol.switch_times, dtype=float)
     data["final_velocity"] = float(sol.final_velocity)
@@ -399,15 +430,83 @@ def summary(sol: Solution) -> dict:
 
 
 def write_json(sol: Solution, path: str | Path) -> Path:
+    """Write `summary` of `sol` as JSON (no model: the summary is the solution's own)."""
+    check_arguments("write_json(sol, path)", ("sol", sol, Solution))
     path = _output(path)
     path.write_text(json.dumps(summary(sol), indent=2, default=float) + "\n")
     return path
 
 
-def _output(path: str | Path) -> Path:
-    """A file to write: not a folder; its missing folders are made (as the command line does)."""
+def check_arguments(call: str, *expected: tuple[str, object, type]) -> None:
+    """Raise `RequestError` unless each ``(name, value, type)`` of `expected` holds a value of its
+    type, naming the call's argument order (a solution given before its model had been an
+    AttributeError deep inside).
+
+    >>> check_arguments("write_csv(model, sol, path)", ("model", 1.0, float), ("sol", "x", float))
+    Traceback (most recent call last):
+    ...
+    testbed.errors.RequestError: write_csv(model, sol, path): sol must be a float, got a str
+    >>> check_arguments("write_csv(model, sol, path)", ("model", "x", float), ("sol", 1.0, str))
+    Traceback (most recent call last):
+    ...
+    testbed.errors.RequestError: write_csv(model, sol, path): the arguments are in the wrong order (model is a str, sol is a float); give them in the order write_csv(model, sol, path)
+    """
+    wrong = [(name, value, cls) for name, value, cls in expected if not isinstance(value, cls)]
+    if not wrong:
+        return
+    swapped = len(wrong) > 1 and all(any(isinstance(value, other) for _, _, other in expected)
+                                     for _, value, _ in wrong)
+    if swapped:
+        given = ", ".join(f"{name} is {_a(type(value).__name__)}" for name, value, _ in wrong)
+        raise RequestError(f"{call}: the arguments are in the wrong order ({given}); give them in the order {call}")
+    raise RequestError(f"{call}: " + "; ".join(f"{name} must be {_a(cls.__name__)}, got {_a(type(value).__name__)}"
+                                               for name, value, cls in wrong))
+
+
+def _a(noun: str) -> str:
+    return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun}"
+
+
+def check_output(path: str | Path, suffixes: Sequence[str] = (), what: str = "this file") -> Path:
+    """`path` as a `Path`, or an `OutputError` saying why a file cannot be written there: a
+    folder, a file on the way to it (``notes.txt/x.csv``), a suffix not among `suffixes` (the
+    types `what` is written as; any type when empty).  Changes nothing on disk.
+
+    >>> check_output("fig.txt", (".png", ".pdf"), "a figure")
+    Traceback (most recent call last):
+    ...
+    testbed.errors.OutputError: 'fig.txt' is not a file type a figure is written as; give a name ending in .png or .pdf
+    """
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise RequestError(f"path: give a file name (a str or Path), got {_a(type(path).__name__)}")
+    if not str(path).strip():
+        raise OutputError("give a file name, not an empty one")
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"'{path}' is a folder; give a file name")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    existing = path.parent
+    while not existing.exists() and existing != existing.parent:  # the first part that exists
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise OutputError(f"cannot write '{path}': '{existing}' is a file, not a folder")
+    if suffixes and path.suffix.lower() not in suffixes:
+        ending = (f"{', '.join(suffixes[:3])} (or {', '.join(suffixes[3:])})" if len(suffixes) > 3
+                  else " or ".join(suffixes))
+        raise OutputError(f"'{path}' is not a file type {what} is written as; give a name ending in {ending}")
     return path
+
+
+def _output(path: str | Path, suffixes: Sequence[str] = (), what: str = "this file") -> Path:
+    """A file to write (`check_output`); its missing folders are made (as the command line does)."""
+    path = check_output(path, suffixes, what)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # no permission, a read-only file system
+        raise OutputError(f"cannot write '{path}': cannot make its folder '{path.parent}' "
+                          f"({exc.strerror or exc})") from None
+    return path
+
+
+def _check_rate(rate) -> None:
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (0 < rate < math.inf):
+        raise RequestError(f"rate: the table's sampling rate must be a positive number of Hz, got {rate!r}")
