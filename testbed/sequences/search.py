@@ -17,16 +17,17 @@ import math
 import time
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from testbed.errors import RequestError, SolverError
 from testbed.model import CasadiModel, load_model
-from testbed.naming import repeat_refusal, sequence_label
+from testbed.naming import parse_sequence, repeat_refusal, sequence_label
 from testbed.optimal.globalize import optimize, rest_twins, with_first_mode
-from testbed.optimal.launch import make_spec
-from testbed.optimal.problem import PhaseTrajectory, check_horizon, launch_refusal, params_vector
+from testbed.optimal.launch import check_model, make_spec
+from testbed.optimal.problem import (PhaseTrajectory, _real, check_angle, check_count, check_horizon, launch_refusal,
+                                     params_vector, sequence_arg)
 from testbed.optimal.parallel import fork_map, keeps_ctrl_c, worker_pool
 from testbed.optimal.refine import refine as refine_mesh
 from testbed.optimal.transcription import COLLAPSED, build_ocp
@@ -175,14 +176,32 @@ def search(
     ----------
     tf : fixed final time [s], or None for a free final time up to `tf_max`.
     q0 : initial link angle [rad].
-    tolerance : relative difference below which two results are a tie.
-    workers : processes (each loads the saved model, `CasadiModel.saved_copy`).
-    references : sequences to compare the best against (e.g. the paper's and SEA-only).
+    tolerance : relative difference below which two results are a tie, in [0, 1).
+    workers : processes (each loads the saved model, `CasadiModel.saved_copy`), at least 1.
+    references : sequences to compare the best against (e.g. the paper's and SEA-only): a list
+        of sequences, or one as ``"BRK,SEA"`` or ``("BRK", "SEA")``; every mode the model's.
     refine : mesh-refine the leading sequences (within 2 % of the best, at most 3) as
         `solve_launch` does, so the best row is the value a single solve reports.
+
+    Every argument is checked before any solve (`RequestError`, `UnknownModeError`).
     """
+    check_model(model, "search")  # a .tb path had been an AttributeError
     if tf is not None:
         check_horizon(tf, "t_f")
+    else:
+        check_horizon(tf_max, "t_f max")
+    if not _real(q0) or not math.isfinite(q0):
+        raise RequestError(f"search: q0 must be a finite angle in rad, got {q0!r}")
+    check_angle(q0)
+    check_count(max_phases, "max_phases")  # "2" had been a TypeError
+    if not _real(tolerance) or not 0 <= tolerance < 1:
+        # -1 had been a ValueError from min() after every solve
+        raise RequestError(f"search: tolerance is the relative difference below which two results tie, a number "
+                           f"in [0, 1) (e.g. 2e-3), got {tolerance!r}")
+    check_count(workers, "workers", 1)  # 0 had run as 1
+    if progress is not None and not callable(progress):
+        raise RequestError(f"search: progress must be a function (done, total, label) or None, got {progress!r}")
+    references = _references(model, references)
     t0 = time.perf_counter()
     cands = admissible_sequences(model, max_phases, q0)
     todo = [c.sequence for c in cands if c.pruned is None]
@@ -268,10 +287,37 @@ def search(
         task += f", q0 = {math.degrees(q0):.4g} deg"
     refs = {}
     for seq in references:
-        r = next((x for x in rows if x.sequence == tuple(seq)), None)
+        r = next((x for x in rows if x.sequence == seq), None)
         if r is not None and r.objective is not None:
             refs[r.label] = r.objective
     return SearchResult(task, rows, [c for c in cands if c.pruned], time.perf_counter() - t0, refs)
+
+
+def _references(model: CasadiModel, references) -> list[tuple[str, ...]]:
+    """The reference sequences of `search` as mode-name tuples, checked against the model: a list
+    of sequences, or one sequence given as a string (``"SEA"``, ``"BRK,SEA"``) or a tuple of mode
+    names.  ``"SEA"`` had been read letter by letter and an unknown mode (``[("XYZ",)]``) passed
+    silently: neither is ever a row, so the reference had been left out without a word."""
+    if isinstance(references, str):
+        references = [references]
+    elif isinstance(references, tuple) and references and all(isinstance(m, str) for m in references):
+        # one sequence, as `testbed.studies.sweep.sequences_arg` reads it (("SEA",) is not "S", "E", "A")
+        references = [tuple(m for part in references for m in parse_sequence(part))]
+    if references is None or isinstance(references, (bytes, Mapping)) or not hasattr(references, "__iter__"):
+        raise RequestError(f"search: references must be mode sequences, e.g. [('BRK', 'SEA'), ('SEA',)] or "
+                           f"'BRK,SEA', got {references!r}")
+    out = []
+    for ref in references:
+        seq = sequence_arg(ref, "search: a reference sequence")
+        if not seq:
+            raise RequestError("search: a reference sequence is empty; give its modes, e.g. ('SEA',)")
+        for mode in seq:
+            model.mode(mode)  # UnknownModeError, with the model's modes
+        repeat = repeat_refusal(seq)
+        if repeat:
+            raise RequestError(f"search: reference {sequence_label(seq)}: {repeat}")
+        out.append(seq)
+    return out
 
 
 def _polish(model, results: dict, tf, q0, tf_max, params, tolerance: float, top: float = 0.05,

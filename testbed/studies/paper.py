@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,9 +37,11 @@ from testbed.naming import machine_spelling, plural, sequence_label
 from testbed.optimal.launch import DEFAULT_TF_MAX
 from testbed.optimal.parallel import fork_map, keeps_ctrl_c
 from testbed.optimal.parallel import workers as fork_workers
+from testbed.optimal.problem import check_count
 from testbed.optimal.stages import stage
+from testbed.optimal.values import once
 from testbed.report.plots import plot_energy, plot_sweep, warm_up
-from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel
+from testbed.studies.sweep import SweepResult, model_from_source, repair, run_parallel, sweep_values
 
 #: the paper's reported values (hardware, Sec. IV)
 PAPER = {
@@ -127,6 +130,24 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     >>> print(rep.format_table())                       # doctest: +SKIP
     """
     t0 = time.perf_counter()
+    # the arguments before the model is compiled and any sweep starts: "1.0" had been read letter by
+    # letter ("got '1'"), q0_deg="30" a TypeError, workers=0 run as 1
+    tf_values = sweep_values("tf", tf_values, "reproduce(tf_values=...)")
+    if isinstance(q0_deg, (str, bytes)) or not hasattr(q0_deg, "__iter__"):
+        raise RequestError(f"reproduce: q0_deg must be a list of start angles in degrees, e.g. [10, 30], "
+                           f"got {q0_deg!r}")
+    q0_deg = list(q0_deg)
+    if not q0_deg:
+        raise RequestError("reproduce: no q0_deg values; give at least one start angle in degrees, e.g. [30]")
+    for v in q0_deg:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            raise RequestError(f"reproduce: every q0_deg value must be a finite angle in degrees, got {v!r}")
+        if abs(v) > 180:  # as `check_angle` refuses it in rad (its hint is for degrees given as rad)
+            raise RequestError(f"reproduce: q0_deg = {v:g} deg is more than half a turn: the same start is "
+                               f"{math.degrees(math.remainder(math.radians(v), 2 * math.pi)):.4g} deg; give that "
+                               f"(the launch's direction is the way the link falls from it)")
+    once(q0_deg, [f"{v:g}" for v in q0_deg], "reproduce(q0_deg=...)", repr(q0_deg))
+    check_count(workers, "workers", 1)
     if isinstance(params, Mapping):
         example = ", ".join(f"{k} = {v!r}" for k, v in list(params.items())[:2])
         raise RequestError(f"reproduce(params={params!r}): the paper's experiments take a named parameter set "
