@@ -39,9 +39,14 @@ def main() -> None:
     # and with the switch delays left uncompensated
     hysteretic = compile_file(ROOT / "configs" / "bsa.tb", params=args.params, hysteresis=True)
     sol = solve_launch(model, spec, replay=True, hysteresis_model=hysteretic)
-    print(f"BRK->SEA, t_f = 1 s: q_dot(t_f) = {sol.final_velocity:.3f} rad/s, "
-          f"brake released at {sol.switch_times[0]:.3f} s "
-          f"(SEA-only: {sol.info['baseline']['objective']:.3f} rad/s)")
+    # the comparison solved the same way (mesh-refined, = `testbed solve --sequence SEA --tf 1`):
+    # sol.info["baseline"] is SEA-only on the starting grid, unrefined (5.879 against 5.887 rad/s
+    # calibrated), which had made the BSA's advantage look three times as large
+    sea = solve_launch(model, make_spec(("SEA",), tf=1.0, model=model))
+    print(f"BRK->SEA, t_f = 1 s: q_dot(t_f) = {sol.final_velocity:.4f} rad/s, "
+          f"brake released at {sol.switch_times[0]:.3f} s; "
+          f"SEA-only, solved the same way: {sea.final_velocity:.4f} rad/s "
+          f"({sol.final_velocity - sea.final_velocity:+.4f})")
     print(f"  forward simulation differs by {100 * sol.info['simulation']['mismatch']:.3f} %; "
           f"open-loop on hardware: {-sol.info['replay']['hysteresis_loss']:+.3f} rad/s from spring hysteresis, "
           f"{-sol.info['replay']['delay_loss']:+.3f} rad/s if the switch delays were not compensated")

@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import json
 import math
+import os
 import sys
 from pathlib import Path
+from typing import Sequence
 
 from testbed.cli.options import count
 from testbed.errors import RequestError
@@ -179,13 +182,28 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 
 class _CsvRecorder:
-    """Appends each finished sweep point to a CSV at once, so an interrupted sweep keeps them."""
+    """Appends each finished sweep point to a CSV at once, so an interrupted sweep keeps them.
+
+    `comments` are ``#`` lines above the header (`_sweep_header`: what produced the table and
+    the unit of each column, as a solve's CSV has); ``pandas.read_csv(path, comment='#')``
+    reads the table.
+    """
 
     HEADER = ["sequence", "tf", "q0_deg", "status", "objective", "final_velocity", "durations"]
 
-    def __init__(self, path: str, inner):
+    def __init__(self, path: str, inner, comments: Sequence[str] = ()):
         self.inner = inner
-        self.table = IncrementalCsv(path, self.HEADER)
+        self.comments = list(comments)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as fh:
+            self._head(fh)
+        self.table = IncrementalCsv(path, self.HEADER, resume=True)  # appends below the header written here
+
+    def _head(self, fh) -> None:
+        for line in self.comments:
+            fh.write(f"# {line}\n")
+        csv.writer(fh).writerow(self.HEADER)
 
     @classmethod
     def row(cls, sol) -> dict:
@@ -199,10 +217,83 @@ class _CsvRecorder:
         self.inner(done, total, sol)
 
     def finish(self, results) -> None:
-        """Rewrite the file with the final (repaired) results of every sweep, atomically."""
+        """Rewrite the file with the final (repaired) results of every sweep, atomically (as
+        `IncrementalCsv.rewrite`, which writes no comment lines)."""
         self.table.close()
-        IncrementalCsv.rewrite(self.table.path, self.HEADER,
-                               (self.row(sol) for r in results for sol in r.solutions))
+        path = self.table.path
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as fh:
+            self._head(fh)
+            writer = csv.DictWriter(fh, fieldnames=self.HEADER)
+            for row in (self.row(sol) for r in results for sol in r.solutions):
+                writer.writerow(row)
+        os.replace(tmp, path)
+
+
+#: the status of a point solved to Ipopt's full tolerance; the printed table marks any other
+SUCCEEDED = "Solve_Succeeded"
+
+
+def _parameter_set(args, model) -> str:
+    return str((model.options or {}).get("parameter_set") or args.params)
+
+
+def _sweep_header(args, model, kind: str, tf_max: float) -> list[str]:
+    """The ``#`` lines above a sweep's CSV: what produced it and how to read it (the model file,
+    the parameter set, the kind of sweep, the unit of each column), as
+    `testbed.report.writers.csv_header` says it for a solve's trajectory."""
+    from testbed import __version__
+
+    swept = ("t_f, each a fixed final time, from rest at q0 = 0" if kind == "tf"
+             else f"q0, the initial link angle, each with a free final time t_f <= {tf_max:g} s")
+    objective = ("q_dot(t_f)" if kind == "tf"
+                 else "the link speed in the direction it falls from q0 (-q_dot(t_f) for q0 > 0)")
+    return [
+        f"testbed {__version__}: sweep over {swept}",
+        f"model: {model.name} ({model.motor_source}-source motor, {model.options.get('control', '')})",
+        f"parameter set: {_parameter_set(args, model)}",
+        "parameter overrides: none" + (f"; module libraries laid over the shipped one: {', '.join(args.library)}"
+                                       if args.library else ""),
+        f"sequence: {sequence_id(args.sequence)}; the rows of its baseline (the last mode alone, or the prefix), "
+        "if it has one, follow",
+        "points: " + ("each the certified solve of its problem (mesh-refined), the value `testbed solve` gives"
+                      if not args.no_refine else "a continuation sweep on one grid, unrefined (--no-refine: up to "
+                                                 "~1 % low)"),
+        "columns: sequence: its modes; status: Ipopt's (Solve_Succeeded at full tolerance)",
+        "tf [s]: the final time" + (" (the optimum's, free up to the bound above)" if kind == "q0" else ""),
+        "q0_deg [deg]: the initial link angle",
+        f"objective [rad/s]: the maximized speed, {objective}",
+        "final_velocity [rad/s]: q_dot(t_f), signed",
+        "durations [s]: the phase durations in the sequence's order, a JSON list",
+        "read with pandas.read_csv(path, comment='#')",
+    ]
+
+
+def _sweep_title(args, model, kind: str, tf_max: float) -> str:
+    """The sweep figure's title: the model file, the parameter set and (q0 sweep) t_f's bound."""
+    title = f"{Path(model.name).name}, {Path(_parameter_set(args, model)).name} parameters"
+    return title + (rf", $t_f \leq {tf_max:g}$ s" if kind == "q0" else "")
+
+
+def _sweep_table(results, kind: str) -> list[str]:
+    """The printed table: one row per swept value, one column per sequence; a point whose status
+    is not Solve_Succeeded is marked ``*`` and named in a footnote (it was only in the CSV)."""
+    head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + [sequence_label(r.sequence) for r in results]
+    lines = ["  ".join(f"{h:>12} " for h in head).rstrip()]
+    marked = []
+    for i, v in enumerate(results[0].values):
+        x = v if kind == "tf" else math.degrees(v)
+        cells = [f"{x:>12.4g} "]
+        for r in results:
+            status = r.solutions[i].status
+            cells.append(f"{r.objectives[i]:>12.4f}" + (" " if status == SUCCEEDED else "*"))
+            if status != SUCCEEDED:
+                where = f"t_f = {x:.4g} s" if kind == "tf" else f"q0 = {x:.4g} deg"
+                marked.append(f"{sequence_label(r.sequence)} at {where}: {status}")
+        lines.append("  ".join(cells).rstrip())
+    if marked:
+        lines.append(f"* not {SUCCEEDED}: " + "; ".join(marked))
+    return lines
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -228,7 +319,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         def progress(done: int, total: int, sol) -> None:
             update(done, total, f"last {sol.objective:.3f} rad/s")
 
-        recorder = _CsvRecorder(args.csv, progress) if args.csv else None
+        recorder = _CsvRecorder(args.csv, progress, _sweep_header(args, model, kind, tf_max)) if args.csv else None
         try:
             results = sweep_with_baseline(model if args.library else args.file, args.params, tuple(args.sequence),
                                           kind, values, tf_max=tf_max, progress=recorder or progress,
@@ -240,10 +331,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         recorder.finish(results)
     if args.plot:
         plot_sweep(results, args.plot, r"$t_f$ [s]" if kind == "tf" else r"$q_0$ [deg]",
-                   xscale=1.0 if kind == "tf" else 180 / math.pi,
+                   xscale=1.0 if kind == "tf" else 180 / math.pi, title=_sweep_title(args, model, kind, tf_max),
                    ylabel=r"$\dot q(t_f)$ [rad/s]" if kind == "tf" else "speed in the falling direction [rad/s]")
     if args.json:
         json.dump(machine_spelling({"kind": kind, "unit": "s" if kind == "tf" else "rad",  # of "values" (SI)
+                   "model": model.name, "parameter_set": _parameter_set(args, model),
+                   **({"tf_max": tf_max} if kind == "q0" else {}),  # s: the bound of every point's free t_f
+                   **({"libraries": list(args.library)} if args.library else {}),
+                   "refined": not args.no_refine,
                    "results": [{"sequence": list(r.sequence), "values": r.values,
                                               "objectives": r.objectives,
                                               "durations": [s.durations for s in r.solutions],
@@ -251,11 +346,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                   sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
     else:
-        head = ["t_f [s]" if kind == "tf" else "q0 [deg]"] + [sequence_label(r.sequence) for r in results]
-        print("  ".join(f"{h:>12}" for h in head))
-        for i, v in enumerate(results[0].values):
-            x = v if kind == "tf" else math.degrees(v)
-            print("  ".join([f"{x:>12.4g}"] + [f"{r.objectives[i]:>12.4f}" for r in results]))
+        print("\n".join(_sweep_table(results, kind)))
     return 0
 
 

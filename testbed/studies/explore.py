@@ -33,6 +33,7 @@ import itertools
 import json
 import math
 import os
+import sys
 import time
 from concurrent.futures import as_completed
 from dataclasses import dataclass, field
@@ -160,7 +161,12 @@ def _sequences(spec, key: str, where: str):
 
 
 def load_study(path: str | Path, output: str | Path | None = None, libraries: Iterable[str | Path] = ()) -> Study:
-    """Read and validate a study YAML; expand it into points (`libraries`: ``--library`` files)."""
+    """Read and validate a study YAML; expand it into points (`libraries`: ``--library`` files).
+
+    The result table is `output` (``-o``), else the study's ``output:`` key (relative to the
+    YAML's folder), else the YAML file's name with ``.csv`` (``q.yaml`` -> ``q.csv``, whatever its
+    ``name:``, which names the study in messages and titles); the plot goes beside it as ``.png``.
+    """
     from testbed.compiler import compile_text  # lazily: workers, which only load models, never import it
 
     path = Path(path)
@@ -252,7 +258,7 @@ def load_study(path: str | Path, output: str | Path | None = None, libraries: It
                         overrides = tuple(zip(grid.keys(), values))
                         points.append(Point(cname, source, params, overrides, kind, tf, q0_deg, tf_max, tuple(seq),
                                             model_dir, libraries, digest))
-    out = Path(output) if output else path.with_suffix(".csv")
+    out = Path(output) if output else path.with_suffix(".csv")  # the file's name, not `name:` (--help says so)
     if data.get("output") and not output:
         out = path.parent / str(data["output"])
     _check_table(out, path, "-o" if output else ("output" if data.get("output") else "the table"))
@@ -424,8 +430,13 @@ def plot_study(table: list[dict], swept: tuple[str, ...], path: Path, units: dic
     marker, the experiment value (t_f or q0) the line style; a config read
     from a file is labelled with it (``SEA = sea.tb``: the stand-alone M-S-L,
     not the BSA in SEA mode).
+
+    A study without a ``parameters:`` grid has no axis to plot against: no plot (None), and
+    stderr says so (it had been left out without a word, the README promising one).
     """
     if not swept:
+        print(f"note: no plot written ({Path(path).name}): it draws the best velocity against the study's first "
+              "'parameters:' entry, and this study has none; the table holds every point", file=sys.stderr)
         return None
     plt = _plt()
     name = swept[0]
