@@ -351,10 +351,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: the metavars of the options that name something a command writes: a file or a folder
 OUTPUT_METAVARS = {"F": "file", "CSV": "file", "DIR": "folder"}
-#: the file types a figure option writes (matplotlib's, without importing it), by option
-FIGURE_SUFFIXES = {"plot": (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff",
-                            ".webp", ".pgf"),
-                   "gif": (".gif",)}
+
+
+def _figure_suffixes(dest: str) -> tuple[str, ...]:
+    """The file types a figure option writes (the writers' own list, `testbed.report.plots`)."""
+    if dest not in ("plot", "gif"):
+        return ()
+    from testbed.report.plots import FIGURE_SUFFIXES, GIF_SUFFIXES
+
+    return FIGURE_SUFFIXES if dest == "plot" else GIF_SUFFIXES
 
 
 def _writable(path: Path, folder: Path) -> str | None:
@@ -411,7 +416,7 @@ def check_outputs(args: argparse.Namespace) -> list[Path]:
         if refusal:
             raise OutputError(f"{flag}: cannot write '{value}': " + (refusal if target.exists() and target == path
                               else f"the system refuses a new file in '{existing}' ({refusal})"))
-        figure = FIGURE_SUFFIXES.get(dest)
+        figure = _figure_suffixes(dest)
         if figure and path.suffix.lower() not in figure:
             raise OutputError(f"{flag}: '{value}' is not a file type a figure is written as; give a name ending in "
                               + (f"{', '.join(figure[:3])} (or {', '.join(figure[3:])})" if len(figure) > 1
