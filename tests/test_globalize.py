@@ -488,3 +488,21 @@ def test_a_long_horizon_is_refined_to_its_launchs_density(bsa_cal):
     assert five.info["discretization"]["converged"]
     assert five.info["discretization"]["grid"][0] > 320
     assert five.objective >= one.objective * (1 - 5e-4)  # non-decreasing in t_f, within the grids' error
+
+
+def test_a_sequence_is_not_below_itself_with_a_middle_phase_collapsed(bsa_cal):
+    """STG->DEC->SEA at t_f = 0.5 s had stopped at 4.8075 rad/s with confidence high, where STG->SEA
+    (its DEC at zero length) reaches 5.7121: its starts now include the sequence without the
+    middle phase, embedded (`embed_middle`), and that is its floor where it is feasible."""
+    from testbed.optimal.globalize import embed_middle
+
+    three = solve_launch(bsa_cal, make_spec(("STG", "DEC", "SEA"), tf=0.5, model=bsa_cal), refine=False)
+    two = solve_launch(bsa_cal, make_spec(("STG", "SEA"), tf=0.5, model=bsa_cal), refine=False)
+    assert three.objective >= two.objective - 1e-6 * abs(two.objective)
+    assert "middle-embedding" in three.info["certificate"]["embeddings"]
+    # the embedding keeps the other phases and puts DEC, at zero length, in its reset's state
+    ph = embed_middle(two.phases, ("STG", "DEC", "SEA"), 1,
+                      reset=lambda mode, x: bsa_cal.g(mode)(x, two.params))
+    assert [p.mode for p in ph] == ["STG", "DEC", "SEA"] and ph[1].duration == 0.0
+    assert ph[0] is two.phases[0] and ph[2] is two.phases[1]
+    assert embed_middle(two.phases, ("STG", "DEC", "SEA"), 0) is None  # not a middle phase

@@ -36,6 +36,11 @@ SEA-only reaches 5.8).  `optimize` combines, at one problem:
      least SEA (5.8786 rad/s on the default grid; without the start the solve
      stopped at 4.62, with SEA on a leading phase's 10 intervals at 5.24, and
      from the state before the brake's reset Ipopt wandered to 5.8534).
+   * Middle embedding: a solution of the sequence without one middle phase (STG->SEA for
+     STG->DEC->SEA, where that is a sequence: not SEA->SEA) with that phase at zero length in
+     its switch's reset (`embed_middle`; solved first, or handed in by the search), and the
+     floor where it is feasible.  At t_f = 0.5 s STG->DEC->SEA had stopped at 4.8075 rad/s,
+     confidence high, against STG->SEA's 5.7121; in the search it had ranked below STG->SEA.
 2. **Dynamically consistent starts** (`rollout_starts`): forward simulations
    (RK4) of feedback laws -- charge the spring in either direction during the
    first phase (for a fraction of the horizon or the full-charge time
@@ -120,7 +125,7 @@ import numpy as np
 
 from testbed.errors import RequestError, SolverError, solver_error
 from testbed.model import CasadiModel, MotorSource
-from testbed.naming import sequence_label
+from testbed.naming import repeat_refusal, sequence_label
 from testbed.optimal.problem import (OcpSpec, PhaseTrajectory, ProblemData, launch_phase, launch_refusal,
                                      params_vector, spec_data, split_outputs, velocity_of)
 from testbed.optimal.parallel import fork_map
@@ -445,6 +450,25 @@ def embed_prefix(phases: Sequence[PhaseTrajectory], sequence: Sequence[str],
     return out
 
 
+def embed_middle(phases: Sequence[PhaseTrajectory], sequence: Sequence[str], k: int,
+                 reset=None) -> list[PhaseTrajectory] | None:
+    """Place a solution of `sequence` without its middle phase `k` in the other phases, phase
+    `k` at zero duration in the state its switch's reset gives (`reset(mode, x)`, as in
+    `embed_prefix`).  None if `phases` is not that sequence.
+
+    >>> ph = [PhaseTrajectory(m, 0.5, np.array([0.0, 0.5]), np.array([[0.0], [1.0]]), np.array([0.0]),
+    ...                       np.zeros((1, 1))) for m in ("STG", "SEA")]
+    >>> [(p.mode, p.duration) for p in embed_middle(ph, ("STG", "DEC", "SEA"), 1)]
+    [('STG', 0.5), ('DEC', 0.0), ('SEA', 0.5)]
+    """
+    modes = [ph.mode for ph in phases]
+    if not 0 < k < len(sequence) - 1 or list(sequence[:k]) + list(sequence[k + 1:]) != modes:
+        return None
+    x = phases[k - 1].x[-1]
+    x = x if reset is None else np.asarray(reset(sequence[k], x), dtype=float).ravel()
+    return list(phases[:k]) + [_instant(sequence[k], x, phases[k - 1].u[:1])] + list(phases[k:])
+
+
 def rest_holding(model: CasadiModel, mode: str, p: np.ndarray, x0: np.ndarray) -> bool:
     """True if `mode` keeps the system at rest at x0 with u = 0."""
     if model.motor_source == MotorSource.TORQUE:
@@ -543,8 +567,12 @@ def _optimize_twins(model: CasadiModel, spec: OcpSpec, twins: tuple[str, ...], p
             stage(f"globalizing {sequence_label(tw.sequence)}" + (
                 "" if mode == asked and not i else f" (twin {i + 1}: {', '.join(twins)} move alike from the start)"))
             try:
+                # what the caller handed in with the asked first mode, in this twin's (the same
+                # trajectory: an embedding checks the modes of the phases it keeps)
+                own = {**one, "prefix": with_first_mode(one.get("prefix"), mode),
+                       "middles": {k: with_first_mode(m, mode) for k, m in (one.get("middles") or {}).items()}}
                 sol = _optimize_one(model, tw, params=params, ocp=ocp if mode == asked else None, refine=False,
-                                    **one)
+                                    **own)
             except SolverError as exc:
                 failures.append(exc)
                 continue
@@ -815,7 +843,7 @@ def certify(best: Solution, record: Sequence[dict], tol: float = 1e-3) -> dict:
 
 
 #: labels of the structural starts (continuation and embedding), as in ``info["starts"]``
-STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder", "prefix-embedding")
+STRUCTURAL = ("continuation-tf", "continuation", "embedding", "ladder", "prefix-embedding", "middle-embedding")
 
 #: fractions of t_f at which the internal continuation ladder solves first
 LADDER = (0.5, 0.7, 0.9)
@@ -842,16 +870,23 @@ def prefix_spec(spec: OcpSpec, model: CasadiModel | None = None) -> OcpSpec:
     return _sub_spec(spec, model, slice(None, -1))
 
 
-def _sub_spec(spec: OcpSpec, model: CasadiModel | None, keep: slice) -> OcpSpec:
-    """The phases `keep` of `spec`, with their grids; if the phase that carried the launch
-    (`launch_phase`: it has the launch grid of `testbed.optimal.launch.default_collocation`)
-    is dropped, the new launch phase takes its grid, so the sub-sequence is solved on the grid
-    its own solve gets (SEA in BRK->SEA, and in SEA->DEC: [40] from [10, 40] and from [40, 10])."""
-    seq, cols = spec.sequence[keep], list(spec.collocation[keep])
+def middle_spec(spec: OcpSpec, model: CasadiModel | None, k: int) -> OcpSpec:
+    """`spec` without its middle phase `k` (STG->SEA from STG->DEC->SEA), as `_sub_spec` grids it."""
+    return _sub_spec(spec, model, [i for i in range(len(spec.sequence)) if i != k])
+
+
+def _sub_spec(spec: OcpSpec, model: CasadiModel | None, keep: slice | list) -> OcpSpec:
+    """The phases `keep` (a slice or indices) of `spec`, with their grids; if the phase that
+    carried the launch (`launch_phase`: it has the launch grid of
+    `testbed.optimal.launch.default_collocation`) is dropped, the new launch phase takes its
+    grid, so the sub-sequence is solved on the grid its own solve gets (SEA in BRK->SEA, and in
+    SEA->DEC: [40] from [10, 40] and from [40, 10])."""
+    kept = list(range(len(spec.sequence))[keep]) if isinstance(keep, slice) else list(keep)
+    seq, cols = tuple(spec.sequence[i] for i in kept), [spec.collocation[i] for i in kept]
     launch, last = launch_phase(model, spec.sequence), len(spec.sequence) - 1
     if spec.collocation[last].intervals > spec.collocation[launch].intervals:
         launch = last  # a grid made without the model (`make_spec` without it) has it last
-    if launch not in range(len(spec.sequence))[keep]:
+    if launch not in kept:
         cols[launch_phase(model, seq)] = spec.collocation[launch]
     return dataclasses.replace(spec, sequence=seq, collocation=tuple(cols))
 
@@ -891,7 +926,8 @@ def _share(key: tuple | None, sol: Solution) -> None:
 def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
              baseline: Solution | None = None, previous: Solution | None = None,
              n_starts: int = 12, suffixes: bool = True, ladder: bool = True,
-             refine: bool = False, prefix: Solution | None = None) -> Solution:
+             refine: bool = False, prefix: Solution | None = None,
+             middles: dict | None = None) -> Solution:
     """Globalized solve of one problem.
 
     Where the first mode has **twins** (`rest_twins`: other modes that move exactly as it does
@@ -949,7 +985,7 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
     p = params_vector(model, params)
     twins = rest_twins(model, spec, p)
     one = dict(baseline=baseline, previous=previous, n_starts=n_starts, suffixes=suffixes, ladder=ladder,
-               prefix=prefix)
+               prefix=prefix, middles=middles)
     if len(twins) == 1:
         stage(f"globalizing {sequence_label(spec.sequence)}")
         return _optimize_one(model, spec, params=params, ocp=ocp, refine=refine, **one)
@@ -959,9 +995,10 @@ def optimize(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = N
 def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | None = None,
                   baseline: Solution | None = None, previous: Solution | None = None,
                   n_starts: int = 12, suffixes: bool = True, ladder: bool = True,
-                  refine: bool = False, prefix: Solution | None = None) -> Solution:
+                  refine: bool = False, prefix: Solution | None = None,
+                  middles: dict | None = None) -> Solution:
     """`optimize` of `spec` in its own NLP (its first mode's twins aside)."""
-    handed = baseline is not None or previous is not None or prefix is not None
+    handed = baseline is not None or previous is not None or prefix is not None or bool(middles)
     key = None
     if _SHARED and not handed:
         key = _shared_key(model, spec, params_vector(model, params), n_starts, suffixes, ladder)
@@ -971,7 +1008,7 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
             return refine_mesh(model, sol) if refine else sol
     if spec.screen_degree is not None:  # a stiff problem: globalized on its screening grid
         return _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine, prefix,
-                         share=key)
+                         share=key, middles=middles)
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     ocp.prepare("fast")  # before the ladder's worker forks: built once, here
     p = ocp.params(params)
@@ -994,6 +1031,16 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
         tasks["prefix"] = _then_its_start(
             lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder),
             lambda sol: _prefixed(model, spec, p, sol), ocp, p, spec)
+    handed_middles = dict(middles or {})  # by phase index: solved by the caller (a search)
+    middles = {}  # a middle phase dropped (STG->SEA for STG->DEC->SEA), where that is a sequence
+    for k in range(1, len(spec.sequence) - 1) if suffixes else ():
+        rest = spec.sequence[:k] + spec.sequence[k + 1:]
+        if k not in handed_middles and repeat_refusal(rest) is None and launch_refusal(model, rest, spec.q0) is None:
+            middles[f"middle{k}"] = mid = middle_spec(spec, model, k)
+            cached_ocp(model, mid).prepare("fast")
+            tasks[f"middle{k}"] = _then_its_start(
+                lambda mid=mid: _optimize_or_none(model, mid, params=p, n_starts=n_starts, ladder=ladder),
+                lambda sol, k=k: _middled(model, spec, p, sol, k), ocp, p, spec)
     if previous is None and ladder and spec.tf is not None and rest_holding(model, spec.sequence[0], p, x0):
         tasks["ladder"] = _then_its_start(lambda: _ladder(model, ocp, p, spec, n_starts),
                                           lambda out: _continued(model, spec, p, x0, out[0])[0], ocp, p, spec)
@@ -1009,13 +1056,13 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
         tasks[(st.label, st.variant)] = lambda st=st: solve_start(ocp, p, spec, st)
     done = dict(zip(tasks, fork_map(list(tasks.values()))))
     presolved = {}  # the structural starts the tasks solved, as `solve_point` takes them
-    for name in ("suffix", "prefix", "ladder"):
+    for name in ("suffix", "prefix", "ladder", *middles):
         if name in done:
             done[name], ran = done[name]
             if ran is not None:
                 presolved[ran[0]] = ran[1]
     if _SHARED:  # solved in a helper process perhaps: shared from here
-        for name, sub_spec in (("suffix", sub), ("prefix", pre)):
+        for name, sub_spec in (("suffix", sub), ("prefix", pre), *middles.items()):
             if done.get(name) is not None:
                 _share(_shared_key(model, sub_spec, p, n_starts, True, ladder), done[name])
     solved = {**presolved, **{k: v for k, v in done.items() if isinstance(k, tuple)}}
@@ -1043,6 +1090,16 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
             # a floor where it is feasible here as it stands: the prefix's grid is this one's
             # (the launch phase's: `suffix_spec`/`prefix_spec`) and the reset leaves its value
             # (SEA->STG: from this start Ipopt's barrier wandered to 5.8534 below SEA's 5.8786)
+            value = ocp.attained(st.phases, p, spec)
+            if value is not None and (floor is None or value > floor):
+                floor, floor_start = value, st
+    given = {f"middle{k}": sol for k, sol in handed_middles.items()}
+    for name in (*middles, *given):
+        st = _middled(model, spec, p, done.get(name, given.get(name)), int(name[len("middle"):]))
+        if st is not None:
+            starts.append(st)
+            # a floor where it is feasible as it stands: STG->DEC->SEA had stopped at 4.8075 rad/s
+            # (t_f = 0.5 s) where STG->SEA, its DEC at zero length, reaches 5.7121
             value = ocp.attained(st.phases, p, spec)
             if value is not None and (floor is None or value > floor):
                 floor, floor_start = value, st
@@ -1103,6 +1160,13 @@ def _prefixed(model: CasadiModel, spec: OcpSpec, p: np.ndarray, prefix: Solution
     ph = None if prefix is None else embed_prefix(prefix.phases, spec.sequence,
                                                   reset=lambda mode, x: model.g(mode)(x, p))
     return None if ph is None else Start("prefix-embedding", ph)
+
+
+def _middled(model: CasadiModel, spec: OcpSpec, p: np.ndarray, sol: Solution | None, k: int) -> Start | None:
+    """The solution without middle phase `k`, that phase at zero length in its reset (`embed_middle`)."""
+    ph = None if sol is None else embed_middle(sol.phases, spec.sequence, k,
+                                               reset=lambda mode, x: model.g(mode)(x, p))
+    return None if ph is None else Start("middle-embedding", ph)
 
 
 def _then_its_start(produce, start_of, ocp: Ocp, p: np.ndarray, spec: OcpSpec):
@@ -1172,7 +1236,7 @@ def _stopped_at_peak(model: CasadiModel, p: np.ndarray, spec: OcpSpec, rolls: li
 
 
 def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, ladder, refine,
-              prefix=None, share: tuple | None = None) -> Solution:
+              prefix=None, share: tuple | None = None, middles: dict | None = None) -> Solution:
     """`optimize` of a stiff problem: the suffix sequence first (itself screened and lifted, so
     its value is the one its own solve gives), the globalization on the screening grid with the
     suffix's and the neighbour's screening-grid solutions as embedding and continuation, the
@@ -1187,7 +1251,8 @@ def _screened(model, spec, params, ocp, baseline, previous, n_starts, suffixes, 
 
     screened = _optimize_one(model, spec.screening(), params=params, baseline=on_screen(baseline),
                         previous=on_screen(previous), n_starts=n_starts, suffixes=False if baseline else suffixes,
-                        ladder=ladder, prefix=on_screen(prefix))
+                        ladder=ladder, prefix=on_screen(prefix),
+                        middles={k: on_screen(m) for k, m in (middles or {}).items() if m is not None})
     ocp = ocp if ocp is not None else cached_ocp(model, spec)
     sol = _lift(ocp, screened, spec)
     p = screened.params

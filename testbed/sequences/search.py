@@ -134,11 +134,11 @@ def _spec(sequence, tf, q0, tf_max, model=None, params=None):
     return make_spec(sequence, tf_max=tf_max, q0=q0, model=model, params=params)
 
 
-def _solve_one(model, sequence, tf, q0, tf_max, params, baseline, prefix=None):
+def _solve_one(model, sequence, tf, q0, tf_max, params, baseline, prefix=None, middles=None):
     t = time.perf_counter()
     try:
         sol = optimize(model, _spec(sequence, tf, q0, tf_max, model, params), params=params, baseline=baseline,
-                       prefix=prefix)
+                       prefix=prefix, middles=middles)
         return sol, sol.status, time.perf_counter() - t
     except SolverError as exc:
         return None, exc.status, time.perf_counter() - t
@@ -234,11 +234,17 @@ def search(
             sol = results.get(seq[k:], (None,))[0]
             if sol is not None and (base is None or sol.objective > base.objective):
                 base = sol
-        return (seq, tf, q0, tf_max, params, base, results.get(seq[:-1], (None,))[0])
+        # the sequences without one middle phase (STG->SEA for STG->DEC->SEA), as embedding starts
+        middles = {k: results[m][0] for k, m in _middle_of(seq) if m in results}
+        return (seq, tf, q0, tf_max, params, base, results.get(seq[:-1], (None,))[0], middles)
 
-    def ready(seq):  # every solvable suffix and the prefix solved: its job (and result) is fixed
+    def _middle_of(seq):
+        return [(k, seq[:k] + seq[k + 1:]) for k in range(1, len(seq) - 1) if seq[:k] + seq[k + 1:] in solvable]
+
+    def ready(seq):  # every solvable suffix, the prefix and the middles solved: its job (and result) is fixed
         return all(seq[k:] in results for k in range(1, len(seq)) if seq[k:] in solvable) and (
-            len(seq) == 1 or seq[:-1] not in solvable or seq[:-1] in results)
+            len(seq) == 1 or seq[:-1] not in solvable or seq[:-1] in results) and all(
+            m in results for _, m in _middle_of(seq))
 
     def record(seq, out):
         results[seq] = out
