@@ -185,3 +185,14 @@ def test_the_hysteresis_model_must_be_this_configuration_with_hysteresis(bsa_cal
     for good in (bsa_hysteresis, paper_h, text_h, testbed.load_model(bsa_hysteresis.saved_copy())):
         with pytest.raises(Reached):
             solve_launch(bsa_cal, spec, replay=True, hysteresis_model=good)
+
+
+def test_reproduce_defaults_to_the_command_lines_parameter_set():
+    """`reproduce()` had defaulted to the calibrated set and `testbed reproduce` to the paper's:
+    one call, two answers."""
+    import inspect
+
+    from testbed.cli.main import build_parser
+
+    args = build_parser().parse_args(["reproduce"])
+    assert inspect.signature(reproduce).parameters["params"].default == args.params == "paper"

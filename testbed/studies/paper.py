@@ -108,7 +108,7 @@ def consistency(bsa: SweepResult, sea: SweepResult, tol: float = 1e-6) -> dict:
 
 
 @keeps_ctrl_c
-def reproduce(params: str = "calibrated", out: str | Path | None = None, source=DEFAULT_CONFIG,
+def reproduce(params: str = "paper", out: str | Path | None = None, source=DEFAULT_CONFIG,
               tf_values: Sequence[float] = TF_VALUES, q0_deg: Sequence[float] = Q0_VALUES_DEG,
               workers: int = 2) -> Reproduction:
     """Run both experiments for BSA and SEA; compare with the paper; write plots.
@@ -116,7 +116,7 @@ def reproduce(params: str = "calibrated", out: str | Path | None = None, source=
     Parameters
     ----------
     params : str
-        Parameter set name (``paper`` or ``calibrated``).
+        Parameter set name: ``paper`` (the default, as `testbed reproduce` has it), ``calibrated`` or a YAML file.
     out : path, optional
         Folder for exp1_stat.png, exp2_stat.png, energy.png and reproduce.json.
     source : str or callable
