@@ -108,3 +108,14 @@ def test_the_apis_q0_in_radians_is_checked_before_a_sweep():
     model = testbed.compile_file(CONFIGS / "bsa.tb", params="calibrated")
     with pytest.raises(RequestError, match=r"q0 = 10 rad \(573 deg\).*q0 is in rad here: 10 deg is 0.1745 rad"):
         certified_sweep(model, "STG,SEA", "q0", [10, 20], tf_max=0.4)
+
+
+def test_a_horizon_shorter_than_a_collapsed_phase_is_refused(capsys):
+    """--tf 0.0005 had been solved and said "(BRK, SEA collapsed: same as SEA)", its one launch
+    phase collapsed too, with a CSV of one row at t = 0."""
+    from testbed.optimal.problem import MIN_HORIZON
+    from testbed.optimal.transcription import COLLAPSED
+
+    assert MIN_HORIZON == COLLAPSED
+    assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,SEA", "--tf", "0.0005"]) == 2
+    assert "is shorter than a phase is told apart from a collapsed one (1 ms)" in capsys.readouterr().err

@@ -35,6 +35,8 @@ from testbed.naming import parse_sequence, sequence_gap
 #: (on 800 intervals, past the refinement's cap, so not refined), and 100 s two minutes for
 #: 3.48 rad/s against 5.89 at 1 s (its continuation ladder never reaches a short horizon)
 MAX_HORIZON = 10.0
+#: the shortest [s]: below it every phase reads as collapsed (`testbed.optimal.transcription.COLLAPSED`)
+MIN_HORIZON = 1e-3
 
 
 def check_angle(q0: float, what: str = "q0") -> float:
@@ -69,6 +71,9 @@ def check_horizon(tf: float | None, what: str = "the final time") -> float:
         raise RequestError(f"{what} must be a number of seconds, got {tf!r}")
     if tf is None or not (tf > 0 and math.isfinite(tf)):
         raise RequestError(f"{what} must be positive and finite, got {tf!r} s (a launch needs time)")
+    if tf < MIN_HORIZON:  # every phase would read as collapsed, the launch phase too (0.5 ms had)
+        raise RequestError(f"{what} = {tf:g} s is shorter than a phase is told apart from a collapsed one "
+                           f"({MIN_HORIZON * 1e3:g} ms): give at least {MIN_HORIZON:g} s")
     if tf > MAX_HORIZON:
         raise RequestError(
             f"{what} = {tf:g} s is longer than a launch problem may be (at most {MAX_HORIZON:g} s): a launch "
