@@ -813,6 +813,20 @@ def test_ctrl_c_between_two_forks_stops_the_first_helper(ctrl_c):
     assert time.perf_counter() - t0 < 30  # not the helper's 60 s task
 
 
+#: a script's lines that make the first rollout swallow the Ctrl-C it gets, as CasADi's argument
+#: conversion did (the script imports os, signal, time and testbed.optimal.globalize as gl)
+SWALLOWED_CTRL_C = (
+    "real = gl.rollout_starts\n"
+    "def swallowed(*a, **k):\n"
+    "    try:\n"
+    "        os.kill(os.getpid(), signal.SIGINT)\n"
+    "        time.sleep(0.1)\n"
+    "    except BaseException:\n"
+    "        pass\n"
+    "    return real(*a, **k)\n"
+    "gl.rollout_starts = swallowed\n")
+
+
 def test_a_ctrl_c_that_casadi_swallows_still_interrupts_an_api_call(ctrl_c):
     """The same from Python (a notebook's interrupt): `solve_launch` had run on to its end and
     returned its solution; now the call raises KeyboardInterrupt, and a program that catches it
@@ -822,16 +836,8 @@ def test_a_ctrl_c_that_casadi_swallows_still_interrupts_an_api_call(ctrl_c):
         "import testbed\n"
         "import testbed.optimal.globalize as gl\n"
         "from testbed.optimal.launch import make_spec, solve_launch\n"
-        "real = gl.rollout_starts\n"
-        "def swallowed(*a, **k):\n"
-        "    try:\n"
-        "        os.kill(os.getpid(), signal.SIGINT)\n"
-        "        time.sleep(0.1)\n"
-        "    except BaseException:\n"
-        "        pass\n"
-        "    return real(*a, **k)\n"
-        "gl.rollout_starts = swallowed\n"
-        f"m = testbed.compile_file({str(CONFIGS / 'bsa.tb')!r}, params='calibrated')\n"
+        + SWALLOWED_CTRL_C
+        + f"m = testbed.compile_file({str(CONFIGS / 'bsa.tb')!r}, params='calibrated')\n"
         "try:\n"
         "    solve_launch(m, make_spec(('SEA',), tf=0.3, model=m), refine=False)\n"
         "    print('returned')\n"
@@ -849,16 +855,8 @@ def test_a_ctrl_c_that_casadi_swallows_still_interrupts_the_command(ctrl_c):
     script = (
         "import os, signal, sys, time\n"
         "import testbed.optimal.globalize as gl\n"
-        "real = gl.rollout_starts\n"
-        "def swallowed(*a, **k):\n"
-        "    try:\n"
-        "        os.kill(os.getpid(), signal.SIGINT)\n"
-        "        time.sleep(0.1)\n"
-        "    except BaseException:\n"
-        "        pass\n"
-        "    return real(*a, **k)\n"
-        "gl.rollout_starts = swallowed\n"
-        "from testbed.cli.main import main\n"
+        + SWALLOWED_CTRL_C
+        + "from testbed.cli.main import main\n"
         f"t = time.time(); code = main(['solve', {str(CONFIGS / 'bsa.tb')!r}, '--sequence', 'SEA', '--tf', '1', "
         "'--params', 'calibrated'])\n"
         "print(code, round(time.time() - t, 1))\n")
