@@ -85,3 +85,18 @@ def test_sweep_recorder_writes_each_point_then_the_repaired_results(tmp_path):
     rows = read_rows(tmp_path / "s.csv")
     assert [(r["tf"], r["objective"]) for r in rows] == [("0.2", "1.75"), ("0.4", "2")]
     assert list(rows[0]) == _CsvRecorder.HEADER and seen == [(1, 2), (2, 2)]
+
+
+def test_a_table_with_comment_lines_is_written_resumed_and_read(tmp_path):
+    """A sweep's CSV has '#' lines above its header: `IncrementalCsv` writes them (the sweep had
+    copied its atomic rewrite to keep them) and `read_rows` skips them (it had read '# ...' as
+    the header)."""
+    from testbed.report.incremental import IncrementalCsv, read_rows
+
+    path = tmp_path / "t.csv"
+    with IncrementalCsv(path, ["x", "y"], comments=["model: m.tb", "x [s]"]) as table:
+        table.add({"x": 1, "y": "a"})
+    assert path.read_text().splitlines()[:3] == ["# model: m.tb", "# x [s]", "x,y"]
+    assert read_rows(path) == [{"x": "1", "y": "a"}]
+    IncrementalCsv.rewrite(path, ["x", "y"], [{"x": 2, "y": "b"}], comments=["model: m.tb"])
+    assert path.read_text().splitlines() == ["# model: m.tb", "x,y", "2,b"]

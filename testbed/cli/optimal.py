@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -194,16 +192,7 @@ class _CsvRecorder:
     def __init__(self, path: str, inner, comments: Sequence[str] = ()):
         self.inner = inner
         self.comments = list(comments)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
-            self._head(fh)
-        self.table = IncrementalCsv(path, self.HEADER, resume=True)  # appends below the header written here
-
-    def _head(self, fh) -> None:
-        for line in self.comments:
-            fh.write(f"# {line}\n")
-        csv.writer(fh).writerow(self.HEADER)
+        self.table = IncrementalCsv(path, self.HEADER, comments=self.comments)
 
     @classmethod
     def row(cls, sol) -> dict:
@@ -217,17 +206,10 @@ class _CsvRecorder:
         self.inner(done, total, sol)
 
     def finish(self, results) -> None:
-        """Rewrite the file with the final (repaired) results of every sweep, atomically (as
-        `IncrementalCsv.rewrite`, which writes no comment lines)."""
+        """Rewrite the file with the final (repaired) results of every sweep, atomically."""
         self.table.close()
-        path = self.table.path
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("w", newline="") as fh:
-            self._head(fh)
-            writer = csv.DictWriter(fh, fieldnames=self.HEADER)
-            for row in (self.row(sol) for r in results for sol in r.solutions):
-                writer.writerow(row)
-        os.replace(tmp, path)
+        IncrementalCsv.rewrite(self.table.path, self.HEADER, (self.row(sol) for r in results for sol in r.solutions),
+                               comments=self.comments)
 
 
 #: the status of a point solved to Ipopt's full tolerance; the printed table marks any other

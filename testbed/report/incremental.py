@@ -19,8 +19,8 @@ class IncrementalCsv:
     """Rows appended one at a time to `path`, each on disk before `add` returns.
 
     ``resume=True`` keeps the rows already in the file (a rerun appends to it);
-    otherwise the file starts anew with the header.  Rows are mappings over
-    `columns` (missing ones are written empty).
+    otherwise the file starts anew with `comments` (``#`` lines: what produced the table, its
+    units) and the header.  Rows are mappings over `columns` (missing ones are written empty).
 
     Examples
     --------
@@ -38,7 +38,8 @@ class IncrementalCsv:
     ['1', '2']
     """
 
-    def __init__(self, path: str | Path, columns: Sequence[str], resume: bool = False):
+    def __init__(self, path: str | Path, columns: Sequence[str], resume: bool = False,
+                 comments: Sequence[str] = ()):
         self.path = Path(path)
         self.columns = list(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -46,7 +47,7 @@ class IncrementalCsv:
         self._fh = self.path.open("w" if not resume else "a", newline="")
         self._writer = csv.DictWriter(self._fh, fieldnames=self.columns)
         if new_file:
-            self._writer.writeheader()
+            _head(self._fh, self._writer, comments)
             self._fh.flush()
 
     def add(self, row: Mapping) -> None:
@@ -65,22 +66,30 @@ class IncrementalCsv:
         self.close()
 
     @staticmethod
-    def rewrite(path: str | Path, columns: Sequence[str], rows: Iterable[Mapping]) -> None:
-        """Replace the table at `path` with `rows`, atomically (a temporary file, then a rename)."""
+    def rewrite(path: str | Path, columns: Sequence[str], rows: Iterable[Mapping], comments: Sequence[str] = ()) -> None:
+        """Replace the table at `path` with `comments` and `rows`, atomically (a temporary file,
+        then a rename)."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
         with tmp.open("w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(columns))
-            writer.writeheader()
+            _head(fh, writer, comments)
             for row in rows:
                 writer.writerow({c: row.get(c, "") for c in columns})
         os.replace(tmp, path)
 
 
+def _head(fh, writer: csv.DictWriter, comments: Sequence[str]) -> None:
+    for line in comments:
+        fh.write(f"# {line}\n")
+    writer.writeheader()
+
+
 def read_rows(path: str | Path) -> list[dict]:
-    """The rows of a CSV table as dicts of strings (none if the file does not exist)."""
+    """The rows of a CSV table as dicts of strings (none if the file does not exist); ``#``
+    lines above the header (a sweep's) are skipped."""
     path = Path(path)
     if not path.exists():
         return []
     with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
+        return list(csv.DictReader(line for line in fh if not line.startswith("#")))
