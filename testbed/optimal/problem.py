@@ -51,6 +51,8 @@ def check_angle(q0: float, what: str = "q0") -> float:
     Traceback (most recent call last):
     testbed.errors.RequestError: q0 = 3.316 rad (190 deg) is more than half a turn: the same start is -170 deg (-2.967 rad); give that (the launch's direction is the way the link falls from it)
     """
+    if not real_number(q0) or not math.isfinite(q0):
+        raise RequestError(f"{what} must be a finite angle in rad, got {q0!r}")
     if abs(q0) <= math.pi + 1e-12:
         return float(q0)
     wrapped = math.remainder(q0, 2 * math.pi)
@@ -82,7 +84,7 @@ def check_horizon(tf: float | None, what: str = "the final time") -> float:
     return float(tf)
 
 
-def _real(value) -> bool:
+def real_number(value) -> bool:
     """A real number, not a bool or a string."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
@@ -275,13 +277,11 @@ class OcpSpec:
         object.__setattr__(self, "sequence", sequence_arg(self.sequence))
         if not self.sequence:
             raise RequestError("the mode sequence is empty")
-        if not _real(self.q0) or not math.isfinite(self.q0):
-            raise RequestError(f"q0 must be a finite angle in rad, got {self.q0!r}")
         check_angle(self.q0)
         if (self.tf is None) == (self.tf_max is None):
             raise RequestError("give exactly one of tf (fixed final time) and tf_max (free final time)")
         check_horizon(self.tf if self.tf is not None else self.tf_max)
-        if not _real(self.tf_min):
+        if not real_number(self.tf_min):
             raise RequestError(f"tf_min must be a number of seconds, got {self.tf_min!r}")
         if self.tf_max is not None and not (0 <= self.tf_min <= self.tf_max):
             raise RequestError(f"need 0 <= tf_min <= tf_max, got {self.tf_min} and {self.tf_max}")
@@ -289,7 +289,7 @@ class OcpSpec:
             raise RequestError(f"direction must be +1 or -1, got {self.direction!r}")
         if self.x0 is not None:
             if isinstance(self.x0, (str, bytes)) or not isinstance(self.x0, (Sequence, np.ndarray)) \
-                    or not all(_real(v) and math.isfinite(v) for v in self.x0):
+                    or not all(real_number(v) and math.isfinite(v) for v in self.x0):
                 raise RequestError(f"x0 must be the initial state as finite numbers (one per state), got {self.x0!r}")
         if not isinstance(self.ipopt, Mapping):
             raise RequestError(f"ipopt must be a mapping of Ipopt options, e.g. {{'max_iter': 500}}, got {self.ipopt!r}")

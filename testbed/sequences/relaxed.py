@@ -42,7 +42,7 @@ from testbed.naming import sequence_id
 from testbed.optimal.globalize import optimize
 from testbed.optimal.launch import check_model, make_spec
 from testbed.optimal.parallel import interruptible
-from testbed.optimal.problem import (ProblemData, _real, check_angle, check_count, check_horizon, launch_refusal,
+from testbed.optimal.problem import (ProblemData, real_number, check_angle, check_count, check_horizon, launch_refusal,
                                      problem_data, split_outputs)
 from testbed.optimal.transcription import pin_linear_solver_threads
 
@@ -95,17 +95,15 @@ def relaxed_sequence(
         check_horizon(tf, "t_f")
     else:  # tf_max = 0 had run Ipopt into NaNs
         check_horizon(tf_max, "t_f max")
-    if not _real(q0) or not math.isfinite(q0):
-        raise RequestError(f"relaxed_sequence: q0 must be a finite angle in rad, got {q0!r}")  # "x": a ValueError
-    check_angle(q0)
+    check_angle(q0, "relaxed_sequence: q0")
     check_count(intervals, "intervals")  # 0 had been a ZeroDivisionError
     check_count(substeps, "substeps")
     check_count(max_phases, "max_phases")
-    if tau_c is not None and not (_real(tau_c) and math.isfinite(tau_c) and tau_c > 0):
+    if tau_c is not None and not (real_number(tau_c) and math.isfinite(tau_c) and tau_c > 0):
         raise RequestError(f"tau_c must be a positive time in s, got {tau_c!r}")
     # "abc" had been a CasADi NotImplementedError, a bare 10.0 a TypeError
     weights = () if isinstance(rho, (str, bytes)) or not hasattr(rho, "__iter__") else tuple(rho)
-    if not weights or not all(_real(r) and math.isfinite(r) and r >= 0 for r in weights):
+    if not weights or not all(real_number(r) and math.isfinite(r) and r >= 0 for r in weights):
         raise RequestError(f"relaxed_sequence: rho must be the penalty weights of the continuation, finite "
                            f"numbers >= 0 in the order they are applied, e.g. (0.0, 1.0, 10.0), got {rho!r}")
     rho = tuple(float(r) for r in weights)

@@ -26,7 +26,7 @@ from testbed.model import CasadiModel, load_model
 from testbed.naming import parse_sequence, repeat_refusal, sequence_label
 from testbed.optimal.globalize import optimize, rest_twins, with_first_mode
 from testbed.optimal.launch import check_model, make_spec
-from testbed.optimal.problem import (PhaseTrajectory, _real, check_angle, check_count, check_horizon, launch_refusal,
+from testbed.optimal.problem import (PhaseTrajectory, real_number, check_angle, check_count, check_horizon, launch_refusal,
                                      params_vector, sequence_arg)
 from testbed.optimal.parallel import fork_map, keeps_ctrl_c, worker_pool
 from testbed.optimal.refine import refine as refine_mesh
@@ -190,11 +190,9 @@ def search(
         check_horizon(tf, "t_f")
     else:
         check_horizon(tf_max, "t_f max")
-    if not _real(q0) or not math.isfinite(q0):
-        raise RequestError(f"search: q0 must be a finite angle in rad, got {q0!r}")
-    check_angle(q0)
+    check_angle(q0, "search: q0")
     check_count(max_phases, "max_phases")  # "2" had been a TypeError
-    if not _real(tolerance) or not 0 <= tolerance < 1:
+    if not real_number(tolerance) or not 0 <= tolerance < 1:
         # -1 had been a ValueError from min() after every solve
         raise RequestError(f"search: tolerance is the relative difference below which two results tie, a number "
                            f"in [0, 1) (e.g. 2e-3), got {tolerance!r}")
