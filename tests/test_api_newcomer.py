@@ -196,3 +196,12 @@ def test_reproduce_defaults_to_the_command_lines_parameter_set():
 
     args = build_parser().parse_args(["reproduce"])
     assert inspect.signature(reproduce).parameters["params"].default == args.params == "paper"
+
+
+def test_replay_itself_checks_its_hysteresis_model(bsa_cal):
+    """`replay` called directly had taken any hysteresis model (the check was solve_launch's)."""
+    from testbed.optimal.simulate import replay
+
+    sol = type("S", (), {})()  # never reached: the model is refused first
+    with pytest.raises(RequestError, match="replay: hysteresis_model must be the model's configuration"):
+        replay(bsa_cal, sol, hysteresis_model="bsa.tb")

@@ -21,6 +21,7 @@ from testbed.optimal.problem import (Collocation, OcpSpec, check_count, check_ho
                                      params_vector, sequence_arg)
 from testbed.optimal.parallel import keeps_ctrl_c, worker_pool
 from testbed.optimal.transcription import Ocp, Solution
+from testbed.optimal.simulate import check_hysteresis_model
 from testbed.optimal.simulate import replay as _replay
 from testbed.optimal.simulate import verify
 
@@ -227,33 +228,10 @@ def solve_launch(model: CasadiModel, spec: OcpSpec, params=None, n_starts: int =
                            f"its own grid, not this problem ({model.name} {sequence_label(spec.sequence)}): build it "
                            f"with build_ocp(model, spec), or leave it out")
     if hysteresis_model is not None:
-        # it had taken anything: another actuator (its loss reported as this one's), a model
-        # without hysteresis (a loss of 0.0), a string (an AttributeError after the solve)
-        path = repr(model.source) if str(model.source).endswith(".tb") else "path"
-        how = (f"the model's configuration compiled with hysteresis, "
-               f"testbed.compile_file({path}, params=..., hysteresis=True)")
         if not replay:
             raise RequestError("solve_launch: hysteresis_model is for the replay only; pass replay=True with it "
                                "(or leave it out)")
-        if not isinstance(hysteresis_model, CasadiModel):
-            raise RequestError(f"solve_launch: hysteresis_model must be {how}, got {hysteresis_model!r}")
-        hm = hysteresis_model
-        h_states = [f"h_{s.name}" for s in hm.springs]
-        if not (hm.options or {}).get("hysteresis", True) or not h_states \
-                or not all(h in hm.state_names for h in h_states):
-            raise RequestError(f"solve_launch: hysteresis_model {hm.name} was compiled without hysteresis (it has "
-                               f"no hysteresis states, so its replay would lose nothing): pass {how}")
-
-        def layout(m):  # the configuration, apart from the hysteresis states and parameters
-            return (m.motor_source, m.mode_names, [(b.name, b.coordinate) for b in m.bodies],
-                    [(s.name, s.input_body, s.output_body) for s in m.springs], [s.name for s in m.switches],
-                    [n for n in m.state_names if n not in {f"h_{s.name}" for s in m.springs}])
-
-        if layout(hm) != layout(model) or not set(model.param_names) <= set(hm.param_names):
-            raise RequestError(f"solve_launch: hysteresis_model {hm.name} (modes {', '.join(hm.mode_names)}; "
-                               f"states {', '.join(hm.state_names)}) is not this model's configuration ({model.name}: "
-                               f"modes {', '.join(model.mode_names)}; states {', '.join(model.state_names)}): its "
-                               f"replay would be another actuator's; pass {how}")
+        check_hysteresis_model(model, hysteresis_model, "solve_launch")
     if params is not None:
         params_vector(model, params)  # refused here, before any solve
     baseline, sol = None, None

@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
+from testbed.errors import RequestError
 from testbed.model import CasadiModel
 from testbed.optimal.problem import (PhaseTrajectory, ProblemData, spec_data, split_outputs,
                                     terminal_value, velocity_index)
@@ -337,6 +338,35 @@ def delayed_segments(model: CasadiModel, solution: Solution, p: np.ndarray) -> l
     return out
 
 
+
+def check_hysteresis_model(model: CasadiModel, hm, who: str = "replay") -> None:
+    """`RequestError` unless `hm` is `model`'s configuration compiled with hysteresis, the replay's
+    `hysteresis_model`: it had taken anything, another actuator (its loss reported as this one's),
+    a model without hysteresis (a loss of 0.0), a string (an AttributeError after the solve).  The
+    parameter set may differ (the replay maps the solution's parameters onto it)."""
+    path = repr(model.source) if str(model.source).endswith(".tb") else "path"
+    how = (f"the model's configuration compiled with hysteresis, "
+           f"testbed.compile_file({path}, params=..., hysteresis=True)")
+    if not isinstance(hm, CasadiModel):
+        raise RequestError(f"{who}: hysteresis_model must be {how}, got {hm!r}")
+    h_states = [f"h_{s.name}" for s in hm.springs]
+    if not (hm.options or {}).get("hysteresis", True) or not h_states \
+            or not all(h in hm.state_names for h in h_states):
+        raise RequestError(f"{who}: hysteresis_model {hm.name} was compiled without hysteresis (it has "
+                           f"no hysteresis states, so its replay would lose nothing): pass {how}")
+
+    def layout(m):  # the configuration, apart from the hysteresis states and parameters
+        return (m.motor_source, m.mode_names, [(b.name, b.coordinate) for b in m.bodies],
+                [(s.name, s.input_body, s.output_body) for s in m.springs], [s.name for s in m.switches],
+                [n for n in m.state_names if n not in {f"h_{s.name}" for s in m.springs}])
+
+    if layout(hm) != layout(model) or not set(model.param_names) <= set(hm.param_names):
+        raise RequestError(f"{who}: hysteresis_model {hm.name} (modes {', '.join(hm.mode_names)}; "
+                           f"states {', '.join(hm.state_names)}) is not this model's configuration ({model.name}: "
+                           f"modes {', '.join(model.mode_names)}; states {', '.join(model.state_names)}): its "
+                           f"replay would be another actuator's; pass {how}")
+
+
 def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel | None = None) -> dict:
     """Open-loop replays of the optimal command: nominal, with Bouc-Wen
     hysteresis, with uncompensated switch delays.  Speeds in rad/s along the
@@ -345,6 +375,8 @@ def replay(model: CasadiModel, solution: Solution, hysteresis_model: CasadiModel
     `hysteresis_model` is the same configuration compiled with Bouc-Wen
     hysteresis (``compile_file(path, hysteresis=True)``); without it only the
     delay replay runs.  The simulator never compiles: it reads models."""
+    if hysteresis_model is not None:
+        check_hysteresis_model(model, hysteresis_model)
     d = solution.spec.objective_direction
     vidx = velocity_index(model, solution.spec.body)
     x0 = spec_data(model, solution.spec, solution.params).x0  # the spec's x0 where it gives one, as `verify`
