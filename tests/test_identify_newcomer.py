@@ -186,3 +186,17 @@ def test_experiment_takes_library(tmp_path, capsys):
     assert f"--library {DAMPERS}" in text and "cmd_B" in text
     assert main(["experiment", "delay", str(tb), "-o", str(tmp_path / "never.csv")]) == 2
     assert "unknown module or instance 'R'" in capsys.readouterr().err
+
+
+def test_the_comparison_figure_refuses_what_the_other_figure_writers_refuse(tmp_path):
+    """plot_comparisons had no output check (a folder became folder.png, f.txt matplotlib's
+    ValueError), unlike every other figure writer."""
+    from testbed.errors import OutputError
+    from testbed.identify.plot import plot_comparisons
+
+    (tmp_path / "dd").mkdir()
+    with pytest.raises(OutputError, match="is a folder"):
+        plot_comparisons(None, [], tmp_path / "dd")
+    with pytest.raises(OutputError, match="not a file type a figure is written as"):
+        plot_comparisons(None, [], tmp_path / "f.txt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dd"]

@@ -12,7 +12,7 @@ import numpy as np
 
 from testbed.identify.compare import Comparison
 from testbed.model import CasadiModel
-from testbed.report.plots import _mode_colour, _plt
+from testbed.report.plots import _mode_colour, _plt, figure_output
 
 __all__ = ["plot_comparisons"]
 
@@ -38,6 +38,7 @@ def plot_comparisons(model: CasadiModel, comparisons: Sequence[Comparison], path
     --------
     >>> plot_comparisons(model, [comparison], "compare.png")  # doctest: +SKIP
     """
+    path = figure_output(path)  # a folder or f.txt refused before drawing, as every figure writer does
     plt = _plt()
     groups = [("angle [rad]", lambda c: not c.endswith("_dot") and not c.startswith(("phi_", "tau_s_"))),
               (r"$\phi$ [rad]", lambda c: c.startswith("phi_")),
