@@ -119,3 +119,15 @@ def test_a_horizon_shorter_than_a_collapsed_phase_is_refused(capsys):
     assert MIN_HORIZON == COLLAPSED
     assert main(["solve", str(CONFIGS / "bsa.tb"), "--sequence", "BRK,SEA", "--tf", "0.0005"]) == 2
     assert "is shorter than a phase is told apart from a collapsed one (1 ms)" in capsys.readouterr().err
+
+
+def test_the_relaxed_search_says_when_its_best_has_a_collapsed_phase(capsys):
+    """It had named STG→BRK→SEA (durations 0.191, 0.000, 0.109) the best without a word that BRK
+    collapsed, so the launch is STG→SEA's."""
+    assert main(["search", str(CONFIGS / "bsa.tb"), "--method", "relaxed", "--tf", "0.3", "--params",
+                 "calibrated"]) == 0
+    best = capsys.readouterr().out.strip().splitlines()[-1]
+    assert best.startswith("best ")
+    label = best.split(" rad/s")[0]
+    durations = [float(d) for d in best.split("phase durations ")[1].split(" s,")[0].split(", ")]
+    assert ("collapsed: same as" in label) == any(d < 1e-3 for d in durations)

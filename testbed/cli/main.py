@@ -273,7 +273,8 @@ def _relaxed(model, tf, q0, args) -> int:
               "it ranks the roundings, it is not a bound)")
         for key, value in sorted(res.info.get("resolved", {}).items(), key=lambda kv: -kv[1]):
             print(f"  rounded {sequence_label(parse_sequence(key)):<20} re-solved exactly: {value:.4f} rad/s")
-        print(f"best {sequence_label(res.sequence)} {res.objective:.4f} rad/s, phase durations "
+        label = res.exact.label if res.exact is not None else sequence_label(res.sequence)  # "(BRK collapsed: ...)"
+        print(f"best {label} {res.objective:.4f} rad/s, phase durations "
               f"{', '.join(f'{d:.3f}' for d in res.durations)} s, {res.wall_time:.1f} s in all")
     return 0
 
