@@ -864,3 +864,25 @@ def test_a_ctrl_c_that_casadi_swallows_still_interrupts_the_command(ctrl_c):
     code = run.stdout.split()[-2]
     assert code == "130" and run.stderr.strip() == "interrupted", run.stderr
     assert "status" not in run.stdout  # stopped before the summary
+
+
+def test_an_api_call_keeps_a_programs_own_ctrl_c_handler():
+    """The API's entry points latch Ctrl-C only over Python's default handler: a program (a GUI, a
+    service) with its own SIGINT handler keeps it during the call."""
+    import signal
+
+    from testbed.optimal.parallel import keeps_ctrl_c
+
+    def own(signum, frame):
+        pass
+
+    seen = []
+    call = keeps_ctrl_c(lambda: seen.append(signal.getsignal(signal.SIGINT)))
+    old = signal.signal(signal.SIGINT, own)
+    try:
+        call()
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert seen == [own]
+    call()  # under the default handler: the latch's own while it runs
+    assert seen[-1] is not signal.default_int_handler and callable(seen[-1])

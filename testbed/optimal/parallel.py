@@ -124,7 +124,8 @@ def keeps_ctrl_c(fn: Callable[..., T]) -> Callable[..., T]:
     """
     @functools.wraps(fn)
     def entry(*args, **kwargs):
-        if _LATCH == [os.getpid()]:  # the command line's, or an outer entry point's
+        if _LATCH == [os.getpid()] or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            # the command line's or an outer entry point's; or a program's own Ctrl-C handler, kept
             return fn(*args, **kwargs)
         with latch_ctrl_c():
             try:
