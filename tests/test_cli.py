@@ -123,3 +123,34 @@ def test_generated_c_equals_casadi(tmp_path):
 
     res = generate_c(compile_file(CONFIGS / "bsa.tb"), tmp_path, check_points=5)
     assert res["so"].exists() and res["max_abs_diff"] < 1e-12
+
+
+def test_the_c_check_sees_a_nan_on_one_side(tmp_path, monkeypatch, capsys):
+    """`max(0.0, nan)` is 0.0: a compiled model.so whose functions returned NaN had passed the check
+    ("equal CasADi's to 0.0e+00"); a NaN or infinity on one side only is now an infinite
+    difference and `compile --c` refuses the library."""
+    import shutil
+
+    import casadi as ca
+    import numpy as np
+
+    from testbed.cli.main import main
+    from testbed.compiler.codegen import _difference
+
+    assert _difference(np.array([1.0, np.nan, np.inf]), np.array([1.0, np.nan, np.inf])) == 0.0
+    assert _difference(np.array([np.nan]), np.array([0.0])) == np.inf
+    assert _difference(np.array([0.0]), np.array([-np.inf])) == np.inf
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler")
+    real = ca.external
+
+    class NaNs:
+        def __init__(self, f):
+            self.f = f
+
+        def call(self, args):
+            return [ca.DM.nan(*np.shape(ca.DM(v).full())) for v in self.f.call(args)]
+
+    monkeypatch.setattr(ca, "external", lambda *a: NaNs(real(*a)))
+    assert main(["compile", str(CONFIGS / "bsa.tb"), "-o", str(tmp_path / "out"), "--c"]) != 0
+    assert "differ from CasADi's by inf" in capsys.readouterr().err

@@ -26,7 +26,7 @@ from pathlib import Path
 from testbed.cli import arm as arm_commands
 from testbed.cli import identify as identify_commands, optimal as optimal_commands
 from testbed.cli.options import count, duration
-from testbed.errors import OutputError, RequestError, TestbedError
+from testbed.errors import MechanicsError, OutputError, RequestError, TestbedError
 from testbed.model import SwitchKind, function_file
 from testbed.naming import machine_spelling, parse_sequence, plural, sequence_label
 
@@ -103,6 +103,10 @@ def _coord(model, body_name: str) -> str:
     return next(b.coordinate for b in model.bodies if b.name == body_name)
 
 
+#: `compile --c`: the largest difference of a compiled function from CasADi's at random points
+C_CHECK_TOL = 1e-8
+
+
 def _cmd_compile(args: argparse.Namespace) -> int:
     from testbed.compiler import compile_file_full
 
@@ -141,6 +145,10 @@ def _cmd_compile(args: argparse.Namespace) -> int:
             res = generate_c(model, out)
             if res["so"] is None:
                 print(f"wrote {res['c']} (no C compiler found, not compiled)", file=sys.stderr)
+            elif not res["max_abs_diff"] <= C_CHECK_TOL:  # a NaN on one side only is an infinite difference
+                raise MechanicsError(f"{res['so']}: the compiled functions differ from CasADi's by "
+                                     f"{res['max_abs_diff']:.1e} at random points; do not use it (the C compiler "
+                                     f"or its flags changed the arithmetic)")
             else:
                 print(f"wrote {res['c']} and {res['so']}: compiled functions equal CasADi's to "
                       f"{res['max_abs_diff']:.1e} at random points", file=sys.stderr)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 import subprocess
@@ -82,6 +83,22 @@ def generate_c(model: CasadiModel, directory: str | Path, compile: bool = True, 
                 args.append(p0 * rng.uniform(0.5, 2.0, n) if fn.name_in(i) == "p" else rng.normal(size=n))
             a, b = fn.call(args), compiled.call(args)
             for va, vb in zip(a, b):
-                worst = max(worst, float(np.max(np.abs(ca.DM(va).full() - ca.DM(vb).full()), initial=0.0)))
+                worst = max(worst, _difference(ca.DM(va).full(), ca.DM(vb).full()))
     result["max_abs_diff"] = worst
     return result
+
+
+def _difference(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest |a - b|, where a NaN or an infinity on one side only is an infinite difference
+    (``max(0.0, nan)`` had been 0.0: a compiled function returning NaN passed the check); the
+    same NaN or infinity on both sides is none.
+
+    >>> _difference(np.array([1.0, np.nan]), np.array([1.5, np.nan])), _difference(np.array([np.nan]), np.array([0.0]))
+    (0.5, inf)
+    """
+    same = (np.isnan(a) & np.isnan(b)) | (np.isinf(a) & (a == b))
+    if np.any((np.isnan(a) | np.isnan(b) | np.isinf(a) | np.isinf(b)) & ~same):
+        return math.inf
+    with np.errstate(invalid="ignore"):  # inf - inf where both are the same infinity: masked
+        d = np.abs(np.where(same, 0.0, a - b))
+    return float(np.max(d, initial=0.0))
