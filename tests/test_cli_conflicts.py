@@ -131,3 +131,26 @@ def test_the_relaxed_search_says_when_its_best_has_a_collapsed_phase(capsys):
     label = best.split(" rad/s")[0]
     durations = [float(d) for d in best.split("phase durations ")[1].split(" s,")[0].split(", ")]
     assert ("collapsed: same as" in label) == any(d < 1e-3 for d in durations)
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["throw", str(CONFIGS / "arm2_bsa.tb"), "--search", "--tf", "0.3", "--modes", "SEA,SEX"],
+     "--modes: no joint has a mode 'SEX' (did you mean 'SEA'?)"),
+    (["throw", str(CONFIGS / "arm2_bsa.tb"), "--search", "--tf", "0.3", "--modes", "SEA,SEA"],
+     "--modes: SEA is given twice"),
+    (["throw", str(CONFIGS / "arm2_bsa.tb"), "--sequence", "shoulder=SEA", "elbow=SEA", "--max-phases", "2"],
+     "does not use --max-phases"),
+    (["explore", str(CONFIGS.parent / "examples" / "stiffness_study.yaml"), "--scheduler", "tcp://127.0.0.1:1",
+      "--workers", "2"], "explore --workers sizes the local process pool"),
+])
+def test_options_an_arm_or_a_study_would_ignore_are_refused(argv, said, capsys, monkeypatch):
+    """'--modes SEA,SEX' had searched SEA alone, '--max-phases 2' without --search and
+    'explore --scheduler ... --workers 2' had been accepted and ignored, all with exit 0."""
+    import testbed.studies.explore as explore
+
+    def never(*a, **k):
+        raise AssertionError("it ran")
+
+    monkeypatch.setattr(explore, "run_study", never)  # the search's refusal comes before its first solve
+    assert main(argv) == 2
+    assert said in capsys.readouterr().err

@@ -89,7 +89,7 @@ USED = {
 #: how each option is written, and its value when it is not given
 OPTIONS = {"file": ("FILE", None), "sequence": ("--sequence", None), "tf_max": ("--tf-max", None),
            "objective": ("--objective", "tip_speed"), "pose": ("--pose", None), "plot": ("--plot", None),
-           "gif": ("--gif", None), "max_phases": ("--max-phases", 2), "modes": ("--modes", None),
+           "gif": ("--gif", None), "max_phases": ("--max-phases", None), "modes": ("--modes", None),
            "out": ("-o", None), "no_refine": ("--no-refine", False), "library": ("--library", [])}
 
 
@@ -172,7 +172,7 @@ def _search(args: argparse.Namespace, model) -> int:
     def progress(done, total, label):
         print(f"[{done}/{total}] {label}", file=sys.stderr)
 
-    res = search_arm(model, tf, max_phases=args.max_phases, modes=modes, objective=parse_objective(args.objective),
+    res = search_arm(model, tf, max_phases=args.max_phases or 2, modes=modes, objective=parse_objective(args.objective),
                      n_starts=args.starts, intervals=args.intervals, progress=progress)
     if args.json:
         json.dump(machine_spelling({"task": res.task, "rows": [{"sequences": list(r.sequence), "objective": r.objective,
@@ -221,7 +221,8 @@ def register(subparsers) -> None:
                    help="write an animated GIF (with --experiment: next to the figures)")
     t.add_argument("--search", action="store_true",
                    help="enumerate every joint's mode sequences (pruned) and rank them (fixed --tf)")
-    t.add_argument("--max-phases", type=count(1), default=2, help="with --search: longest sequence per joint (default 2)")
+    t.add_argument("--max-phases", type=count(1), default=None,
+                   help="with --search: longest sequence per joint (default 2)")
     t.add_argument("--modes", help="with --search: only these modes, e.g. BRK,SEA")
     t.add_argument("--experiment", action="store_true",
                    help="sweep t_f = 0.3 ... 1.0 s for configs/arm2_bsa.tb and arm2_sea.tb, check, tabulate")

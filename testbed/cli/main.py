@@ -290,9 +290,13 @@ def _relaxed(model, tf, q0, args) -> int:
 def _cmd_explore(args: argparse.Namespace) -> int:
     from testbed.studies.explore import load_study, plot_study, run_study
 
+    if args.scheduler and args.workers is not None:  # it had been accepted and ignored
+        raise RequestError("explore --workers sizes the local process pool; with --scheduler the Dask cluster's "
+                           "workers run the study: leave --workers out")
     study = load_study(args.study, output=args.output, libraries=tuple(args.library))
     print(f"study {study.name}: {plural(len(study.points), 'OCP')} -> {study.output}", file=sys.stderr)
-    table = run_study(study, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
+    workers = args.workers if args.workers is not None else (None if args.scheduler else optimal_commands.DEFAULT_WORKERS)
+    table = run_study(study, workers=workers, scheduler=args.scheduler, progress=not args.quiet)
     plot = plot_study(table, study.swept, study.output.with_suffix(".png"), units=study.units,
                       config_files=study.config_files, title=f"study {study.name}: best sequence per point")
     failed = [r for r in table if r.get("objective") in ("", None)]
@@ -343,8 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("study", help="study YAML (see README)")
     e.add_argument("-o", "--output", "--out", dest="output", metavar="CSV",
                    help="result table (CSV; the plot goes beside it as .png); default: the YAML's name as .csv")
-    e.add_argument("--workers", type=count(1), default=optimal_commands.DEFAULT_WORKERS,
-                   help=optimal_commands.WORKERS_HELP + "; ignored with --scheduler")
+    e.add_argument("--workers", type=count(1), default=None,
+                   help=optimal_commands.WORKERS_HELP + "; not with --scheduler")
     e.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     optimal_commands.add_library_flag(e)

@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-from testbed.errors import RequestError, SolverError
+from testbed.errors import RequestError, SolverError, UnknownModeError, suggest
 from testbed.model import CasadiModel
 from testbed.optimal.throw import (Objective, ThrowResult, ThrowSpec, arm_info, rest_state, solve_throw,
                                    throw_refusal)
@@ -66,6 +66,14 @@ def arm_candidates(model: CasadiModel, max_phases: int, modes: Sequence[str] | N
     if max_phases < 1:
         raise RequestError(f"--max-phases must be at least 1, got {max_phases}")
     joints = arm_info(model)["joints"]
+    if modes is not None:  # 'SEA,SEX' had searched SEA alone, 'SEA,SEA' SEA once, both with exit 0
+        known = list(dict.fromkeys(m for j in joints for m in j["modes"]))
+        for k, m in enumerate(modes):
+            if m not in known:
+                raise UnknownModeError(f"--modes: no joint has a mode {m!r}{suggest(m, known)}; the joints' modes: "
+                                       f"{', '.join(known)}")
+            if m in modes[:k]:
+                raise RequestError(f"--modes: {m} is given twice; give each mode once")
     per_joint = []
     for j in joints:
         own = [m for m in j["modes"] if modes is None or m in modes]
