@@ -353,3 +353,17 @@ def test_throw_refuses_options_its_way_of_running_ignores(argv, message, capsys,
     assert main(["throw", *[a.format(arm=arm) for a in argv]]) == 2
     assert capsys.readouterr().err.strip().startswith("error: " + message)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_pose_beyond_the_motor_angle_bound_is_said_as_a_pose(monkeypatch):
+    """--pose elbow=70deg had said "initial elbow.theta = 1.222 is outside its bound |elbow.theta|
+    <= 1.2", naming neither the pose nor why the motor angle is the pose."""
+    import testbed.optimal.transcription as tr
+
+    def no_ipopt(*a, **k):
+        raise AssertionError("Ipopt ran")
+
+    monkeypatch.setattr(tr.Ocp, "solve", no_ipopt)
+    with pytest.raises(RequestError, match=r"pose elbow = 70 deg: .*motor angle elbow\.theta equals the pose.*"
+                                           r"<= 1\.2 rad \(68\.75 deg"):
+        solve_throw(arm(), ThrowSpec(SEA, tf=0.3, pose=(("elbow", math.radians(70)),)))

@@ -500,6 +500,7 @@ def solve_throw(model: CasadiModel, spec: ThrowSpec, params=None, n_starts: int 
     omodel = cache[key]
     p = params_vector(model, params)
     _check_one_motor_limit(model, p)
+    _check_pose(model, p, dict(spec.pose))
     seqs = dict(spec.sequences)
     candidates, solutions = [], {}
     best: tuple[Solution, Interleaving] | None = None
@@ -628,6 +629,21 @@ def continue_certified(model: CasadiModel, result: ThrowResult, shorter: ThrowRe
     out.verification = verify_throw(omodel, out, x0)
     out.audit = energy_audit(omodel, sol)
     return out
+
+
+def _check_pose(model: CasadiModel, p: np.ndarray, pose: Mapping[str, float]) -> None:
+    """`RequestError` for a pose beyond a joint's motor angle bound, said as a pose: at rest with
+    its springs unloaded a joint's motor angle equals its link's (`rest_state`), and the
+    message had named only the state ("initial elbow.theta = 1.222 is outside its bound")."""
+    for joint, angle in pose.items():
+        name = model.limits.get(f"{joint}.theta")
+        if name is None:
+            continue
+        bound = float(p[model.param_index(name)])
+        if abs(angle) > bound + 1e-12:
+            raise RequestError(f"pose {joint} = {math.degrees(angle):.4g} deg: at rest with its springs unloaded the "
+                               f"joint's motor angle {joint}.theta equals the pose, and its bound is |{joint}.theta| "
+                               f"<= {bound:.4g} rad ({math.degrees(bound):.4g} deg, {name}); give a pose within it")
 
 
 def _check_one_motor_limit(model: CasadiModel, p: np.ndarray) -> None:
