@@ -367,3 +367,17 @@ def test_a_pose_beyond_the_motor_angle_bound_is_said_as_a_pose(monkeypatch):
     with pytest.raises(RequestError, match=r"pose elbow = 70 deg: .*motor angle elbow\.theta equals the pose.*"
                                            r"<= 1\.2 rad \(68\.75 deg"):
         solve_throw(arm(), ThrowSpec(SEA, tf=0.3, pose=(("elbow", math.radians(70)),)))
+
+
+def test_the_throw_json_says_what_was_solved(capsys):
+    """`throw --json` had left out t_f, the objective's kind, the model file and the parameter set,
+    which the text summary prints (solve --json has them)."""
+    from testbed.cli.main import main
+
+    assert main(["throw", str(ROOT / "configs" / "arm2_bsa.tb"), "--sequence", "shoulder=SEA", "elbow=SEA",
+                 "--tf", "0.2", "--no-refine", "--params", "calibrated", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model"].endswith("arm2_bsa.tb") and out["parameter_set"] == "calibrated"
+    assert out["tf"] == pytest.approx(0.2) and out["tf_fixed"] is True
+    assert (out["objective_kind"], out["objective_unit"]) == ("tip_speed", "m/s")
+    assert out["sequences"] == {"shoulder": ["SEA"], "elbow": ["SEA"]} and out["objective"] > 0

@@ -150,7 +150,14 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         if args.gif is not None:
             write_gif(model, res, args.gif or "throw.gif")
     if args.json:
-        json.dump(machine_spelling({"objective": res.objective, "order": list(res.interleaving.order),
+        objective = res.spec.objective
+        json.dump(machine_spelling({"model": args.file, "parameter_set": args.params, "libraries": args.library,
+                   "tf": res.best.tf, "tf_fixed": res.spec.tf is not None,
+                   "objective_kind": objective.kind, "objective_joint": objective.joint,
+                   "objective_direction": list(objective.direction) if objective.direction else None,
+                   "objective_unit": "rad/s" if objective.kind == "joint_speed" else "m/s",
+                   "pose": dict(res.spec.pose), "sequences": {j: list(s) for j, s in res.spec.sequences},
+                   "objective": res.objective, "order": list(res.interleaving.order),
                    "sequence": list(res.interleaving.sequence), "durations": res.best.durations,
                    "events": res.events(), "candidates": res.candidates, "verification": res.verification,
                    "audit": res.audit, "discretization": res.discretization,
