@@ -260,3 +260,11 @@ def test_a_switch_listed_twice_in_a_mode_is_refused():
 def test_the_fixed_configs_still_compile():
     assert [m.name for m in compile_full("M-S-B-C-L").model.modes] == ["DEC", "SEA", "STG", "BRK"]
     assert math.isclose(body(compile_text("M-S-B-C-L"), "s").inertia, BASE_J_S + 1e-3, rel_tol=1e-12)
+
+
+def test_a_rigid_links_negative_inertia_advice_names_the_link_not_the_spring():
+    """On a rigid link (its body starts with the spring output's S_o) the advice had been "raise
+    a.S.S_o", a spring shaft's part, for a link given too little inertia."""
+    err = failure("joint a: M-S-L\na.L: Link(a = rigid, L = 0.001 kg*m^2, L_m = 1.2 kg, L_cm = 0.2 m)",
+                  InvalidValueError)
+    assert "raise a.L.L or lower a.L.L_m or a.L.L_cm" in err.message

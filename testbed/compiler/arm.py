@@ -421,8 +421,15 @@ def _check_link_inertia(joint: str, link_body, bodies: Bodies, raw: Bodies, link
     raise InvalidValueError(
         f"joint {joint}: link {joint}.{link_inst} has a negative inertia about its centre of mass, "
         f"{J:g} - {mc2:g} = {J - mc2:g} kg*m^2 ({parts}; {masses}): its inertia about the joint axis must be "
-        f">= L_m*L_cm^2 = {mc2:g} kg*m^2; raise {link_body.parts[0] if link_body.parts else 'L'} or lower "
+        f">= L_m*L_cm^2 = {mc2:g} kg*m^2; raise {_link_part(link_body.parts, joint, link_inst)} or lower "
         f"{' or '.join(x for mc in link_body.gravities for x in mc)}", pos, src)
+
+
+def _link_part(parts, joint: str, link_inst: str) -> str:
+    """The link's own inertia among its body's parts (``a.L.L``; a rigid link's body starts with the
+    spring output's ``a.S.S_o``, which the advice had named), else the first part."""
+    own = [x for x in parts if x.split(".")[1:2] == [link_inst]]
+    return own[0] if own else (parts[0] if parts else f"{joint}.{link_inst}.L")
 
 
 def _instance_type(bodies: Bodies, inst: str, sub: ast.Config, library: Library) -> str:
