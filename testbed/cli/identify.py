@@ -108,6 +108,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     if args.output:
         lines = [f"testbed identify {args.file} --params {args.params}{_library_options(args)} --fit {args.fit}",
                  "data: " + ", ".join(args.data)]
+        if not res.converged:
+            lines.append(f"NOT CONVERGED ({res.status.removeprefix('not converged: ')}): the values are where "
+                         f"the fit stopped, not estimates")
         frozen = set(res.frozen_names)
 
         def line(n, e, se, ok, why):
@@ -135,6 +138,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                     "units": {n: units[n] for n in names}, "output": str(written) if written else None})
         json.dump(out, sys.stdout, indent=2, default=float)
         sys.stdout.write("\n")
+    elif written and not res.converged:
+        # kept written (the point the fit stopped at, e.g. to start again from it), but not
+        # offered as the identified set: it had said "use it with --params" after an exit 3
+        print(f"wrote {written}, but the fit did not converge: its values are where the fit stopped, not "
+              f"identified estimates; do not use it as the identified set, rerun with a larger "
+              f"--max-iterations", file=sys.stderr)
     elif written:
         print(f"wrote {written} (use it with --params {written})")
     flagged = [n for n, ok in zip(res.names, res.identifiable) if not ok and n not in res.frozen_names]

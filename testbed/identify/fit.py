@@ -9,8 +9,10 @@ switch event; the delays act through their events' instants).  Residuals are
 the simulated minus measured channels divided by a noise level per channel
 (defaults: 1e-3 rad for angles, 1e-2 rad/s for velocities, 1 % of the largest
 measured torque); after a first fit the levels are re-estimated from the
-residuals and the fit is repeated from there, so that the covariance
-``s² (JᵀJ)⁻¹`` at the optimum gives standard errors on the data's own scale.
+residuals and the fit is repeated from there; at its optimum they are
+re-estimated once more from the final residuals, so that the covariance
+``s² (JᵀJ)⁻¹`` gives standard errors on the data's own scale that do not depend
+on the path the fit took (nor does the reported ``sigma``).
 Each run's initial angles are fitted in the second round as well (nuisance
 parameters, not reported): the first sample is only known to the encoders'
 noise, and holding it fixed biases every estimate beyond its standard error.
@@ -23,12 +25,16 @@ nx per shooting node); Gauss-Newton with the exact Jacobian converges in
 10-25 iterations from the `paper` set.  The benchmark compares the exact
 Jacobian with scipy's finite differences.
 
-A parameter the data cannot see -- a Jacobian column that is (nearly) zero, a
-direction of (nearly) singular ``JᵀJ``, or a standard error larger than half
-the estimate -- is flagged ``identifiable = False`` with the reason, and its
-standard error is reported as infinite rather than as a confident number.  One
-with a zero column is not fitted at all: it keeps its start value (``frozen``)
-and the others are fitted without it.
+A parameter the data cannot see -- a Jacobian column that is (nearly) zero, or
+that moves the predictions by less than the noise when the parameter changes by
+its own magnitude (``NOISE_SENSITIVITY``), a direction of (nearly) singular
+``JᵀJ``, a standard error larger than half the estimate, or an estimate that
+moved by more than 3 standard errors while putting it back at its start value
+raises the weighted residual by less than noise alone would (chi-square, 1 dof,
+95 %) -- is flagged ``identifiable = False`` with the reason, and its standard
+error is reported as infinite rather than as a confident number.  One with a
+zero column (at the start or at the optimum) or one below the noise at the start
+is not fitted at all: it keeps its start value (``frozen``) and the others are fitted without it.
 """
 
 from __future__ import annotations
@@ -57,6 +63,17 @@ __all__ = ["FitResult", "fit", "library_bounds", "write_parameter_set", "default
 SINGULAR_TOL = 1e-3
 #: a standard error above this fraction of |estimate| marks a poorly determined parameter
 RELATIVE_SE_TOL = 0.5
+#: a parameter whose change by its scale (its own magnitude; 10 ms for a delay) moves the
+#: predictions by less than this, in noise units summed over all samples (the norm of its
+#: weighted, scaled Jacobian column), is not seen by the data beyond their noise
+NOISE_SENSITIVITY = 1.0
+#: chi-square, 1 degree of freedom, 95 %: the least fall of the weighted residual (in units of s²)
+#: from the start value to the estimate that noise alone would not give
+CHI2_1DOF_95 = 3.841
+#: weighted residuals (noise units) beyond this are a diverged simulation, capped
+RESIDUAL_CAP = 1e6
+#: Jacobian entries are bounded so that scipy's products of them cannot overflow
+JACOBIAN_CAP = 1e100
 
 
 @dataclass
@@ -251,7 +268,8 @@ class _Problem:
                                                       self.free_all, self.sigma):
             if jac:
                 # always the directions of every initial angle: one CasADi graph per run for both rounds
-                Y, Jr, _ = self.replayer.sensitivities(run, p, self.names, chans, x0=x0, x0_free=every)
+                with np.errstate(over="ignore", invalid="ignore"):  # a diverged replay: handled below
+                    Y, Jr, _ = self.replayer.sensitivities(run, p, self.names, chans, x0=x0, x0_free=every)
                 J = np.zeros(Jr.shape[:2] + (len(theta),))
                 nn = len(self.names)
                 J[:, :, :nn] = Jr[:, :, :nn]
@@ -259,19 +277,30 @@ class _Problem:
                     J[:, :, k:k + len(free)] = Jr[:, :, nn:]
                 k += len(free)
             else:
-                rep = self.replayer.replay(run, p, x0=x0, channels=chans)
+                with np.errstate(over="ignore", invalid="ignore"):  # a diverged replay: handled below
+                    rep = self.replayer.replay(run, p, x0=x0, channels=chans)
                 Y, J = np.array([rep.channels[c] for c in chans]), None
             w = np.array([1.0 / sigma[c] for c in chans])[:, None]
             meas = np.array([run.measured[c] for c in chans])
-            r = ((Y - meas) * w).ravel()
-            res.append(r)
-            if jac:
-                jacs.append((J * w[:, :, None]).reshape(-1, len(theta)))
+            with np.errstate(over="ignore", invalid="ignore"):
+                r = ((Y - meas) * w).ravel()
+                res.append(r)
+                if jac:
+                    jacs.append((J * w[:, :, None]).reshape(-1, len(theta)))
         r = np.concatenate(res)
-        bad = ~np.isfinite(r)
-        if bad.any():  # a diverged simulation (parameters far off): a large, finite residual
-            r[bad] = 1e6
-        out = (r, np.nan_to_num(np.vstack(jacs), nan=0.0, posinf=0.0, neginf=0.0) if jac else None)
+        # a diverged simulation (parameters far off): a large, finite residual.  Not only the
+        # non-finite ones: a residual of 1e200 had overflowed scipy's cost (``np.dot(f, f)``,
+        # a raw "RuntimeWarning: overflow encountered in dot"); bounded at RESIDUAL_CAP the
+        # cost stays finite and the step is rejected as any that raises the cost
+        bad = ~np.isfinite(r) | (np.abs(r) > RESIDUAL_CAP)
+        if bad.any():
+            r = np.where(np.isfinite(r), np.clip(r, -RESIDUAL_CAP, RESIDUAL_CAP), RESIDUAL_CAP)
+        Jout = None
+        if jac:
+            Jout = np.nan_to_num(np.vstack(jacs), nan=0.0, posinf=0.0, neginf=0.0)
+            Jout[bad] = 0.0  # no slope where the residual was capped
+            np.clip(Jout, -JACOBIAN_CAP, JACOBIAN_CAP, out=Jout)
+        out = (r, Jout)
         self._last = (key, out)
         return out
 
@@ -336,12 +365,15 @@ def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.nd
     # column freely (B.delay_engage 0.022 -> 5.2 s on a run with no brake engagement) and
     # `-o` wrote the value.  Frozen at the start, and any that turns out so at the optimum
     # is frozen too and the others fitted again.
-    frozen = set(_unseen(model, runs, names, p0, b, replayer))
+    # "Zero" is absolute as well as relative: a lone L.L whose column was 2e-4 noise units (the
+    # link hanging at rest, q only encoder noise) had passed the relative test against itself
+    # and been fitted into the noise, 0.052 -> 0.0049 +- 8.8e-05, unflagged.
+    frozen = _unseen(model, runs, names, p0, b, replayer)
     start = time.perf_counter()
     while True:
         live = [n for n in names if n not in frozen]
         core = _fit_live(model, runs, live, p0, b, jacobian, reweight, max_iterations, replayer) if live else None
-        newly = [n for n, why in zip(live, core.reasons) if why == _ZERO] if core else []
+        newly = {n: why for n, why in zip(live, core.reasons) if why in (_ZERO, _NOISE)} if core else {}
         if not newly:
             break
         frozen.update(newly)
@@ -349,12 +381,18 @@ def fit(model: CasadiModel, runs: Sequence[Run], names: Sequence[str], p0: np.nd
 
 
 _ZERO = "the data do not depend on it (zero sensitivity)"
+#: the reason of a parameter whose sensitivity is below the noise (`NOISE_SENSITIVITY`)
+_NOISE = "the data do not depend on it beyond noise (changing it moves the fit by less than the noise)"
+#: the reason of a parameter whose fitted change is no better than noise would give (`CHI2_1DOF_95`)
+_NO_BETTER = ("not identifiable: its fitted change does not reduce the weighted residual by more than "
+              "noise alone would (chi-square {:.3g} < {:.3g}, 1 dof)")
 #: said beside a standard error that is not given because the fit did not converge
 NOT_CONVERGED_SE = "std error n/a (fit not converged)"
 #: the reason of a standard error that cannot be computed (``JᵀJ`` singular in its direction)
 SINGULAR_REASON = "no standard error: JᵀJ is singular in its direction"
 #: the reason given for a parameter that was not fitted
 FROZEN_REASON = _ZERO + "; kept at its start value, not fitted"
+_KEPT = "; kept at its start value, not fitted"
 
 
 def _scale(model: CasadiModel, names: Sequence[str], values: np.ndarray) -> np.ndarray:
@@ -363,26 +401,35 @@ def _scale(model: CasadiModel, names: Sequence[str], values: np.ndarray) -> np.n
 
 
 def _unseen(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.ndarray,
-            bounds: dict[str, tuple[float, float]], replayer: Replayer) -> list[str]:
-    """The names whose Jacobian column is (relatively) zero at the start."""
+            bounds: dict[str, tuple[float, float]], replayer: Replayer) -> dict[str, str]:
+    """{name: reason} of the names the data do not see at the start: a Jacobian column that
+    is zero relative to the others, or whose change of the parameter by its scale moves the
+    predictions by less than the assumed noise (`NOISE_SENSITIVITY`)."""
     prob = _Problem(model, runs, names, p0, replayer)
     theta = prob.theta0(p0)
     lo = np.array([bounds.get(n, (-math.inf, math.inf))[0] for n in names])
     hi = np.array([bounds.get(n, (-math.inf, math.inf))[1] for n in names])
-    J = prob.jacobian(np.clip(theta, lo, hi))
+    theta = np.clip(theta, lo, hi)
+    J = prob.jacobian(theta)
     norms = np.linalg.norm(J * _scale(model, names, theta), axis=0)
     top = float(norms.max()) if len(norms) else 0.0
-    return [n for n, v in zip(names, norms) if v <= 1e-8 * max(top, 1e-300)]
+    out = {}
+    for n, v in zip(names, norms):
+        if v <= 1e-8 * max(top, 1e-300):
+            out[n] = _ZERO
+        elif v < NOISE_SENSITIVITY:
+            out[n] = _NOISE
+    return out
 
 
-def _with_frozen(model: CasadiModel, runs: Sequence[Run], names: list[str], frozen: set[str], p0: np.ndarray,
-                 core: FitResult | None, replayer: Replayer, wall: float) -> FitResult:
+def _with_frozen(model: CasadiModel, runs: Sequence[Run], names: list[str], frozen: dict[str, str],
+                 p0: np.ndarray, core: FitResult | None, replayer: Replayer, wall: float) -> FitResult:
     """`core` (the fit of the names not frozen) as a result over all `names`."""
     idx = [model.param_index(n) for n in names]
     k = len(names)
     est, se = p0[idx].copy(), np.full(k, np.inf)
     corr = np.full((k, k), np.nan)
-    ok, why = [False] * k, [FROZEN_REASON] * k
+    ok, why = [False] * k, [frozen.get(n, _ZERO) + _KEPT for n in names]
     live = [j for j, n in enumerate(names) if n not in frozen]
     if core is not None:
         for a, j in enumerate(live):
@@ -435,17 +482,40 @@ def _fit_live(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.
     sol, scale = solve(prob.theta0(prob.p_of(sol.x)))
     njev += int(sol.njev or 0)
     nn = prob.n_nuisance
-    wall = time.perf_counter() - start
     theta = sol.x
+    if reweight:
+        # the noise levels of the statistics are the final fit's own residuals, not round 1's:
+        # a round 1 stopped in a poor local minimum had inflated them (q 0.053 rad against a
+        # truth of 1e-3) and with them every standard error, 10-13x from one start, while the
+        # estimates agreed with those from another start
+        prob.sigma = [{c: max(v, 1e-12) for c, v in d.items()} for d in prob.rms(theta)]
+        prob._last = None  # the cache does not know the weights
+    wall = time.perf_counter() - start
     J = prob.jacobian(theta)
     r = prob.residual(theta)
     m, n = J.shape
     dof = max(m - n, 1)
     s2 = float(r @ r) / dof
-    se, corr, ok, why, sv = _statistics(J, theta, scale, s2, names + [f"x0[{i}]" for i in range(nn)])
     k = len(names)
+    se, corr, ok, why, sv = _statistics(J, theta, scale, s2, names + [f"x0[{i}]" for i in range(nn)])
     se, corr, ok, why = se[:k], corr[:k, :k], ok[:k], why[:k]
     status = sol.message if sol.success else f"not converged: {sol.message}"
+    if sol.success:
+        # a likelihood-ratio check of each estimate that moved by more than 3 standard errors:
+        # put back at its start value (the others and the initial angles held at the optimum:
+        # a fall of the residual no smaller than the profile's), the weighted residual must
+        # rise by more than noise alone would give; else the linearized standard error is no
+        # measure of what the data say
+        start_theta = np.clip(p0[prob.idx], lo_p, hi_p)
+        for j in range(k):
+            if not (ok[j] and math.isfinite(se[j]) and abs(theta[j] - start_theta[j]) > 3 * se[j]):
+                continue
+            back = theta.copy()
+            back[j] = start_theta[j]
+            rb = prob.residual(back)
+            chi2 = (float(rb @ rb) - float(r @ r)) / max(s2, 1e-300)
+            if chi2 < CHI2_1DOF_95:
+                ok[j], why[j], se[j] = False, _NO_BETTER.format(chi2, CHI2_1DOF_95), math.inf
     if not sol.success:
         # s² (JᵀJ)⁻¹ at the point the fit stopped is no standard error (it had printed as one,
         # even 0); and the flag drawn from it neither
@@ -454,11 +524,15 @@ def _fit_live(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.
                 se[j] = math.nan
                 if why[j].startswith("standard error"):
                     ok[j], why[j] = True, ""
-    return FitResult(names, p0[prob.idx].copy(), theta[:k], se, corr, ok, why, prob.p_of(theta), float(sol.cost),
-                     njev, prob.nfev, wall, prob.sigma, prob.rms(theta), status, sv)
+    # the cost in the final weights (those of `sigma` and of the standard errors)
+    return FitResult(names, p0[prob.idx].copy(), theta[:k], se, corr, ok, why, prob.p_of(theta),
+                     0.5 * float(r @ r), njev, prob.nfev, wall, prob.sigma, prob.rms(theta), status, sv)
 
 
 def _statistics(J: np.ndarray, theta: np.ndarray, scale: np.ndarray, s2: float, names: list[str]):
+    # (a column below the noise at the optimum has no test of its own here: its standard error,
+    # no smaller than s / |column|, is then above its scale, as a rule flagged as above half the
+    # estimate below; one below the noise at the start is frozen by `_unseen`)
     n = J.shape[1]
     Js = J * scale  # columns in the parameters' own scale
     norms = np.linalg.norm(Js, axis=0)
