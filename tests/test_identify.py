@@ -455,6 +455,11 @@ def test_plans_follow_the_paper(cal):
     q = rep.channels["q"]
     k = int(round(catch.command_time * 1000))
     assert q[k] <= 0 < q[k - 1]  # the catch is commanded when the model's link passes q = 0
+    # the setup text's times are the plan's own edges (it had said 0.848 s for the samples' 0.849)
+    t, u, brake = d.run.t, d.run.u, np.asarray(d.run.commands["B"])
+    dec = t[np.nonzero((t > catch.command_time) & (brake == 0))[0][0]]
+    assert f"releases both switches (DEC) at {dec:.3f} s" in d.setup
+    assert f"from {t[np.nonzero(u > 0)[0][0]]:.3f} s" in d.setup
     f = plan(cal, "friction", speeds=(0.5, 1.0), amplitude=0.3)
     assert set(f.run.commands["C"]) == {1} and np.max(np.abs(f.run.u)) == 1.0
     from testbed.errors import RequestError

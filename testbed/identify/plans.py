@@ -157,8 +157,9 @@ def plan(model: CasadiModel, kind: str, p: np.ndarray | None = None, rate: float
     run = Run(f"plan:{kind}", t, u, _commands(model, len(t), **{brake: cb, clutch: cc}), {}, rate)
     setup = (f"start with the link raised to {qname} = pi/2 and held in BRK; the plan releases it at "
              f"{t_release:g} s, catches it at {t_catch:.3f} s (when the model has it at {qname} = 0), "
-             f"then, from {part1:.3f} s, turns the motor at {v:g} rad/s in DEC, engages the brake at "
-             f"theta = 0.05 rad and releases it when the motor stops")
+             f"releases both switches (DEC) at {t[np.nonzero(t >= part1)[0][0]]:.3f} s, turns the motor at "
+             f"{v:g} rad/s from {t[np.nonzero(u > 0)[0][0]]:.3f} s, engages the brake at theta = 0.05 rad "
+             f"and releases it when the motor stops")  # the times of the plan's own samples (0.849, not 0.848)
     return Plan(kind, run, x0, setup)
 
 
