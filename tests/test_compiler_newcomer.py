@@ -184,3 +184,14 @@ def test_none_cannot_name_a_mode(text, column):
 def test_none_still_means_no_switch_on_the_right():
     model = compile_text("M-S-B-C-L\nmode IDLE = none")
     assert [m.name for m in model.modes][0] == "IDLE"
+
+
+def test_none_cannot_name_an_instance():
+    """A brake declared `none: Brake()` would make `mode X = none` mean either no switch or it."""
+    from testbed.compiler import compile_text
+    from testbed.errors import TestbedError
+
+    with pytest.raises(TestbedError) as info:
+        compile_text("M-S-none-C-L\nnone: Brake()", "x.tb")
+    assert info.value.render().startswith("x.tb:2:1: error: instance name 'none' is reserved")
+    assert "unknown module or instance" not in info.value.render()  # the chain's `none` is that declaration

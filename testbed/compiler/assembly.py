@@ -260,6 +260,9 @@ def _declarations(config: ast.Config, library: Library, diags: Diagnostics) -> d
         if len(decl.name.text) == 1 and decl.name.text.islower():
             diags.add(AssemblyError, f"instance name {decl.name.text!r} is too short: one lower-case letter is read as a port letter in `X -b- Y`", decl.name.pos)
             continue
+        if decl.name.text.lower() == "none":  # `mode X = none` would read as no switch engaged, or as this one
+            diags.add(AssemblyError, f"instance name {decl.name.text!r} is reserved: in a mode line `none` is the word "
+                      f"for no engaged switch (`mode DEC = none`); choose another name", decl.name.pos)
         declared[decl.name.text] = decl
     return declared
 
