@@ -1032,11 +1032,11 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
             lambda: _optimize_or_none(model, pre, params=p, n_starts=n_starts, ladder=ladder),
             lambda sol: _prefixed(model, spec, p, sol), ocp, p, spec)
     handed_middles = dict(middles or {})  # by phase index: solved by the caller (a search)
-    middles = {}  # a middle phase dropped (STG->SEA for STG->DEC->SEA), where that is a sequence
+    middles = {}  # by phase index, the spec without that middle phase (STG->SEA for STG->DEC->SEA)
     for k in range(1, len(spec.sequence) - 1) if suffixes else ():
         rest = spec.sequence[:k] + spec.sequence[k + 1:]
         if k not in handed_middles and repeat_refusal(rest) is None and launch_refusal(model, rest, spec.q0) is None:
-            middles[f"middle{k}"] = mid = middle_spec(spec, model, k)
+            middles[k] = mid = middle_spec(spec, model, k)
             cached_ocp(model, mid).prepare("fast")
             tasks[f"middle{k}"] = _then_its_start(
                 lambda mid=mid: _optimize_or_none(model, mid, params=p, n_starts=n_starts, ladder=ladder),
@@ -1056,13 +1056,13 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
         tasks[(st.label, st.variant)] = lambda st=st: solve_start(ocp, p, spec, st)
     done = dict(zip(tasks, fork_map(list(tasks.values()))))
     presolved = {}  # the structural starts the tasks solved, as `solve_point` takes them
-    for name in ("suffix", "prefix", "ladder", *middles):
+    for name in ("suffix", "prefix", "ladder", *(f"middle{k}" for k in middles)):
         if name in done:
             done[name], ran = done[name]
             if ran is not None:
                 presolved[ran[0]] = ran[1]
     if _SHARED:  # solved in a helper process perhaps: shared from here
-        for name, sub_spec in (("suffix", sub), ("prefix", pre), *middles.items()):
+        for name, sub_spec in (("suffix", sub), ("prefix", pre), *((f"middle{k}", m) for k, m in middles.items())):
             if done.get(name) is not None:
                 _share(_shared_key(model, sub_spec, p, n_starts, True, ladder), done[name])
     solved = {**presolved, **{k: v for k, v in done.items() if isinstance(k, tuple)}}
@@ -1093,9 +1093,9 @@ def _optimize_one(model: CasadiModel, spec: OcpSpec, params=None, ocp: Ocp | Non
             value = ocp.attained(st.phases, p, spec)
             if value is not None and (floor is None or value > floor):
                 floor, floor_start = value, st
-    given = {f"middle{k}": sol for k, sol in handed_middles.items()}
-    for name in (*middles, *given):
-        st = _middled(model, spec, p, done.get(name, given.get(name)), int(name[len("middle"):]))
+    solved_middles = {**handed_middles, **{k: done.get(f"middle{k}") for k in middles}}
+    for k, mid_sol in sorted(solved_middles.items()):
+        st = _middled(model, spec, p, mid_sol, k)
         if st is not None:
             starts.append(st)
             # a floor where it is feasible as it stands: STG->DEC->SEA had stopped at 4.8075 rad/s
