@@ -430,10 +430,13 @@ def check_outputs(args: argparse.Namespace) -> list[Path]:
             raise OutputError(f"{flag}: cannot write '{value}': " + (refusal if target.exists() and target == path
                               else f"the system refuses a new file in '{existing}' ({refusal})"))
         figure = _figure_suffixes(dest)
-        if figure and path.suffix.lower() not in figure:
-            raise OutputError(f"{flag}: '{value}' is not a file type a figure is written as; give a name ending in "
-                              + (f"{', '.join(figure[:3])} (or {', '.join(figure[3:])})" if len(figure) > 1
-                                 else figure[0]))
+        if figure:  # the writers' own check (`testbed.report.writers.check_output`), said for the option
+            from testbed.report.writers import check_output
+
+            try:
+                check_output(value, figure, "a figure")
+            except OutputError as exc:
+                raise OutputError(f"{flag}: {exc.message}") from None
         if kind == "file" and not folder.is_dir():
             missing.append(folder)
     created: list[Path] = []
