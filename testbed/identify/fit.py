@@ -237,6 +237,16 @@ class _Problem:
         self._last = None
 
     @property
+    def sigma(self) -> list[dict[str, float]]:
+        """Each run's noise level per channel, the weights of the residuals."""
+        return self._sigma
+
+    @sigma.setter
+    def sigma(self, value: list[dict[str, float]]) -> None:
+        self._sigma = value
+        self._last = None  # the cached evaluation was weighted by the old levels
+
+    @property
     def n_nuisance(self) -> int:
         return sum(len(f) for f in self.free)
 
@@ -489,7 +499,6 @@ def _fit_live(model: CasadiModel, runs: Sequence[Run], names: list[str], p0: np.
         # truth of 1e-3) and with them every standard error, 10-13x from one start, while the
         # estimates agreed with those from another start
         prob.sigma = [{c: max(v, 1e-12) for c, v in d.items()} for d in prob.rms(theta)]
-        prob._last = None  # the cache does not know the weights
     wall = time.perf_counter() - start
     J = prob.jacobian(theta)
     r = prob.residual(theta)
